@@ -1,0 +1,135 @@
+"""The `interactron` command line. Each subcommand parses, loads the config and calls one function."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from interactron.config import ConfigError, load_config
+
+app = typer.Typer(
+    add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+    help="Embodied adaptive object detection (Interactron) on an embedded simulator.")
+
+ConfigOpt = Annotated[Path | None, typer.Option(
+    "--config", "-c", help="YAML config (see configs/); defaults to the built-in CPU preset.")]
+SetOpt = Annotated[list[str] | None, typer.Option(
+    "--set", help="Override one config value, e.g. --set collect.depth=2 (repeatable).")]
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def _load(config: Path | None, overrides: list[str] | None):
+    try:
+        return load_config(config, overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def collect(
+    config: ConfigOpt = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Store directory (default: the config's `store`).")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="Worker processes (default: collect.workers; 0 = in this process).")] = None,
+    overrides: SetOpt = None,
+) -> None:
+    """Render pretraining frames and tasks (start pose + full action tree) into a store.
+
+    Resumable: rerun the same command after an interruption and it continues where it
+    stopped. A store of another config is refused, never overwritten.
+    """
+    from interactron.data.collect import CollectionError, collect as run_collect
+    from interactron.data.store import StoreError
+
+    cfg = _load(config, overrides)
+    try:
+        manifest = run_collect(cfg, out, workers)
+    except (StoreError, CollectionError) as exc:
+        _fail(str(exc))
+    root = out or Path(cfg.store)
+    c = manifest["counts"]
+    typer.echo(f"store {root}: {c['pretrain_frames']} pretraining frames, "
+               f"{c['train_tasks']} train / {c['test_tasks']} test tasks "
+               f"({c['train_frames'] + c['test_frames']} tree frames), "
+               f"{manifest['bytes'] / 1e6:.1f} MB")
+
+
+@app.command()
+def show(
+    store: Annotated[Path, typer.Argument(help="Store directory made by `interactron collect`.")],
+    split: Annotated[str, typer.Option(help="pretrain, train or test.")] = "test",
+    index: Annotated[int, typer.Option(
+        help="Task index (train/test) or first frame (pretrain).")] = 0,
+    trajectory: Annotated[str | None, typer.Option(
+        help="Actions to follow from the start, e.g. 0,2,2,1 "
+             "(0 MoveAhead, 1 MoveBack, 2 RotateLeft, 3 RotateRight); default: the first "
+             "states of the tree in breadth-first order.")] = None,
+    max_frames: Annotated[int, typer.Option(help="At most this many frames on the sheet.")] = 20,
+    columns: Annotated[int, typer.Option(help="Frames per row.")] = 5,
+    out: Annotated[Path | None, typer.Option(help="PNG to write.")] = None,
+) -> None:
+    """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
+    from interactron.data.store import Store, StoreError
+    from interactron.sim.base import ACTION_NAMES
+    from interactron.viz import contact_sheet, draw_boxes, save_png
+
+    if split not in ("pretrain", "train", "test"):
+        _fail(f"--split is '{split}'; choose pretrain, train or test")
+    try:
+        st = Store(store)
+    except StoreError as exc:
+        _fail(str(exc))
+    tiles = []
+    if split == "pretrain":
+        frames = st.pretrain_index()
+        if not 0 <= index < len(frames):
+            _fail(f"--index {index} is out of range: the store has {len(frames)} pretraining "
+                  "frames")
+        for k in range(index, min(len(frames), index + max_frames)):
+            shard, row = frames[k]
+            fr = st.file("pretrain", shard).frame(row)
+            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                    fr.categories, caption=f"frame {k}"))
+        title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
+    else:
+        if not 0 <= index < st.num_tasks(split):
+            _fail(f"--index {index} is out of range: split {split} has "
+                  f"{st.num_tasks(split)} tasks")
+        task = st.task(split, index)
+        if trajectory:
+            try:
+                actions = [int(a) for a in trajectory.split(",")]
+                states = task.follow(actions)
+            except ValueError as exc:
+                _fail(f"--trajectory {trajectory}: {exc}")
+            names = ["start", *(ACTION_NAMES[a] for a in actions)]
+        else:
+            states = list(range(min(task.num_states, max_frames)))
+            names = [f"d{task.depth[s]}" for s in states]
+        for s, name in zip(states[:max_frames], names, strict=False):
+            fr = task.frame(s)
+            x, y, yaw = task.poses[s]
+            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                    fr.categories,
+                                    caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
+        title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
+                 f"{task.num_states} states)")
+    path = out or Path(f"{split}_{index}.png")
+    save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+    typer.echo(f"wrote {path}")
+
+
+def main() -> None:  # pragma: no cover - console entry for `python -m interactron`
+    app(prog_name="interactron")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

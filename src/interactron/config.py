@@ -1,0 +1,209 @@
+"""Typed configuration: dataclasses loaded from YAML with strict validation.
+
+A YAML file may name a parent with ``extends: other.yaml`` (resolved relative to the file);
+its keys are merged over the parent's. Unknown keys or values of the wrong type fail with one
+line that names the key and the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased as one line that names the key, the file and the fix."""
+
+
+@dataclass
+class SimConfig:
+    """The simulator: backend, camera, agent motion and the scene-difficulty knobs."""
+
+    backend: Literal["bullet", "thor"] = "bullet"
+    image_size: int = 128  # square frames, pixels
+    fov_deg: float = 90.0
+    camera_height: float = 1.5  # metres above the floor
+    camera_pitch_deg: float = -20.0  # negative looks down
+    move_step: float = 0.25  # metres, MoveAhead / MoveBack
+    rotate_step_deg: float = 30.0  # RotateLeft / RotateRight
+    agent_radius: float = 0.2  # metres, for collisions
+    min_box_area: int = 16  # visible pixels an object needs to count as a box
+    domain: Literal["default", "alt"] = "default"  # appearance domain (alt = transfer domain)
+    world_seed: int = 0  # seeds scene generation (rooms, furniture, object sets)
+    n_train_scenes: int = 100
+    n_test_scenes: int = 20
+    clutter: float = 1.0  # multiplies the number of objects a room holds
+    object_scale: float = 1.0  # multiplies every object's real size
+    shadows: bool = False  # TinyRenderer shadows (about 2x slower)
+    thor_executable: str | None = None  # AI2-THOR local_executable_path, for backend thor
+
+
+@dataclass
+class CollectConfig:
+    """What `interactron collect` makes: pretraining frames and tasks with their action trees."""
+
+    depth: int = 4  # actions per task (n); the tree holds every trajectory of this length
+    min_objects: int = 3  # a start pose or pretraining frame needs this many visible objects
+    n_pretrain_frames: int = 10000
+    n_train_tasks: int = 1000
+    n_test_tasks: int = 100
+    workers: int = 2  # processes; 0 = run in this process
+    image_format: Literal["png", "jpeg", "webp"] = "jpeg"
+    image_quality: int = 92  # for lossy formats
+    max_pose_tries: int = 500  # random poses tried before a scene is declared unusable
+    pretrain_shard_frames: int = 50  # pretraining frames per shard file
+
+
+@dataclass
+class Config:
+    """Top-level configuration; later stages add their own sections."""
+
+    seed: int = 0
+    store: str = "data/cpu"  # where the collected store lives
+    sim: SimConfig = field(default_factory=SimConfig)
+    collect: CollectConfig = field(default_factory=CollectConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, suitable for YAML/JSON and for hashing."""
+        return dataclasses.asdict(self)
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
+    """Check ``value`` against the annotation ``tp``; return it (ints accepted for floats)."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: '{where}' must be a mapping of {_type_name(tp)} fields")
+        return build(tp, value, source, prefix=where + ".")
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if value not in allowed:
+            raise ConfigError(
+                f"{source}: '{where}' is {value!r}; choose one of {', '.join(map(str, allowed))}"
+            )
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where, source)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0])
+    if origin in (list, tuple):
+        (item_tp, *_) = typing.get_args(tp) or (Any,)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{source}: '{where}' must be a list, got {value!r}")
+        return origin(_coerce(v, item_tp, f"{where}[{i}]", source) for i, v in enumerate(value))
+    if tp is Any:
+        return value
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp in (int, float) and isinstance(value, bool):
+        raise ConfigError(f"{source}: '{where}' must be {tp.__name__}, got {value!r}")
+    if not isinstance(value, tp):
+        raise ConfigError(
+            f"{source}: '{where}' must be {_type_name(tp)}, got {type(value).__name__} {value!r}"
+        )
+    return value
+
+
+def build(cls: type, data: dict[str, Any], source: str = "<dict>", prefix: str = "") -> Any:
+    """Construct dataclass ``cls`` from ``data``, refusing unknown keys and wrong types."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ConfigError(
+                f"{source}: unknown key '{prefix}{key}'; known keys here: {', '.join(sorted(names))}"
+            )
+    kwargs = {k: _coerce(v, hints[k], prefix + k, source) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist; pass an existing YAML file")
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: 'extends' forms a cycle")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    parent = data.pop("extends", None)
+    if parent is not None:
+        base = _read_yaml(path.parent / parent, (*seen, path.resolve()))
+        data = _merge(base, data)
+    return data
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """Turn ``'collect.depth=2'`` into ``{'collect': {'depth': 2}}`` (value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' must look like section.key=value")
+    key, raw = text.split("=", 1)
+    value = yaml.safe_load(raw) if raw else None
+    out: dict[str, Any] = {}
+    node = out
+    parts = key.strip().split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return out
+
+
+def validate(cfg: Config, source: str) -> Config:
+    """Cross-field checks that types alone cannot express."""
+    checks = [
+        (cfg.sim.image_size >= 16, "sim.image_size must be at least 16"),
+        (0 < cfg.sim.fov_deg < 170, "sim.fov_deg must lie in (0, 170)"),
+        (cfg.sim.n_train_scenes >= 1 and cfg.sim.n_test_scenes >= 1, "need >= 1 scene a split"),
+        (cfg.sim.min_box_area >= 1, "sim.min_box_area must be >= 1"),
+        (cfg.sim.clutter > 0 and cfg.sim.object_scale > 0, "clutter/object_scale must be > 0"),
+        (1 <= cfg.collect.depth <= 10, "collect.depth must lie in 1..10"),
+        (cfg.collect.workers >= 0, "collect.workers must be >= 0"),
+        (cfg.collect.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
+        (1 <= cfg.collect.image_quality <= 100, "collect.image_quality must lie in 1..100"),
+        (
+            min(cfg.collect.n_pretrain_frames, cfg.collect.n_train_tasks, cfg.collect.n_test_tasks)
+            >= 0,
+            "collect counts must be >= 0",
+        ),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(f"{source}: {message}")
+    return cfg
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load a YAML config (or the defaults when ``path`` is None) and apply ``key=value`` overrides."""
+    source = str(path) if path is not None else "<defaults>"
+    data = _read_yaml(Path(path)) if path is not None else {}
+    for text in overrides or []:
+        data = _merge(data, parse_override(text))
+    return validate(build(Config, data, source), source)

@@ -1,0 +1,257 @@
+"""`interactron collect`: pretraining frames and tasks (start pose + full action tree).
+
+Work is split into units (a pretraining shard of one scene, or one task), each a pure function
+of the config seed and its index, written to its own file atomically. A rerun skips the units
+already on disk, so a killed collection resumes; the manifest is written last.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from interactron.config import Config, build
+from interactron.data.store import (
+    FORMAT_VERSION,
+    SPLITS,
+    FramesFile,
+    StoreError,
+    _first_difference,
+    atomic_write_json,
+    code_version,
+    coco_dict,
+    sha256,
+    store_identity,
+    unit_path,
+    write_frames_file,
+)
+from interactron.data.tree import build_tree
+from interactron.sim import Action, Observation, Pose, Simulator, make_simulator, scene_ids
+
+SPLIT_CODE = {"pretrain": 0, "train": 1, "test": 2}
+
+
+class CollectionError(RuntimeError):
+    """Collection cannot go on (e.g. no start pose satisfies the config)."""
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One file of the store: a pretraining shard (frames of one scene) or one task."""
+
+    split: str
+    index: int
+    scene: int
+    first_frame: int = 0  # pretraining: global index of the shard's first frame
+    num_frames: int = 1
+
+
+def plan_units(cfg: Config) -> list[Unit]:
+    """Every unit of a collection, ordered by scene so a worker rebuilds scenes rarely."""
+    units: list[Unit] = []
+    train_scenes = scene_ids(cfg.sim, "train")
+    per_scene = np.full(len(train_scenes), cfg.collect.n_pretrain_frames // len(train_scenes))
+    per_scene[: cfg.collect.n_pretrain_frames % len(train_scenes)] += 1
+    frame = 0
+    for scene, count in zip(train_scenes, per_scene.tolist(), strict=True):
+        for start in range(0, count, cfg.collect.pretrain_shard_frames):
+            n = min(cfg.collect.pretrain_shard_frames, count - start)
+            units.append(Unit("pretrain", len(units), scene, frame, n))
+            frame += n
+    for split, count in (("train", cfg.collect.n_train_tasks), ("test", cfg.collect.n_test_tasks)):
+        scenes = scene_ids(cfg.sim, split)
+        for i in range(count):
+            units.append(Unit(split, i, scenes[int(_rng(cfg, split, i).integers(len(scenes)))]))
+    return sorted(units, key=lambda u: (u.scene, SPLIT_CODE[u.split], u.index))
+
+
+def _rng(cfg: Config, split: str, index: int) -> np.random.Generator:
+    return np.random.default_rng([cfg.seed, SPLIT_CODE[split], index])
+
+
+def find_view(sim: Simulator, scene: int, rng: np.random.Generator, cfg: Config
+              ) -> tuple[int, Pose, Observation]:
+    """A random episode and pose of ``scene`` showing at least ``min_objects`` objects."""
+    tries = cfg.collect.max_pose_tries
+    for attempt in range(tries):
+        if attempt % 25 == 0:  # re-shuffle the objects every few poses
+            episode = int(rng.integers(1 << 31))
+            sim.reset(scene, episode)
+        pose = sim.sample_pose(rng)
+        sim.teleport(pose)
+        obs = sim.observe()
+        if obs.num_objects >= cfg.collect.min_objects:
+            return episode, pose, obs
+    raise CollectionError(
+        f"scene {scene}: no view with >= {cfg.collect.min_objects} visible objects in {tries} "
+        "random poses; lower collect.min_objects or raise sim.clutter")
+
+
+def collect_task(sim: Simulator, cfg: Config, unit: Unit) -> tuple[list[Observation], dict, dict]:
+    """Render a task: a start view and every distinct state of its action tree."""
+    rng = _rng(cfg, unit.split, unit.index)
+    rng.integers(1)  # the draw plan_units used for the scene
+    episode, start, first = find_view(sim, unit.scene, rng, cfg)
+
+    def step(pose: Pose, action: Action) -> Pose | None:
+        sim.teleport(pose)
+        return sim.pose if sim.step(action) else None
+
+    tree = build_tree(start, cfg.collect.depth, step)
+    frames = [first]
+    for pose in tree.poses[1:]:
+        if not sim.teleport(pose):
+            raise CollectionError(f"tree pose {pose} of task {unit.index} is not free")
+        frames.append(sim.observe())
+    arrays = {"poses": np.array([p.as_array() for p in tree.poses]),
+              "transitions": tree.transitions, "success": tree.success, "depth": tree.depth}
+    meta = {"split": unit.split, "index": unit.index, "scene": unit.scene, "episode": episode,
+            "depth_limit": cfg.collect.depth}
+    return frames, arrays, meta
+
+
+def collect_pretrain(sim: Simulator, cfg: Config, unit: Unit
+                     ) -> tuple[list[Observation], dict, dict]:
+    """Render a pretraining shard: frames of one scene, objects re-shuffled for every frame."""
+    frames, poses, episodes = [], [], []
+    for k in range(unit.num_frames):
+        rng = _rng(cfg, "pretrain", unit.first_frame + k)
+        episode, pose, obs = find_view(sim, unit.scene, rng, cfg)
+        frames.append(obs)
+        poses.append(pose.as_array())
+        episodes.append(episode)
+    arrays = {"poses": np.array(poses).reshape(-1, 3), "episodes": np.array(episodes, np.int64)}
+    meta = {"split": "pretrain", "index": unit.index, "scene": unit.scene,
+            "first_frame": unit.first_frame}
+    return frames, arrays, meta
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(cfg_dict: dict[str, Any], root: str) -> None:
+    cfg = build(Config, cfg_dict)
+    _WORKER.update(cfg=cfg, root=Path(root), sim=make_simulator(cfg.sim))
+
+
+def _run_unit(unit: Unit) -> tuple[Unit, int, float]:
+    """Render and write one unit in this worker; returns (unit, frames, seconds)."""
+    t0 = time.perf_counter()
+    cfg, sim = _WORKER["cfg"], _WORKER["sim"]
+    make = collect_pretrain if unit.split == "pretrain" else collect_task
+    frames, arrays, meta = make(sim, cfg, unit)
+    write_frames_file(unit_path(_WORKER["root"], unit.split, unit.index), frames, meta, arrays,
+                      cfg.collect.image_format, cfg.collect.image_quality)
+    return unit, len(frames), time.perf_counter() - t0
+
+
+def _check_progress(cfg: Config, root: Path) -> None:
+    """Refuse to mix configs in one store; record the config of a new collection."""
+    identity = store_identity(cfg.to_dict())
+    for name in ("manifest.json", "progress.json"):
+        path = root / name
+        if path.is_file():
+            recorded = json.loads(path.read_text())
+            if recorded.get("format_version") != FORMAT_VERSION:
+                raise StoreError(f"{root} holds a store of format {recorded.get('format_version')}"
+                                 f" (this interactron writes {FORMAT_VERSION}); use a new --out")
+            diff = _first_difference(recorded["identity"], identity)
+            if diff:
+                raise StoreError(f"{root} holds a collection with another config ({diff}); "
+                                 "use a new --out or the original config")
+            return
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(root / "progress.json", {"format_version": FORMAT_VERSION,
+                                               "identity": identity,
+                                               "code_version": code_version()})
+
+
+def collect(cfg: Config, root: str | Path | None = None, workers: int | None = None,
+            progress: bool = True) -> dict[str, Any]:
+    """Collect (or finish collecting) the store for ``cfg``; returns the manifest."""
+    root = Path(root or cfg.store)
+    _check_progress(cfg, root)
+    if (root / "manifest.json").is_file():
+        return json.loads((root / "manifest.json").read_text())
+    for tmp in root.glob("*/.*.tmp"):  # leftovers of a killed run
+        tmp.unlink()
+    units = plan_units(cfg)
+    todo = [u for u in units if not unit_path(root, u.split, u.index).is_file()]
+    workers = cfg.collect.workers if workers is None else workers
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(units), initial=len(units) - len(todo), unit="file", disable=not progress,
+               desc=f"collect {root.name}", dynamic_ncols=True)
+    frames = 0
+    if workers == 0:
+        _init_worker(cfg.to_dict(), str(root))
+        results = map(_run_unit, todo)
+    else:
+        pool = mp.get_context("spawn").Pool(workers, _init_worker, (cfg.to_dict(), str(root)))
+        results = pool.imap(_run_unit, todo, chunksize=1)
+    try:
+        for _, n, _ in results:
+            frames += n
+            bar.update(1)
+            bar.set_postfix(fps=f"{frames / (time.perf_counter() - t0):.1f}")
+    finally:
+        bar.close()
+        if workers == 0:
+            _WORKER.pop("sim").close()
+        else:
+            pool.terminate()
+    return finalize(cfg, root, units, time.perf_counter() - t0)
+
+
+def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float) -> dict[str, Any]:
+    """Write the COCO ground truth and the manifest (last: it marks the store complete)."""
+    from interactron.sim.bullet.assets import CATEGORIES
+
+    categories = list(CATEGORIES) if cfg.sim.backend == "bullet" else _thor_categories()
+    size = cfg.sim.image_size
+    checksums, counts = {}, {}
+    shards: list[int] = []
+    for split in SPLITS:
+        ordered = sorted((u for u in units if u.split == split), key=lambda u: u.index)
+        images, truths, n_frames = [], [], 0
+        for u in ordered:
+            path = unit_path(root, split, u.index)
+            checksums[str(path.relative_to(root))] = sha256(path)
+            f = FramesFile(path)
+            n = len(f)
+            n_frames += n
+            rows = range(n) if split == "pretrain" else range(1)
+            for r in rows:
+                image_id = (u.first_frame + r if split == "pretrain" else u.index) + 1
+                images.append({"id": image_id, "width": size, "height": size,
+                               "file_name": f"{path.relative_to(root)}#{r}"})
+                truths.append(f.truth(r))
+            if split == "pretrain":
+                shards.append(n)
+            f.close()
+        name = "pretrain" if split == "pretrain" else f"{split}_frame0"
+        atomic_write_json(root / "coco" / f"{name}.json", coco_dict(categories, images, truths))
+        counts[f"{split}_frames"] = n_frames
+        if split != "pretrain":
+            counts[f"{split}_tasks"] = len(ordered)
+        key = "pretrain_objects" if split == "pretrain" else f"{split}_frame0_objects"
+        counts[key] = int(sum(len(t[0]) for t in truths))
+    manifest = {"format_version": FORMAT_VERSION, "identity": store_identity(cfg.to_dict()),
+                "code_version": code_version(), "categories": categories, "counts": counts,
+                "pretrain_shards": shards, "checksums": checksums,
+                "bytes": int(sum((root / p).stat().st_size for p in checksums)),
+                "collect_seconds_last_run": round(seconds, 1)}
+    atomic_write_json(root / "manifest.json", manifest)
+    return manifest
+
+
+def _thor_categories() -> list[str]:
+    from interactron.sim.thor import THOR_CATEGORIES
+
+    return list(THOR_CATEGORIES)

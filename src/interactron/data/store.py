@@ -1,0 +1,304 @@
+"""The on-disk store: one HDF5 file per task (its whole action tree) or pretraining shard.
+
+Layout of a store directory::
+
+    progress.json              written when a collection starts (its config)
+    pretrain/shard_00000.h5    pretraining frames
+    train/task_00000.h5        a task: every distinct state of its action tree
+    test/task_00000.h5
+    coco/{pretrain,train_frame0,test_frame0}.json   COCO ground truth
+    manifest.json              written last: config, code version, counts, checksums
+
+Every file is written to a temporary name and renamed, so a killed collection never leaves a
+file that reads as complete; a store without ``manifest.json`` is incomplete.
+Images are stored encoded (JPEG by default) in variable-length byte datasets, so reading one
+state decodes one image; files are opened lazily per process, so DataLoader workers can read
+at random.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from PIL import Image
+
+from interactron import __version__
+from interactron.data.tree import follow
+from interactron.sim.base import Observation
+
+FORMAT_VERSION = 1
+SPLITS = ("pretrain", "train", "test")
+
+
+class StoreError(RuntimeError):
+    """A store that is missing, incomplete, of another version or of another config."""
+
+
+def encode_image(rgb: np.ndarray, fmt: str, quality: int) -> np.ndarray:
+    """Encode an (H, W, 3) uint8 image to bytes (as a uint8 array) in ``fmt``."""
+    buf = io.BytesIO()
+    kwargs: dict[str, Any] = {"quality": quality} if fmt in ("jpeg", "webp") else {}
+    if fmt == "webp" and quality >= 100:
+        kwargs = {"lossless": True}
+    Image.fromarray(rgb).save(buf, format=fmt.upper(), **kwargs)
+    return np.frombuffer(buf.getvalue(), np.uint8)
+
+
+def decode_image(data: np.ndarray) -> np.ndarray:
+    """Decode bytes written by :func:`encode_image` back to (H, W, 3) uint8."""
+    with Image.open(io.BytesIO(data.tobytes())) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write via a temporary sibling and ``os.replace``; readers never see a partial file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
+
+
+def write_frames_file(path: Path, observations: list[Observation], meta: dict[str, Any],
+                      arrays: dict[str, np.ndarray], fmt: str, quality: int) -> None:
+    """Write frames + ground truth (+ extra ``arrays``) to an HDF5 file, atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    counts = [o.num_objects for o in observations]
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    cat = lambda name, shape, dt: (  # noqa: E731
+        np.concatenate([getattr(o, name) for o in observations]).astype(dt)
+        if offsets[-1] else np.zeros(shape, dt))
+    with h5py.File(tmp, "w") as h5:
+        images = h5.create_dataset("images", (len(observations),),
+                                   dtype=h5py.vlen_dtype(np.uint8))
+        for i, o in enumerate(observations):
+            images[i] = encode_image(o.rgb, fmt, quality)
+        h5["box_offsets"] = offsets
+        h5["boxes"] = cat("boxes", (0, 4), np.float32)
+        h5["categories"] = cat("categories", (0,), np.int64)
+        h5["instance_ids"] = cat("instance_ids", (0,), np.int64)
+        h5["areas"] = cat("areas", (0,), np.int64)
+        for key, value in arrays.items():
+            h5[key] = value
+        for key, value in meta.items():
+            h5.attrs[key] = value
+        h5.attrs["image_size"] = observations[0].rgb.shape[0] if observations else 0
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+@dataclass
+class Frame:
+    """One stored frame with its ground truth."""
+
+    rgb: np.ndarray
+    boxes: np.ndarray  # (N, 4) x0, y0, x1, y1 pixels
+    categories: np.ndarray
+    instance_ids: np.ndarray
+    areas: np.ndarray
+
+
+class FramesFile:
+    """Lazy reader of one HDF5 file written by :func:`write_frames_file`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._h5: h5py.File | None = None
+        self._pid = -1
+
+    @property
+    def h5(self) -> h5py.File:
+        if self._h5 is None or self._pid != os.getpid():  # reopen after a fork
+            self._h5 = h5py.File(self.path, "r")
+            self._pid = os.getpid()
+        return self._h5
+
+    def __len__(self) -> int:
+        return len(self.h5["images"])
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        return dict(self.h5.attrs)
+
+    def array(self, name: str) -> np.ndarray:
+        return self.h5[name][()]
+
+    def frame(self, i: int) -> Frame:
+        return Frame(decode_image(self.h5["images"][i]), *self.truth(i))
+
+    def truth(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ground truth of frame ``i`` without decoding its image: boxes, cats, ids, areas."""
+        h5 = self.h5
+        lo, hi = h5["box_offsets"][i : i + 2]
+        return (h5["boxes"][lo:hi], h5["categories"][lo:hi], h5["instance_ids"][lo:hi],
+                h5["areas"][lo:hi])
+
+    def close(self) -> None:
+        if self._h5 is not None:
+            self._h5.close()
+            self._h5 = None
+
+
+def unit_path(root: Path, split: str, index: int) -> Path:
+    """Where pretraining shard / task ``index`` of ``split`` lives."""
+    name = "shard" if split == "pretrain" else "task"
+    return root / split / f"{name}_{index:05d}.h5"
+
+
+def sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            diff = _first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
+            if diff:
+                return diff
+        return None
+    return None if a == b else f"{prefix[:-1]} is {a!r} in the store but {b!r} in the config"
+
+
+def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
+    """The part of a config that determines a store's content."""
+    return {"seed": cfg_dict["seed"], "sim": cfg_dict["sim"],
+            "collect": {k: v for k, v in cfg_dict["collect"].items() if k != "workers"}}
+
+
+class Store:
+    """Read access to a complete store; raises :class:`StoreError` with the fix otherwise."""
+
+    def __init__(self, root: str | Path, expect: dict[str, Any] | None = None) -> None:
+        self.root = Path(root)
+        manifest = self.root / "manifest.json"
+        if not manifest.is_file():
+            if (self.root / "progress.json").is_file():
+                raise StoreError(f"store {self.root} is incomplete (its collection was "
+                                 "interrupted); rerun the same `interactron collect` to finish it")
+            raise StoreError(f"no store at {self.root}; create one with "
+                             f"`interactron collect --out {self.root}`")
+        try:
+            self.manifest = json.loads(manifest.read_text())
+        except json.JSONDecodeError as exc:
+            raise StoreError(f"store {self.root}: manifest.json is corrupt ({exc}); "
+                             "delete the store and collect it again") from exc
+        version = self.manifest.get("format_version")
+        if version != FORMAT_VERSION:
+            raise StoreError(f"store {self.root} has format version {version}, this interactron "
+                             f"reads {FORMAT_VERSION}; collect it again")
+        if expect is not None:
+            diff = _first_difference(self.manifest["identity"], store_identity(expect))
+            if diff:
+                raise StoreError(f"store {self.root} was collected with another config: {diff}; "
+                                 "collect a new store or point to the matching one")
+        self.categories: list[str] = self.manifest["categories"]
+        self.counts: dict[str, int] = self.manifest["counts"]
+        self.image_size: int = self.manifest["identity"]["sim"]["image_size"]
+        self._files: dict[tuple[str, int], FramesFile] = {}
+
+    def file(self, split: str, index: int) -> FramesFile:
+        key = (split, index)
+        if key not in self._files:
+            path = unit_path(self.root, split, index)
+            if not path.is_file():
+                raise StoreError(f"store {self.root} lacks {path.name}; it is damaged: "
+                                 "collect it again")
+            self._files[key] = FramesFile(path)
+        return self._files[key]
+
+    def num_tasks(self, split: str) -> int:
+        return int(self.counts[f"{split}_tasks"])
+
+    def task(self, split: str, index: int) -> TaskRecord:
+        f = self.file(split, index)
+        return TaskRecord(f, f.array("transitions"), f.array("success"), f.array("poses"),
+                          f.array("depth"), f.attrs)
+
+    def pretrain_index(self) -> list[tuple[int, int]]:
+        """(shard, row) of every pretraining frame, in frame order."""
+        return [(s, r) for s, n in enumerate(self.manifest["pretrain_shards"]) for r in range(n)]
+
+    def coco_path(self, name: str) -> Path:
+        """COCO ground truth: 'pretrain', 'train_frame0' or 'test_frame0'."""
+        return self.root / "coco" / f"{name}.json"
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+
+
+@dataclass
+class TaskRecord:
+    """A stored task: its action tree and lazy access to each state's frame."""
+
+    file: FramesFile
+    transitions: np.ndarray
+    success: np.ndarray
+    poses: np.ndarray
+    depth: np.ndarray
+    attrs: dict[str, Any]
+
+    @property
+    def num_states(self) -> int:
+        return len(self.poses)
+
+    def frame(self, state: int) -> Frame:
+        return self.file.frame(state)
+
+    def follow(self, actions: list[int] | tuple[int, ...]) -> list[int]:
+        """States visited by ``actions`` from the start (state 0 first)."""
+        return follow(self.transitions, actions)
+
+
+def coco_dict(categories: list[str], images: list[dict[str, Any]],
+              truths: list[tuple[np.ndarray, ...]]) -> dict[str, Any]:
+    """COCO ground truth; ``truths`` holds (boxes, categories, ids, areas) per image.
+
+    Category id = category index + 1; ``area`` is the visible pixel count (as COCO's
+    segment area), which decides small / medium / large.
+    """
+    anns = []
+    for img, (boxes, cats, _, areas) in zip(images, truths, strict=True):
+        for box, cat, area in zip(boxes, cats, areas, strict=True):
+            x0, y0, x1, y1 = (float(v) for v in box)
+            anns.append({"id": len(anns) + 1, "image_id": img["id"], "category_id": int(cat) + 1,
+                         "bbox": [x0, y0, x1 - x0, y1 - y0], "area": float(area),
+                         "iscrowd": 0})
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": i + 1, "name": n} for i, n in enumerate(categories)]}
+
+
+def code_version() -> str:
+    """Package version plus the git commit when run from a checkout."""
+    head = Path(__file__).resolve().parents[3] / ".git" / "HEAD"
+    commit = ""
+    try:
+        ref = head.read_text().strip()
+        if ref.startswith("ref: "):
+            ref_path = head.parent / ref[5:]
+            commit = ref_path.read_text().strip() if ref_path.exists() else ""
+        else:
+            commit = ref
+    except OSError:
+        pass
+    return f"{__version__}+{commit[:10]}" if commit else __version__

@@ -1,0 +1,163 @@
+"""The object catalogue of the embedded simulator: categories, real sizes, how each is built.
+
+Small objects are meshes shipped with pybullet_data (scaled to a plausible real size); furniture
+is composed from primitives, one body per part, all parts sharing one instance id.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+
+DATA = Path(pybullet_data.getDataPath())
+HALF_PI = float(np.pi / 2)
+
+
+@dataclass(frozen=True)
+class MeshCategory:
+    """A small object loaded from an OBJ (or a URDF for articulated toys)."""
+
+    name: str
+    file: str  # relative to pybullet_data
+    size: float  # metres along the largest side
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # turns the mesh upright
+    texture: str | None = None  # pybullet_data image, or "gen:<family>" for a generated one
+    colours: tuple[tuple[float, float, float], ...] = ((1.0, 1.0, 1.0),)
+    urdf: bool = False
+
+
+@dataclass(frozen=True)
+class Part:
+    """One primitive of a piece of furniture, in the furniture's frame (metres)."""
+
+    shape: str  # "box" or "cylinder"
+    dims: tuple[float, ...]  # box: half extents; cylinder: (radius, length)
+    pos: tuple[float, float, float]
+    colour: int  # index into the furniture's colour pair
+
+
+@dataclass(frozen=True)
+class FurnitureCategory:
+    """Furniture built from primitives; ``surfaces`` are heights small objects may rest on."""
+
+    name: str
+    footprint: tuple[float, float]  # (width along x, depth along y), metres
+    height: float
+    surfaces: tuple[float, ...] = ()
+    against_wall: bool = True
+    colours: tuple[tuple[float, float, float], ...] = field(default=((0.55, 0.35, 0.2),))
+
+
+def _legs(w: float, d: float, h: float, t: float = 0.03) -> list[Part]:
+    return [Part("box", (t, t, h / 2), (sx * (w / 2 - t), sy * (d / 2 - t), h / 2), 1)
+            for sx in (-1, 1) for sy in (-1, 1)]
+
+
+def furniture_parts(cat: FurnitureCategory, scale: np.ndarray) -> list[Part]:
+    """The primitives of ``cat`` scaled by (sx, sy, sz)."""
+    w, d = cat.footprint[0] * scale[0], cat.footprint[1] * scale[1]
+    h = cat.height * scale[2]
+    n = cat.name
+    if n in ("table", "side_table"):
+        top = 0.02
+        return [Part("box", (w / 2, d / 2, top), (0, 0, h - top), 0), *_legs(w, d, h - 2 * top)]
+    if n == "chair":
+        seat = 0.45 * scale[2]
+        return [Part("box", (w / 2, d / 2, 0.025), (0, 0, seat), 0), *_legs(w, d, seat),
+                Part("box", (w / 2, 0.025, (h - seat) / 2), (0, d / 2 - 0.025, (h + seat) / 2), 0)]
+    if n == "sofa":
+        base = 0.42 * scale[2]
+        return [Part("box", (w / 2, d / 2, base / 2), (0, 0, base / 2), 0),
+                Part("box", (w / 2, 0.1, (h - base) / 2), (0, d / 2 - 0.1, (h + base) / 2), 0),
+                Part("box", (0.1, d / 2, 0.12), (-w / 2 + 0.1, 0, base + 0.12), 1),
+                Part("box", (0.1, d / 2, 0.12), (w / 2 - 0.1, 0, base + 0.12), 1)]
+    if n == "bed":
+        frame = 0.3 * scale[2]
+        return [Part("box", (w / 2, d / 2, frame / 2), (0, 0, frame / 2), 0),
+                Part("box", (w / 2 - 0.03, d / 2 - 0.03, 0.1), (0, 0, frame + 0.1), 1),
+                Part("box", (w / 2, 0.04, h / 2), (0, d / 2 - 0.04, h / 2), 0)]
+    if n == "cabinet":
+        return [Part("box", (w / 2, d / 2, h / 2), (0, 0, h / 2), 0),
+                Part("box", (0.01, 0.015, 0.08), (-0.06, -d / 2 - 0.015, h * 0.7), 1),
+                Part("box", (0.01, 0.015, 0.08), (0.06, -d / 2 - 0.015, h * 0.7), 1)]
+    if n == "shelf":
+        t = 0.02
+        parts = [Part("box", (t, d / 2, h / 2), (sx * (w / 2 - t), 0, h / 2), 0) for sx in (-1, 1)]
+        parts.append(Part("box", (w / 2, t, h / 2), (0, d / 2 - t, h / 2), 0))
+        for z in (0.05, *cat.surfaces):
+            parts.append(Part("box", (w / 2, d / 2, t), (0, 0, z * scale[2] - t), 1))
+        return parts
+    if n == "lamp":
+        return [Part("cylinder", (0.14 * scale[0], 0.03), (0, 0, 0.015), 1),
+                Part("cylinder", (0.015, h - 0.25), (0, 0, (h - 0.25) / 2), 1),
+                Part("cylinder", (0.2 * scale[0], 0.25), (0, 0, h - 0.125), 0)]
+    raise ValueError(f"no parts defined for furniture '{n}'")
+
+
+WOODS = ((0.55, 0.35, 0.2), (0.7, 0.5, 0.3), (0.35, 0.22, 0.12), (0.85, 0.8, 0.72))
+FABRICS = ((0.3, 0.35, 0.55), (0.55, 0.2, 0.2), (0.3, 0.5, 0.35), (0.6, 0.55, 0.5))
+
+FURNITURE: tuple[FurnitureCategory, ...] = (
+    FurnitureCategory("table", (1.3, 0.8), 0.76, surfaces=(0.76,), against_wall=False,
+                      colours=WOODS),
+    FurnitureCategory("side_table", (0.5, 0.5), 0.55, surfaces=(0.55,), colours=WOODS),
+    FurnitureCategory("shelf", (0.9, 0.35), 1.4, surfaces=(0.5, 0.95, 1.4), colours=WOODS),
+    FurnitureCategory("chair", (0.45, 0.45), 0.9, against_wall=False, colours=WOODS),
+    FurnitureCategory("sofa", (1.9, 0.85), 0.85, colours=FABRICS),
+    FurnitureCategory("bed", (1.5, 2.0), 0.7, colours=FABRICS),
+    FurnitureCategory("cabinet", (0.8, 0.45), 0.9, surfaces=(0.9,), colours=WOODS),
+    FurnitureCategory("lamp", (0.4, 0.4), 1.6, colours=((0.95, 0.9, 0.75), (0.2, 0.2, 0.2))),
+)
+
+BRIGHT = ((0.9, 0.2, 0.2), (0.2, 0.5, 0.9), (0.95, 0.8, 0.2), (0.25, 0.7, 0.3), (0.8, 0.4, 0.8))
+
+MESHES: tuple[MeshCategory, ...] = (
+    MeshCategory("mug", "objects/mug.obj", 0.15, colours=BRIGHT),
+    MeshCategory("duck", "duck.obj", 0.25, rpy=(HALF_PI, 0, 0), texture="duckCM.png"),
+    MeshCategory("teddy", "teddy2_VHACD_CHs.obj", 0.4, rpy=(HALF_PI, 0, 0),
+                 colours=((0.6, 0.4, 0.25), (0.9, 0.75, 0.55), (0.95, 0.6, 0.65))),
+    MeshCategory("ball", "sphere_smooth.obj", 0.24, colours=BRIGHT),
+    MeshCategory("globe", "textured_sphere_smooth.obj", 0.32, texture="gen:globe"),
+    MeshCategory("torus", "torus/torus_textured.obj", 0.3, rpy=(HALF_PI, 0, 0), colours=BRIGHT),
+    MeshCategory("rock", "stone.obj", 0.35, colours=((0.5, 0.5, 0.5), (0.45, 0.4, 0.35))),
+    MeshCategory("bunny", "bunny.obj", 0.28, rpy=(HALF_PI, 0, 0),
+                 colours=((0.9, 0.9, 0.9), (0.7, 0.6, 0.5))),
+    MeshCategory("shape_sorter", "toys/shape_sorter.obj", 0.25, colours=BRIGHT),
+    MeshCategory("lego", "lego/lego.obj", 0.16, rpy=(HALF_PI, 0, 0), colours=BRIGHT),
+    MeshCategory("domino", "domino/domino.obj", 0.2, texture="domino/domino.jpg"),
+    MeshCategory("brick", "jenga/jenga.obj", 0.25, texture="jenga/jenga.png"),
+    MeshCategory("tray", "tray/tray_textured.obj", 0.45, texture="tray/tray.jpg"),
+    MeshCategory("box", "cube.obj", 0.4, texture="gen:cardboard"),
+    MeshCategory("robot", "r2d2.urdf", 0.6, urdf=True),
+    MeshCategory("robot_arm", "kuka_iiwa/model.urdf", 0.9, urdf=True),
+    MeshCategory("toy_car", "racecar/racecar.urdf", 0.45, urdf=True),
+)
+
+CATEGORIES: tuple[str, ...] = tuple(c.name for c in FURNITURE) + tuple(c.name for c in MESHES)
+TRANSFER_CATEGORIES = CATEGORIES  # the alt domain shares every category
+
+
+@cache
+def obj_vertices(file: str) -> np.ndarray:
+    """The (N, 3) vertices of an OBJ file under pybullet_data, read once per process."""
+    return np.array([[float(t) for t in line.split()[1:4]]
+                     for line in (DATA / file).read_text().splitlines() if line.startswith("v ")])
+
+
+def obj_extent(file: str, rpy: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) corners of an OBJ's vertices after rotating by ``rpy`` (unit scale)."""
+    verts = rotate(obj_vertices(file), rpy)
+    return verts.min(0), verts.max(0)
+
+
+def rotate(points: np.ndarray, rpy: tuple[float, float, float]) -> np.ndarray:
+    """Rotate (N, 3) points by roll-pitch-yaw (fixed axes x, y, z), as pybullet's Euler."""
+    r, p, y = rpy
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return points @ (rz @ ry @ rx).T

@@ -1,0 +1,201 @@
+"""Scene plans: everything about a scene decided from its id, before pybullet is touched.
+
+``plan_scene`` fixes the room, its textures and lighting, the furniture (placed once per
+scene) and the set of small objects; ``place_objects`` re-places the small objects for an
+episode, like AI2-THOR's InitialRandomSpawn. Both are pure functions of their seeds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from interactron.config import SimConfig
+from interactron.sim.bullet.assets import FURNITURE, MESHES, FurnitureCategory, MeshCategory
+from interactron.sim.bullet.rooms import CELL, Layout, generate_layout, segment_distance
+from interactron.sim.bullet.textures import ALT_FAMILIES, DEFAULT_FAMILIES
+
+
+@dataclass
+class FurniturePlacement:
+    category: FurnitureCategory
+    x: float
+    y: float
+    yaw: float  # radians, a multiple of pi/2
+    scale: np.ndarray  # (3,)
+    colours: tuple[tuple[float, float, float], tuple[float, float, float]]
+
+    def rect(self) -> tuple[float, float, float, float]:
+        """Axis-aligned footprint (x0, y0, x1, y1)."""
+        w = self.category.footprint[0] * self.scale[0]
+        d = self.category.footprint[1] * self.scale[1]
+        if round(self.yaw / (np.pi / 2)) % 2:
+            w, d = d, w
+        return self.x - w / 2, self.y - d / 2, self.x + w / 2, self.y + d / 2
+
+
+@dataclass
+class ObjectSpec:
+    category: MeshCategory
+    size: float  # metres along the largest side, this instance
+    colour: tuple[float, float, float]
+
+
+@dataclass
+class ScenePlan:
+    scene_id: int
+    layout: Layout
+    textures: dict[str, tuple[str, int]]  # surface -> (family, seed)
+    tile: dict[str, float]  # surface -> metres per texture repeat
+    furniture: list[FurniturePlacement]
+    objects: list[ObjectSpec]
+    light: dict[str, float | list[float]]
+    colour_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
+    gamma: float = 1.0
+
+
+def _rect_free(layout: Layout, rect: tuple[float, float, float, float]) -> bool:
+    x0, y0, x1, y1 = rect
+    i0, j0 = int(np.floor(x0 / CELL)), int(np.floor(y0 / CELL))
+    i1, j1 = int(np.ceil(x1 / CELL)), int(np.ceil(y1 / CELL))
+    nx, ny = layout.free.shape
+    if i0 < 0 or j0 < 0 or i1 > nx or j1 > ny:
+        return False
+    return bool(layout.free[i0:i1, j0:j1].all())
+
+
+def _overlaps(a: tuple[float, ...], b: tuple[float, ...], margin: float) -> bool:
+    return not (a[2] + margin <= b[0] or b[2] + margin <= a[0] or
+                a[3] + margin <= b[1] or b[3] + margin <= a[1])
+
+
+def _place_furniture(rng: np.random.Generator, layout: Layout, segs: np.ndarray,
+                     cat: FurnitureCategory, placed: list[FurniturePlacement]
+                     ) -> FurniturePlacement | None:
+    colours = cat.colours[int(rng.integers(len(cat.colours)))]
+    pair = (colours, cat.colours[int(rng.integers(len(cat.colours)))])
+    for _ in range(60):
+        scale = rng.uniform(0.85, 1.15, size=3)
+        if cat.against_wall:
+            a, b = segs[int(rng.integers(len(segs)))]
+            length = float(np.linalg.norm(b - a))
+            u = (b - a) / length
+            normal = np.array([-u[1], u[0]])
+            if not layout.is_free_cell(*((a + b) / 2 + normal * CELL / 2)):
+                normal = -normal
+            depth = cat.footprint[1] * scale[1]
+            t = rng.uniform(0, length)
+            centre = a + u * t + normal * (depth / 2 + 0.03)
+            yaw = float(np.arctan2(normal[0], -normal[1]))
+            yaw = round(yaw / (np.pi / 2)) * (np.pi / 2)
+        else:
+            centre = rng.uniform((0, 0), layout.size)
+            yaw = float(rng.integers(4)) * np.pi / 2
+        cand = FurniturePlacement(cat, float(centre[0]), float(centre[1]), yaw, scale, pair)
+        rect = cand.rect()
+        if _rect_free(layout, rect) and not any(_overlaps(rect, p.rect(), 0.3) for p in placed):
+            return cand
+    return None
+
+
+def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
+    """The full, deterministic description of scene ``scene_id`` in ``cfg.domain``."""
+    domain_flag = 1 if cfg.domain == "alt" else 0
+    rng = np.random.default_rng([cfg.world_seed, scene_id, 7919])
+    layout = generate_layout(rng)
+    segs = layout.segments
+    # Appearance (the only part the domain changes, so scenes keep their geometry).
+    arng = np.random.default_rng([cfg.world_seed, scene_id, domain_flag, 104729])
+    families = ALT_FAMILIES if cfg.domain == "alt" else DEFAULT_FAMILIES
+    textures = {s: (str(arng.choice(f)), int(arng.integers(1 << 30))) for s, f in families.items()}
+    tile = {"floor": float(arng.uniform(0.8, 1.6)), "wall": float(arng.uniform(1.0, 2.0)),
+            "ceiling": 2.0}
+    if cfg.domain == "alt":
+        light = {"ambient": float(arng.uniform(0.35, 0.55)),
+                 "diffuse": float(arng.uniform(0.5, 0.8)),
+                 "specular": float(arng.uniform(0.1, 0.3)),
+                 "colour": arng.uniform([0.7, 0.75, 0.9], [0.9, 0.95, 1.0]).tolist()}
+        tint = arng.uniform([0.75, 0.9, 1.0], [0.9, 1.05, 1.2])
+        mix = np.full((3, 3), 0.08) + np.eye(3) * 0.76
+        colour_matrix = mix * tint[:, None]
+        gamma = float(arng.uniform(1.2, 1.5))
+    else:
+        light = {"ambient": float(arng.uniform(0.55, 0.75)),
+                 "diffuse": float(arng.uniform(0.3, 0.5)),
+                 "specular": float(arng.uniform(0.0, 0.1)),
+                 "colour": arng.uniform([0.95, 0.9, 0.8], [1.0, 1.0, 0.95]).tolist()}
+        colour_matrix, gamma = np.eye(3), 1.0
+    light["azimuth"] = float(arng.uniform(0, 2 * np.pi))
+    # Furniture: more in larger rooms; each kind at most twice.
+    area = float(layout.free.sum()) * CELL * CELL
+    n_furniture = int(min(8, 3 + area // 10))
+    kinds = rng.choice(len(FURNITURE), size=n_furniture, replace=True)
+    furniture: list[FurniturePlacement] = []
+    for k in kinds:
+        placed = _place_furniture(rng, layout, segs, FURNITURE[int(k)], furniture)
+        if placed is not None:
+            furniture.append(placed)
+    # Small objects: a clutter-scaled count drawn from the mesh catalogue.
+    n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
+    objects = []
+    for k in rng.choice(len(MESHES), size=n_objects, replace=True):
+        cat = MESHES[int(k)]
+        colour = cat.colours[int(rng.integers(len(cat.colours)))]
+        if cfg.domain == "alt":
+            colour = tuple(float(c) for c in np.clip(np.array(colour)[[2, 0, 1]] * 0.9, 0, 1))
+        objects.append(ObjectSpec(cat, cat.size * cfg.object_scale * rng.uniform(0.85, 1.15),
+                                  colour))
+    return ScenePlan(scene_id, layout, textures, tile, furniture, objects, light,
+                     colour_matrix, gamma)
+
+
+@dataclass
+class ObjectPose:
+    x: float
+    y: float
+    z: float  # height of the supporting surface
+    yaw: float
+    on_side: bool  # lying on its side: an odd viewing angle
+    support: int  # -1 floor, else index of the furniture it rests on
+
+
+def place_objects(plan: ScenePlan, radii: list[float], episode_seed: int, world_seed: int
+                  ) -> list[ObjectPose | None]:
+    """Random placement of the small objects for one episode; None = could not be placed."""
+    rng = np.random.default_rng([world_seed, plan.scene_id, episode_seed, 15485863])
+    segs = plan.layout.segments
+    surfaces = [(i, f, h) for i, f in enumerate(plan.furniture)
+                for h in f.category.surfaces]
+    taken: list[tuple[int, float, float, float]] = []  # (support, x, y, r)
+    poses: list[ObjectPose | None] = []
+    for r in radii:
+        pose = None
+        for _ in range(40):
+            on_surface = surfaces and rng.random() < 0.45
+            if on_surface:
+                idx, furn, h = surfaces[int(rng.integers(len(surfaces)))]
+                x0, y0, x1, y1 = furn.rect()
+                if x1 - x0 < 2 * r or y1 - y0 < 2 * r:
+                    continue
+                x, y = rng.uniform(x0 + r, x1 - r), rng.uniform(y0 + r, y1 - r)
+                support, z = idx, h * furn.scale[2]
+            else:
+                x, y = rng.uniform((0, 0), plan.layout.size)
+                if not plan.layout.is_free_cell(x, y):
+                    continue
+                if segment_distance(np.array([[x, y]]), segs)[0] < r + 0.02:
+                    continue
+                if any(_overlaps((x - r, y - r, x + r, y + r), f.rect(), 0.02)
+                       for f in plan.furniture):
+                    continue
+                support, z = -1, 0.0
+            if any(s == support and np.hypot(x - tx, y - ty) < r + tr + 0.02
+                   for s, tx, ty, tr in taken):
+                continue
+            pose = ObjectPose(float(x), float(y), float(z), float(rng.uniform(0, 2 * np.pi)),
+                              bool(rng.random() < 0.12), support)
+            taken.append((support, x, y, r))
+            break
+        poses.append(pose)
+    return poses

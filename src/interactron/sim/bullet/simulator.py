@@ -1,0 +1,296 @@
+"""The embedded simulator: procedurally generated rooms rendered by pybullet's TinyRenderer.
+
+One pybullet DIRECT connection per simulator (and so per process). Scenes are built from a
+:class:`ScenePlan`; ``reset`` re-places the small objects for each episode. Boxes come from
+the instance-segmentation mask, so they cover only the visible part of each object.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from interactron.config import SimConfig
+from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
+from interactron.sim.bullet.assets import (
+    CATEGORIES,
+    DATA,
+    MeshCategory,
+    furniture_parts,
+    obj_extent,
+)
+from interactron.sim.bullet.rooms import WALL_HEIGHT, plane_obj, segment_distance, wall_obj
+from interactron.sim.bullet.scene import ObjectPose, ScenePlan, place_objects, plan_scene
+from interactron.sim.bullet.textures import texture_file, write_atomic
+
+NEAR, FAR = 0.05, 30.0
+
+
+@dataclass
+class _Loaded:
+    """A small object as loaded: its body, scale, footprint radius and lowest point."""
+
+    uid: int
+    category: MeshCategory
+    scale: float
+    radius: float  # metres, footprint (for placement and collisions)
+    low: float  # height of the lowest point above the body origin (URDFs, at load)
+
+
+def asset_cache() -> Path:
+    """Where generated textures and room meshes live (``INTERACTRON_CACHE`` overrides)."""
+    default = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "interactron"
+    return Path(os.environ.get("INTERACTRON_CACHE", default)) / "assets"
+
+
+@contextlib.contextmanager
+def quiet_fds() -> Iterator[None]:
+    """Silence C-level prints to fd 1/2 (pybullet's), which ``sys.stdout`` cannot catch."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+class BulletSimulator:
+    """The :class:`~interactron.sim.base.Simulator` backed by pybullet."""
+
+    def __init__(self, cfg: SimConfig, cache: Path | None = None) -> None:
+        self.cfg = cfg
+        self.categories: list[str] = list(CATEGORIES)
+        self._cat_index = {c: i for i, c in enumerate(self.categories)}
+        self._cache = cache or asset_cache()
+        with quiet_fds():
+            self._cid = pb.connect(pb.DIRECT)
+        self._plan: ScenePlan | None = None
+        self._pose = Pose(0.0, 0.0, 0.0)
+        self._proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, 1.0, NEAR, FAR)
+        self._uid_instance: np.ndarray = np.zeros(0, np.int64)
+        self._instance_category: dict[int, int] = {}
+
+    # -- scene building -------------------------------------------------------------------
+    def _texture(self, family: str, seed: int) -> int:
+        path = texture_file(self._cache, family, seed, self.cfg.domain)
+        return pb.loadTexture(str(path), physicsClientId=self._cid)
+
+    def _mesh_body(self, obj_text: str, name: str, texture: int) -> int:
+        path = self._cache / f"{name}.obj"
+        if not path.exists() or path.read_text() != obj_text:
+            write_atomic(path, obj_text.encode())
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(path), physicsClientId=self._cid)
+        uid = pb.createMultiBody(0, -1, vis, physicsClientId=self._cid)
+        pb.changeVisualShape(uid, -1, textureUniqueId=texture, rgbaColor=(1, 1, 1, 1),
+                             physicsClientId=self._cid)
+        return uid
+
+    def _build(self, plan: ScenePlan) -> None:
+        cid = self._cid
+        with quiet_fds():
+            pb.resetSimulation(physicsClientId=cid)
+            tex = {s: self._texture(f, seed) for s, (f, seed) in plan.textures.items()}
+            tag = f"{self.cfg.domain}_{self.cfg.world_seed}_{plan.scene_id}"
+            size = plan.layout.size
+            self._mesh_body(plane_obj(size, 0.0, plan.tile["floor"]), f"floor_{tag}", tex["floor"])
+            self._mesh_body(plane_obj(size, WALL_HEIGHT, plan.tile["ceiling"]), f"ceil_{tag}",
+                            tex["ceiling"])
+            self._mesh_body(wall_obj(plan.layout.segments, plan.tile["wall"]), f"walls_{tag}",
+                            tex["wall"])
+            uid_instance: dict[int, int] = {}
+            self._instance_category = {}
+            instance = 0
+            for furn in plan.furniture:
+                instance += 1
+                self._instance_category[instance] = self._cat_index[furn.category.name]
+                orn = pb.getQuaternionFromEuler((0, 0, furn.yaw))
+                c, s = math.cos(furn.yaw), math.sin(furn.yaw)
+                for part in furniture_parts(furn.category, furn.scale):
+                    px, py, pz = part.pos
+                    pos = (furn.x + c * px - s * py, furn.y + s * px + c * py, pz)
+                    colour = (*furn.colours[part.colour], 1.0)
+                    if part.shape == "box":
+                        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=part.dims,
+                                                   rgbaColor=colour, physicsClientId=cid)
+                    else:
+                        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=part.dims[0],
+                                                   length=part.dims[1], rgbaColor=colour,
+                                                   physicsClientId=cid)
+                    uid = pb.createMultiBody(0, -1, vis, pos, orn, physicsClientId=cid)
+                    uid_instance[uid] = instance
+            self._objects: list[_Loaded] = []
+            for spec in plan.objects:
+                instance += 1
+                loaded = self._load_object(spec.category, spec.size, spec.colour)
+                self._instance_category[instance] = self._cat_index[spec.category.name]
+                uid_instance[loaded.uid] = instance
+                self._objects.append(loaded)
+        lut = np.zeros(max(uid_instance, default=0) + 2, np.int64)  # index uid + 1; -1 = sky
+        for uid, inst in uid_instance.items():
+            lut[uid + 1] = inst
+        self._uid_instance = lut
+        self._plan = plan
+
+    def _load_object(self, cat: MeshCategory, size: float, colour: tuple[float, float, float]
+                     ) -> _Loaded:
+        """Create one small object, scaled so its largest side measures ``size`` metres."""
+        cid = self._cid
+        if cat.urdf:
+            uid = pb.loadURDF(str(DATA / cat.file), useFixedBase=True, physicsClientId=cid)
+            lo, hi = _body_aabb(uid, cid)
+            scale = size / float(max(hi - lo))
+            pb.removeBody(uid, physicsClientId=cid)
+            uid = pb.loadURDF(str(DATA / cat.file), useFixedBase=True, globalScaling=scale,
+                              physicsClientId=cid)
+            lo, hi = _body_aabb(uid, cid)
+            return _Loaded(uid, cat, scale, float(max(hi[:2] - lo[:2]) / 2), float(lo[2]))
+        lo, hi = obj_extent(cat.file, cat.rpy)
+        scale = size / float(max(hi - lo))
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(DATA / cat.file),
+                                   meshScale=[scale] * 3, rgbaColor=(*colour, 1.0),
+                                   physicsClientId=cid)
+        uid = pb.createMultiBody(0, -1, vis, physicsClientId=cid)
+        if cat.texture is not None:
+            if cat.texture.startswith("gen:"):
+                tex = self._texture(cat.texture[4:], 0)
+            else:
+                tex = pb.loadTexture(str(DATA / cat.texture), physicsClientId=cid)
+            pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
+                                 physicsClientId=cid)
+        radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)
+        return _Loaded(uid, cat, scale, radius, float(lo[2] * scale))
+
+    def _pose_objects(self, poses: list[ObjectPose | None]) -> None:
+        self._floor_obstacles = []
+        for obj, pose in zip(self._objects, poses, strict=True):
+            uid, cat = obj.uid, obj.category
+            if pose is None:  # could not be placed: park it out of sight under the floor
+                pb.resetBasePositionAndOrientation(uid, (0, 0, -50), (0, 0, 0, 1),
+                                                   physicsClientId=self._cid)
+                continue
+            rpy = (cat.rpy[0] + (math.pi / 2 if pose.on_side else 0.0), cat.rpy[1], pose.yaw)
+            orn = pb.getQuaternionFromEuler(rpy)
+            if cat.urdf:
+                z = pose.z - obj.low
+                pb.resetBasePositionAndOrientation(uid, (pose.x, pose.y, z),
+                                                   pb.getQuaternionFromEuler((0, 0, pose.yaw)),
+                                                   physicsClientId=self._cid)
+            else:
+                lo, hi = obj_extent(cat.file, rpy)
+                cx, cy = (lo[:2] + hi[:2]) / 2 * obj.scale
+                pb.resetBasePositionAndOrientation(
+                    uid, (pose.x - cx, pose.y - cy, pose.z - lo[2] * obj.scale), orn,
+                    physicsClientId=self._cid)
+            if pose.support < 0:
+                self._floor_obstacles.append((pose.x, pose.y, obj.radius))
+
+    # -- the Simulator interface ----------------------------------------------------------
+    def reset(self, scene_id: int, episode_seed: int) -> None:
+        """Load ``scene_id`` if needed and re-place its small objects for ``episode_seed``."""
+        if self._plan is None or self._plan.scene_id != scene_id:
+            self._build(plan_scene(self.cfg, scene_id))
+        assert self._plan is not None
+        radii = [o.radius for o in self._objects]
+        with quiet_fds():
+            self._pose_objects(place_objects(self._plan, radii, episode_seed,
+                                             self.cfg.world_seed))
+        self._episode = episode_seed
+
+    def is_free(self, x: float, y: float) -> bool:
+        """Whether the agent's disc fits at (x, y): inside the room, off walls and furniture."""
+        assert self._plan is not None, "call reset() first"
+        r = self.cfg.agent_radius
+        if not self._plan.layout.is_free_cell(x, y):
+            return False
+        if segment_distance(np.array([[x, y]]), self._plan.layout.segments)[0] < r:
+            return False
+        for furn in self._plan.furniture:
+            x0, y0, x1, y1 = furn.rect()
+            if math.hypot(x - min(max(x, x0), x1), y - min(max(y, y0), y1)) < r:
+                return False
+        return all(math.hypot(x - ox, y - oy) >= r + orad for ox, oy, orad in
+                   self._floor_obstacles)
+
+    def sample_pose(self, rng: np.random.Generator) -> Pose:
+        assert self._plan is not None, "call reset() first"
+        steps = round(360 / self.cfg.rotate_step_deg)
+        for _ in range(10000):
+            x, y = rng.uniform((0, 0), self._plan.layout.size)
+            if self.is_free(x, y):
+                return Pose(float(x), float(y), float(rng.integers(steps) * self.cfg.rotate_step_deg))
+        raise RuntimeError(f"scene {self._plan.scene_id} has no free floor for the agent")
+
+    def teleport(self, pose: Pose) -> bool:
+        if not self.is_free(pose.x, pose.y):
+            return False
+        self._pose = pose
+        return True
+
+    def step(self, action: Action) -> bool:
+        nxt = apply_action(self._pose, Action(action), self.cfg.move_step,
+                           self.cfg.rotate_step_deg)
+        if (nxt.x, nxt.y) != (self._pose.x, self._pose.y) and not self.is_free(nxt.x, nxt.y):
+            return False
+        self._pose = nxt
+        return True
+
+    @property
+    def pose(self) -> Pose:
+        return self._pose
+
+    def observe(self) -> Observation:
+        assert self._plan is not None, "call reset() first"
+        cfg, plan, pose = self.cfg, self._plan, self._pose
+        size = cfg.image_size
+        yaw, pitch = math.radians(pose.yaw), math.radians(cfg.camera_pitch_deg)
+        eye = (pose.x, pose.y, cfg.camera_height)
+        fwd = (math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), math.sin(pitch))
+        view = pb.computeViewMatrix(eye, [e + f for e, f in zip(eye, fwd, strict=True)],
+                                    (0, 0, 1))
+        az = plan.light["azimuth"]
+        _, _, rgba, _, seg = pb.getCameraImage(
+            size, size, view, self._proj, renderer=pb.ER_TINY_RENDERER,
+            shadow=int(cfg.shadows), lightDirection=(math.cos(az), math.sin(az), 2.0),
+            lightColor=plan.light["colour"], lightDistance=5.0,
+            lightAmbientCoeff=plan.light["ambient"], lightDiffuseCoeff=plan.light["diffuse"],
+            lightSpecularCoeff=plan.light["specular"], physicsClientId=self._cid)
+        rgb = np.asarray(rgba, np.uint8).reshape(size, size, 4)[..., :3]
+        if cfg.domain == "alt":
+            lin = (rgb.astype(np.float32) / 255.0) @ plan.colour_matrix.T.astype(np.float32)
+            rgb = (np.clip(lin, 0, 1) ** plan.gamma * 255 + 0.5).astype(np.uint8)
+        seg = np.asarray(seg, np.int64).reshape(size, size)
+        seg = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)  # drop link bits, if any
+        inst = self._uid_instance[np.clip(seg + 1, 0, len(self._uid_instance) - 1)]
+        boxes, cats, ids, areas = boxes_from_segmentation(inst, self._instance_category,
+                                                          cfg.min_box_area)
+        return Observation(np.ascontiguousarray(rgb), boxes, cats, ids, areas)
+
+    def close(self) -> None:
+        if getattr(self, "_cid", None) is not None:
+            with contextlib.suppress(pb.error):
+                pb.disconnect(physicsClientId=self._cid)
+            self._cid = None
+
+
+def _body_aabb(uid: int, cid: int) -> tuple[np.ndarray, np.ndarray]:
+    """Union of the AABBs of a body's base and links."""
+    boxes = [pb.getAABB(uid, link, physicsClientId=cid)
+             for link in range(-1, pb.getNumJoints(uid, physicsClientId=cid))]
+    lo = np.min([b[0] for b in boxes], axis=0)
+    hi = np.max([b[1] for b in boxes], axis=0)
+    return lo, hi

@@ -1,0 +1,60 @@
+"""Pictures people would rather look at than read: contact sheets of frames with boxes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+
+def _colour(k: int) -> tuple[int, int, int]:
+    """A distinct, stable colour per category index."""
+    hue = (k * 0.61803398875) % 1.0
+    rgb = np.clip(np.abs(((hue * 6 + np.array([0, 4, 2])) % 6) - 3) - 1, 0, 1)
+    return tuple(int(60 + 195 * c) for c in rgb)  # type: ignore[return-value]
+
+
+def draw_boxes(rgb: np.ndarray, boxes: np.ndarray, labels: list[str], cats: np.ndarray,
+               scale: int = 2, caption: str | None = None) -> Image.Image:
+    """An upscaled copy of ``rgb`` with one labelled rectangle per box."""
+    h, w = rgb.shape[:2]
+    im = Image.fromarray(rgb).resize((w * scale, h * scale), Image.NEAREST)
+    draw = ImageDraw.Draw(im)
+    font = ImageFont.load_default()
+    for box, label, cat in zip(boxes, labels, cats, strict=True):
+        x0, y0, x1, y1 = (float(v) * scale for v in box)
+        colour = _colour(int(cat))
+        draw.rectangle([x0, y0, x1 - 1, y1 - 1], outline=colour, width=1)
+        tw = draw.textlength(label, font=font)
+        ty = max(0.0, y0 - 11)
+        draw.rectangle([x0, ty, x0 + tw + 2, ty + 10], fill=colour)
+        draw.text((x0 + 1, ty - 1), label, fill=(0, 0, 0), font=font)
+    if caption:
+        draw.rectangle([0, h * scale - 12, draw.textlength(caption, font=font) + 4, h * scale],
+                       fill=(0, 0, 0))
+        draw.text((2, h * scale - 12), caption, fill=(255, 255, 255), font=font)
+    return im
+
+
+def contact_sheet(tiles: list[Image.Image], columns: int, title: str | None = None
+                  ) -> Image.Image:
+    """Tiles on a grid, ``columns`` wide, with an optional title bar."""
+    if not tiles:
+        raise ValueError("contact_sheet needs at least one tile")
+    tw, th = tiles[0].size
+    rows = -(-len(tiles) // columns)
+    top = 16 if title else 0
+    sheet = Image.new("RGB", (columns * tw, rows * th + top), (32, 32, 32))
+    for k, tile in enumerate(tiles):
+        sheet.paste(tile, ((k % columns) * tw, top + (k // columns) * th))
+    if title:
+        ImageDraw.Draw(sheet).text((4, 2), title, fill=(255, 255, 255))
+    return sheet
+
+
+def save_png(image: Image.Image, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image.save(path)
+    return path
