@@ -1,4 +1,4 @@
-"""The `interactron` command line. Each subcommand parses, loads the config and calls one function."""
+"""The `interactron` command line: each subcommand parses, loads the config, calls one function."""
 
 from __future__ import annotations
 
@@ -46,7 +46,8 @@ def collect(
     Resumable: rerun the same command after an interruption and it continues where it
     stopped. A store of another config is refused, never overwritten.
     """
-    from interactron.data.collect import CollectionError, collect as run_collect
+    from interactron.data.collect import CollectionError
+    from interactron.data.collect import collect as run_collect
     from interactron.data.store import StoreError
 
     cfg = _load(config, overrides)

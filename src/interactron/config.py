@@ -130,7 +130,8 @@ def build(cls: type, data: dict[str, Any], source: str = "<dict>", prefix: str =
     for key in data:
         if key not in names:
             raise ConfigError(
-                f"{source}: unknown key '{prefix}{key}'; known keys here: {', '.join(sorted(names))}"
+                f"{source}: unknown key '{prefix}{key}'; known keys here: "
+                + ", ".join(sorted(names))
             )
     kwargs = {k: _coerce(v, hints[k], prefix + k, source) for k, v in data.items()}
     return cls(**kwargs)
@@ -201,7 +202,7 @@ def validate(cfg: Config, source: str) -> Config:
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Load a YAML config (or the defaults when ``path`` is None) and apply ``key=value`` overrides."""
+    """Load a YAML config (defaults when ``path`` is None), then apply ``key=value`` overrides."""
     source = str(path) if path is not None else "<defaults>"
     data = _read_yaml(Path(path)) if path is not None else {}
     for text in overrides or []:

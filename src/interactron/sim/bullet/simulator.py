@@ -10,13 +10,10 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import sys
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
 from interactron.config import SimConfig
 from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
@@ -27,6 +24,8 @@ from interactron.sim.bullet.assets import (
     furniture_parts,
     obj_extent,
 )
+from interactron.sim.bullet.quiet import pybullet as pb
+from interactron.sim.bullet.quiet import quiet_fds
 from interactron.sim.bullet.rooms import WALL_HEIGHT, plane_obj, segment_distance, wall_obj
 from interactron.sim.bullet.scene import ObjectPose, ScenePlan, place_objects, plan_scene
 from interactron.sim.bullet.textures import texture_file, write_atomic
@@ -49,24 +48,6 @@ def asset_cache() -> Path:
     """Where generated textures and room meshes live (``INTERACTRON_CACHE`` overrides)."""
     default = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "interactron"
     return Path(os.environ.get("INTERACTRON_CACHE", default)) / "assets"
-
-
-@contextlib.contextmanager
-def quiet_fds() -> Iterator[None]:
-    """Silence C-level prints to fd 1/2 (pybullet's), which ``sys.stdout`` cannot catch."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
 
 
 class BulletSimulator:
@@ -100,7 +81,8 @@ class BulletSimulator:
                              physicsClientId=self._cid)
         return uid
 
-    def _build(self, plan: ScenePlan) -> None:
+    def load_plan(self, plan: ScenePlan) -> None:
+        """Build the scene ``plan`` describes (objects unplaced until ``set_object_poses``)."""
         cid = self._cid
         with quiet_fds():
             pb.resetSimulation(physicsClientId=cid)
@@ -175,7 +157,8 @@ class BulletSimulator:
         radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)
         return _Loaded(uid, cat, scale, radius, float(lo[2] * scale))
 
-    def _pose_objects(self, poses: list[ObjectPose | None]) -> None:
+    def set_object_poses(self, poses: list[ObjectPose | None]) -> None:
+        """Put each small object of the scene at its pose (None: out of sight)."""
         self._floor_obstacles = []
         for obj, pose in zip(self._objects, poses, strict=True):
             uid, cat = obj.uid, obj.category
@@ -203,11 +186,11 @@ class BulletSimulator:
     def reset(self, scene_id: int, episode_seed: int) -> None:
         """Load ``scene_id`` if needed and re-place its small objects for ``episode_seed``."""
         if self._plan is None or self._plan.scene_id != scene_id:
-            self._build(plan_scene(self.cfg, scene_id))
+            self.load_plan(plan_scene(self.cfg, scene_id))
         assert self._plan is not None
         radii = [o.radius for o in self._objects]
         with quiet_fds():
-            self._pose_objects(place_objects(self._plan, radii, episode_seed,
+            self.set_object_poses(place_objects(self._plan, radii, episode_seed,
                                              self.cfg.world_seed))
         self._episode = episode_seed
 
@@ -232,7 +215,8 @@ class BulletSimulator:
         for _ in range(10000):
             x, y = rng.uniform((0, 0), self._plan.layout.size)
             if self.is_free(x, y):
-                return Pose(float(x), float(y), float(rng.integers(steps) * self.cfg.rotate_step_deg))
+                yaw = float(rng.integers(steps) * self.cfg.rotate_step_deg)
+                return Pose(float(x), float(y), yaw)
         raise RuntimeError(f"scene {self._plan.scene_id} has no free floor for the agent")
 
     def teleport(self, pose: Pose) -> bool:

@@ -99,10 +99,12 @@ def make_texture(family: str, seed: int, domain: str = "default") -> np.ndarray:
         img = c1 * 0.5 + c2 * 0.5 * rng.random((SIZE, SIZE))[..., None]
     elif family == "globe":  # oceans and continents
         land = _fractal(rng) > 0.55
-        img = np.where(land[..., None], (0.3, 0.6, 0.25), (0.15, 0.3, 0.75)) * (0.85 + 0.15 * n[..., None])
+        img = np.where(land[..., None], (0.3, 0.6, 0.25), (0.15, 0.3, 0.75))
+        img = img * (0.85 + 0.15 * n[..., None])
     elif family == "cardboard":
         tape = np.abs(xx - 0.5) < 0.08
-        img = np.where(tape[..., None], (0.8, 0.75, 0.6), (0.6, 0.45, 0.28)) * (0.9 + 0.1 * n[..., None])
+        img = np.where(tape[..., None], (0.8, 0.75, 0.6), (0.6, 0.45, 0.28))
+        img = img * (0.9 + 0.1 * n[..., None])
     elif family == "checker":
         check = ((np.floor(xx * 4) + np.floor(yy * 4)) % 2).astype(bool)
         img = np.where(check[..., None], c1, c2)

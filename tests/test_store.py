@@ -1,0 +1,132 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from interactron.data.collect import collect, plan_units
+from interactron.data.store import (
+    FORMAT_VERSION,
+    FramesFile,
+    Store,
+    StoreError,
+    unit_path,
+    write_frames_file,
+)
+from interactron.data.tree import build_tree
+from interactron.sim.base import Observation, Pose, apply_action
+
+from .conftest import ROOT, SMOKE, smoke_config
+
+
+def _obs(rng: np.random.Generator, n: int) -> Observation:
+    boxes = np.sort(rng.uniform(0, 32, (n, 4)).astype(np.float32).reshape(n, 2, 2), 1)
+    return Observation(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                       boxes.transpose(0, 2, 1).reshape(n, 4), rng.integers(0, 20, n),
+                       rng.integers(0, 99, n), rng.integers(1, 500, n))
+
+
+def test_frames_file_round_trip(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    obs = [_obs(rng, n) for n in (3, 0, 5)]
+    path = tmp_path / "t.h5"
+    write_frames_file(path, obs, {"scene": 4}, {"poses": np.ones((3, 3))}, "png", 100)
+    f = FramesFile(path)
+    assert len(f) == 3 and f.attrs["scene"] == 4 and f.array("poses").shape == (3, 3)
+    for i, o in enumerate(obs):
+        fr = f.frame(i)
+        assert np.array_equal(fr.rgb, o.rgb)  # png is lossless
+        for name in ("boxes", "categories", "instance_ids", "areas"):
+            assert np.array_equal(getattr(fr, name), getattr(o, name))
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_smoke_store_contents(smoke_store: Path) -> None:
+    st = Store(smoke_store, expect=smoke_config().to_dict())
+    cfg = smoke_config()
+    assert st.counts["pretrain_frames"] == cfg.collect.n_pretrain_frames
+    assert st.num_tasks("train") == 3 and st.num_tasks("test") == 2
+    free = build_tree(Pose(0, 0, 0), cfg.collect.depth, lambda p, a: apply_action(p, a, 0.25, 30))
+    for split in ("train", "test"):
+        for i in range(st.num_tasks(split)):
+            task = st.task(split, i)
+            assert 1 < task.num_states <= free.num_states
+            assert task.depth.max() <= cfg.collect.depth
+            fr = task.frame(0)
+            assert fr.rgb.shape == (64, 64, 3)
+            assert len(fr.boxes) >= cfg.collect.min_objects
+            # Stored transitions reproduce stored poses: turning changes only the heading.
+            s = task.transitions[0, 2]
+            assert task.poses[s][2] == pytest.approx((task.poses[0][2] + 30) % 360)
+    # Frame-0 annotations load as COCO ground truth.
+    from faster_coco_eval import COCO
+
+    gt = COCO(str(st.coco_path("test_frame0")))
+    assert len(gt.getImgIds()) == 2
+    n0 = sum(len(st.task("test", i).frame(0).boxes) for i in range(2))
+    assert len(gt.getAnnIds()) == n0 == st.counts["test_frame0_objects"]
+    ann = gt.loadAnns(gt.getAnnIds())[0]
+    assert ann["category_id"] >= 1 and len(ann["bbox"]) == 4
+
+
+def test_collection_is_identical_across_worker_counts(smoke_store: Path, tmp_path: Path) -> None:
+    manifest = collect(smoke_config(), tmp_path / "par", workers=2, progress=False)
+    serial = json.loads((smoke_store / "manifest.json").read_text())
+    assert manifest["checksums"] == serial["checksums"]
+
+
+def test_resume_after_kill_minus_9(smoke_store: Path, tmp_path: Path) -> None:
+    root = tmp_path / "killed"
+    cfg = smoke_config("collect.n_train_tasks=6")
+    n_units = len(plan_units(cfg))
+    cmd = [sys.executable, "-m", "interactron", "collect", "--config", str(SMOKE),
+           "--set", "collect.n_train_tasks=6", "--out", str(root), "--workers", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(root.glob("*/*.h5"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(root.glob("*/*.h5")))
+    assert 2 <= done < n_units, "the kill should land mid-collection"
+    assert not (root / "manifest.json").exists()
+    with pytest.raises(StoreError, match="incomplete"):
+        Store(root)
+    manifest = collect(cfg, root, workers=0, progress=False)
+    fresh = collect(cfg, tmp_path / "fresh", workers=0, progress=False)
+    assert manifest["checksums"] == fresh["checksums"]
+    assert Store(root).num_tasks("train") == 6
+
+
+def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
+    with pytest.raises(StoreError, match="no store at .*interactron collect"):
+        Store(tmp_path / "missing")
+    with pytest.raises(StoreError, match="sim.image_size is 64 in the store but 96"):
+        Store(smoke_store, expect=smoke_config("sim.image_size=96").to_dict())
+    bad = tmp_path / "old"
+    bad.mkdir()
+    manifest = json.loads((smoke_store / "manifest.json").read_text())
+    (bad / "manifest.json").write_text(json.dumps({**manifest, "format_version": 0}))
+    with pytest.raises(StoreError, match=f"format version 0, this interactron reads "
+                                         f"{FORMAT_VERSION}"):
+        Store(bad)
+    (bad / "manifest.json").write_text("{not json")
+    with pytest.raises(StoreError, match="corrupt"):
+        Store(bad)
+    # Collecting another config into an existing store is refused and changes nothing.
+    before = sorted(p.name for p in smoke_store.rglob("*"))
+    with pytest.raises(StoreError, match="another config .*collect.depth is 2"):
+        collect(smoke_config("collect.depth=3"), smoke_store, workers=0, progress=False)
+    assert sorted(p.name for p in smoke_store.rglob("*")) == before
+    # A damaged store (a unit file gone) says so when read.
+    damaged = tmp_path / "damaged"
+    collect(smoke_config(), damaged, workers=0, progress=False)
+    unit_path(damaged, "test", 1).unlink()
+    with pytest.raises(StoreError, match="lacks task_00001.h5"):
+        Store(damaged).task("test", 1)
