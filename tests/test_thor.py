@@ -295,8 +295,8 @@ def test_simulator_against_fake(fake_thor: type[_FakeController], tmp_path: Any)
                              "placeStationary": True}
     assert ctrl.horizon == 20.0 and ctrl.calls[3]["standing"] is True
     ctrl.calls.clear()
-    sim.reset(301, episode_seed=8)  # same scene: no reload, reachable positions cached
-    assert [c["action"] for c in ctrl.calls] == ["InitialRandomSpawn", "TeleportFull"]
+    sim.reset(301, episode_seed=8)  # same scene: reloaded (reproducible), reachable cached
+    assert [c["action"] for c in ctrl.calls] == ["reset", "InitialRandomSpawn", "TeleportFull"]
 
     rng = np.random.default_rng(0)
     for _ in range(20):

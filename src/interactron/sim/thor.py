@@ -206,10 +206,13 @@ class ThorSimulator:
         return bool(self._event.metadata["lastActionSuccess"])
 
     def reset(self, scene_id: int, episode_seed: int) -> None:
-        """Load ``scene_id`` if needed and re-spawn its objects with seed ``episode_seed``."""
-        if scene_id != self._scene_id:
-            self._event = self._controller.reset(scene=thor_scene_name(scene_id))
-            self._scene_id = scene_id
+        """Reload ``scene_id`` and re-spawn its objects with seed ``episode_seed``.
+
+        The scene is reloaded every time so that the same (scene, seed) always gives the same
+        layout: InitialRandomSpawn starts from the current layout, not the scene's default.
+        """
+        self._event = self._controller.reset(scene=thor_scene_name(scene_id))
+        self._scene_id = scene_id
         self._event = self._controller.step(
             action="InitialRandomSpawn", randomSeed=int(episode_seed) % 2**31, forceVisible=True,
             numPlacementAttempts=5, placeStationary=True)
