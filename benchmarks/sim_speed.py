@@ -17,12 +17,17 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from interactron.config import load_config  # noqa: E402
-from interactron.data.collect import Unit, collect_task  # noqa: E402
-from interactron.data.store import FramesFile, decode_image, encode_image, write_frames_file  # noqa: E402
-from interactron.sim import make_simulator, scene_ids  # noqa: E402
+from interactron.config import load_config
+from interactron.data.collect import Unit, collect_task
+from interactron.data.store import (
+    FramesFile,
+    decode_image,
+    encode_image,
+    write_frames_file,
+)
+from interactron.sim import make_simulator, scene_ids
 
 
 def main() -> None:
@@ -69,7 +74,7 @@ def main() -> None:
     t = time.perf_counter()
     states = 0
     for i in range(args.tasks):
-        frames, arrays, _ = collect_task(sim, cfg, Unit("train", i, scenes[i % len(scenes)]))
+        frames, _, _ = collect_task(sim, cfg, Unit("train", i, scenes[i % len(scenes)]))
         states += len(frames)
     dt = time.perf_counter() - t
     print(f"task (start search + depth-{cfg.collect.depth} tree): {dt / args.tasks:.2f} s/task, "

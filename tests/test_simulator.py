@@ -8,6 +8,7 @@ import pytest
 from interactron.config import SimConfig
 from interactron.sim.base import Action, Pose, boxes_from_segmentation
 from interactron.sim.bullet.assets import CATEGORIES, MESHES
+from interactron.sim.bullet.quiet import pybullet as pb
 from interactron.sim.bullet.scene import ObjectPose, ObjectSpec, plan_scene
 from interactron.sim.bullet.simulator import BulletSimulator
 
@@ -149,3 +150,24 @@ def test_alt_domain_changes_appearance_not_geometry() -> None:
 
 def test_at_least_twenty_categories() -> None:
     assert len(CATEGORIES) >= 20 and len(set(CATEGORIES)) == len(CATEGORIES)
+
+
+def test_culling_unseen_objects_changes_no_pixel(sim: BulletSimulator) -> None:
+    sim.cfg.camera_pitch_deg = -20.0
+    rng = np.random.default_rng(7)
+    hidden_any = False
+    for scene in (5, 6):
+        sim.reset(scene, 3)
+        for _ in range(15):
+            sim.teleport(sim.sample_pose(rng))
+            sim.cull = False
+            full = sim.observe()
+            sim.cull = True
+            culled = sim.observe()
+            assert np.array_equal(full.rgb, culled.rgb)
+            assert np.array_equal(full.boxes, culled.boxes)
+            hidden = sim._hide_unseen(sim.pose)
+            hidden_any |= bool(hidden)
+            for uid, pos, orn in hidden:
+                pb.resetBasePositionAndOrientation(uid, pos, orn, physicsClientId=sim._cid)
+    assert hidden_any, "some object should have been outside the view"

@@ -105,9 +105,9 @@ def test_resume_after_kill_minus_9(smoke_store: Path, tmp_path: Path) -> None:
 
 
 def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
-    with pytest.raises(StoreError, match="no store at .*interactron collect"):
+    with pytest.raises(StoreError, match=r"no store at .*interactron collect"):
         Store(tmp_path / "missing")
-    with pytest.raises(StoreError, match="sim.image_size is 64 in the store but 96"):
+    with pytest.raises(StoreError, match=r"sim.image_size is 64 in the store but 96"):
         Store(smoke_store, expect=smoke_config("sim.image_size=96").to_dict())
     bad = tmp_path / "old"
     bad.mkdir()
@@ -121,12 +121,12 @@ def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
         Store(bad)
     # Collecting another config into an existing store is refused and changes nothing.
     before = sorted(p.name for p in smoke_store.rglob("*"))
-    with pytest.raises(StoreError, match="another config .*collect.depth is 2"):
+    with pytest.raises(StoreError, match=r"another config .*collect.depth is 2"):
         collect(smoke_config("collect.depth=3"), smoke_store, workers=0, progress=False)
     assert sorted(p.name for p in smoke_store.rglob("*")) == before
     # A damaged store (a unit file gone) says so when read.
     damaged = tmp_path / "damaged"
     collect(smoke_config(), damaged, workers=0, progress=False)
     unit_path(damaged, "test", 1).unlink()
-    with pytest.raises(StoreError, match="lacks task_00001.h5"):
+    with pytest.raises(StoreError, match=r"lacks task_00001.h5"):
         Store(damaged).task("test", 1)

@@ -28,6 +28,7 @@ class MeshCategory:
     texture: str | None = None  # pybullet_data image, or "gen:<family>" for a generated one
     colours: tuple[tuple[float, float, float], ...] = ((1.0, 1.0, 1.0),)
     urdf: bool = False
+    weight: float = 1.0  # relative frequency in scenes (articulated URDFs render slowly)
 
 
 @dataclass(frozen=True)
@@ -132,9 +133,9 @@ MESHES: tuple[MeshCategory, ...] = (
     MeshCategory("brick", "jenga/jenga.obj", 0.25, texture="jenga/jenga.png"),
     MeshCategory("tray", "tray/tray_textured.obj", 0.45, texture="tray/tray.jpg"),
     MeshCategory("box", "cube.obj", 0.4, texture="gen:cardboard"),
-    MeshCategory("robot", "r2d2.urdf", 0.6, urdf=True),
-    MeshCategory("robot_arm", "kuka_iiwa/model.urdf", 0.9, urdf=True),
-    MeshCategory("toy_car", "racecar/racecar.urdf", 0.45, urdf=True),
+    MeshCategory("robot", "r2d2.urdf", 0.6, urdf=True, weight=0.6),
+    MeshCategory("robot_arm", "kuka_iiwa/model.urdf", 0.9, urdf=True, weight=0.3),
+    MeshCategory("toy_car", "racecar/racecar.urdf", 0.45, urdf=True, weight=0.3),
 )
 
 CATEGORIES: tuple[str, ...] = tuple(c.name for c in FURNITURE) + tuple(c.name for c in MESHES)

@@ -139,7 +139,8 @@ def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
     # Small objects: a clutter-scaled count drawn from the mesh catalogue.
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
     objects = []
-    for k in rng.choice(len(MESHES), size=n_objects, replace=True):
+    weights = np.array([m.weight for m in MESHES])
+    for k in rng.choice(len(MESHES), size=n_objects, replace=True, p=weights / weights.sum()):
         cat = MESHES[int(k)]
         colour = cat.colours[int(rng.integers(len(cat.colours)))]
         if cfg.domain == "alt":

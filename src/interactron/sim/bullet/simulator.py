@@ -42,6 +42,7 @@ class _Loaded:
     scale: float
     radius: float  # metres, footprint (for placement and collisions)
     low: float  # height of the lowest point above the body origin (URDFs, at load)
+    size: float  # metres along the largest side: a sphere this big around it holds it all
 
 
 def asset_cache() -> Path:
@@ -64,6 +65,7 @@ class BulletSimulator:
         self._pose = Pose(0.0, 0.0, 0.0)
         self._proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, 1.0, NEAR, FAR)
         self._uid_instance: np.ndarray = np.zeros(0, np.int64)
+        self.cull = True  # skip objects outside the field of view when rendering
         self._instance_category: dict[int, int] = {}
 
     # -- scene building -------------------------------------------------------------------
@@ -140,7 +142,7 @@ class BulletSimulator:
             uid = pb.loadURDF(str(DATA / cat.file), useFixedBase=True, globalScaling=scale,
                               physicsClientId=cid)
             lo, hi = _body_aabb(uid, cid)
-            return _Loaded(uid, cat, scale, float(max(hi[:2] - lo[:2]) / 2), float(lo[2]))
+            return _Loaded(uid, cat, scale, float(max(hi[:2] - lo[:2]) / 2), float(lo[2]), size)
         lo, hi = obj_extent(cat.file, cat.rpy)
         scale = size / float(max(hi - lo))
         vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(DATA / cat.file),
@@ -155,11 +157,12 @@ class BulletSimulator:
             pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
                                  physicsClientId=cid)
         radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)
-        return _Loaded(uid, cat, scale, radius, float(lo[2] * scale))
+        return _Loaded(uid, cat, scale, radius, float(lo[2] * scale), size)
 
     def set_object_poses(self, poses: list[ObjectPose | None]) -> None:
         """Put each small object of the scene at its pose (None: out of sight)."""
         self._floor_obstacles = []
+        self._placed: list[tuple[int, tuple, tuple, float, float, float, float]] = []
         for obj, pose in zip(self._objects, poses, strict=True):
             uid, cat = obj.uid, obj.category
             if pose is None:  # could not be placed: park it out of sight under the floor
@@ -181,6 +184,8 @@ class BulletSimulator:
                     physicsClientId=self._cid)
             if pose.support < 0:
                 self._floor_obstacles.append((pose.x, pose.y, obj.radius))
+            pos, orn = pb.getBasePositionAndOrientation(uid, physicsClientId=self._cid)
+            self._placed.append((uid, pos, orn, pose.x, pose.y, pose.z, obj.size))
 
     # -- the Simulator interface ----------------------------------------------------------
     def reset(self, scene_id: int, episode_seed: int) -> None:
@@ -246,6 +251,7 @@ class BulletSimulator:
         fwd = (math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), math.sin(pitch))
         view = pb.computeViewMatrix(eye, [e + f for e, f in zip(eye, fwd, strict=True)],
                                     (0, 0, 1))
+        hidden = self._hide_unseen(pose) if self.cull and not cfg.shadows else []
         az = plan.light["azimuth"]
         _, _, rgba, _, seg = pb.getCameraImage(
             size, size, view, self._proj, renderer=pb.ER_TINY_RENDERER,
@@ -253,6 +259,8 @@ class BulletSimulator:
             lightColor=plan.light["colour"], lightDistance=5.0,
             lightAmbientCoeff=plan.light["ambient"], lightDiffuseCoeff=plan.light["diffuse"],
             lightSpecularCoeff=plan.light["specular"], physicsClientId=self._cid)
+        for uid, pos, orn in hidden:
+            pb.resetBasePositionAndOrientation(uid, pos, orn, physicsClientId=self._cid)
         rgb = np.asarray(rgba, np.uint8).reshape(size, size, 4)[..., :3]
         if cfg.domain == "alt":
             lin = (rgb.astype(np.float32) / 255.0) @ plan.colour_matrix.T.astype(np.float32)
@@ -263,6 +271,34 @@ class BulletSimulator:
         boxes, cats, ids, areas = boxes_from_segmentation(inst, self._instance_category,
                                                           cfg.min_box_area)
         return Observation(np.ascontiguousarray(rgb), boxes, cats, ids, areas)
+
+    def _hide_unseen(self, pose: Pose) -> list[tuple[int, tuple, tuple]]:
+        """Move objects wholly outside the view frustum out of the renderer's way.
+
+        TinyRenderer rasterises every triangle, also those behind the camera, so this saves
+        time; each object is bounded by a sphere (1.2 x its size, about its middle) tested
+        against the four side planes, so no visible pixel can change (tested). Skipped when
+        shadows are on, since an unseen object may cast a shadow into view.
+        """
+        cfg = self.cfg
+        yaw, pitch = math.radians(pose.yaw), math.radians(cfg.camera_pitch_deg)
+        fwd = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch),
+                        math.sin(pitch)])
+        right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+        up = np.cross(right, fwd)
+        eye = np.array([pose.x, pose.y, cfg.camera_height])
+        half = math.radians(cfg.fov_deg) / 2
+        ch, sh = math.cos(half), math.sin(half)
+        hidden = []
+        for uid, pos, orn, ox, oy, oz, size in self._placed:
+            rel = np.array([ox, oy, oz + size / 2]) - eye
+            x, y, z = rel @ right, rel @ up, rel @ fwd
+            radius = 1.2 * size
+            if z < -radius or max(abs(x), abs(y)) * ch - z * sh > radius:
+                pb.resetBasePositionAndOrientation(uid, (0, 0, -50), orn,
+                                                   physicsClientId=self._cid)
+                hidden.append((uid, pos, orn))
+        return hidden
 
     def close(self) -> None:
         if getattr(self, "_cid", None) is not None:
