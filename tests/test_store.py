@@ -130,3 +130,27 @@ def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
     unit_path(damaged, "test", 1).unlink()
     with pytest.raises(StoreError, match=r"lacks task_00001.h5"):
         Store(damaged).task("test", 1)
+
+
+def test_dataloader_workers_read_states_at_random(smoke_store: Path) -> None:
+    import torch
+    from torch.utils.data import DataLoader, Dataset
+
+    st = Store(smoke_store)
+    index = [(i, s) for i in range(st.num_tasks("train"))
+             for s in range(st.task("train", i).num_states)]
+
+    class States(Dataset):
+        def __len__(self) -> int:
+            return len(index)
+
+        def __getitem__(self, k: int) -> torch.Tensor:
+            task, state = index[k]
+            return torch.from_numpy(st.task("train", task).frame(state).rgb.copy())
+
+    st.task("train", 0).frame(0)  # files opened in the parent must be reopened by workers
+    order = torch.randperm(len(index), generator=torch.Generator().manual_seed(0)).tolist()
+    loader = DataLoader(States(), batch_size=4, sampler=order, num_workers=2)
+    got = torch.cat(list(loader))
+    want = torch.stack([States()[k] for k in order])
+    assert torch.equal(got, want)
