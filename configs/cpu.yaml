@@ -31,3 +31,42 @@ collect:
   image_quality: 92
   max_pose_tries: 500
   pretrain_shard_frames: 50
+detector:
+  backbone: small
+  backbone_channels: [32, 64, 128, 256]
+  dilation: false
+  d_model: 128
+  n_heads: 8
+  enc_layers: 2
+  dec_layers: 3
+  ffn_dim: 512
+  dropout: 0.0
+  num_queries: 20
+  num_classes: 0
+  focal: true
+  anchor_queries: true
+  box_refine: true
+  encoder_loss: true
+  two_stage: true
+  aux_loss: true
+  cost_class: 2.0
+  cost_bbox: 5.0
+  cost_giou: 2.0
+  eos_coef: 0.1
+  max_detections: 50
+pretrain:
+  out: runs/cpu/detector
+  iterations: 7000  # ~50 minutes on 2 cores at batch 16
+  batch_size: 16
+  lr: 0.0004
+  lr_backbone: 0.0004
+  weight_decay: 0.0001
+  warmup: 200
+  grad_clip: 0.1
+  hflip: 0.5
+  scale_jitter: 0.2
+  colour_jitter: 0.2
+  threads: 2
+  log_every: 50
+  eval_every: 500
+  checkpoint_every: 250

@@ -11,3 +11,20 @@ collect:
   n_train_tasks: 3
   n_test_tasks: 2
   pretrain_shard_frames: 4
+detector:
+  backbone_channels: [16, 32, 64, 64]
+  d_model: 32
+  n_heads: 4
+  enc_layers: 1
+  dec_layers: 2
+  ffn_dim: 64
+  num_queries: 8
+pretrain:
+  out: runs/smoke/detector
+  iterations: 12
+  batch_size: 4
+  warmup: 2
+  threads: 1
+  log_every: 4
+  eval_every: 6
+  checkpoint_every: 6

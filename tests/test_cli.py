@@ -58,3 +58,27 @@ def test_bad_input_gives_one_line_errors(smoke_store: Path, tmp_path: Path) -> N
         lines = [ln for ln in result.output.splitlines() if ln.strip()]
         assert len(lines) == 1 and message in lines[0], (args, result.output)
     assert not (tmp_path / "x").exists()
+
+
+def test_pretrain_then_evaluate_end_to_end(smoke_store: Path, tmp_path: Path) -> None:
+    import json
+
+    run = tmp_path / "det"
+    result = runner.invoke(app, ["pretrain", "-c", str(SMOKE), "--store", str(smoke_store),
+                                 "--out", str(run)])
+    assert result.exit_code == 0, result.output
+    assert "AP50" in result.output
+    out = tmp_path / "eval" / "single.json"
+    result = runner.invoke(app, ["evaluate", "--checkpoint", str(run), "--store",
+                                 str(smoke_store), "--out", str(out), "--pictures", "2",
+                                 "--threshold", "0.0"])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(out.read_text())
+    assert set(metrics) >= {"AP", "AP50", "AP75", "APs", "APm", "APl", "per_class"}
+    assert 0.0 <= metrics["AP50"] <= 1.0 and len(metrics["per_class"]) == 25
+    with Image.open(out.with_suffix(".png")) as im:
+        assert im.size == (2 * 128, 2 * 128 + 16)
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert any("test_AP50" in e for e in log) and any("loss" in e for e in log)
+    result = runner.invoke(app, ["evaluate", "--checkpoint", str(tmp_path / "nothing")])
+    assert result.exit_code == 2 and "no checkpoint in" in result.output

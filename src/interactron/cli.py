@@ -128,6 +128,111 @@ def show(
     typer.echo(f"wrote {path}")
 
 
+@app.command()
+def pretrain(
+    config: ConfigOpt = None,
+    store: Annotated[Path | None, typer.Option(help="Store (default: the config's).")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Run directory (default: pretrain.out); an existing run is resumed.")] = None,
+    max_minutes: Annotated[float | None, typer.Option(
+        help="Stop (with a checkpoint) after this many minutes of training.")] = None,
+    overrides: SetOpt = None,
+) -> None:
+    """Train the DETR detector on the store's pretraining frames (resumes a killed run)."""
+    from interactron.checkpoint import CheckpointError
+    from interactron.data.store import StoreError
+    from interactron.pretrain import pretrain as run_pretrain
+
+    cfg = _load(config, overrides)
+    try:
+        metrics = run_pretrain(cfg, store, out, max_minutes)
+    except (StoreError, CheckpointError) as exc:
+        _fail(str(exc))
+    if metrics:
+        _print_metrics("single-frame (test, frame 0)", metrics)
+
+
+def _print_metrics(title: str, metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from interactron.evaluate import METRICS
+
+    table = Table(title=title)
+    for k in METRICS:
+        table.add_column(k, justify="right")
+    table.add_row(*(f"{metrics[k]:.3f}" for k in METRICS))
+    Console().print(table)
+
+
+@app.command()
+def evaluate(
+    checkpoint: Annotated[Path, typer.Option(help="Detector run directory (pretrain's out).")],
+    method: Annotated[str, typer.Option(help="single-frame: the pretrained detector.")] = (
+        "single-frame"),
+    store: Annotated[Path | None, typer.Option(
+        help="Store to evaluate on (default: the checkpoint config's).")] = None,
+    split: Annotated[str, typer.Option(help="train or test (frame 0 of every task).")] = "test",
+    out: Annotated[Path | None, typer.Option(help="Write metrics (+ per class) as JSON.")] = None,
+    pictures: Annotated[int, typer.Option(
+        help="Also draw predictions vs ground truth of this many tasks (PNG beside --out).")] = 0,
+    threshold: Annotated[float, typer.Option(help="Score threshold for pictures.")] = 0.5,
+) -> None:
+    """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task."""
+    import json
+
+    import torch
+
+    from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
+    from interactron.data.store import Store, StoreError
+    from interactron.evaluate import evaluate_single_frame
+    from interactron.pretrain import build_detector
+
+    if method != "single-frame":
+        _fail(f"--method {method} is not available yet; use single-frame")
+    if split not in ("train", "test"):
+        _fail(f"--split is '{split}'; choose train or test")
+    torch.set_num_threads(1)
+    try:
+        weights, cfg, _ = read_checkpoint(checkpoint)
+        st = Store(store or cfg.store)
+        if st.image_size != cfg.sim.image_size:
+            _fail(f"store {st.root} has {st.image_size} px frames but the checkpoint was "
+                  f"trained at {cfg.sim.image_size} px; evaluate on a matching store")
+        model = build_detector(cfg, st)
+        load_weights(model, weights, str(checkpoint))
+    except (StoreError, CheckpointError) as exc:
+        _fail(str(exc))
+    metrics = evaluate_single_frame(model, st, split)
+    _print_metrics(f"{method} ({split}, frame 0)", metrics)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"method": method, "split": split, "checkpoint":
+                                   str(checkpoint), **metrics}, indent=1))
+        typer.echo(f"wrote {out}")
+    if pictures:
+        from interactron.viz import contact_sheet, draw_boxes, save_png
+
+        tiles = []
+        model.eval()
+        for i in range(min(pictures, st.num_tasks(split))):
+            fr = st.task(split, i).frame(0)
+            with torch.no_grad():
+                x = model.preprocess(torch.from_numpy(fr.rgb.copy())[None])
+                det = model.detections(model(x))[0]
+            keep = det["scores"] >= threshold
+            labels = [f"{st.categories[c]} {s:.2f}" for c, s in
+                      zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(),
+                          strict=True)]
+            tiles.append(draw_boxes(fr.rgb, det["boxes"][keep].numpy(), labels,
+                                    det["labels"][keep].numpy(), caption=f"task {i}: predicted"))
+            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                    fr.categories, caption=f"task {i}: ground truth"))
+        path = (out.with_suffix(".png") if out else Path(f"{method}_{split}.png"))
+        save_png(contact_sheet(tiles, 2, f"{method}: predictions >= {threshold} vs truth"), path)
+        typer.echo(f"wrote {path}")
+
+
 def main() -> None:  # pragma: no cover - console entry for `python -m interactron`
     app(prog_name="interactron")
 

@@ -61,6 +61,55 @@ class CollectConfig:
 
 
 @dataclass
+class DetectorConfig:
+    """DETR: plain (paper) or with the convergence remedies the CPU preset needs."""
+
+    backbone: Literal["small", "resnet50"] = "small"
+    backbone_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
+    dilation: bool = False  # ResNet-50 DC5 (stride 16)
+    d_model: int = 128
+    n_heads: int = 8
+    enc_layers: int = 2
+    dec_layers: int = 3
+    ffn_dim: int = 512
+    dropout: float = 0.0
+    num_queries: int = 20
+    num_classes: int = 0  # 0 = the store's categories; the paper used 1235 (LVIS + iTHOR)
+    focal: bool = True  # sigmoid focal classification (else softmax + no-object class)
+    anchor_queries: bool = True  # learned 4-D anchors + iterative box refinement
+    box_refine: bool = True
+    encoder_loss: bool = True  # dense Hungarian loss on the encoder tokens
+    two_stage: bool = True  # top encoder proposals become the decoder's anchors
+    aux_loss: bool = True
+    cost_class: float = 2.0
+    cost_bbox: float = 5.0
+    cost_giou: float = 2.0
+    eos_coef: float = 0.1  # no-object weight (softmax classification only)
+    max_detections: int = 50
+
+
+@dataclass
+class PretrainConfig:
+    """`interactron pretrain`: supervised training of the detector on the pretraining frames."""
+
+    out: str = "runs/cpu/detector"
+    iterations: int = 7000
+    batch_size: int = 16
+    lr: float = 4e-4
+    lr_backbone: float = 4e-4
+    weight_decay: float = 1e-4
+    warmup: int = 200
+    grad_clip: float = 0.1
+    hflip: float = 0.5  # probability
+    scale_jitter: float = 0.2  # zoom in by up to this fraction (random crop, resized back)
+    colour_jitter: float = 0.2  # brightness / contrast / saturation amplitude
+    threads: int = 2
+    log_every: int = 50
+    eval_every: int = 500
+    checkpoint_every: int = 250
+
+
+@dataclass
 class Config:
     """Top-level configuration; later stages add their own sections."""
 
@@ -68,6 +117,8 @@ class Config:
     store: str = "data/cpu"  # where the collected store lives
     sim: SimConfig = field(default_factory=SimConfig)
     collect: CollectConfig = field(default_factory=CollectConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, suitable for YAML/JSON and for hashing."""

@@ -58,3 +58,37 @@ def save_png(image: Image.Image, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     image.save(path)
     return path
+
+
+def plot_training_curve(log_path: str | Path, png: str | Path) -> Path:
+    """Loss and test AP50 against minutes, from a run's ``log.jsonl``."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    entries = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
+    train = [e for e in entries if "loss" in e]
+    evals = [e for e in entries if "test_AP50" in e]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    ax.plot([e["minutes"] for e in train], [e["loss"] for e in train], color="tab:grey",
+            lw=0.8, label="training loss")
+    ax.set_xlabel("minutes")
+    ax.set_ylabel("loss")
+    ax2 = ax.twinx()
+    ax2.plot([e["minutes"] for e in evals], [e["test_AP50"] for e in evals], "o-",
+             color="tab:blue", label="AP50 (test, frame 0)")
+    ax2.plot([e["minutes"] for e in evals], [e["test_AP"] for e in evals], "s--",
+             color="tab:green", label="AP")
+    ax2.set_ylim(0, 1)
+    ax2.set_ylabel("COCO metric")
+    lines = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+    ax2.legend(lines, [str(h.get_label()) for h in lines], loc="center right", fontsize=8)
+    fig.tight_layout()
+    path = Path(png)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

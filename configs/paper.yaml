@@ -1,0 +1,36 @@
+# The paper's configuration: AI2-THOR at 300 px, DETR-R50 DC5 (d_model 256, 8 heads, 6 + 6
+# layers, FFN 2048, 50 queries, 1235 classes + no-object), DETR's own losses and recipe.
+extends: thor.yaml
+store: data/thor
+detector:
+  backbone: resnet50
+  dilation: true
+  d_model: 256
+  n_heads: 8
+  enc_layers: 6
+  dec_layers: 6
+  ffn_dim: 2048
+  dropout: 0.1
+  num_queries: 50
+  num_classes: 1235
+  focal: false
+  anchor_queries: false
+  box_refine: false
+  encoder_loss: false
+  two_stage: false
+  aux_loss: true
+  cost_class: 1.0
+  cost_bbox: 5.0
+  cost_giou: 2.0
+  eos_coef: 0.1
+  max_detections: 50
+pretrain:
+  out: runs/paper/detector
+  iterations: 300000
+  batch_size: 16
+  lr: 0.0001
+  lr_backbone: 0.00001
+  weight_decay: 0.0001
+  warmup: 0
+  grad_clip: 0.1
+  threads: 8

@@ -1,0 +1,76 @@
+"""Checkpoints: weights as safetensors, the config beside them, written atomically.
+
+A checkpoint directory holds ``model.safetensors``, ``config.yaml`` (the full config it was
+trained with) and ``meta.json`` (class names, image size, step); trainers add ``state.pt``
+(optimiser and progress) for resuming.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from safetensors.torch import load_file, save_file
+
+from interactron.config import Config, build
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing or does not fit the model asked for."""
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
+                    meta: dict[str, Any], state: dict[str, Any] | None = None) -> Path:
+    """Write weights, config, meta (and optional trainer state), each atomically."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    tmp = d / f".model.{os.getpid()}.tmp"
+    save_file(tensors, str(tmp))
+    _replace(tmp, d / "model.safetensors")
+    for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
+                       ("meta.json", json.dumps(meta, indent=1))):
+        tmp = d / f".{name}.{os.getpid()}.tmp"
+        tmp.write_text(text)
+        _replace(tmp, d / name)
+    if state is not None:
+        tmp = d / f".state.{os.getpid()}.tmp"
+        torch.save(state, tmp)
+        _replace(tmp, d / "state.pt")
+    return d
+
+
+def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Config, dict]:
+    """(weights, config, meta) of a checkpoint directory."""
+    d = Path(directory)
+    if not (d / "model.safetensors").is_file():
+        raise CheckpointError(f"no checkpoint in {d}; train one first (or pass its directory)")
+    cfg = build(Config, yaml.safe_load((d / "config.yaml").read_text()), str(d / "config.yaml"))
+    return load_file(str(d / "model.safetensors")), cfg, json.loads((d / "meta.json").read_text())
+
+
+def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], source: str) -> None:
+    """Load ``weights`` into ``model`` or fail in one line naming the first mismatch."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(weights))
+    unexpected = sorted(set(weights) - set(own))
+    if missing or unexpected:
+        what = f"missing {missing[0]}" if missing else f"unexpected {unexpected[0]}"
+        raise CheckpointError(f"{source} does not fit this architecture ({what}, "
+                              f"{len(missing)} missing / {len(unexpected)} unexpected keys); "
+                              "use the config it was trained with")
+    for k, v in weights.items():
+        if own[k].shape != v.shape:
+            raise CheckpointError(f"{source}: {k} has shape {tuple(v.shape)}, the model expects "
+                                  f"{tuple(own[k].shape)} (another class count or size?)")
+    model.load_state_dict(weights)

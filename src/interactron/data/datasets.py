@@ -1,0 +1,97 @@
+"""Torch views of the store: pretraining frames and frame 0 of tasks, with targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from interactron.data.store import Frame, Store
+
+
+def target_from_frame(frame: Frame, image_size: int) -> dict[str, Tensor]:
+    """DETR targets: labels (N,) and boxes (N, 4) as normalised (cx, cy, w, h)."""
+    b = torch.as_tensor(frame.boxes, dtype=torch.float32) / image_size
+    boxes = torch.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2,
+                         b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]], -1) if len(b) else b.reshape(0, 4)
+    return {"labels": torch.as_tensor(frame.categories, dtype=torch.int64), "boxes": boxes}
+
+
+class PretrainFrames(torch.utils.data.Dataset):
+    """The store's pretraining frames as (uint8 image (H, W, 3), target)."""
+
+    def __init__(self, store: Store) -> None:
+        self.store, self.index = store, store.pretrain_index()
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, k: int) -> tuple[Tensor, dict[str, Tensor]]:
+        shard, row = self.index[k]
+        frame = self.store.file("pretrain", shard).frame(row)
+        return torch.from_numpy(np.array(frame.rgb)), target_from_frame(
+            frame, self.store.image_size)
+
+
+class FirstFrames(torch.utils.data.Dataset):
+    """Frame 0 of every task of a split as (uint8 image, target, COCO image id)."""
+
+    def __init__(self, store: Store, split: str) -> None:
+        self.store, self.split = store, split
+
+    def __len__(self) -> int:
+        return self.store.num_tasks(self.split)
+
+    def __getitem__(self, i: int) -> tuple[Tensor, dict[str, Tensor], int]:
+        frame = self.store.task(self.split, i).frame(0)
+        return (torch.from_numpy(np.array(frame.rgb)),
+                target_from_frame(frame, self.store.image_size), i + 1)
+
+
+def collate(batch: list[tuple]) -> tuple:
+    """Stack images; keep targets (and anything after them) as lists."""
+    images = torch.stack([b[0] for b in batch])
+    return (images, *[[b[k] for b in batch] for k in range(1, len(batch[0]))])
+
+
+def augment(images: Tensor, targets: list[dict[str, Tensor]], gen: torch.Generator,
+            hflip: float, scale_jitter: float, colour_jitter: float
+            ) -> tuple[Tensor, list[dict[str, Tensor]]]:
+    """Random flip, zoom-in crop (resized back) and colour jitter of a uint8 (B, H, W, 3) batch.
+
+    Returns float images in [0, 1] laid out (B, 3, H, W) and the moved, clipped boxes; boxes
+    cropped to under a pixel are dropped.
+    """
+    b, h, w, _ = images.shape
+    x = images.permute(0, 3, 1, 2).float() / 255.0
+    out_images, out_targets = [], []
+    for i in range(b):
+        img, boxes, labels = x[i], targets[i]["boxes"].clone(), targets[i]["labels"]
+        if torch.rand((), generator=gen) < hflip:
+            img = img.flip(-1)
+            boxes[:, 0] = 1 - boxes[:, 0]
+        if scale_jitter > 0:
+            s = 1 - scale_jitter * torch.rand((), generator=gen).item()
+            ch, cw = max(1, round(h * s)), max(1, round(w * s))
+            y0 = int(torch.randint(0, h - ch + 1, (), generator=gen))
+            x0 = int(torch.randint(0, w - cw + 1, (), generator=gen))
+            img = torch.nn.functional.interpolate(img[None, :, y0:y0 + ch, x0:x0 + cw], (h, w),
+                                                  mode="bilinear", align_corners=False)[0]
+            xy = torch.cat([boxes[:, :2] - boxes[:, 2:] / 2, boxes[:, :2] + boxes[:, 2:] / 2], -1)
+            xy = xy * torch.tensor([w, h, w, h]) - torch.tensor([x0, y0, x0, y0])
+            xy = xy.clamp(min=0) / torch.tensor([cw, ch, cw, ch])
+            xy = xy.clamp(max=1)
+            keep = ((xy[:, 2] - xy[:, 0]) * w > 1) & ((xy[:, 3] - xy[:, 1]) * h > 1)
+            xy, labels = xy[keep], labels[keep]
+            boxes = torch.cat([(xy[:, :2] + xy[:, 2:]) / 2, xy[:, 2:] - xy[:, :2]], -1)
+        if colour_jitter > 0:
+            f = 1 + colour_jitter * (2 * torch.rand(3, generator=gen) - 1)
+            img = img * f[0]  # brightness
+            mean = img.mean()
+            img = (img - mean) * f[1] + mean  # contrast
+            grey = img.mean(0, keepdim=True)
+            img = (img - grey) * f[2] + grey  # saturation
+            img = img.clamp(0, 1)
+        out_images.append(img)
+        out_targets.append({"labels": labels, "boxes": boxes})
+    return torch.stack(out_images), out_targets

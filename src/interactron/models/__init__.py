@@ -1,0 +1,1 @@
+"""Models: the DETR detector (and, later, the supervisor)."""

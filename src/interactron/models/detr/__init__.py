@@ -1,0 +1,1 @@
+"""DETR in small files: backbone, position encoding, transformer, heads, matcher, criterion."""

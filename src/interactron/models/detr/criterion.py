@@ -1,0 +1,77 @@
+"""The DETR set loss: Hungarian matching, then class (focal or CE) + L1 + GIoU per layer."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from interactron.models.detr.box_ops import cxcywh_to_xyxy, generalized_iou
+from interactron.models.detr.matcher import HungarianMatcher
+
+
+def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float, gamma: float) -> Tensor:
+    """Summed focal loss (Lin et al. 2017) of independent per-class sigmoids."""
+    p = logits.sigmoid()
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p_t = p * target + (1 - p) * (1 - target)
+    loss = ce * (1 - p_t) ** gamma
+    loss = (alpha * target + (1 - alpha) * (1 - target)) * loss
+    return loss.sum()
+
+
+class SetCriterion:
+    """Loss of a detector's output dict against targets [{labels (N,), boxes (N, 4) cxcywh}].
+
+    The output holds ``logits`` and ``boxes`` of the last decoder layer, optionally ``aux``
+    (earlier layers) and ``enc`` (dense predictions on encoder tokens); each is matched and
+    scored on its own, and the weighted terms are summed.
+    """
+
+    def __init__(self, num_classes: int, matcher: HungarianMatcher, w_class: float,
+                 w_bbox: float, w_giou: float, focal: bool, eos_coef: float = 0.1,
+                 alpha: float = 0.25, gamma: float = 2.0) -> None:
+        self.num_classes, self.matcher = num_classes, matcher
+        self.w_class, self.w_bbox, self.w_giou = w_class, w_bbox, w_giou
+        self.focal, self.eos_coef, self.alpha, self.gamma = focal, eos_coef, alpha, gamma
+
+    def single(self, logits: Tensor, boxes: Tensor, targets: list[dict[str, Tensor]],
+               num_boxes: float) -> dict[str, Tensor]:
+        """Class, L1 and GIoU terms for one set of predictions."""
+        indices = self.matcher(logits, boxes, targets)
+        batch = torch.cat([torch.full_like(p, b) for b, (p, _) in enumerate(indices)])
+        pred = torch.cat([p for p, _ in indices])
+        tgt_labels = torch.cat([t["labels"][j] for t, (_, j) in zip(targets, indices,
+                                                                     strict=True)])
+        tgt_boxes = torch.cat([t["boxes"][j] for t, (_, j) in zip(targets, indices,
+                                                                   strict=True)])
+        if self.focal:
+            onehot = torch.zeros_like(logits)
+            onehot[batch, pred, tgt_labels] = 1.0
+            loss_class = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma) / num_boxes
+        else:
+            classes = torch.full(logits.shape[:2], self.num_classes, dtype=torch.int64)
+            classes[batch, pred] = tgt_labels
+            weight = torch.ones(self.num_classes + 1, dtype=logits.dtype)
+            weight[-1] = self.eos_coef
+            loss_class = F.cross_entropy(logits.transpose(1, 2), classes, weight)
+        src = boxes[batch, pred]
+        loss_bbox = (src - tgt_boxes).abs().sum() / num_boxes
+        giou = torch.diag(generalized_iou(cxcywh_to_xyxy(src), cxcywh_to_xyxy(tgt_boxes)))
+        loss_giou = (1 - giou).sum() / num_boxes
+        return {"class": loss_class, "bbox": loss_bbox, "giou": loss_giou}
+
+    def __call__(self, out: dict, targets: list[dict[str, Tensor]]) -> tuple[Tensor, dict]:
+        """Total weighted loss and its unweighted parts (for logging)."""
+        num_boxes = max(float(sum(len(t["labels"]) for t in targets)), 1.0)
+        sets = [("", out)] + [(f"aux{i}_", a) for i, a in enumerate(out.get("aux", []))]
+        if "enc" in out:
+            sets.append(("enc_", out["enc"]))
+        total = out["logits"].new_zeros(())
+        parts: dict[str, Tensor] = {}
+        for prefix, o in sets:
+            terms = self.single(o["logits"], o["boxes"], targets, num_boxes)
+            total = total + (self.w_class * terms["class"] + self.w_bbox * terms["bbox"]
+                             + self.w_giou * terms["giou"])
+            parts.update({prefix + k: v.detach() for k, v in terms.items()})
+        return total, parts

@@ -1,0 +1,148 @@
+"""`interactron pretrain`: supervised DETR training on the store's pretraining frames.
+
+Resumable: the batch order and augmentation of step i are functions of (seed, i), and the
+last checkpoint holds the optimiser, so a killed run continues exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from interactron.checkpoint import load_weights, read_checkpoint, save_checkpoint
+from interactron.config import Config
+from interactron.data.datasets import PretrainFrames, augment, collate
+from interactron.data.store import Store
+from interactron.evaluate import evaluate_single_frame
+from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.detector import Detector
+from interactron.models.detr.matcher import HungarianMatcher
+from interactron.viz import plot_training_curve
+
+
+def build_detector(cfg: Config, store: Store) -> Detector:
+    return Detector(cfg.detector, len(store.categories), store.image_size)
+
+
+def build_criterion(cfg: Config, num_classes: int) -> SetCriterion:
+    d = cfg.detector
+    matcher = HungarianMatcher(d.cost_class, d.cost_bbox, d.cost_giou, d.focal)
+    return SetCriterion(num_classes, matcher, d.cost_class, d.cost_bbox, d.cost_giou, d.focal,
+                        d.eos_coef)
+
+
+def lr_factor(step: int, cfg: Config) -> float:
+    """Linear warm-up, then cosine decay to 1 % of the peak."""
+    p = cfg.pretrain
+    if step < p.warmup:
+        return (step + 1) / p.warmup
+    t = (step - p.warmup) / max(1, p.iterations - p.warmup)
+    return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
+
+
+def batch_indices(step: int, batch: int, n: int, seed: int) -> list[int]:
+    """Frames of step ``step``: consecutive slices of a per-epoch permutation."""
+    out = []
+    pos = step * batch
+    while len(out) < batch:
+        epoch, offset = divmod(pos, n)
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+        take = perm[offset: offset + batch - len(out)].tolist()
+        out += take
+        pos += len(take)
+    return out
+
+
+def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path | None = None,
+             max_minutes: float | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume training) the detector; returns the last evaluation."""
+    p = cfg.pretrain
+    torch.set_num_threads(p.threads)
+    out = Path(out or p.out)
+    store = Store(store_root or cfg.store, expect=cfg.to_dict())
+    torch.manual_seed(cfg.seed)
+    model = build_detector(cfg, store)
+    criterion = build_criterion(cfg, len(store.categories))
+    backbone = [q for n, q in model.named_parameters() if n.startswith("backbone.")]
+    rest = [q for n, q in model.named_parameters() if not n.startswith("backbone.")]
+    opt = torch.optim.AdamW([{"params": backbone, "lr": p.lr_backbone},
+                             {"params": rest, "lr": p.lr}], weight_decay=p.weight_decay,
+                            fused=True)
+    base_lrs = [p.lr_backbone, p.lr]
+    step, elapsed = 0, 0.0
+    if (out / "state.pt").is_file():  # resume
+        weights, _, meta = read_checkpoint(out)
+        load_weights(model, weights, str(out))
+        state = torch.load(out / "state.pt", weights_only=False)
+        opt.load_state_dict(state["optimizer"])
+        step, elapsed = meta["step"], meta["elapsed_s"]
+    data = PretrainFrames(store)
+    meta = {"categories": store.categories, "image_size": store.image_size}
+    out.mkdir(parents=True, exist_ok=True)
+    log = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed at the end of training
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        tb = SummaryWriter(str(out / "tb"))
+    except ImportError:  # pragma: no cover - tensorboard is a dependency
+        tb = None
+    bar = tqdm(total=p.iterations, initial=step, desc="pretrain", disable=not progress,
+               dynamic_ncols=True)
+    start = time.perf_counter() - elapsed
+    last_eval: dict[str, Any] = {}
+
+    def checkpoint() -> None:
+        save_checkpoint(out, model, cfg, {**meta, "step": step,
+                                          "elapsed_s": time.perf_counter() - start},
+                        {"optimizer": opt.state_dict()})
+
+    def record(entry: dict[str, Any]) -> None:
+        log.write(json.dumps(entry) + "\n")
+        log.flush()
+        if tb is not None:
+            for k, v in entry.items():
+                if isinstance(v, int | float) and k not in ("step",):
+                    tb.add_scalar(k, v, entry["step"])
+
+    model.train()
+    while step < p.iterations:
+        if max_minutes is not None and time.perf_counter() - start > 60 * max_minutes:
+            break
+        items = [data[i] for i in batch_indices(step, p.batch_size, len(data), cfg.seed)]
+        images, targets = collate(items)
+        gen = torch.Generator().manual_seed(cfg.seed * 7919 + step)
+        x, targets = augment(images, targets, gen, p.hflip, p.scale_jitter, p.colour_jitter)
+        for g, base in zip(opt.param_groups, base_lrs, strict=True):
+            g["lr"] = base * lr_factor(step, cfg)
+        loss, parts = criterion(model(model.normalize(x)), targets)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), p.grad_clip)
+        opt.step()
+        step += 1
+        bar.update(1)
+        if step % p.log_every == 0 or step == 1:
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+            record({"step": step, "minutes": (time.perf_counter() - start) / 60,
+                    "loss": loss.item(), "grad_norm": float(gnorm),
+                    "lr": opt.param_groups[1]["lr"],
+                    **{f"loss_{k}": float(v) for k, v in parts.items() if "_" not in k}})
+        if step % p.checkpoint_every == 0:
+            checkpoint()
+        if step % p.eval_every == 0 or step == p.iterations:
+            last_eval = evaluate_single_frame(model, store, "test")
+            record({"step": step, "minutes": (time.perf_counter() - start) / 60,
+                    **{f"test_{k}": v for k, v in last_eval.items() if k != "per_class"}})
+    bar.close()
+    checkpoint()
+    log.close()
+    if tb is not None:
+        tb.close()
+    plot_training_curve(out / "log.jsonl", out / "curve.png")
+    return last_eval
