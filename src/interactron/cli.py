@@ -43,8 +43,9 @@ def collect(
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
 
-    Resumable: rerun the same command after an interruption and it continues where it
-    stopped. A store of another config is refused, never overwritten.
+    Resumable: rerun the same command after an interruption and it continues where it stopped.
+
+    A store of another config is refused, never overwritten.
     """
     from interactron.data.collect import CollectionError
     from interactron.data.collect import collect as run_collect
@@ -165,6 +166,24 @@ def _print_metrics(title: str, metrics: dict) -> None:
     Console().print(table)
 
 
+def _print_per_class(per_class: dict[str, float]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="AP per class (nan: no ground truth)")
+    names = list(per_class)
+    half = -(-len(names) // 2)
+    for _ in range(2):
+        table.add_column("class")
+        table.add_column("AP", justify="right")
+    for k in range(half):
+        row = []
+        for name in names[k::half][:2]:
+            row += [name, f"{per_class[name]:.3f}"]
+        table.add_row(*row)
+    Console().print(table)
+
+
 @app.command()
 def evaluate(
     checkpoint: Annotated[Path, typer.Option(help="Detector run directory (pretrain's out).")],
@@ -205,6 +224,7 @@ def evaluate(
         _fail(str(exc))
     metrics = evaluate_single_frame(model, st, split)
     _print_metrics(f"{method} ({split}, frame 0)", metrics)
+    _print_per_class(metrics["per_class"])
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"method": method, "split": split, "checkpoint":
