@@ -2,13 +2,12 @@
 
 A checkpoint directory holds ``model.safetensors``, ``config.yaml`` (the full config it was
 trained with) and ``meta.json`` (class names, image size, step); trainers add ``state.pt``
-(optimiser and progress) for resuming.
+(weights, optimiser and progress in one file) for resuming.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -16,17 +15,12 @@ import torch
 import yaml
 from safetensors.torch import load_file, save_file
 
+from interactron import atomic
 from interactron.config import Config, build
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing or does not fit the model asked for."""
-
-
-def _replace(tmp: Path, path: Path) -> None:
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
@@ -35,18 +29,16 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    tmp = d / f".model.{os.getpid()}.tmp"
+    if state is not None:  # first: resuming reads this file alone, so it is self-consistent
+        tmp = atomic.temp_path(d / "state.pt")
+        torch.save(state, tmp)
+        atomic.commit(tmp, d / "state.pt")
+    tmp = atomic.temp_path(d / "model.safetensors")
     save_file(tensors, str(tmp))
-    _replace(tmp, d / "model.safetensors")
+    atomic.commit(tmp, d / "model.safetensors")
     for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
                        ("meta.json", json.dumps(meta, indent=1))):
-        tmp = d / f".{name}.{os.getpid()}.tmp"
-        tmp.write_text(text)
-        _replace(tmp, d / name)
-    if state is not None:
-        tmp = d / f".state.{os.getpid()}.tmp"
-        torch.save(state, tmp)
-        _replace(tmp, d / "state.pt")
+        atomic.write_bytes(d / name, text.encode())
     return d
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from interactron.checkpoint import load_weights, read_checkpoint, save_checkpoint
+from interactron.checkpoint import load_weights, save_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, collate
 from interactron.data.store import Store
@@ -76,12 +76,11 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
                             fused=True)
     base_lrs = [p.lr_backbone, p.lr]
     step, elapsed = 0, 0.0
-    if (out / "state.pt").is_file():  # resume
-        weights, _, meta = read_checkpoint(out)
-        load_weights(model, weights, str(out))
+    if (out / "state.pt").is_file():  # resume from the one self-consistent file
         state = torch.load(out / "state.pt", weights_only=False)
+        load_weights(model, state["model"], str(out / "state.pt"))
         opt.load_state_dict(state["optimizer"])
-        step, elapsed = meta["step"], meta["elapsed_s"]
+        step, elapsed = state["step"], state["elapsed_s"]
     data = PretrainFrames(store)
     meta = {"categories": store.categories, "image_size": store.image_size}
     out.mkdir(parents=True, exist_ok=True)
@@ -98,9 +97,10 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     last_eval: dict[str, Any] = {}
 
     def checkpoint() -> None:
-        save_checkpoint(out, model, cfg, {**meta, "step": step,
-                                          "elapsed_s": time.perf_counter() - start},
-                        {"optimizer": opt.state_dict()})
+        now = time.perf_counter() - start
+        save_checkpoint(out, model, cfg, {**meta, "step": step, "elapsed_s": now},
+                        {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                         "step": step, "elapsed_s": now})
 
     def record(entry: dict[str, Any]) -> None:
         log.write(json.dumps(entry) + "\n")

@@ -30,7 +30,7 @@ import h5py
 import numpy as np
 from PIL import Image
 
-from interactron import __version__
+from interactron import __version__, atomic
 from interactron.data.tree import follow
 from interactron.sim.base import Observation
 
@@ -58,26 +58,14 @@ def decode_image(data: np.ndarray) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write via a temporary sibling and ``os.replace``; readers never see a partial file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
+    atomic.write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
 
 
 def write_frames_file(path: Path, observations: list[Observation], meta: dict[str, Any],
                       arrays: dict[str, np.ndarray], fmt: str, quality: int) -> None:
     """Write frames + ground truth (+ extra ``arrays``) to an HDF5 file, atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = atomic.temp_path(path)
     counts = [o.num_objects for o in observations]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     cat = lambda name, shape, dt: (  # noqa: E731
@@ -98,9 +86,7 @@ def write_frames_file(path: Path, observations: list[Observation], meta: dict[st
         for key, value in meta.items():
             h5.attrs[key] = value
         h5.attrs["image_size"] = observations[0].rgb.shape[0] if observations else 0
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic.commit(tmp, path)
 
 
 @dataclass

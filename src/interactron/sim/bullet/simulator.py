@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from interactron import atomic
 from interactron.config import SimConfig
 from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
 from interactron.sim.bullet.assets import (
@@ -28,7 +29,7 @@ from interactron.sim.bullet.quiet import pybullet as pb
 from interactron.sim.bullet.quiet import quiet_fds
 from interactron.sim.bullet.rooms import WALL_HEIGHT, plane_obj, segment_distance, wall_obj
 from interactron.sim.bullet.scene import ObjectPose, ScenePlan, place_objects, plan_scene
-from interactron.sim.bullet.textures import texture_file, write_atomic
+from interactron.sim.bullet.textures import texture_file
 
 NEAR, FAR = 0.05, 30.0
 
@@ -76,7 +77,7 @@ class BulletSimulator:
     def _mesh_body(self, obj_text: str, name: str, texture: int) -> int:
         path = self._cache / f"{name}.obj"
         if not path.exists() or path.read_text() != obj_text:
-            write_atomic(path, obj_text.encode())
+            atomic.write_bytes(path, obj_text.encode())
         vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(path), physicsClientId=self._cid)
         uid = pb.createMultiBody(0, -1, vis, physicsClientId=self._cid)
         pb.changeVisualShape(uid, -1, textureUniqueId=texture, rgbaColor=(1, 1, 1, 1),

@@ -7,11 +7,12 @@ half-written PNG.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from interactron import atomic
 
 SIZE = 64  # texels per side; one texture tile spans TILE_METRES on a surface
 
@@ -118,14 +119,6 @@ def hash_family(family: str) -> int:
     return int.from_bytes(family.encode()[:8].ljust(8, b"\0"), "little")
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a unique temporary file and an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def texture_file(cache: Path, family: str, seed: int, domain: str) -> Path:
     """Path of the PNG for (family, seed, domain), generating it once if missing."""
     path = cache / f"tex_{domain}_{family}_{seed}.png"
@@ -134,5 +127,5 @@ def texture_file(cache: Path, family: str, seed: int, domain: str) -> Path:
 
         buf = io.BytesIO()
         Image.fromarray(make_texture(family, seed, domain)).save(buf, format="PNG")
-        write_atomic(path, buf.getvalue())
+        atomic.write_bytes(path, buf.getvalue())
     return path
