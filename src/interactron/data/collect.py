@@ -23,10 +23,10 @@ from interactron.data.store import (
     SPLITS,
     FramesFile,
     StoreError,
-    _first_difference,
     atomic_write_json,
     coco_dict,
     code_version,
+    first_difference,
     sha256,
     store_identity,
     unit_path,
@@ -162,7 +162,7 @@ def _check_progress(cfg: Config, root: Path) -> None:
             if recorded.get("format_version") != FORMAT_VERSION:
                 raise StoreError(f"{root} holds a store of format {recorded.get('format_version')}"
                                  f" (this interactron writes {FORMAT_VERSION}); use a new --out")
-            diff = _first_difference(recorded["identity"], identity)
+            diff = first_difference(recorded["identity"], identity)
             if diff:
                 raise StoreError(f"{root} holds a collection with another config ({diff}); "
                                  "use a new --out or the original config")

@@ -155,10 +155,10 @@ def sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
+def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
     if isinstance(a, dict) and isinstance(b, dict):
         for key in sorted(set(a) | set(b)):
-            diff = _first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
+            diff = first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
             if diff:
                 return diff
         return None
@@ -193,7 +193,7 @@ class Store:
             raise StoreError(f"store {self.root} has format version {version}, this interactron "
                              f"reads {FORMAT_VERSION}; collect it again")
         if expect is not None:
-            diff = _first_difference(self.manifest["identity"], store_identity(expect))
+            diff = first_difference(self.manifest["identity"], store_identity(expect))
             if diff:
                 raise StoreError(f"store {self.root} was collected with another config: {diff}; "
                                  "collect a new store or point to the matching one")
