@@ -85,12 +85,9 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     meta = {"categories": store.categories, "image_size": store.image_size}
     out.mkdir(parents=True, exist_ok=True)
     log = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed at the end of training
-    try:
-        from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard import SummaryWriter  # slow import: only when training
 
-        tb = SummaryWriter(str(out / "tb"))
-    except ImportError:  # pragma: no cover - tensorboard is a dependency
-        tb = None
+    tb = SummaryWriter(str(out / "tb"))
     bar = tqdm(total=p.iterations, initial=step, desc="pretrain", disable=not progress,
                dynamic_ncols=True)
     start = time.perf_counter() - elapsed
@@ -105,10 +102,9 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     def record(entry: dict[str, Any]) -> None:
         log.write(json.dumps(entry) + "\n")
         log.flush()
-        if tb is not None:
-            for k, v in entry.items():
-                if isinstance(v, int | float) and k not in ("step",):
-                    tb.add_scalar(k, v, entry["step"])
+        for k, v in entry.items():
+            if isinstance(v, int | float) and k != "step":
+                tb.add_scalar(k, v, entry["step"])
 
     model.train()
     while step < p.iterations:
@@ -142,7 +138,6 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     bar.close()
     checkpoint()
     log.close()
-    if tb is not None:
-        tb.close()
+    tb.close()
     plot_training_curve(out / "log.jsonl", out / "curve.png")
     return last_eval

@@ -7,6 +7,7 @@ half-written PNG.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -123,8 +124,6 @@ def texture_file(cache: Path, family: str, seed: int, domain: str) -> Path:
     """Path of the PNG for (family, seed, domain), generating it once if missing."""
     path = cache / f"tex_{domain}_{family}_{seed}.png"
     if not path.exists():
-        import io
-
         buf = io.BytesIO()
         Image.fromarray(make_texture(family, seed, domain)).save(buf, format="PNG")
         atomic.write_bytes(path, buf.getvalue())
