@@ -6,7 +6,6 @@ last checkpoint holds the optimiser, so a killed run continues exactly where it 
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from interactron.checkpoint import load_weights, save_checkpoint
+from interactron.checkpoint import load_weights, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, collate
 from interactron.data.store import Store
@@ -23,11 +22,20 @@ from interactron.evaluate import evaluate_single_frame
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 from interactron.models.detr.matcher import HungarianMatcher
+from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
 
 
 def build_detector(cfg: Config, store: Store) -> Detector:
     return Detector(cfg.detector, len(store.categories), store.image_size)
+
+
+def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, Any]]:
+    """(frozen-in-eval-mode detector, its config, its meta) from a checkpoint directory."""
+    weights, cfg, meta = read_checkpoint(directory)
+    model = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
+    load_weights(model, weights, str(directory))
+    return model.eval(), cfg, meta
 
 
 def build_criterion(cfg: Config, num_classes: int) -> SetCriterion:
@@ -84,10 +92,8 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     data = PretrainFrames(store)
     meta = {"categories": store.categories, "image_size": store.image_size}
     out.mkdir(parents=True, exist_ok=True)
-    log = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed at the end of training
-    from torch.utils.tensorboard import SummaryWriter  # slow import: only when training
-
-    tb = SummaryWriter(str(out / "tb"))
+    log = RunLog(out)
+    record = log.record
     bar = tqdm(total=p.iterations, initial=step, desc="pretrain", disable=not progress,
                dynamic_ncols=True)
     start = time.perf_counter() - elapsed
@@ -98,13 +104,6 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
         save_checkpoint(out, model, cfg, {**meta, "step": step, "elapsed_s": now},
                         {"model": model.state_dict(), "optimizer": opt.state_dict(),
                          "step": step, "elapsed_s": now})
-
-    def record(entry: dict[str, Any]) -> None:
-        log.write(json.dumps(entry) + "\n")
-        log.flush()
-        for k, v in entry.items():
-            if isinstance(v, int | float) and k != "step":
-                tb.add_scalar(k, v, entry["step"])
 
     model.train()
     while step < p.iterations:
@@ -138,6 +137,5 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     bar.close()
     checkpoint()
     log.close()
-    tb.close()
     plot_training_curve(out / "log.jsonl", out / "curve.png")
     return last_eval

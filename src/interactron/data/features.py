@@ -1,0 +1,183 @@
+"""Cache of the frozen detector's encoder outputs for every state of every stored task.
+
+Meta-training adapts only the decoder and heads, so the backbone + encoder output of a frame
+never changes: it is computed once per (detector, store) and kept on disk as memory-mapped
+``.npy`` arrays beside the detector checkpoint, with the ground truth of every state in flat
+arrays, so that a training step reads a task's frames without decoding a single image.
+``meta.json`` is written last: a cache without it is incomplete and is rebuilt.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from interactron import atomic
+from interactron.data.datasets import target_from_frame
+from interactron.data.store import Store, sha256
+from interactron.models.detr.detector import Detector
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class TaskFrames:
+    """Frames of B tasks: memory (B, F, L, d), refs (B, F, Q, 4) or None, targets (B lists of
+    F dicts with ``labels`` and normalised cxcywh ``boxes``; empty at test time), and, in
+    training, the task indices and the actions that led to the frames."""
+
+    memory: Tensor
+    ref: Tensor | None
+    targets: list[list[dict[str, Tensor]]]
+    tasks: list[int] | None = None
+    actions: list[list[int]] | None = None
+
+
+def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:
+    """What a cache depends on: the detector weights, the store's content and the dtype."""
+    return {"version": CACHE_VERSION, "dtype": dtype,
+            "detector": sha256(detector_dir / "model.safetensors"),
+            "store_manifest": sha256(store.root / "manifest.json")}
+
+
+class FeatureCache:
+    """Read access to one split's cache (memory-mapped)."""
+
+    def __init__(self, directory: Path) -> None:
+        self.dir = directory
+        self.meta = json.loads((directory / "meta.json").read_text())
+        load = lambda name: np.load(directory / f"{name}.npy", mmap_mode="r")  # noqa: E731
+        self.memory = load("memory")
+        self.ref = load("ref") if (directory / "ref.npy").is_file() else None
+        self.state_offsets, self.box_offsets = load("state_offsets"), load("box_offsets")
+        self.boxes, self.labels = load("boxes"), load("labels")
+        self.transitions = load("transitions")  # (S, 4) next state (task-local) per action
+        self.depth: int = self.meta["depth"]
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.state_offsets) - 1
+
+    def rows(self, task: int, states: list[int] | np.ndarray) -> np.ndarray:
+        """Global rows of ``states`` of ``task``."""
+        start, end = int(self.state_offsets[task]), int(self.state_offsets[task + 1])
+        rows = start + np.asarray(states, dtype=np.int64)
+        if (rows >= end).any():
+            raise IndexError(f"task {task} has {end - start} states; asked for {states}")
+        return rows
+
+    def tree(self, task: int) -> np.ndarray:
+        """The task's transition table: (states, 4) task-local next state per action."""
+        return np.asarray(self.transitions[self.state_offsets[task]: self.state_offsets[task + 1]])
+
+    def target(self, row: int) -> dict[str, Tensor]:
+        a, b = int(self.box_offsets[row]), int(self.box_offsets[row + 1])
+        return {"labels": torch.from_numpy(np.array(self.labels[a:b])),
+                "boxes": torch.from_numpy(np.array(self.boxes[a:b]))}
+
+    def gather(self, tasks: list[int], states: list[list[int]]) -> TaskFrames:
+        """The cached frames of ``states[i]`` of ``tasks[i]`` (same count per task)."""
+        rows = np.stack([self.rows(t, s) for t, s in zip(tasks, states, strict=True)])
+        flat = rows.reshape(-1)
+        order = np.argsort(flat)  # memmap fancy indexing wants sorted rows
+        mem = np.empty((len(flat), *self.memory.shape[1:]), dtype=np.float32)
+        mem[order] = self.memory[flat[order]]
+        memory = torch.from_numpy(mem).reshape(*rows.shape, *self.memory.shape[1:])
+        ref = None
+        if self.ref is not None:
+            r = np.asarray(self.ref[flat[order]], dtype=np.float32)
+            out = np.empty_like(r)
+            out[order] = r
+            ref = torch.from_numpy(out).reshape(*rows.shape, *self.ref.shape[1:])
+        targets = [[self.target(int(r)) for r in task_rows] for task_rows in rows]
+        return TaskFrames(memory, ref, targets)
+
+
+def cache_dir(detector_dir: str | Path, split: str) -> Path:
+    return Path(detector_dir) / "features" / split
+
+
+@torch.no_grad()
+def build_cache(detector: Detector, detector_dir: str | Path, store: Store, split: str,
+                dtype: str = "float16", batch_size: int = 64, progress: bool = True
+                ) -> FeatureCache:
+    """Open the split's cache, computing it first if it is missing or stale."""
+    directory = cache_dir(detector_dir, split)
+    identity = cache_identity(Path(detector_dir), store, dtype)
+    meta_path = directory / "meta.json"
+    if meta_path.is_file() and json.loads(meta_path.read_text()).get("identity") == identity:
+        return FeatureCache(directory)
+    if directory.exists():
+        shutil.rmtree(directory)
+    tmp = directory.with_name(directory.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    n_tasks = store.num_tasks(split)
+    counts = [store.task(split, t).num_states for t in range(n_tasks)]
+    state_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    total = int(state_offsets[-1])
+    was_training = detector.training
+    detector.eval()
+    probe = detector.encode(torch.zeros(1, 3, store.image_size, store.image_size))
+    memory = np.lib.format.open_memmap(tmp / "memory.npy", "w+", np.dtype(dtype),
+                                       (total, *probe["memory"].shape[1:]))
+    ref = (np.lib.format.open_memmap(tmp / "ref.npy", "w+", np.float32,
+                                     (total, *probe["ref"].shape[1:]))
+           if "ref" in probe else None)
+    boxes, labels, box_counts, transitions = [], [], [], []
+    pending: list[np.ndarray] = []
+    row = 0
+
+    def flush() -> None:
+        nonlocal row
+        images = torch.from_numpy(np.stack(pending))
+        out = detector.encode(detector.preprocess(images))
+        memory[row: row + len(pending)] = out["memory"].numpy().astype(dtype)
+        if ref is not None:
+            ref[row: row + len(pending)] = out["ref"].numpy()
+        row += len(pending)
+        pending.clear()
+
+    bar = tqdm(total=total, desc=f"caching {split} features", unit="frame", disable=not progress)
+    for t in range(n_tasks):
+        task = store.task(split, t)
+        transitions.append(np.asarray(task.transitions, dtype=np.int32))
+        for s in range(task.num_states):
+            frame = task.frame(s)
+            tgt = target_from_frame(frame, store.image_size)
+            boxes.append(tgt["boxes"].numpy())
+            labels.append(tgt["labels"].numpy())
+            box_counts.append(len(frame.categories))
+            pending.append(np.asarray(frame.rgb))
+            if len(pending) == batch_size:
+                flush()
+                bar.update(batch_size)
+    if pending:
+        bar.update(len(pending))
+        flush()
+    bar.close()
+    memory.flush()
+    if ref is not None:
+        ref.flush()
+    np.save(tmp / "state_offsets.npy", state_offsets)
+    np.save(tmp / "box_offsets.npy",
+            np.concatenate([[0], np.cumsum(box_counts)]).astype(np.int64))
+    np.save(tmp / "boxes.npy", np.concatenate(boxes).astype(np.float32).reshape(-1, 4))
+    np.save(tmp / "labels.npy", np.concatenate(labels).astype(np.int64))
+    np.save(tmp / "transitions.npy", np.concatenate(transitions).reshape(total, -1))
+    depth = int(store.manifest["identity"]["collect"]["depth"])
+    atomic.write_bytes(tmp / "meta.json", json.dumps(
+        {"identity": identity, "split": split, "states": total, "depth": depth},
+        indent=1).encode())
+    tmp.rename(directory)
+    detector.train(was_training)
+    return FeatureCache(directory)
