@@ -70,3 +70,35 @@ pretrain:
   log_every: 50
   eval_every: 500
   checkpoint_every: 250
+supervisor:
+  layers: 4
+  n_heads: 8
+  width: 256  # the paper: 512
+  mlp_ratio: 4
+  dropout: 0.0  # the paper: 0.1
+  image_pool: 2  # 2x2 pooled image tokens a frame (0 = all 8x8 encoder tokens)
+  head_layers: 3
+  loss_dim: 256
+train:
+  out: runs/cpu
+  detector: runs/cpu/detector
+  epochs: 6
+  batch_size: 16
+  lr_detector: 1.0e-4
+  lr_supervisor: 3.0e-4
+  lr_policy: 1.0e-4
+  warmup: 50
+  grad_clip: 1.0
+  adapted: decoder_and_class_head  # see README: the box head's curvature caps one step
+  alpha: 0.03
+  inner_clip: 0.0
+  second_order: true
+  theta_frames: first
+  phi_frames: all
+  trajectory_cost: ifga
+  average_last: 2
+  feature_dtype: float16
+  threads: 1
+  log_every: 10
+  eval_every: 2
+  checkpoint_every: 50

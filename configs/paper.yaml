@@ -34,3 +34,28 @@ pretrain:
   warmup: 0
   grad_clip: 0.1
   threads: 8
+supervisor:
+  layers: 4
+  n_heads: 8
+  width: 512
+  mlp_ratio: 4
+  dropout: 0.1
+  image_pool: 0  # every encoder token (19 x 19 a frame)
+  head_layers: 3
+  loss_dim: 512
+train:
+  out: runs/paper
+  detector: runs/paper/detector
+  epochs: 2000
+  batch_size: 16
+  lr_detector: 1.0e-5
+  lr_supervisor: 1.0e-4
+  lr_policy: 1.0e-4
+  warmup: 0
+  grad_clip: 1.0
+  adapted: decoder_and_heads
+  alpha: 1.0e-3
+  average_last: 500
+  threads: 8
+  checkpoint_every: 500
+  eval_every: 100

@@ -28,3 +28,18 @@ pretrain:
   log_every: 4
   eval_every: 6
   checkpoint_every: 6
+supervisor:
+  layers: 1
+  n_heads: 2
+  width: 32
+  loss_dim: 16
+train:
+  out: runs/smoke
+  detector: runs/smoke/detector
+  epochs: 3
+  batch_size: 2
+  warmup: 1
+  average_last: 2
+  log_every: 1
+  eval_every: 1
+  checkpoint_every: 1

@@ -34,3 +34,18 @@ def smoke_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("store") / "smoke"
     collect(smoke_config(), root, workers=0, progress=False)
     return root
+
+
+@pytest.fixture(scope="session")
+def smoke_detector(smoke_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A detector pretrained for a few steps on the smoke store (good for mechanics only)."""
+    from interactron.pretrain import pretrain
+
+    out = tmp_path_factory.mktemp("detector") / "detector"
+    pretrain(smoke_config(), smoke_store, out, progress=False)
+    return out
+
+
+def train_overrides(store: Path, detector: Path, out: Path) -> list[str]:
+    """--set lines pointing a smoke training run at fixture paths."""
+    return [f"store={store}", f"train.detector={detector}", f"train.out={out}"]

@@ -185,61 +185,121 @@ def _print_per_class(per_class: dict[str, float]) -> None:
 
 
 @app.command()
+def train(
+    method: Annotated[str, typer.Option(
+        help="multi-frame (fusion baseline), interactron-rand (learned loss, random policy) "
+             "or interactron (learned loss and policy).")],
+    config: ConfigOpt = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Run directory (default: {train.out}/{method}/seed{seed}); an existing run is "
+             "resumed.")] = None,
+    max_minutes: Annotated[float | None, typer.Option(
+        help="Stop (with a checkpoint) after this many minutes; rerun to continue.")] = None,
+    overrides: SetOpt = None,
+) -> None:
+    """Train a method on the stored training tasks (meta-training for Interactron).
+
+    The first run caches the pretrained detector's encoder outputs for every stored frame
+    (train.detector/features/); later runs reuse them.
+    """
+    from interactron.checkpoint import CheckpointError
+    from interactron.data.store import StoreError
+    from interactron.methods import TRAINABLE
+    from interactron.train import train as run_train
+
+    if method not in TRAINABLE:
+        _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
+    cfg = _load(config, overrides)
+    try:
+        metrics = run_train(cfg, method, out, max_minutes)
+    except (StoreError, CheckpointError) as exc:
+        _fail(str(exc))
+    if "AP50" in metrics:
+        _print_metrics(f"{method} (test, frame 0)", metrics)
+    else:
+        typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
+                   "to continue")
+
+
+@app.command()
 def evaluate(
-    checkpoint: Annotated[Path, typer.Option(help="Detector run directory (pretrain's out).")],
-    method: Annotated[str, typer.Option(help="single-frame: the pretrained detector.")] = (
-        "single-frame"),
+    checkpoint: Annotated[Path, typer.Option(
+        help="A run directory: the pretrained detector (pretrain's out) or a trained method.")],
+    method: Annotated[str | None, typer.Option(
+        help="single-frame, multi-frame, interactron-rand or interactron; only checks that "
+             "the checkpoint holds that method.")] = None,
+    no_adapt: Annotated[bool, typer.Option(
+        "--no-adapt", help="Interactron: follow the policy but skip the test-time step "
+                           "(the paper's 'no train at test' ablation).")] = False,
     store: Annotated[Path | None, typer.Option(
         help="Store to evaluate on (default: the checkpoint config's).")] = None,
     split: Annotated[str, typer.Option(help="train or test (frame 0 of every task).")] = "test",
+    seed: Annotated[int | None, typer.Option(
+        help="Seed of the random policy's episodes (default: the config's).")] = None,
     out: Annotated[Path | None, typer.Option(help="Write metrics (+ per class) as JSON.")] = None,
     pictures: Annotated[int, typer.Option(
         help="Also draw predictions vs ground truth of this many tasks (PNG beside --out).")] = 0,
     threshold: Annotated[float, typer.Option(help="Score threshold for pictures.")] = 0.5,
 ) -> None:
-    """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task."""
+    """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
+
+    Multi-frame methods move by their policy in each task's stored action tree, adapt where
+    they do, then detect in frame 0; frames come from the detector's feature cache.
+    """
     import json
 
     import torch
 
-    from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
+    from interactron.checkpoint import CheckpointError
+    from interactron.data.features import build_cache
     from interactron.data.store import Store, StoreError
-    from interactron.evaluate import evaluate_single_frame
-    from interactron.pretrain import build_detector
+    from interactron.evaluate import evaluate_method, trajectory_rng
+    from interactron.train import load_method
 
-    if method != "single-frame":
-        _fail(f"--method {method} is not available yet; use single-frame")
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
     torch.set_num_threads(1)
     try:
-        weights, cfg, _ = read_checkpoint(checkpoint)
+        model = load_method(checkpoint)
+        name = model.name
+        if method is not None and method != name:
+            _fail(f"{checkpoint} holds a {name} model, not {method}; pass that method's run "
+                  f"directory (train it with `interactron train --method {method}`)")
+        if no_adapt:
+            if not hasattr(model, "adapt_at_test"):
+                _fail(f"--no-adapt needs an Interactron model; {checkpoint} holds {name}")
+            model.adapt_at_test = False
+            name += " (no train at test)"
+        cfg = model.cfg
         st = Store(store or cfg.store)
-        if st.image_size != cfg.sim.image_size:
+        if st.image_size != model.detector.image_size:
             _fail(f"store {st.root} has {st.image_size} px frames but the checkpoint was "
-                  f"trained at {cfg.sim.image_size} px; evaluate on a matching store")
-        model = build_detector(cfg, st)
-        load_weights(model, weights, str(checkpoint))
+                  f"trained at {model.detector.image_size} px; evaluate on a matching store")
+        det_dir = checkpoint if model.name == "single-frame" else Path(cfg.train.detector)
+        cache = build_cache(model.detector, det_dir, st, split, cfg.train.feature_dtype)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
-    metrics = evaluate_single_frame(model, st, split)
-    _print_metrics(f"{method} ({split}, frame 0)", metrics)
+    seed = cfg.seed if seed is None else seed
+    metrics = evaluate_method(model, cache, st, split, seed, progress=True)
+    _print_metrics(f"{name} ({split}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"method": method, "split": split, "checkpoint":
+        out.write_text(json.dumps({"method": name, "split": split, "seed": seed, "checkpoint":
                                    str(checkpoint), **metrics}, indent=1))
         typer.echo(f"wrote {out}")
     if pictures:
         from interactron.viz import contact_sheet, draw_boxes, save_png
 
         tiles = []
-        model.eval()
         for i in range(min(pictures, st.num_tasks(split))):
-            fr = st.task(split, i).frame(0)
+            task = st.task(split, i)
             with torch.no_grad():
-                x = model.preprocess(torch.from_numpy(fr.rgb.copy())[None])
-                det = model.detections(model(x))[0]
+                states = model.trajectory(task.transitions, cache.depth, trajectory_rng(seed, i),
+                                          lambda s, i=i: cache.gather([i], [s]))
+            frames = [task.frame(s) for s in states]
+            det = model.detect([f.rgb for f in frames])
+            fr = frames[0]
             keep = det["scores"] >= threshold
             labels = [f"{st.categories[c]} {s:.2f}" for c, s in
                       zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(),
@@ -248,9 +308,66 @@ def evaluate(
                                     det["labels"][keep].numpy(), caption=f"task {i}: predicted"))
             tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
                                     fr.categories, caption=f"task {i}: ground truth"))
-        path = (out.with_suffix(".png") if out else Path(f"{method}_{split}.png"))
-        save_png(contact_sheet(tiles, 2, f"{method}: predictions >= {threshold} vs truth"), path)
+        path = (out.with_suffix(".png") if out else Path(f"{name}_{split}.png"))
+        save_png(contact_sheet(tiles, 2, f"{name}: predictions >= {threshold} vs truth"), path)
         typer.echo(f"wrote {path}")
+
+
+@app.command("run-agent")
+def run_agent(
+    checkpoint: Annotated[Path, typer.Option(help="A trained method's run directory.")],
+    scene: Annotated[int | None, typer.Option(
+        help="Scene id (default: the first test scene).")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to run (scene, scene+1, ...).")] = 1,
+    seed: Annotated[int, typer.Option(help="Seed of the start views (and random policies).")
+                    ] = 0,
+    out: Annotated[Path, typer.Option(help="PNG strip of the first episode.")] = Path(
+        "agent.png"),
+    threshold: Annotated[float, typer.Option(help="Score threshold to print and draw.")] = 0.5,
+) -> None:
+    """Put a trained model in a running simulator: it moves by its policy, renders live,
+    adapts on the episode and detects the first frame's objects (frozen vs adapted)."""
+    import torch
+
+    from interactron.agent import episode_strip, run_episode
+    from interactron.checkpoint import CheckpointError
+    from interactron.pretrain import load_detector
+    from interactron.sim import ACTION_NAMES, make_simulator, scene_ids
+    from interactron.train import load_method
+
+    torch.set_num_threads(1)
+    try:
+        model = load_method(checkpoint)
+        frozen = None
+        det_dir = Path(model.cfg.train.detector)
+        if model.name != "single-frame" and (det_dir / "model.safetensors").is_file():
+            frozen = load_detector(det_dir)[0]
+    except CheckpointError as exc:
+        _fail(str(exc))
+    cats = model.categories
+    first = scene if scene is not None else scene_ids(model.cfg.sim, "test")[0]
+    sim = make_simulator(model.cfg.sim)
+    try:
+        for k in range(episodes):
+            ep = run_episode(model, first + k, seed, sim, frozen)
+            moves = ", ".join(ACTION_NAMES[a] for a in ep.actions) or "none"
+            typer.echo(f"scene {ep.scene}: actions {moves}; "
+                       + ", ".join(f"{n} {1000 * v:.0f} ms" for n, v in ep.seconds.items()))
+            for title, det in (("frozen detector", ep.frozen), (model.name, ep.adapted)):
+                if det is None:
+                    continue
+                keep = det["scores"] >= threshold
+                found = [f"{cats[c]} {s:.2f}" for c, s in zip(
+                    det["labels"][keep].tolist(), det["scores"][keep].tolist(), strict=True)]
+                typer.echo(f"  {title}: {', '.join(found) or 'nothing'} (>= {threshold})")
+            truth = sorted(cats[c] for c in ep.truth.categories)
+            typer.echo(f"  ground truth: {', '.join(truth)}")
+            if k == 0:
+                path = episode_strip(ep, cats, threshold, out,
+                                     f"{model.name}, scene {ep.scene}: frame 0 detections")
+                typer.echo(f"wrote {path}")
+    finally:
+        sim.close()
 
 
 def main() -> None:  # pragma: no cover - console entry for `python -m interactron`

@@ -110,6 +110,52 @@ class PretrainConfig:
 
 
 @dataclass
+class SupervisorConfig:
+    """The supervisor transformer (learned loss, fusion and policy heads); GPT-style, pre-LN."""
+
+    layers: int = 4
+    n_heads: int = 8
+    width: int = 256  # the paper used 512
+    mlp_ratio: int = 4
+    dropout: float = 0.0  # the paper used 0.1
+    image_pool: int = 2  # image tokens a frame = image_pool²; 0 = every encoder token
+    head_layers: int = 3  # linear layers of each head (loss, fusion, policy)
+    loss_dim: int = 256  # outputs a detection token gives the learned loss's L2 norm
+
+
+@dataclass
+class TrainConfig:
+    """`interactron train`: meta-training (Algorithm 1) and the multi-frame baseline."""
+
+    out: str = "runs/cpu"  # runs go to {out}/{method}/seed{seed}
+    detector: str = "runs/cpu/detector"  # the pretrained detector checkpoint
+    epochs: int = 6  # passes over the training tasks
+    batch_size: int = 16  # tasks a step
+    lr_detector: float = 1e-4  # beta_1 (Adam), for the adapted parameters theta (paper 1e-5)
+    lr_supervisor: float = 3e-4  # beta_2 (Adam), for the supervisor phi (paper 1e-4)
+    lr_policy: float = 1e-4  # beta_3 (Adam), for the policy tokens and head
+    warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
+    grad_clip: float = 1.0  # gradient-norm clip, each parameter group
+    adapted: Literal["decoder_and_heads", "decoder_and_class_head"] = "decoder_and_class_head"
+    # θ: the decoder and every head (paper), or without the box head and query / anchor
+    # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
+    alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
+    inner_clip: float = 0.0  # clip each element of alpha * grad to +-this; 0 = off (paper)
+    second_order: bool = True  # differentiate through the inner step (Algorithm 1)
+    theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
+    # random frame of the trajectory (the authors' code)
+    phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
+    trajectory_cost: Literal["ifga", "adapted_loss"] = "ifga"  # the policy's target: lowest
+    # IFGA (paper) or lowest post-adaptation frame-0 loss (the authors' code)
+    average_last: int = 2  # uniform average of the weights after each of the last K epochs
+    feature_dtype: Literal["float16", "float32"] = "float16"  # cached encoder outputs
+    threads: int = 1
+    log_every: int = 10  # steps
+    eval_every: int = 2  # epochs; test metrics are logged for the curve, never used to select
+    checkpoint_every: int = 50  # steps
+
+
+@dataclass
 class Config:
     """Top-level configuration; later stages add their own sections."""
 
@@ -119,6 +165,8 @@ class Config:
     collect: CollectConfig = field(default_factory=CollectConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, suitable for YAML/JSON and for hashing."""

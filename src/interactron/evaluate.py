@@ -79,3 +79,37 @@ def evaluate_single_frame(detector: torch.nn.Module, store: Store, split: str = 
         results += to_coco_results(dets, ids)
     detector.train(was_training)
     return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)
+
+
+EVAL_STREAM = 1_000_003  # keeps evaluation trajectories apart from training ones
+
+
+def trajectory_rng(seed: int, task: int, stream: int = EVAL_STREAM) -> np.random.Generator:
+    """The random generator of one task's trajectory: a function of (seed, stream, task)."""
+    return np.random.default_rng([seed, stream, task])
+
+
+def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int,
+                    batch_size: int = 16, progress: bool = False) -> dict[str, Any]:
+    """COCO metrics of ``method`` on frame 0 of every task of ``split``, frames from ``cache``.
+
+    Each task's trajectory follows the method's policy in the stored action tree (random
+    policies draw from :func:`trajectory_rng`, so a seed gives the same episodes every time).
+    """
+    from tqdm import tqdm
+
+    was_training = method.training
+    method.eval()
+    results = []
+    n = cache.num_tasks
+    for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress):
+        tasks = list(range(start, min(n, start + batch_size)))
+        with torch.no_grad():
+            states = [method.trajectory(cache.tree(t), cache.depth, trajectory_rng(seed, t),
+                                        lambda s, t=t: cache.gather([t], [s])) for t in tasks]
+        frames = cache.gather(tasks, states)
+        with torch.no_grad():
+            dets = method.detector.detections(method.predict(frames))
+        results += to_coco_results(dets, [t + 1 for t in tasks])
+    method.train(was_training)
+    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)

@@ -1,0 +1,72 @@
+"""How much can one SGD step on the detector gain? The oracle ceiling of the inner step.
+
+    python benchmarks/inner_step.py [--config configs/cpu.yaml] [--tasks 16]
+
+Takes a batch of training tasks and steps θ along the *true* frame-0 gradient
+∇θ L_det(θ, f₀) (the best a learned loss could emulate) for several step sizes α, with θ
+restricted to different parts of the decoder + heads, and prints the change of the frame-0
+loss. Also the change from the untrained supervisor's gradient (a random learned loss).
+Needs the preset's store and pretrained detector (the feature cache is built if missing).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from interactron.config import load_config
+from interactron.methods.base import first_frame, frame
+from interactron.pretrain import batch_indices
+from interactron.train import batch_frames, prepare
+
+SUBSETS = {
+    "decoder + heads (paper)": lambda k: True,
+    "decoder": lambda k: k.startswith("decoder."),
+    "class head": lambda k: k.startswith("class_embed."),
+    "box head": lambda k: k.startswith("bbox_embed."),
+    "decoder + class head": lambda k: k.startswith(("decoder.", "class_embed.")),
+}
+ALPHAS = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(Path(__file__).parents[1] / "configs" / "cpu.yaml"))
+    ap.add_argument("--tasks", type=int, default=16)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    cfg = load_config(args.config, ["train.adapted=decoder_and_heads"])
+    method, _, cache, _ = prepare(cfg, "interactron-rand", progress=True)
+    tasks = batch_indices(0, args.tasks, cache.num_tasks, cfg.seed)
+    frames = batch_frames(method, cache, tasks, [0] * len(tasks),
+                          [np.random.default_rng([cfg.seed, k]) for k in tasks])
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    targets = [f[0] for f in frames.targets]
+
+    def loss_at(step: dict[str, torch.Tensor]) -> float:
+        params = {k: theta[k] - step[k] for k in theta}
+        with torch.no_grad():
+            out = frame(method.decode(params, first_frame(frames), per_task=True), 0)
+        return method.detection_loss(out, targets).item()
+
+    zero = {k: torch.zeros(len(tasks), *v.shape) for k, v in theta.items()}
+    base = loss_at(zero)
+    true = method.detection_gradients(frames)
+    untrained = method.inner_gradients(theta, frames, create_graph=False)
+    print(f"{args.config}: {len(tasks)} training tasks, frame-0 loss {base:.3f} before the step")
+    print("change of the frame-0 loss after θ ← θ − α g, by α:")
+    print(f"  {'θ':25s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in ALPHAS))
+    for name, keep in SUBSETS.items():
+        n = sum(v.numel() for k, v in theta.items() if keep(k))
+        for label, g in (("true f0", true), ("random", untrained)):
+            row = [loss_at({k: (a * g[k] if keep(k) else zero[k]) for k in theta}) - base
+                   for a in ALPHAS]
+            print(f"  {name + f' ({n / 1e3:.0f} k)':25s} {label:10s} "
+                  + " ".join(f"{d:+8.3f}" for d in row))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""The live agent: a trained method acting in a running simulator.
+
+An episode resets a scene at a start view (≥ ``collect.min_objects`` objects visible), lets
+the method's policy pick each action from the frames seen so far, renders every new frame,
+adapts the detector on the episode and detects the objects of the first frame. Nothing is
+read from the store: this is how the model would run on a robot.
+
+    from interactron.agent import run_episode
+    from interactron.train import load_method
+    episode = run_episode(load_method("runs/cpu/interactron/seed0"), scene=100, seed=0)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from interactron.data.collect import find_view
+from interactron.data.features import TaskFrames
+from interactron.methods.base import Method
+from interactron.models.detr.detector import Detector
+from interactron.sim import ACTION_NAMES, Action, Observation, Simulator, make_simulator
+
+
+@dataclass
+class Episode:
+    """What happened: frames (frame 0 first), actions, frame 0's truth and detections."""
+
+    scene: int
+    frames: list[np.ndarray]
+    actions: list[int]
+    truth: Observation
+    adapted: dict[str, Tensor]
+    frozen: dict[str, Tensor] | None
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+@torch.no_grad()
+def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None = None,
+                frozen: Detector | None = None) -> Episode:
+    """One live episode of ``method`` in ``scene``; ``frozen`` also detects on frame 0 alone."""
+    cfg = method.cfg
+    own = sim is None
+    sim = sim or make_simulator(cfg.sim)
+    det = method.detector
+    timing = {"render": 0.0, "policy": 0.0, "adapt_detect": 0.0}
+    try:
+        rng = np.random.default_rng([seed, scene])
+        t0 = time.perf_counter()
+        _, _, first = find_view(sim, scene, rng, cfg)
+        timing["render"] += time.perf_counter() - t0
+        frames, actions = [first.rgb], []
+        memory, refs = [], []
+
+        def encode(rgb: np.ndarray) -> None:  # each frame is encoded once, as it arrives
+            enc = det.encode(det.preprocess(torch.from_numpy(np.ascontiguousarray(rgb))[None]))
+            memory.append(enc["memory"][0])
+            refs.append(enc["ref"][0] if "ref" in enc else None)
+
+        def seen() -> TaskFrames:
+            ref = torch.stack(refs)[None] if refs[0] is not None else None
+            return TaskFrames(torch.stack(memory)[None], ref, [])
+
+        t0 = time.perf_counter()
+        encode(first.rgb)
+        timing["policy"] += time.perf_counter() - t0
+        depth = method.supervisor.frames - 1 if method.moves else 0
+        for _ in range(depth):
+            t0 = time.perf_counter()
+            action = method.next_action(seen(), rng)
+            timing["policy"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            sim.step(Action(action))
+            rgb = sim.observe().rgb
+            timing["render"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            encode(rgb)
+            timing["policy"] += time.perf_counter() - t0
+            frames.append(rgb)
+            actions.append(action)
+        t0 = time.perf_counter()
+        adapted = det.detections(method.predict(seen()))[0]
+        timing["adapt_detect"] = time.perf_counter() - t0
+        base = None
+        if frozen is not None:
+            x = frozen.preprocess(torch.from_numpy(np.ascontiguousarray(first.rgb))[None])
+            base = frozen.detections(frozen(x))[0]
+        timing["total"] = sum(timing.values())
+        return Episode(scene, frames, actions, first, adapted, base, timing)
+    finally:
+        if own:
+            sim.close()
+
+
+def episode_strip(episode: Episode, categories: list[str], threshold: float, path: str | Path,
+                  title: str) -> Path:
+    """A PNG like the paper's Fig. 4: frozen vs adapted detections on frame 0, the truth, and
+    the frames the agent saw after each action."""
+    from interactron.viz import contact_sheet, draw_boxes, save_png
+
+    def tile(det: dict[str, Tensor], caption: str):
+        keep = det["scores"] >= threshold
+        labels = [f"{categories[c]} {s:.2f}" for c, s in
+                  zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(), strict=True)]
+        return draw_boxes(episode.frames[0], det["boxes"][keep].numpy(), labels,
+                          det["labels"][keep].numpy(), caption=caption)
+
+    tiles = []
+    if episode.frozen is not None:
+        tiles.append(tile(episode.frozen, "frozen detector"))
+    tiles.append(tile(episode.adapted, "adapted (ours)"))
+    truth = episode.truth
+    tiles.append(draw_boxes(truth.rgb, truth.boxes, [categories[c] for c in truth.categories],
+                            truth.categories, caption="ground truth"))
+    for k, (rgb, a) in enumerate(zip(episode.frames[1:], episode.actions, strict=True)):
+        tiles.append(draw_boxes(rgb, np.zeros((0, 4)), [], np.zeros(0, int),
+                                caption=f"step {k + 1}: {ACTION_NAMES[Action(a)]}"))
+    return save_png(contact_sheet(tiles, len(tiles), title), path)

@@ -1,0 +1,28 @@
+"""Methods: each a small file behind the interface of :class:`interactron.methods.base.Method`."""
+
+from __future__ import annotations
+
+from interactron.config import Config
+from interactron.methods.base import Method
+from interactron.methods.interactron import Interactron
+from interactron.methods.interactron_rand import InteractronRand
+from interactron.methods.multi_frame import MultiFrame
+from interactron.methods.single_frame import SingleFrame
+from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.detector import Detector
+
+METHODS: dict[str, type[Method]] = {m.name: m for m in (SingleFrame, MultiFrame,
+                                                        InteractronRand, Interactron)}
+TRAINABLE = tuple(name for name, m in METHODS.items() if m.uses_supervisor)
+
+
+def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCriterion,
+                 frames: int, train_tasks: int = 0) -> Method:
+    """The method called ``name`` around ``detector``, for tasks of ``frames`` frames
+    (``train_tasks`` sizes the learned policy's trajectory table)."""
+    if name not in METHODS:
+        raise ValueError(f"unknown method '{name}'; choose one of {', '.join(METHODS)}")
+    cls = METHODS[name]
+    if cls.uses_supervisor:
+        return cls(cfg, detector, criterion, frames, train_tasks)  # type: ignore[call-arg]
+    return cls(cfg, detector, criterion)

@@ -1,0 +1,177 @@
+"""What every method is: choose actions · adapt · predict frame 0 · fill gradients for training.
+
+A method owns a pretrained :class:`Detector` (its decoder + heads are θ, everything before is
+frozen and read from the feature cache) and, where it has one, a :class:`Supervisor` (φ).
+Frames reach a method as :class:`TaskFrames`: B tasks × F frames of encoder memory, frame 0
+first. Per-task parameters (θᵢ after an inner step) are handled with ``torch.func.vmap`` over
+tasks, so a batch of tasks is one batched computation rather than a Python loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.func import functional_call, vmap
+
+from interactron.config import Config
+from interactron.data.features import TaskFrames
+from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.detector import Detector
+from interactron.models.supervisor import Supervisor
+
+Params = dict[str, Tensor]
+ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
+           "decoder_and_class_head": ("decoder.", "class_embed.")}
+FramesOf = Callable[[list[int]], TaskFrames]
+
+
+class Method(nn.Module):
+    """Base class: the single-frame detector's behaviour, overridden piece by piece."""
+
+    name = "base"
+    uses_supervisor = False
+
+    def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion) -> None:
+        super().__init__()
+        self.cfg, self.detector, self.criterion = cfg, detector, criterion
+        keep = ADAPTED[cfg.train.adapted]
+        for name, p in detector.named_parameters():
+            p.requires_grad_(name.startswith("head.") and name[5:].startswith(keep))
+
+    def train(self, mode: bool = True) -> Method:
+        """Training mode for θ and φ; the frozen backbone + encoder always run in eval mode
+        (batch-norm statistics and dropout there are as they were in pretraining)."""
+        super().train(mode)
+        for name, module in self.detector.named_children():
+            if name != "head":
+                module.eval()
+        return self
+
+    # --- policy -------------------------------------------------------------------------
+    moves = False  # a single-frame method takes no action
+    n_actions = 4  # MoveAhead, MoveBack, RotateLeft, RotateRight
+
+    def next_action(self, frames: TaskFrames, rng: np.random.Generator) -> int:
+        """The action to take after the frames seen so far (one task, F ≤ n frames)."""
+        raise NotImplementedError(f"{self.name} does not move")
+
+    def trajectory(self, tree: np.ndarray, depth: int, rng: np.random.Generator,
+                   frames_of: FramesOf | None = None) -> list[int]:
+        """States visited (frame 0 first) following the policy for ``depth`` steps in ``tree``;
+        ``frames_of(states)`` gives the frames a learned policy looks at."""
+        states = [0]
+        for _ in range(depth if self.moves else 0):
+            frames = frames_of(states) if frames_of is not None else None
+            states.append(int(tree[states[-1], self.next_action(frames, rng)]))
+        return states
+
+    def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
+                         ) -> list[int] | None:
+        """Actions to take in training (None: follow the policy, as at test time)."""
+        return None
+
+    # --- detector pieces ----------------------------------------------------------------
+    def theta(self) -> Params:
+        """θ: the adapted parameters (``train.adapted`` of the decoder + heads), by name."""
+        return {k: v for k, v in self.detector.adapted_parameters().items() if v.requires_grad}
+
+    def decode_task(self, params: Params, memory: Tensor, ref: Tensor | None) -> dict[str, Any]:
+        """Decode one task's F frames (memory (F, L, d)) with ``params``."""
+        m = {"memory": memory, "pos": self.detector.pos.expand(memory.shape[0], -1, -1)}
+        if ref is not None:
+            m["ref"] = ref
+        return functional_call(self.detector.head, params, (m,))
+
+    def decode(self, params: Params, frames: TaskFrames, per_task: bool) -> dict[str, Any]:
+        """Outputs (B, F, Q, ·) for every frame; ``per_task``: params carry a leading B dim."""
+        ref_dim = 0 if frames.ref is not None else None
+        return vmap(self.decode_task, in_dims=(0 if per_task else None, 0, ref_dim),
+                    randomness="different")(params, frames.memory, frames.ref)
+
+    # --- what the trainer and evaluator call --------------------------------------------
+    def predict(self, frames: TaskFrames) -> dict[str, Any]:
+        """Frame-0 outputs (B, Q, ·) after whatever adaptation the method does."""
+        return frame(self.decode(self.theta(), first_frame(frames), per_task=False), 0)
+
+    @torch.no_grad()
+    def detect(self, images: list[np.ndarray] | np.ndarray, max_detections: int | None = None
+               ) -> dict[str, Tensor]:
+        """Detections in the first of ``images`` (uint8 (H, W, 3) frames of one episode, frame 0
+        first), after the method's adaptation: boxes (xyxy px), scores, labels."""
+        x = self.detector.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(images))))
+        enc = self.detector.encode(x)
+        ref = enc["ref"][None] if "ref" in enc else None
+        out = self.predict(TaskFrames(enc["memory"][None], ref, []))
+        return self.detector.detections(out, max_detections)[0]
+
+    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
+        """Compute the training loss of a batch and fill ``.grad``; returns numbers to log."""
+        raise NotImplementedError(f"{self.name} is not trained")
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        """Optimiser groups: θ at the detector rate (β₁)."""
+        return [{"name": "detector", "lr": self.cfg.train.lr_detector,
+                 "params": [p for p in self.detector.parameters() if p.requires_grad]}]
+
+    def detection_loss(self, out: dict[str, Any], targets: list[dict[str, Tensor]]) -> Tensor:
+        """L_det: the DETR set loss (with auxiliary decoder layers) of flat (N, Q, ·) outputs."""
+        return self.criterion(out, targets)[0]
+
+
+def frame(out: dict[str, Any], k: int) -> dict[str, Any]:
+    """Frame ``k`` of (B, F, ...) outputs, auxiliary layers included."""
+    res: dict[str, Any] = {key: out[key][:, k] for key in ("logits", "boxes", "embed")}
+    if "aux" in out:
+        res["aux"] = [frame(a, k) for a in out["aux"]]
+    return res
+
+
+def flat(out: dict[str, Any]) -> dict[str, Any]:
+    """(B, F, ...) outputs as (B·F, ...), auxiliary layers included."""
+    res: dict[str, Any] = {key: out[key].flatten(0, 1) for key in ("logits", "boxes", "embed")}
+    if "aux" in out:
+        res["aux"] = [flat(a) for a in out["aux"]]
+    return res
+
+
+def first_frame(frames: TaskFrames) -> TaskFrames:
+    """Frame 0 of every task (targets too, where there are any)."""
+    return TaskFrames(frames.memory[:, :1], None if frames.ref is None else frames.ref[:, :1],
+                      [t[:1] for t in frames.targets])
+
+
+class SupervisorMethod(Method):
+    """A method with a supervisor that moves; by default by P_rand (uniform actions)."""
+
+    uses_supervisor = True
+    moves = True
+
+    def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
+                 frames: int, train_tasks: int = 0) -> None:
+        super().__init__(cfg, detector, criterion)
+        self.supervisor = Supervisor(cfg.supervisor, frames, detector.cfg.d_model,
+                                     detector.head.class_embed.out_features,
+                                     detector.cfg.num_queries, detector.grid, self.n_actions)
+
+    def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
+        return int(rng.integers(0, self.n_actions))
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃)."""
+        t = self.cfg.train
+        policy = {n for n, _ in self.supervisor.named_parameters()
+                  if n.startswith(("policy_tokens", "policy_head"))}
+        own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
+        groups = [*super().param_groups(),
+                  {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]
+        pol = [p for n, p in self.supervisor.named_parameters() if n in policy]
+        groups.append({"name": "policy", "lr": t.lr_policy, "params": pol})
+        return groups
+
+    def image_tokens(self, frames: TaskFrames) -> Tensor:
+        """Pooled encoder memory (B, F, P, d): the supervisor's image tokens."""
+        return self.supervisor.pooled(frames.memory)

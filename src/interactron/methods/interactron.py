@@ -1,0 +1,215 @@
+"""Interactron (paper Algorithm 1): a learned loss adapts θ with one inner step at test time,
+the supervisor φ is meta-trained through that step (second order), and a policy imitates the
+trajectory with the lowest IFGA recorded so far over all explored trajectories.
+
+Training does not follow the policy: every task visits its 4ⁿ trajectories in a per-task
+random order, one per epoch, and a table keeps the latest cost of each (task, trajectory).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.func import grad, vmap
+
+from interactron.config import Config
+from interactron.data.features import TaskFrames
+from interactron.methods.base import Params, SupervisorMethod, first_frame, flat, frame
+from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.detector import Detector
+
+EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
+
+
+class Interactron(SupervisorMethod):
+    name = "interactron"
+    learned_policy = True
+    adapt_at_test = True  # False: the paper's "no train at test" ablation
+
+    def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
+                 frames: int, train_tasks: int = 0) -> None:
+        super().__init__(cfg, detector, criterion, frames, train_tasks)
+        self.depth = frames - 1
+        if self.learned_policy:  # latest trajectory cost per (task, trajectory); NaN = unseen
+            self.register_buffer("cost_table", torch.full(
+                (train_tasks, self.n_actions ** self.depth), float("nan"), dtype=torch.float64))
+
+    # --- the learned loss and the inner step ---------------------------------------------
+    def learned_loss(self, theta: Params, memory: Tensor, ref: Tensor | None) -> Tensor:
+        """L_ada^φ(θ, F) of one task: the supervisor over its frames and θ's detections."""
+        out = self.decode_task(theta, memory, ref)
+        images = self.supervisor.pooled(memory)[None]
+        return self.supervisor.learned_loss(images, out["embed"][None], out["logits"][None],
+                                            out["boxes"][None])[0]
+
+    def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
+        """∇θ L_ada^φ(θ, Fᵢ) of every task (leading dim B); differentiable if ``create_graph``."""
+        ref_dim = 0 if frames.ref is not None else None
+        grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
+                     randomness="different")(theta, frames.memory, frames.ref)
+        return grads if create_graph else {k: g.detach() for k, g in grads.items()}
+
+    def inner_step(self, theta: Params, grads: Params) -> Params:
+        """θᵢ = θ − α gᵢ (each element of α gᵢ clipped to ±inner_clip where that is set)."""
+        t = self.cfg.train
+        out = {}
+        for k, g in grads.items():
+            step = t.alpha * g
+            if t.inner_clip > 0:
+                step = step.clamp(-t.inner_clip, t.inner_clip)
+            out[k] = theta[k] - step
+        return out
+
+    def adapt(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
+        return self.inner_step(theta, self.inner_gradients(theta, frames, create_graph))
+
+    def predict(self, frames: TaskFrames) -> dict[str, Any]:
+        if not self.adapt_at_test:
+            return super().predict(frames)
+        theta = {k: v.detach() for k, v in self.theta().items()}
+        adapted = self.adapt(theta, frames, create_graph=False)
+        return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)
+
+    # --- Algorithm 1 -----------------------------------------------------------------------
+    def meta_objective(self, frames: TaskFrames, rng: np.random.Generator
+                       ) -> tuple[Tensor, Tensor, Params]:
+        """Lines 12–15 on a batch of tasks whose trajectories Fᵢ were already taken (lines
+        3–11): the outer losses whose gradients update θ and φ, and the inner gradients."""
+        t, targets = self.cfg.train, frames.targets
+        theta = self.theta()
+        # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), graph kept for the second-order term
+        g_ada = self.inner_gradients(theta, frames, create_graph=t.second_order)
+        theta_i = self.inner_step(theta, g_ada)
+        out = self.decode(theta_i, frames, per_task=True)  # the adapted detector, every frame
+        # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame instead)
+        k = 0 if t.theta_frames == "first" else int(rng.integers(0, len(targets[0])))
+        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets])
+        # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
+        loss_phi = loss_theta if t.phi_frames == "first" else self.detection_loss(
+            flat(out), [f for task in targets for f in task])
+        return loss_theta, loss_phi, g_ada
+
+    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
+        """One training step of Algorithm 1: fill the gradients of θ, φ (and ρ)."""
+        theta, phi = list(self.theta().values()), list(self.supervisor.parameters())
+        loss_theta, loss_phi, g_ada = self.meta_objective(frames, rng)
+        logs: dict[str, float] = {}
+        # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ))
+        loss_pol = self.policy_loss(frames, g_ada, logs) if self.learned_policy else None
+        g_theta = torch.autograd.grad(loss_theta, theta, retain_graph=True)
+        # first order: θᵢ does not depend on φ, so the learned loss gets no gradient at all
+        phi_objective = loss_phi if self.cfg.train.second_order else None
+        if loss_pol is not None:
+            phi_objective = loss_pol if phi_objective is None else phi_objective + loss_pol
+        g_phi = (torch.autograd.grad(phi_objective, phi, allow_unused=True)
+                 if phi_objective is not None else [None] * len(phi))
+        for p, g in zip([*theta, *phi], [*g_theta, *g_phi], strict=True):
+            p.grad = None if g is None else g.detach()
+        with torch.no_grad():  # for the log: what the inner step gained on frame 0
+            before = self.detection_loss(frame(self.decode(self.theta(), first_frame(frames),
+                                                           per_task=False), 0),
+                                         [f[0] for f in frames.targets])
+        return {"loss": loss_theta.item(), "loss_all_frames": loss_phi.item(),
+                "loss_unadapted": before.item(),
+                "inner_gain": before.item() - loss_theta.item(), **logs}
+
+    # --- IFGA, the exploration table, P_exp and the policy loss ----------------------------
+    def detection_gradients(self, frames: TaskFrames) -> Params:
+        """∇θ L_det(θ, [f₀]) of every task (leading dim B), from frame 0's labels."""
+        theta = {k: v.detach().expand(len(frames.targets), *v.shape).clone().requires_grad_()
+                 for k, v in self.theta().items()}
+        out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
+        losses = [self.detection_loss(_task(out, i), [f[0]]) for i, f in
+                  enumerate(frames.targets)]
+        grads = torch.autograd.grad(sum(losses), list(theta.values()), allow_unused=True)
+        return {k: torch.zeros_like(v) if g is None else g
+                for (k, v), g in zip(theta.items(), grads, strict=True)}
+
+    def ifga(self, frames: TaskFrames, g_ada: Params) -> Tensor:
+        """IFGA(Fᵢ) = Σ |∇θ L_ada^φ(θ, Fᵢ) − ∇θ L_det(θ, [f₀])| per task (B,)."""
+        g_det = self.detection_gradients(frames)
+        return sum((g_ada[k].detach() - g_det[k]).abs().flatten(1).sum(1) for k in g_det)
+
+    def trajectory_costs(self, frames: TaskFrames, g_ada: Params) -> Tensor:
+        """Cost of each task's trajectory: IFGA (paper) or the adapted frame-0 loss (authors)."""
+        if self.cfg.train.trajectory_cost == "ifga":
+            return self.ifga(frames, g_ada)
+        with torch.no_grad():
+            theta = {k: v.detach() for k, v in self.theta().items()}
+            adapted = self.inner_step(theta, {k: g.detach() for k, g in g_ada.items()})
+            out = frame(self.decode(adapted, first_frame(frames), per_task=True), 0)
+            return torch.stack([self.detection_loss(_task(out, i), [f[0]])
+                                for i, f in enumerate(frames.targets)])
+
+    def trajectory_index(self, actions: list[int]) -> int:
+        """Row of ``actions`` in the table: the actions read as base-A digits."""
+        return int(np.ravel_multi_index(actions, (self.n_actions,) * self.depth))
+
+    def expert_actions(self, task: int, actions: list[int]) -> list[int]:
+        """P_exp along ``actions``: after each prefix, the action that starts the completion
+        with the lowest recorded cost (-1 where no completion of the prefix was recorded)."""
+        costs = self.cost_table[task].reshape((self.n_actions,) * self.depth)
+        out = []
+        for t in range(self.depth):
+            sub = costs[tuple(actions[:t])].reshape(self.n_actions, -1)
+            sub = torch.where(torch.isnan(sub), torch.inf, sub).min(1).values
+            out.append(int(sub.argmin()) if torch.isfinite(sub).any() else -1)
+        return out
+
+    def policy_logits(self, frames: TaskFrames) -> Tensor:
+        """P_int^ρ logits (B, F, A) after each given frame, from θ's (fixed) detections."""
+        with torch.no_grad():
+            out = self.decode(self.theta(), frames, per_task=False)
+        return self.supervisor.policy(self.image_tokens(frames), out["embed"], out["logits"],
+                                      out["boxes"])
+
+    def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
+        """Record each trajectory's cost, then L_pol = −P_expᵀ log P_int along it."""
+        if frames.tasks is None or frames.actions is None:
+            raise ValueError("policy training needs the tasks and actions of the frames")
+        costs = self.trajectory_costs(frames, g_ada)
+        for task, actions, c in zip(frames.tasks, frames.actions, costs.tolist(), strict=True):
+            self.cost_table[task, self.trajectory_index(actions)] = c
+        expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
+                               zip(frames.tasks, frames.actions, strict=True)])
+        head = TaskFrames(frames.memory[:, :self.depth], None if frames.ref is None else
+                          frames.ref[:, :self.depth], [])
+        logits = self.policy_logits(head)  # frames 0..n-1: the states actions are chosen in
+        loss = F.cross_entropy(logits.flatten(0, 1), expert.flatten(), ignore_index=-1)
+        agree = (logits.argmax(-1) == expert)[expert >= 0].float().mean()
+        logs.update({"trajectory_cost": costs.mean().item(), "policy_loss": loss.item(),
+                     "policy_agreement": agree.item(), "table_coverage": self.coverage()})
+        return loss
+
+    def coverage(self) -> float:
+        """Fraction of (task, trajectory) pairs with a recorded cost."""
+        return float((~torch.isnan(self.cost_table)).float().mean()) if self.cost_table.numel() \
+            else 0.0
+
+    # --- the policy --------------------------------------------------------------------
+    def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
+        if not self.learned_policy:
+            return super().next_action(frames, rng)
+        return int(self.policy_logits(frames)[0, -1].argmax())
+
+    def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
+                         ) -> list[int] | None:
+        """Exhaustive exploration: epoch e takes the task's e-th trajectory in a per-task
+        random order, so after 4ⁿ epochs every trajectory of every task has been visited."""
+        if not self.learned_policy:
+            return None
+        n = self.n_actions ** depth
+        order = np.random.default_rng([self.cfg.seed, EXPLORE_STREAM, task]).permutation(n)
+        return [int(a) for a in np.unravel_index(order[epoch % n], (self.n_actions,) * depth)]
+
+
+def _task(out: dict[str, Any], i: int) -> dict[str, Any]:
+    """Task ``i`` of (B, Q, ·) outputs, as a batch of one (auxiliary layers included)."""
+    res: dict[str, Any] = {k: out[k][i:i + 1] for k in ("logits", "boxes", "embed")}
+    if "aux" in out:
+        res["aux"] = [_task(a, i) for a in out["aux"]]
+    return res

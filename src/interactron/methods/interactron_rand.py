@@ -1,0 +1,11 @@
+"""Interactron-Rand: Interactron with the random policy P_rand instead of a learned one (no
+policy tokens, no trajectory table); the same learned loss and meta-training."""
+
+from __future__ import annotations
+
+from interactron.methods.interactron import Interactron
+
+
+class InteractronRand(Interactron):
+    name = "interactron-rand"
+    learned_policy = False

@@ -1,0 +1,31 @@
+"""Multi-frame baseline: the supervisor as a fusion layer over all frames, trained directly on
+frame 0's labels. Its class and box heads correct frame 0's detections (residuals in logit
+space, zero at initialisation, so training starts from the single-frame detector)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from interactron.data.features import TaskFrames
+from interactron.methods.base import SupervisorMethod, frame
+from interactron.models.detr.box_ops import inverse_sigmoid
+
+
+class MultiFrame(SupervisorMethod):
+    name = "multi-frame"
+
+    def predict(self, frames: TaskFrames) -> dict[str, Any]:
+        out = self.decode(self.theta(), frames, per_task=False)
+        images = self.image_tokens(frames)
+        d_logits, d_boxes = self.supervisor.fuse(images, out["embed"], out["logits"],
+                                                 out["boxes"])
+        f0 = frame(out, 0)
+        return {"logits": f0["logits"] + d_logits, "embed": f0["embed"],
+                "boxes": (inverse_sigmoid(f0["boxes"]) + d_boxes).sigmoid()}
+
+    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
+        loss = self.detection_loss(self.predict(frames), [t[0] for t in frames.targets])
+        loss.backward()
+        return {"loss": loss.item()}

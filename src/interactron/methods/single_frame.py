@@ -1,0 +1,9 @@
+"""Single-frame baseline: the pretrained detector on frame 0, no movement, no adaptation."""
+
+from __future__ import annotations
+
+from interactron.methods.base import Method
+
+
+class SingleFrame(Method):
+    name = "single-frame"

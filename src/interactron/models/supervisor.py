@@ -1,0 +1,155 @@
+"""The supervisor: a GPT-style (pre-LN, GELU) transformer over the frames of a task.
+
+Tokens are frame-major: each frame contributes its image tokens (the frozen encoder memory,
+average-pooled to ``image_pool``² cells and projected) followed by its detection tokens (query
+embedding ‖ class logits ‖ box, projected). Every slot has a learned positional embedding.
+Heads read the outputs: ``loss_head`` gives one vector per detection token (the learned loss
+is the L2 norm of all of them), ``fuse_*`` decode frame 0's detection tokens into class and box
+corrections (the multi-frame baseline), and ``policy_head`` maps policy tokens to action logits.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from interactron.config import SupervisorConfig
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block: x + attn(ln(x)), then x + mlp(ln(x))."""
+
+    def __init__(self, width: int, n_heads: int, mlp_ratio: int, dropout: float) -> None:
+        super().__init__()
+        if width % n_heads:
+            raise ValueError(f"supervisor width {width} is not divisible by n_heads {n_heads}")
+        self.n_heads, self.dropout = n_heads, dropout
+        self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.qkv, self.proj = nn.Linear(width, 3 * width), nn.Linear(width, width)
+        self.mlp = nn.Sequential(nn.Linear(width, mlp_ratio * width), nn.GELU(),
+                                 nn.Linear(mlp_ratio * width, width))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        b, t, w = x.shape
+        h = self.n_heads
+        q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
+        att = (q @ k.transpose(-2, -1)) * (w // h) ** -0.5  # written out: twice differentiable
+        if mask is not None:  # True = may attend
+            att = att.masked_fill(~mask, float("-inf"))
+        att = F.dropout(att.softmax(-1), self.dropout, self.training)
+        x = x + self.drop(self.proj((att @ v).transpose(1, 2).reshape(b, t, w)))
+        return x + self.drop(self.mlp(self.ln2(x)))
+
+
+def head(width: int, out: int, layers: int) -> nn.Sequential:
+    """``layers`` linear layers of hidden size ``width`` separated by GELU."""
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods.append(nn.Linear(width, out if i == layers - 1 else width))
+        if i < layers - 1:
+            mods.append(nn.GELU())
+    return nn.Sequential(*mods)
+
+
+class Supervisor(nn.Module):
+    """Learned loss (and fusion / policy heads) over ``frames`` frames of a task.
+
+    Sizes come from the config and the detector: ``d_model`` (memory and query width),
+    ``class_dim`` (logit width), ``num_queries`` and the encoder's ``grid`` side.
+    """
+
+    def __init__(self, cfg: SupervisorConfig, frames: int, d_model: int, class_dim: int,
+                 num_queries: int, grid: int, n_actions: int = 4) -> None:
+        super().__init__()
+        self.cfg, self.frames, self.grid = cfg, frames, grid
+        self.pool = min(cfg.image_pool, grid) if cfg.image_pool else grid
+        self.image_tokens, self.det_tokens = self.pool ** 2, num_queries
+        self.frame_tokens = self.image_tokens + self.det_tokens
+        w = cfg.width
+        self.image_embed = nn.Linear(d_model, w)
+        self.det_embed = nn.Linear(d_model + class_dim + 4, w)
+        self.pos = nn.Parameter(torch.zeros(frames * self.frame_tokens, w))
+        self.policy_tokens = nn.Parameter(torch.zeros(max(frames - 1, 1), w))
+        nn.init.normal_(self.pos, std=0.02)
+        nn.init.normal_(self.policy_tokens, std=0.02)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.blocks = nn.ModuleList(Block(w, cfg.n_heads, cfg.mlp_ratio, cfg.dropout)
+                                    for _ in range(cfg.layers))
+        self.ln_f = nn.LayerNorm(w)
+        self.loss_head = head(w, cfg.loss_dim, cfg.head_layers)
+        self.fuse_class = head(w, class_dim, cfg.head_layers)
+        self.fuse_box = head(w, 4, cfg.head_layers)
+        self.policy_head = head(w, n_actions, cfg.head_layers)
+        for h in (self.fuse_class, self.fuse_box):  # fusion starts as the identity correction
+            nn.init.zeros_(h[-1].weight)
+            nn.init.zeros_(h[-1].bias)
+
+    def pooled(self, memory: Tensor) -> Tensor:
+        """(..., grid², d) encoder memory -> (..., pool², d) average-pooled image tokens."""
+        if self.pool == self.grid:
+            return memory
+        lead, d = memory.shape[:-2], memory.shape[-1]
+        m = memory.reshape(-1, self.grid, self.grid, d).permute(0, 3, 1, 2)
+        m = F.adaptive_avg_pool2d(m, self.pool).flatten(2).transpose(1, 2)
+        return m.reshape(*lead, self.image_tokens, d)
+
+    def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+        """Frame-major input sequence (B, F·(P+Q), width) with positions added.
+
+        ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·).
+        """
+        b, f = images.shape[:2]
+        img = self.image_embed(images)
+        det = self.det_embed(torch.cat([embed, logits, boxes], -1))
+        x = torch.cat([img, det], 2).reshape(b, f * self.frame_tokens, -1)
+        return self.drop(x + self.pos[: x.shape[1]])
+
+    def encode(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        for block in self.blocks:
+            x = block(x, mask)
+        return self.ln_f(x)
+
+    def forward(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+        """Bidirectional pass over all frames: output tokens (B, F, P+Q, width)."""
+        b, f = images.shape[:2]
+        out = self.encode(self.tokens(images, embed, logits, boxes))
+        return out.reshape(b, f, self.frame_tokens, -1)
+
+    def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                     ) -> Tensor:
+        """L_ada per task (B,): the L2 norm of the loss head over every detection token."""
+        out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
+        return self.loss_head(out).flatten(1).norm(dim=1)
+
+    def policy_mask(self, frames: int) -> Tensor:
+        """Block-causal mask (True = may attend) of the policy sequence of ``frames`` frames.
+
+        Frame f's tokens and the policy token after it see the tokens of frames ≤ f only, so
+        the action chosen after frame f cannot depend on later frames: training with this mask
+        computes exactly what step-by-step inference computes.
+        """
+        frame_of = torch.cat([torch.full((self.frame_tokens,), f) for f in range(frames)]
+                             + [torch.arange(frames)])
+        return frame_of[None, :] <= frame_of[:, None]
+
+    def policy(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+        """Action logits (B, F, A): one policy token after each of the F frames given.
+
+        The logits after frame t depend on frames ≤ t only (see :meth:`policy_mask`).
+        """
+        b, f = images.shape[:2]
+        if f > len(self.policy_tokens):
+            raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got {f} "
+                             "frames to decide after")
+        x = self.tokens(images, embed, logits, boxes)
+        x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)
+        out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
+        return self.policy_head(out)
+
+    def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+             ) -> tuple[Tensor, Tensor]:
+        """Multi-frame fusion: (logit, box-in-logit-space) corrections for frame 0's queries."""
+        out = self.forward(images, embed, logits, boxes)[:, 0, self.image_tokens:]
+        return self.fuse_class(out), self.fuse_box(out)

@@ -1,0 +1,237 @@
+"""`interactron train`: the one training loop, for every trainable method.
+
+A step takes a batch of training tasks, lets the method's policy choose each task's trajectory
+in the stored action tree, reads those frames from the feature cache, asks the method to fill
+the gradients (for Interactron: one meta-step of Algorithm 1), clips and applies them with Adam.
+Batch order and trajectories are functions of (seed, step), and ``state.pt`` holds everything
+else, so a killed run resumed with the same command ends with the same weights.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from interactron.config import Config
+from interactron.data.features import FeatureCache, TaskFrames, build_cache
+from interactron.data.store import Store
+from interactron.data.tree import follow
+from interactron.evaluate import evaluate_method
+from interactron.methods import METHODS, TRAINABLE, Method, build_method
+from interactron.pretrain import batch_indices, build_criterion, load_detector
+from interactron.runlog import RunLog
+from interactron.viz import plot_training_curve
+
+TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
+
+
+def run_dir(cfg: Config, method: str) -> Path:
+    return Path(cfg.train.out) / method / f"seed{cfg.seed}"
+
+
+def lr_factor(step: int, total: int, warmup: int) -> float:
+    """Linear warm-up, then linear annealing to zero (the paper's schedule)."""
+    if step < warmup:
+        return (step + 1) / warmup
+    return max(0.0, 1 - (step - warmup) / max(1, total - warmup))
+
+
+def trainable_state(method: Method) -> dict[str, torch.Tensor]:
+    """The parameters training changes (θ and φ), by state-dict name."""
+    return {n: p.detach().clone() for n, p in method.named_parameters() if p.requires_grad}
+
+
+class WeightAverage:
+    """Uniform running mean of the trainable weights, one sample per epoch end."""
+
+    def __init__(self, state: dict[str, Any] | None = None) -> None:
+        self.count = 0 if state is None else state["count"]
+        self.mean: dict[str, torch.Tensor] = {} if state is None else state["mean"]
+
+    def add(self, weights: dict[str, torch.Tensor]) -> None:
+        self.count += 1
+        if self.count == 1:
+            self.mean = {k: v.detach().clone().double() for k, v in weights.items()}
+        else:
+            for k, v in weights.items():
+                self.mean[k] += (v.double() - self.mean[k]) / self.count
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        return {k: v.float() for k, v in self.mean.items()}
+
+    def state(self) -> dict[str, Any]:
+        return {"count": self.count, "mean": self.mean}
+
+
+def prepare(cfg: Config, name: str, progress: bool = True
+            ) -> tuple[Method, Store, FeatureCache, FeatureCache]:
+    """The method around the pretrained detector, the store and both splits' feature caches."""
+    t = cfg.train
+    detector, det_cfg, meta = load_detector(t.detector)
+    if det_cfg.detector != cfg.detector:
+        raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
+                              "its config (or point train.detector to a matching checkpoint)")
+    store = Store(cfg.store)
+    if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
+        raise CheckpointError(f"{t.detector} was trained on other categories or image size "
+                              f"than store {store.root}")
+    caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
+                          progress=progress) for split in ("train", "test")]
+    torch.manual_seed(cfg.seed)
+    method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
+                          caches[0].depth + 1, caches[0].num_tasks)
+    return method, store, caches[0], caches[1]
+
+
+def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: list[int],
+                 rngs: list[np.random.Generator]) -> TaskFrames:
+    """The frames of a training batch: each task's trajectory (the method's exploration
+    schedule, or else its policy) read from the cache, with tasks and actions attached."""
+    states, actions = [], []
+    for k, epoch, rng in zip(tasks, epochs, rngs, strict=True):
+        tree = cache.tree(k)
+        acts = method.training_actions(k, epoch, cache.depth, rng)
+        if acts is None:
+            states.append(method.trajectory(tree, cache.depth, rng, lambda s, k=k: cache.gather(
+                [k], [s])))
+        else:
+            states.append(follow(tree, acts))
+            actions.append(acts)
+    frames = cache.gather(tasks, states)
+    frames.tasks, frames.actions = list(tasks), actions or None
+    return frames
+
+
+def train(cfg: Config, name: str, out: str | Path | None = None,
+          max_minutes: float | None = None, max_steps: int | None = None,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) ``name``; returns the final test metrics of the averaged weights."""
+    if name not in TRAINABLE:
+        raise ValueError(f"method '{name}' has nothing to train; trainable: "
+                         f"{', '.join(TRAINABLE)}")
+    t = cfg.train
+    torch.set_num_threads(t.threads)
+    out = Path(out) if out is not None else run_dir(cfg, name)
+    method, store, train_cache, test_cache = prepare(cfg, name, progress)
+    method.train()
+    groups = method.param_groups()
+    opt = torch.optim.Adam(groups)
+    base_lrs = [g["lr"] for g in groups]
+    n_tasks = train_cache.num_tasks
+    b = t.batch_size
+    steps_per_epoch = n_tasks / b  # batches run on across epoch boundaries
+    total = math.ceil(t.epochs * n_tasks / b)
+
+    def epoch_at(step: int) -> int:  # completed epochs after ``step`` steps
+        return min(t.epochs, step * b // n_tasks)
+
+    average_from = max(0, t.epochs - t.average_last)  # epochs after which weights are averaged
+    step, elapsed, average, skipped = 0, 0.0, WeightAverage(), 0
+    if (out / "state.pt").is_file():
+        state = torch.load(out / "state.pt", weights_only=False)
+        if state["method"] != name:
+            raise CheckpointError(f"{out} holds a {state['method']} run, not {name}; "
+                                  "choose another --out")
+        method.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, elapsed, skipped = state["step"], state["elapsed_s"], state["skipped"]
+        average = WeightAverage(state["average"])
+    meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n_tasks,
+            "categories": store.categories,
+            "image_size": store.image_size, "detector": t.detector}
+    out.mkdir(parents=True, exist_ok=True)
+    log = RunLog(out)
+    record = log.record
+    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not progress,
+               dynamic_ncols=True)
+    start = time.perf_counter() - elapsed
+
+    def checkpoint(final: bool = False) -> None:
+        now = time.perf_counter() - start
+        state = {"method": name, "model": method.state_dict(), "optimizer": opt.state_dict(),
+                 "step": step, "elapsed_s": now, "skipped": skipped, "average": average.state()}
+        save_checkpoint(out, method, cfg, {**meta, "step": step, "elapsed_s": now,
+                                           "averaged_epochs": average.count if final else 0},
+                        state)
+
+    stopped = False
+    while step < total:
+        if (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes) or (
+                max_steps is not None and step >= max_steps):
+            stopped = True
+            break
+        tasks = batch_indices(step, b, n_tasks, cfg.seed)
+        epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
+        frames = batch_frames(method, train_cache, tasks, epochs, [
+            np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks])
+        for g, base in zip(opt.param_groups, base_lrs, strict=True):
+            g["lr"] = base * lr_factor(step, total, t.warmup)
+        opt.zero_grad(set_to_none=True)
+        logs = method.backward(frames, np.random.default_rng([cfg.seed, step]))
+        norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
+                 for g in opt.param_groups}
+        if all(math.isfinite(v) for v in norms.values()):
+            opt.step()
+        else:
+            skipped += 1
+        step += 1
+        bar.update(1)
+        if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
+            average.add(trainable_state(method))  # once after each of the last K epochs
+        if step % t.log_every == 0 or step == 1:
+            bar.set_postfix(loss=f"{logs['loss']:.3f}")
+            record({"step": step, "epoch": step / steps_per_epoch,
+                    "minutes": (time.perf_counter() - start) / 60, **logs,
+                    **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
+                    "lr": opt.param_groups[0]["lr"]})
+        if step % t.checkpoint_every == 0:
+            checkpoint()
+        if (t.eval_every and epoch_at(step) > epoch_at(step - 1)
+                and epoch_at(step) % t.eval_every == 0 and step < total):
+            m = evaluate_method(method, test_cache, store, "test", cfg.seed)
+            record({"step": step, "epoch": step / steps_per_epoch,
+                    "minutes": (time.perf_counter() - start) / 60,
+                    **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+    bar.close()
+    if stopped:
+        checkpoint()
+        log.close()
+        return {"stopped_at_step": step}
+    if average.count:  # the final model is the uniform average of the last epochs' weights
+        method.load_state_dict({**method.state_dict(), **average.weights()})
+    metrics = evaluate_method(method, test_cache, store, "test", cfg.seed)
+    record({"step": step, "epoch": step / steps_per_epoch,
+            "minutes": (time.perf_counter() - start) / 60, "averaged_epochs": average.count,
+            **{f"test_{k}": v for k, v in metrics.items() if k != "per_class"}})
+    checkpoint(final=True)
+    (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
+    log.close()
+    plot_training_curve(out / "log.jsonl", out / "curve.png")
+    return metrics
+
+
+def load_method(directory: str | Path) -> Method:
+    """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``."""
+    d = Path(directory)
+    weights, cfg, meta = read_checkpoint(d)
+    name = meta.get("method", "single-frame")
+    if name not in METHODS:
+        raise CheckpointError(f"{d}: unknown method '{name}'")
+    from interactron.models.detr.detector import Detector
+
+    detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
+    method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
+                          meta.get("frames", 1), meta.get("train_tasks", 0))
+    from interactron.checkpoint import load_weights
+
+    load_weights(method if name in TRAINABLE else detector, weights, str(d))
+    method.categories = meta["categories"]
+    return method.eval()

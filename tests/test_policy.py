@@ -1,0 +1,88 @@
+"""The learned policy: IFGA, the trajectory table, P_exp, causal policy tokens, exploration."""
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from interactron.data.features import TaskFrames
+
+from .conftest import smoke_config, train_overrides
+from .test_methods import B, F, tiny_method
+
+torch.set_num_threads(1)
+
+
+def test_ifga_is_zero_for_identical_gradients_and_positive_otherwise() -> None:
+    method, frames = tiny_method("interactron", "train.alpha=0.01")
+    g_det = method.detection_gradients(frames)
+    assert torch.equal(method.ifga(frames, g_det), torch.zeros(B))
+    shifted = {k: v.clone() for k, v in g_det.items()}
+    first = next(iter(shifted))
+    shifted[first][1].view(-1)[0] += 0.5  # task 1 only, one element, by 0.5
+    ifga = method.ifga(frames, shifted)
+    assert ifga[0].item() == 0.0 and abs(ifga[1].item() - 0.5) < 1e-6
+    g_ada = method.inner_gradients(method.theta(), frames, create_graph=False)
+    assert (method.ifga(frames, g_ada) > 0).all(), "a random supervisor cannot match L_det"
+
+
+def test_expert_policy_picks_the_lowest_recorded_completion() -> None:
+    method, _ = tiny_method("interactron")  # depth F-1 = 2: 16 trajectories
+    method.cost_table = torch.full((1, 16), float("nan"), dtype=torch.float64)
+    for actions, cost in (((0, 1), 5.0), ((2, 3), 1.0), ((2, 0), 3.0), ((1, 1), 0.5)):
+        method.cost_table[0, method.trajectory_index(list(actions))] = cost
+    assert method.expert_actions(0, [0, 0]) == [1, 1]  # best overall starts with 1; after 0 → 1
+    assert method.expert_actions(0, [2, 1]) == [1, 3]  # after 2, the best completion is 3
+    assert method.expert_actions(0, [3, 0]) == [1, -1]  # nothing recorded after 3
+    method.cost_table[0, method.trajectory_index([1, 1])] = 9.0  # revisits overwrite
+    assert method.expert_actions(0, [0, 0]) == [2, 1]
+
+
+def test_policy_tokens_cannot_see_later_frames() -> None:
+    method, frames = tiny_method("interactron")
+    n = F - 1  # decisions: after frames 0 .. n-1
+
+    def logits_of(memory: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return method.policy_logits(TaskFrames(memory, frames.ref[:, :memory.shape[1]], []))
+
+    logits = logits_of(frames.memory[:, :n])
+    later = frames.memory[:, :n].clone()
+    later[:, 1] += torch.randn_like(later[:, 1])
+    changed = logits_of(later)
+    assert logits.shape == (B, n, 4)
+    torch.testing.assert_close(changed[:, 0], logits[:, 0], rtol=0, atol=0)
+    assert not torch.allclose(changed[:, 1], logits[:, 1])
+    torch.testing.assert_close(logits_of(frames.memory[:, :1]), logits[:, :1], rtol=1e-5,
+                               atol=1e-6)
+
+
+def test_exploration_visits_every_trajectory() -> None:
+    method, _ = tiny_method("interactron")
+    depth = 2
+    for task in (0, 5):
+        seen = [tuple(method.training_actions(task, e, depth, np.random.default_rng(0)))
+                for e in range(16)]
+        assert len(set(seen)) == 16
+    assert [method.training_actions(0, e, depth, None) for e in range(3)] != \
+        [method.training_actions(5, e, depth, None) for e in range(3)]
+
+
+def test_policy_training_fills_the_table_and_it_survives_resume(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    from interactron.train import load_method, train
+
+    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=16",
+            "train.eval_every=0", "train.average_last=1"]
+    cfg = smoke_config(*over)
+    out = tmp_path / "run"
+    train(cfg, "interactron", out, max_steps=10, progress=False)
+    state = torch.load(out / "state.pt", weights_only=False)
+    table = state["model"]["cost_table"]
+    assert 0 < int((~torch.isnan(table)).sum()) <= 10 * cfg.train.batch_size
+    train(cfg, "interactron", out, progress=False)
+    train(cfg, "interactron", tmp_path / "straight", progress=False)
+    a, b = load_method(out), load_method(tmp_path / "straight")
+    assert torch.equal(a.cost_table.isnan(), b.cost_table.isnan())
+    assert torch.equal(a.cost_table.nan_to_num(), b.cost_table.nan_to_num())
+    assert not a.cost_table.isnan().any(), "16 epochs visit all 16 trajectories of each task"
