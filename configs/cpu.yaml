@@ -96,8 +96,10 @@ train:
   theta_frames: first
   phi_frames: all
   trajectory_cost: ifga
+  explore_per_step: 1
   average_last: 2
   feature_dtype: float16
+  max_bad_steps: 10
   threads: 1
   log_every: 10
   eval_every: 2

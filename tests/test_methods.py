@@ -312,3 +312,28 @@ def test_cached_single_frame_evaluation_equals_the_image_path(smoke_store: Path,
     b = evaluate_single_frame(model.detector, store, "test")
     assert a["AP50"] == pytest.approx(b["AP50"], abs=1e-6)
     assert dataclasses.is_dataclass(model.cfg)
+
+
+def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.pretrain import load_detector
+    from interactron.train import TrainingError, train
+
+    detector = tmp_path / "detector"  # a private copy whose cached features get corrupted
+    shutil.copytree(smoke_detector, detector, ignore=shutil.ignore_patterns("features"))
+    det, _, _ = load_detector(detector)
+    cache = build_cache(det, detector, Store(smoke_store), "train", "float16", progress=False)
+    memory = np.load(cache.dir / "memory.npy", mmap_mode="r+")
+    memory[:] = np.nan  # fault injection: every training frame is broken
+    memory.flush()
+    del memory
+    over = [*train_overrides(smoke_store, detector, tmp_path), "train.max_bad_steps=3",
+            "train.eval_every=0"]
+    with pytest.raises(TrainingError, match="3 steps in a row"):
+        train(smoke_config(*over), "interactron-rand", tmp_path / "run", progress=False)
+    log = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [e["skipped_step"] for e in log if "skipped_step" in e] == [1, 2, 3]

@@ -2,7 +2,6 @@
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from interactron.data.features import TaskFrames
@@ -61,28 +60,30 @@ def test_exploration_visits_every_trajectory() -> None:
     method, _ = tiny_method("interactron")
     depth = 2
     for task in (0, 5):
-        seen = [tuple(method.training_actions(task, e, depth, np.random.default_rng(0)))
-                for e in range(16)]
+        seen = [tuple(method.training_actions(task, e, depth, None)[0]) for e in range(16)]
         assert len(set(seen)) == 16
     assert [method.training_actions(0, e, depth, None) for e in range(3)] != \
         [method.training_actions(5, e, depth, None) for e in range(3)]
+    method.cfg.train.explore_per_step = 4  # 4 a step: all 16 in 4 epochs, none twice
+    walked = [tuple(a) for e in range(4) for a in method.training_actions(0, e, depth, None)]
+    assert len(walked) == 16 and len(set(walked)) == 16
 
 
 def test_policy_training_fills_the_table_and_it_survives_resume(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     from interactron.train import load_method, train
 
-    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=16",
-            "train.eval_every=0", "train.average_last=1"]
+    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=8",
+            "train.eval_every=0", "train.average_last=1", "train.explore_per_step=2"]
     cfg = smoke_config(*over)
     out = tmp_path / "run"
     train(cfg, "interactron", out, max_steps=10, progress=False)
     state = torch.load(out / "state.pt", weights_only=False)
     table = state["model"]["cost_table"]
-    assert 0 < int((~torch.isnan(table)).sum()) <= 10 * cfg.train.batch_size
+    assert 0 < int((~torch.isnan(table)).sum()) <= 10 * cfg.train.batch_size * 2
     train(cfg, "interactron", out, progress=False)
     train(cfg, "interactron", tmp_path / "straight", progress=False)
     a, b = load_method(out), load_method(tmp_path / "straight")
     assert torch.equal(a.cost_table.isnan(), b.cost_table.isnan())
     assert torch.equal(a.cost_table.nan_to_num(), b.cost_table.nan_to_num())
-    assert not a.cost_table.isnan().any(), "16 epochs visit all 16 trajectories of each task"
+    assert not a.cost_table.isnan().any(), "8 epochs x 2 visit all 16 trajectories of a task"

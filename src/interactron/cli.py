@@ -205,6 +205,7 @@ def train(
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
     from interactron.methods import TRAINABLE
+    from interactron.train import TrainingError
     from interactron.train import train as run_train
 
     if method not in TRAINABLE:
@@ -212,7 +213,7 @@ def train(
     cfg = _load(config, overrides)
     try:
         metrics = run_train(cfg, method, out, max_minutes)
-    except (StoreError, CheckpointError) as exc:
+    except (StoreError, CheckpointError, TrainingError) as exc:
         _fail(str(exc))
     if "AP50" in metrics:
         _print_metrics(f"{method} (test, frame 0)", metrics)

@@ -147,8 +147,11 @@ class TrainConfig:
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
     trajectory_cost: Literal["ifga", "adapted_loss"] = "ifga"  # the policy's target: lowest
     # IFGA (paper) or lowest post-adaptation frame-0 loss (the authors' code)
+    explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
+    # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs
     feature_dtype: Literal["float16", "float32"] = "float16"  # cached encoder outputs
+    max_bad_steps: int = 10  # NaN/inf gradients in a row (each step skipped) before giving up
     threads: int = 1
     log_every: int = 10  # steps
     eval_every: int = 2  # epochs; test metrics are logged for the curve, never used to select

@@ -33,6 +33,10 @@ from interactron.viz import plot_training_curve
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
 
 
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. the gradients keep coming out NaN)."""
+
+
 def run_dir(cfg: Config, method: str) -> Path:
     return Path(cfg.train.out) / method / f"seed{cfg.seed}"
 
@@ -95,18 +99,24 @@ def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: 
                  rngs: list[np.random.Generator]) -> TaskFrames:
     """The frames of a training batch: each task's trajectory (the method's exploration
     schedule, or else its policy) read from the cache, with tasks and actions attached."""
-    states, actions = [], []
+    states, actions, extra = [], [], []
     for k, epoch, rng in zip(tasks, epochs, rngs, strict=True):
         tree = cache.tree(k)
-        acts = method.training_actions(k, epoch, cache.depth, rng)
-        if acts is None:
+        planned = method.training_actions(k, epoch, cache.depth, rng)
+        if planned is None:
             states.append(method.trajectory(tree, cache.depth, rng, lambda s, k=k: cache.gather(
                 [k], [s])))
         else:
-            states.append(follow(tree, acts))
-            actions.append(acts)
+            states.append(follow(tree, planned[0]))
+            actions.append(planned[0])
+            extra += [(k, a) for a in planned[1:]]
     frames = cache.gather(tasks, states)
     frames.tasks, frames.actions = list(tasks), actions or None
+    if extra:
+        explored = cache.gather([k for k, _ in extra], [follow(cache.tree(k), a)
+                                                         for k, a in extra])
+        explored.tasks, explored.actions = [k for k, _ in extra], [a for _, a in extra]
+        frames.explored = explored
     return frames
 
 
@@ -134,7 +144,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
         return min(t.epochs, step * b // n_tasks)
 
     average_from = max(0, t.epochs - t.average_last)  # epochs after which weights are averaged
-    step, elapsed, average, skipped = 0, 0.0, WeightAverage(), 0
+    step, elapsed, average, skipped, in_row = 0, 0.0, WeightAverage(), 0, 0
     if (out / "state.pt").is_file():
         state = torch.load(out / "state.pt", weights_only=False)
         if state["method"] != name:
@@ -180,8 +190,16 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
                  for g in opt.param_groups}
         if all(math.isfinite(v) for v in norms.values()):
             opt.step()
-        else:
-            skipped += 1
+            in_row = 0
+        else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
+            skipped, in_row = skipped + 1, in_row + 1
+            record({"step": step + 1, "skipped_step": step + 1,
+                    **{f"grad_norm_{k}": v for k, v in norms.items()}})
+            if in_row >= t.max_bad_steps:
+                raise TrainingError(
+                    f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients and were "
+                    "skipped; lower train.alpha or the learning rates (a rerun resumes from "
+                    f"the last checkpoint in {out})")
         step += 1
         bar.update(1)
         if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:

@@ -39,6 +39,7 @@ class TaskFrames:
     targets: list[list[dict[str, Tensor]]]
     tasks: list[int] | None = None
     actions: list[list[int]] | None = None
+    explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
 
 
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:

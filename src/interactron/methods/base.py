@@ -70,8 +70,9 @@ class Method(nn.Module):
         return states
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
-                         ) -> list[int] | None:
-        """Actions to take in training (None: follow the policy, as at test time)."""
+                         ) -> list[list[int]] | None:
+        """Trajectories to take in training: the first is trained on, any others are only
+        explored (scored). None: follow the policy, as at test time."""
         return None
 
     # --- detector pieces ----------------------------------------------------------------

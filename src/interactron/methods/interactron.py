@@ -167,22 +167,37 @@ class Interactron(SupervisorMethod):
         return self.supervisor.policy(self.image_tokens(frames), out["embed"], out["logits"],
                                       out["boxes"])
 
-    def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
-        """Record each trajectory's cost, then L_pol = −P_expᵀ log P_int along it."""
+    def record_costs(self, frames: TaskFrames, costs: Tensor) -> None:
+        """Store each trajectory's latest cost in the table (revisits overwrite)."""
         if frames.tasks is None or frames.actions is None:
             raise ValueError("policy training needs the tasks and actions of the frames")
-        costs = self.trajectory_costs(frames, g_ada)
         for task, actions, c in zip(frames.tasks, frames.actions, costs.tolist(), strict=True):
             self.cost_table[task, self.trajectory_index(actions)] = c
-        expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
-                               zip(frames.tasks, frames.actions, strict=True)])
-        head = TaskFrames(frames.memory[:, :self.depth], None if frames.ref is None else
-                          frames.ref[:, :self.depth], [])
-        logits = self.policy_logits(head)  # frames 0..n-1: the states actions are chosen in
-        loss = F.cross_entropy(logits.flatten(0, 1), expert.flatten(), ignore_index=-1)
-        agree = (logits.argmax(-1) == expert)[expert >= 0].float().mean()
+
+    def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
+        """Record the cost of every trajectory taken or explored, then L_pol = −P_expᵀ log P_int
+        along each of them (the frames before each action are the policy's input)."""
+        costs = self.trajectory_costs(frames, g_ada)
+        self.record_costs(frames, costs)
+        walked = [frames]
+        if frames.explored is not None:  # more trajectories of the same tasks: scored only
+            x = frames.explored
+            theta = {k: v.detach() for k, v in self.theta().items()}
+            self.record_costs(x, self.trajectory_costs(x, self.inner_gradients(theta, x, False)))
+            walked.append(x)
+        losses, agree = [], []
+        for w in walked:
+            expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
+                                   zip(w.tasks, w.actions, strict=True)])
+            logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
+                w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], []))
+            losses.append(F.cross_entropy(logits.flatten(0, 1), expert.flatten(),
+                                          ignore_index=-1, reduction="sum"))
+            agree.append((logits.argmax(-1) == expert)[expert >= 0].float())
+        loss = sum(losses) / sum(len(a) for a in agree)
         logs.update({"trajectory_cost": costs.mean().item(), "policy_loss": loss.item(),
-                     "policy_agreement": agree.item(), "table_coverage": self.coverage()})
+                     "policy_agreement": torch.cat(agree).mean().item(),
+                     "table_coverage": self.coverage()})
         return loss
 
     def coverage(self) -> float:
@@ -197,14 +212,17 @@ class Interactron(SupervisorMethod):
         return int(self.policy_logits(frames)[0, -1].argmax())
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
-                         ) -> list[int] | None:
-        """Exhaustive exploration: epoch e takes the task's e-th trajectory in a per-task
-        random order, so after 4ⁿ epochs every trajectory of every task has been visited."""
+                         ) -> list[list[int]] | None:
+        """Exhaustive exploration: a per-task random order of all 4ⁿ trajectories, walked
+        ``explore_per_step`` at a time (the first is trained on, the others only scored), so
+        after 4ⁿ / explore_per_step epochs every trajectory of every task has been visited."""
         if not self.learned_policy:
             return None
-        n = self.n_actions ** depth
+        n, k = self.n_actions ** depth, self.cfg.train.explore_per_step
         order = np.random.default_rng([self.cfg.seed, EXPLORE_STREAM, task]).permutation(n)
-        return [int(a) for a in np.unravel_index(order[epoch % n], (self.n_actions,) * depth)]
+        return [[int(a) for a in np.unravel_index(order[(epoch * k + j) % n],
+                                                  (self.n_actions,) * depth)]
+                for j in range(min(k, n))]
 
 
 def _task(out: dict[str, Any], i: int) -> dict[str, Any]:

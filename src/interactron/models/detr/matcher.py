@@ -41,7 +41,10 @@ class HungarianMatcher:
             c_bbox = torch.cdist(boxes[b], tboxes, p=1)
             c_giou = -generalized_iou(cxcywh_to_xyxy(boxes[b]), cxcywh_to_xyxy(tboxes))
             cost = self.cost_class * c_class + self.cost_bbox * c_bbox + self.cost_giou * c_giou
-            rows, cols = linear_sum_assignment(cost.detach().cpu().numpy())
+            # non-finite predictions still get matched (their loss, and gradient, stay NaN
+            # so that the trainer can skip the step) instead of crashing scipy
+            cost = torch.nan_to_num(cost.detach(), nan=1e8, posinf=1e8, neginf=-1e8)
+            rows, cols = linear_sum_assignment(cost.cpu().numpy())
             out.append((torch.as_tensor(rows, dtype=torch.int64),
                         torch.as_tensor(cols, dtype=torch.int64)))
         return out
