@@ -58,13 +58,13 @@ def main() -> None:
     untrained = method.inner_gradients(theta, frames, create_graph=False)
     print(f"{args.config}: {len(tasks)} training tasks, frame-0 loss {base:.3f} before the step")
     print("change of the frame-0 loss after θ ← θ − α g, by α:")
-    print(f"  {'θ':25s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in ALPHAS))
+    print(f"  {'θ':32s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in ALPHAS))
     for name, keep in SUBSETS.items():
         n = sum(v.numel() for k, v in theta.items() if keep(k))
         for label, g in (("true f0", true), ("random", untrained)):
             row = [loss_at({k: (a * g[k] if keep(k) else zero[k]) for k in theta}) - base
                    for a in ALPHAS]
-            print(f"  {name + f' ({n / 1e3:.0f} k)':25s} {label:10s} "
+            print(f"  {name + f' ({n / 1e3:.0f} k)':32s} {label:10s} "
                   + " ".join(f"{d:+8.3f}" for d in row))
 
 

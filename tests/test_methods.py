@@ -283,6 +283,13 @@ def test_train_evaluate_and_detect_from_python(smoke_store: Path, smoke_detector
         assert res.exit_code == 0, res.output
         metrics = json.loads((tmp_path / f"{method}.json").read_text())
         assert metrics["method"] == method and 0 <= metrics["AP50"] <= 1
+    res = runner.invoke(app, ["report", "--runs", str(tmp_path), "--out", str(tmp_path / "rep"),
+                              "--detector", str(smoke_detector)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "rep" / "results.json").read_text())["summary"]
+    assert set(summary) == {"single-frame", "multi-frame", "interactron-rand"}
+    assert summary["interactron-rand"]["AP50"] == pytest.approx(metrics["AP50"])  # last trained
+    assert (tmp_path / "rep" / "curves.png").stat().st_size > 1000
     res = runner.invoke(app, ["train", "--method", "single-frame", "-c", str(SMOKE)])
     assert res.exit_code == 2 and "cannot be trained" in res.output
     res = runner.invoke(app, ["evaluate", "--checkpoint", str(tmp_path / "multi-frame" /

@@ -371,6 +371,26 @@ def run_agent(
         sim.close()
 
 
+@app.command()
+def report(
+    runs: Annotated[Path, typer.Option(help="Directory of trained runs ({method}/seed*/).")
+                    ] = Path("runs/cpu"),
+    out: Annotated[Path, typer.Option(help="Where results.md / .json / curves.png go.")
+                   ] = Path("runs/cpu/report"),
+    detector: Annotated[Path | None, typer.Option(
+        help="Pretrained detector for the single-frame row (default: RUNS/detector).")] = None,
+) -> None:
+    """The results table (mean ± std over seeds, next to the paper) and learning curves."""
+    import torch
+
+    from interactron.report import write_report
+
+    torch.set_num_threads(1)
+    path = write_report(runs, out, detector or runs / "detector")
+    typer.echo((path / "results.md").read_text())
+    typer.echo(f"wrote {path}")
+
+
 def main() -> None:  # pragma: no cover - console entry for `python -m interactron`
     app(prog_name="interactron")
 

@@ -139,6 +139,14 @@ def flat(out: dict[str, Any]) -> dict[str, Any]:
     return res
 
 
+def task_slice(out: dict[str, Any], i: int) -> dict[str, Any]:
+    """Task ``i`` of (B, Q, ·) outputs, as a batch of one (auxiliary layers included)."""
+    res: dict[str, Any] = {k: out[k][i:i + 1] for k in ("logits", "boxes", "embed")}
+    if "aux" in out:
+        res["aux"] = [task_slice(a, i) for a in out["aux"]]
+    return res
+
+
 def first_frame(frames: TaskFrames) -> TaskFrames:
     """Frame 0 of every task (targets too, where there are any)."""
     return TaskFrames(frames.memory[:, :1], None if frames.ref is None else frames.ref[:, :1],

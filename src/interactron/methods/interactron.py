@@ -18,7 +18,14 @@ from torch.func import grad, vmap
 
 from interactron.config import Config
 from interactron.data.features import TaskFrames
-from interactron.methods.base import Params, SupervisorMethod, first_frame, flat, frame
+from interactron.methods.base import (
+    Params,
+    SupervisorMethod,
+    first_frame,
+    flat,
+    frame,
+    task_slice,
+)
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 
@@ -123,7 +130,7 @@ class Interactron(SupervisorMethod):
         theta = {k: v.detach().expand(len(frames.targets), *v.shape).clone().requires_grad_()
                  for k, v in self.theta().items()}
         out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
-        losses = [self.detection_loss(_task(out, i), [f[0]]) for i, f in
+        losses = [self.detection_loss(task_slice(out, i), [f[0]]) for i, f in
                   enumerate(frames.targets)]
         grads = torch.autograd.grad(sum(losses), list(theta.values()), allow_unused=True)
         return {k: torch.zeros_like(v) if g is None else g
@@ -142,7 +149,7 @@ class Interactron(SupervisorMethod):
             theta = {k: v.detach() for k, v in self.theta().items()}
             adapted = self.inner_step(theta, {k: g.detach() for k, g in g_ada.items()})
             out = frame(self.decode(adapted, first_frame(frames), per_task=True), 0)
-            return torch.stack([self.detection_loss(_task(out, i), [f[0]])
+            return torch.stack([self.detection_loss(task_slice(out, i), [f[0]])
                                 for i, f in enumerate(frames.targets)])
 
     def trajectory_index(self, actions: list[int]) -> int:
@@ -223,11 +230,3 @@ class Interactron(SupervisorMethod):
         return [[int(a) for a in np.unravel_index(order[(epoch * k + j) % n],
                                                   (self.n_actions,) * depth)]
                 for j in range(min(k, n))]
-
-
-def _task(out: dict[str, Any], i: int) -> dict[str, Any]:
-    """Task ``i`` of (B, Q, ·) outputs, as a batch of one (auxiliary layers included)."""
-    res: dict[str, Any] = {k: out[k][i:i + 1] for k in ("logits", "boxes", "embed")}
-    if "aux" in out:
-        res["aux"] = [_task(a, i) for a in out["aux"]]
-    return res
