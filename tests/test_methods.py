@@ -290,6 +290,15 @@ def test_train_evaluate_and_detect_from_python(smoke_store: Path, smoke_detector
     assert set(summary) == {"single-frame", "multi-frame", "interactron-rand"}
     assert summary["interactron-rand"]["AP50"] == pytest.approx(metrics["AP50"])  # last trained
     assert (tmp_path / "rep" / "curves.png").stat().st_size > 1000
+    res = runner.invoke(app, ["run-agent", "--checkpoint", str(tmp_path / "interactron-rand" /
+                                                                "seed0"),
+                              "--out", str(tmp_path / "agent.png"), "--threshold", "0.0"])
+    assert res.exit_code == 0, res.output
+    assert "ground truth:" in res.output and "actions" in res.output
+    from PIL import Image
+
+    strip = Image.open(tmp_path / "agent.png")  # frozen, adapted, truth, then one per step
+    assert strip.width > 4 * 64 and strip.height > 64
     res = runner.invoke(app, ["train", "--method", "single-frame", "-c", str(SMOKE)])
     assert res.exit_code == 2 and "cannot be trained" in res.output
     res = runner.invoke(app, ["evaluate", "--checkpoint", str(tmp_path / "multi-frame" /

@@ -87,3 +87,19 @@ def test_policy_training_fills_the_table_and_it_survives_resume(
     assert torch.equal(a.cost_table.isnan(), b.cost_table.isnan())
     assert torch.equal(a.cost_table.nan_to_num(), b.cost_table.nan_to_num())
     assert not a.cost_table.isnan().any(), "8 epochs x 2 visit all 16 trajectories of a task"
+
+
+def test_live_agent_follows_the_learned_policy(smoke_store: Path, smoke_detector: Path,
+                                               tmp_path: Path) -> None:
+    from interactron.agent import run_episode
+    from interactron.train import load_method, train
+
+    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=1",
+            "train.eval_every=0", "train.average_last=1"]
+    train(smoke_config(*over), "interactron", tmp_path / "run", progress=False)
+    model = load_method(tmp_path / "run")
+    episode = run_episode(model, scene=3, seed=0)
+    assert len(episode.actions) == model.depth and len(episode.frames) == model.depth + 1
+    # the policy is deterministic (greedy): the same episode gives the same actions
+    assert run_episode(model, scene=3, seed=0).actions == episode.actions
+    assert {"render", "policy", "adapt_detect", "total"} <= set(episode.seconds)
