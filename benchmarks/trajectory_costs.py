@@ -49,11 +49,12 @@ def main() -> None:
     for t in tqdm(range(n), desc="test tasks"):
         tree = cache.tree(t)
         ifga, loss, dets = [], [], []
+        g_det = model.detection_gradients(cache.gather([t], [[0]]))  # f0: one per task
         for start in range(0, len(every), args.chunk):
             acts = every[start:start + args.chunk]
             frames = cache.gather([t] * len(acts), [follow(tree, a) for a in acts])
             g_ada = model.inner_gradients(theta, frames, create_graph=False)
-            ifga.append(model.ifga(frames, g_ada))
+            ifga.append(sum((g_ada[k] - g_det[k]).abs().flatten(1).sum(1) for k in g_det))
             with torch.no_grad():
                 adapted = model.inner_step(theta, g_ada)
                 out = frame(model.decode(adapted, first_frame(frames), per_task=True), 0)

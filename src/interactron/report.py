@@ -90,13 +90,15 @@ def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
 
 
 def plot_curves(runs: Path, png: Path) -> Path:
-    """Test AP50 (logged, never used for selection) against epochs, every method and seed."""
+    """Left: test AP50 (logged, never used for selection) against epochs, every method and
+    seed. Right: what the inner step gains on the training batches' frame-0 loss (percent of
+    the unadapted loss, averaged per epoch): how far the learned loss has been learned."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=110)
+    fig, (ax, gx) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=110)
     colours = {"multi-frame": "tab:orange", "interactron-rand": "tab:green",
                "interactron": "tab:red"}
     for method, colour in colours.items():
@@ -106,13 +108,25 @@ def plot_curves(runs: Path, png: Path) -> Path:
                 continue
             entries = [json.loads(x) for x in log.read_text().splitlines() if x]
             pts = [(e["epoch"], e["test_AP50"]) for e in entries if "test_AP50" in e]
+            label = f"{method} ({run.name})"
             if pts:
-                ax.plot(*zip(*pts, strict=True), "o-", color=colour, alpha=0.8, ms=3,
-                        label=method if k == 0 else None)
-    ax.set_xlabel("epoch (passes over the 1000 training tasks)")
+                ax.plot(*zip(*pts, strict=True), "o-", color=colour, alpha=0.5 + 0.5 * (k == 0),
+                        ms=3, label=label)
+            gains = [(int(e["epoch"]), 100 * e["inner_gain"] / e["loss_unadapted"])
+                     for e in entries if "inner_gain" in e]
+            if gains:
+                epochs = sorted({g[0] for g in gains})
+                gx.plot([x + 0.5 for x in epochs],
+                        [np.mean([g for x, g in gains if x == ep]) for ep in epochs], "o-",
+                        color=colour, alpha=0.5 + 0.5 * (k == 0), ms=3, label=label)
+    ax.set_xlabel("epoch (passes over the training tasks)")
     ax.set_ylabel("test AP50, frame 0")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    gx.set_xlabel("epoch")
+    gx.set_ylabel("inner-step gain, % of frame-0 loss (train)")
+    gx.axhline(0, color="grey", lw=0.8)
+    for a in (ax, gx):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png)
@@ -129,7 +143,18 @@ def write_report(runs: str | Path, out: str | Path, detector: str | Path | None 
     (out / "results.json").write_text(json.dumps({"summary": summary, "paper": PAPER},
                                                  indent=1))
     plot_curves(runs, out / "curves.png")
+    import datetime
+    import os
+    import platform
+
+    import torch
+
+    made = (f"`interactron report --runs {runs} --out {out}`, "
+            f"{datetime.date.today().isoformat()}, {platform.machine()} with "
+            f"{os.cpu_count()} CPUs, torch {torch.__version__}")
     (out / "results.md").write_text("# Results on the test tasks (frame 0)\n\n"
+                                    f"Made by {made}. Mean ± std over seeds; the single-"
+                                    "frame row is the pretrained detector.\n\n"
                                     + markdown_table(summary)
                                     + "\n\n![Learning curves](curves.png)\n")
     return out
