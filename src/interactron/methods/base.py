@@ -53,6 +53,7 @@ class Method(nn.Module):
 
     # --- policy -------------------------------------------------------------------------
     moves = False  # a single-frame method takes no action
+    looks = False  # whether the policy needs the frames seen so far (random ones do not)
     n_actions = 4  # MoveAhead, MoveBack, RotateLeft, RotateRight
 
     def next_action(self, frames: TaskFrames, rng: np.random.Generator) -> int:
@@ -65,7 +66,7 @@ class Method(nn.Module):
         ``frames_of(states)`` gives the frames a learned policy looks at."""
         states = [0]
         for _ in range(depth if self.moves else 0):
-            frames = frames_of(states) if frames_of is not None else None
+            frames = frames_of(states) if frames_of is not None and self.looks else None
             states.append(int(tree[states[-1], self.next_action(frames, rng)]))
         return states
 

@@ -41,6 +41,7 @@ class Interactron(SupervisorMethod):
                  frames: int, train_tasks: int = 0) -> None:
         super().__init__(cfg, detector, criterion, frames, train_tasks)
         self.depth = frames - 1
+        self.looks = self.learned_policy
         if self.learned_policy:  # latest trajectory cost per (task, trajectory); NaN = unseen
             self.register_buffer("cost_table", torch.full(
                 (train_tasks, self.n_actions ** self.depth), float("nan"), dtype=torch.float64))
