@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from interactron.config import load_config
-from interactron.data.features import TaskFrames
 from interactron.evaluate import trajectory_rng
 from interactron.methods.base import flat, frame
 from interactron.pretrain import batch_indices
@@ -68,28 +67,22 @@ def ours_looped(method, cache, tasks, states) -> list[torch.Tensor]:
     return total
 
 
-def authors_way(method, store, tasks, states) -> list[torch.Tensor]:
-    det, total = method.detector, None
+def authors_way(method, store, tasks, states, n: int, m: int) -> list[torch.Tensor]:
+    """``n``, ``m``: the batch's frame-0 and total box counts (the loss normalisers)."""
     from interactron.data.datasets import target_from_frame
 
-    everything = [[target_from_frame(store.task("train", t).frame(k), store.image_size)
-                   for k in s] for t, s in zip(tasks, states, strict=True)]
-    n, m = totals(everything)
-
-    def encode(images: np.ndarray) -> TaskFrames:  # backbone + encoder, recomputed every pass
-        with torch.no_grad():
-            enc = det.encode(det.preprocess(torch.from_numpy(images)))
-        return TaskFrames(enc["memory"][None], enc["ref"][None] if "ref" in enc else None, [])
-
+    total = None
     for t, s in zip(tasks, states, strict=True):
         task = store.task("train", t)
         fr = [task.frame(k) for k in s]  # decoded from the store each step
         images = np.stack([f.rgb for f in fr])
         targets = [target_from_frame(f, store.image_size) for f in fr]
-        theta_i = method.adapt(method.theta(), encode(images), create_graph=True)  # pass 1
-        out0 = method.decode(theta_i, encode(images[:1]), per_task=True)  # pass 2
+        theta_i = method.adapt(method.theta(), method.encode_frames(images),  # pass 1
+                                create_graph=True)
+        first = method.encode_frames(images[:1])  # pass 2: frame 0 again
+        out0 = method.decode(theta_i, first, per_task=True)
         loss_theta = method.detection_loss(frame(out0, 0), targets[:1])
-        out = method.decode(theta_i, encode(images), per_task=True)  # pass 3
+        out = method.decode(theta_i, method.encode_frames(images), per_task=True)  # pass 3
         loss_phi = method.detection_loss(flat(out), targets)
         g = grads_of(method, loss_theta, loss_phi, *box_weights(targets, n, m))
         total = g if total is None else [a + b for a, b in zip(total, g, strict=True)]
@@ -122,10 +115,11 @@ def main() -> None:
     print(f"{args.config}: batch {b} tasks x {cache.depth + 1} frames, {args.threads} thread(s), "
           f"supervisor {cfg.supervisor.layers}x{cfg.supervisor.width}, "
           f"{sum(p.numel() for p in method.theta().values()) / 1e6:.2f} M adapted parameters")
+    counts = totals(cache.gather(tasks, states).targets)
     rows = []
     for name, fn in (("ours (cache + vmap)", lambda: ours(method, cache, tasks, states)),
                      ("ours, tasks looped", lambda: ours_looped(method, cache, tasks, states)),
-                     ("authors' way", lambda: authors_way(method, store, tasks, states))):
+                     ("authors' way", lambda: authors_way(method, store, tasks, states, *counts))):
         secs, grads = timed(fn, args.steps)
         rows.append((name, secs, grads))
         print(f"  {name:22s} {secs / b:.3f} s/task  {b / secs:5.1f} tasks/s", flush=True)

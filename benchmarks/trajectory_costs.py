@@ -54,7 +54,7 @@ def main() -> None:
             acts = every[start:start + args.chunk]
             frames = cache.gather([t] * len(acts), [follow(tree, a) for a in acts])
             g_ada = model.inner_gradients(theta, frames, create_graph=False)
-            ifga.append(sum((g_ada[k] - g_det[k]).abs().flatten(1).sum(1) for k in g_det))
+            ifga.append(model.ifga(frames, g_ada, g_det))
             with torch.no_grad():
                 adapted = model.inner_step(theta, g_ada)
                 out = frame(model.decode(adapted, first_frame(frames), per_task=True), 0)

@@ -55,16 +55,14 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
         _, _, first = find_view(sim, scene, rng, cfg)
         timing["render"] += time.perf_counter() - t0
         frames, actions = [first.rgb], []
-        memory, refs = [], []
+        encoded: list[TaskFrames] = []  # each frame is encoded once, as it arrives
 
-        def encode(rgb: np.ndarray) -> None:  # each frame is encoded once, as it arrives
-            enc = det.encode(det.preprocess(torch.from_numpy(np.ascontiguousarray(rgb))[None]))
-            memory.append(enc["memory"][0])
-            refs.append(enc["ref"][0] if "ref" in enc else None)
+        def encode(rgb: np.ndarray) -> None:
+            encoded.append(method.encode_frames([rgb]))
 
         def seen() -> TaskFrames:
-            ref = torch.stack(refs)[None] if refs[0] is not None else None
-            return TaskFrames(torch.stack(memory)[None], ref, [])
+            ref = None if encoded[0].ref is None else torch.cat([e.ref for e in encoded], 1)
+            return TaskFrames(torch.cat([e.memory for e in encoded], 1), ref, [])
 
         t0 = time.perf_counter()
         encode(first.rgb)

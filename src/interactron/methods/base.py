@@ -104,11 +104,16 @@ class Method(nn.Module):
                ) -> dict[str, Tensor]:
         """Detections in the first of ``images`` (uint8 (H, W, 3) frames of one episode, frame 0
         first), after the method's adaptation: boxes (xyxy px), scores, labels."""
+        out = self.predict(self.encode_frames(images))
+        return self.detector.detections(out, max_detections)[0]
+
+    @torch.no_grad()
+    def encode_frames(self, images: list[np.ndarray] | np.ndarray) -> TaskFrames:
+        """One episode's uint8 (H, W, 3) frames through the frozen backbone + encoder, as the
+        TaskFrames (1 task × F frames) the cache would give."""
         x = self.detector.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(images))))
         enc = self.detector.encode(x)
-        ref = enc["ref"][None] if "ref" in enc else None
-        out = self.predict(TaskFrames(enc["memory"][None], ref, []))
-        return self.detector.detections(out, max_detections)[0]
+        return TaskFrames(enc["memory"][None], enc["ref"][None] if "ref" in enc else None, [])
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
         """Compute the training loss of a batch and fill ``.grad``; returns numbers to log."""

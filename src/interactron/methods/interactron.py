@@ -137,15 +137,18 @@ class Interactron(SupervisorMethod):
         return {k: torch.zeros_like(v) if g is None else g
                 for (k, v), g in zip(theta.items(), grads, strict=True)}
 
-    def ifga(self, frames: TaskFrames, g_ada: Params) -> Tensor:
-        """IFGA(Fᵢ) = Σ |∇θ L_ada^φ(θ, Fᵢ) − ∇θ L_det(θ, [f₀])| per task (B,)."""
-        g_det = self.detection_gradients(frames)
+    def ifga(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None) -> Tensor:
+        """IFGA(Fᵢ) = Σ |∇θ L_ada^φ(θ, Fᵢ) − ∇θ L_det(θ, [f₀])| per task (B,); ``g_det``, if
+        given, is the frame-0 gradient already computed (it depends on f₀ only)."""
+        if g_det is None:
+            g_det = self.detection_gradients(frames)
         return sum((g_ada[k].detach() - g_det[k]).abs().flatten(1).sum(1) for k in g_det)
 
-    def trajectory_costs(self, frames: TaskFrames, g_ada: Params) -> Tensor:
+    def trajectory_costs(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None
+                         ) -> Tensor:
         """Cost of each task's trajectory: IFGA (paper) or the adapted frame-0 loss (authors)."""
         if self.cfg.train.trajectory_cost == "ifga":
-            return self.ifga(frames, g_ada)
+            return self.ifga(frames, g_ada, g_det)
         with torch.no_grad():
             theta = {k: v.detach() for k, v in self.theta().items()}
             adapted = self.inner_step(theta, {k: g.detach() for k, g in g_ada.items()})
@@ -185,13 +188,18 @@ class Interactron(SupervisorMethod):
     def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
         """Record the cost of every trajectory taken or explored, then L_pol = −P_expᵀ log P_int
         along each of them (the frames before each action are the policy's input)."""
-        costs = self.trajectory_costs(frames, g_ada)
+        g_det = (self.detection_gradients(frames) if self.cfg.train.trajectory_cost == "ifga"
+                 else None)
+        costs = self.trajectory_costs(frames, g_ada, g_det)
         self.record_costs(frames, costs)
         walked = [frames]
         if frames.explored is not None:  # more trajectories of the same tasks: scored only
             x = frames.explored
             theta = {k: v.detach() for k, v in self.theta().items()}
-            self.record_costs(x, self.trajectory_costs(x, self.inner_gradients(theta, x, False)))
+            rows = [frames.tasks.index(k) for k in x.tasks]  # same tasks, same frame 0
+            g_det_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
+            self.record_costs(x, self.trajectory_costs(x, self.inner_gradients(theta, x, False),
+                                                       g_det_x))
             walked.append(x)
         losses, agree = [], []
         for w in walked:
