@@ -6,6 +6,7 @@ last checkpoint holds the optimiser, so a killed run continues exactly where it 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -73,7 +74,9 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     p = cfg.pretrain
     torch.set_num_threads(p.threads)
     out = Path(out or p.out)
-    store = Store(store_root or cfg.store, expect=cfg.to_dict())
+    if store_root is not None:  # the checkpoint's config names the store it was trained on
+        cfg = dataclasses.replace(cfg, store=str(store_root))
+    store = Store(cfg.store, expect=cfg.to_dict())
     torch.manual_seed(cfg.seed)
     model = build_detector(cfg, store)
     criterion = build_criterion(cfg, len(store.categories))
