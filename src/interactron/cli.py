@@ -391,6 +391,49 @@ def report(
     typer.echo(f"wrote {path}")
 
 
+@app.command()
+def reproduce(
+    preset: Annotated[str, typer.Option(help="cpu (the study, ~2 h from the shipped detector) "
+                                             "or smoke (every stage, tiny, ~2 min).")] = "cpu",
+    seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).")] = 1,
+    out: Annotated[Path | None, typer.Option(
+        help="Where runs, evaluations and the report go (default: runs/PRESET).")] = None,
+    ablations: Annotated[str | None, typer.Option(
+        help="Comma list of no-train-at-test, tent, pseudo-label, repeated-first-frame, "
+             "transfer, frames; 'all' or 'none' (default: none for cpu, all for smoke).")
+                         ] = None,
+    shipped: Annotated[bool, typer.Option(
+        help="Start from the shipped pretrained detector when its config matches.")] = True,
+    overrides: SetOpt = None,
+) -> None:
+    """Run the whole study: collect, pretrain, train every method, evaluate, ablate, report.
+
+    Every stage is cached by the hash of its config and inputs: rerun the same command (also
+    after a kill) and finished stages are skipped, interrupted ones resume.
+    """
+    import os
+
+    from interactron.checkpoint import CheckpointError
+    from interactron.data.collect import CollectionError
+    from interactron.data.store import StoreError
+    from interactron.reproduce import ABLATIONS, ReproduceError, Study
+    from interactron.train import TrainingError
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    chosen = ablations if ablations is not None else ("all" if preset == "smoke" else "none")
+    names = (ABLATIONS if chosen == "all" else () if chosen == "none"
+             else tuple(x.strip() for x in chosen.split(",") if x.strip()))
+    try:
+        study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
+                      shipped=shipped, echo=typer.echo)
+        path = study.run()
+    except (ConfigError, ReproduceError, StoreError, CollectionError, CheckpointError,
+            TrainingError) as exc:
+        _fail(str(exc))
+    typer.echo((path / "report.md").read_text())
+    typer.echo(f"wrote {path}")
+
+
 def main() -> None:  # pragma: no cover - console entry for `python -m interactron`
     app(prog_name="interactron")
 

@@ -147,6 +147,8 @@ class TrainConfig:
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
     trajectory_cost: Literal["ifga", "adapted_loss"] = "ifga"  # the policy's target: lowest
     # IFGA (paper) or lowest post-adaptation frame-0 loss (the authors' code)
+    repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
+    # copies of frame 0, in training and at test
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs
@@ -156,6 +158,16 @@ class TrainConfig:
     log_every: int = 10  # steps
     eval_every: int = 2  # epochs; test metrics are logged for the curve, never used to select
     checkpoint_every: int = 50  # steps
+
+
+@dataclass
+class TestTimeConfig:
+    """Hand-designed test-time adaptation baselines: one SGD step on an unsupervised loss."""
+
+    pseudo_threshold: float = 0.5  # multi-frame's detections at least this confident are labels
+    # step sizes: the best of a grid on 200 training tasks (benchmarks/test_time_step.py)
+    pseudo_lr: float = 0.001  # the pseudo-label step (adapted parameters)
+    tent_lr: float = 0.1  # the TENT step (the decoder's LayerNorm affines)
 
 
 @dataclass
@@ -170,6 +182,7 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    test_time: TestTimeConfig = field(default_factory=TestTimeConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, suitable for YAML/JSON and for hashing."""

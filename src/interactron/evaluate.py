@@ -42,9 +42,10 @@ def to_coco_results(detections: list[dict[str, torch.Tensor]], image_ids: list[i
     return out
 
 
-def coco_metrics(gt_path: str | Path, results: list[dict[str, Any]], image_size: int
-                 ) -> dict[str, Any]:
-    """AP, AP50, AP75, APs, APm, APl and per-class AP (NaN where a class has no ground truth)."""
+def coco_metrics(gt_path: str | Path, results: list[dict[str, Any]], image_size: int,
+                 image_ids: list[int] | None = None) -> dict[str, Any]:
+    """AP, AP50, AP75, APs, APm, APl and per-class AP (NaN where a class has no ground truth);
+    ``image_ids``: score only these images (default: all of the ground truth)."""
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO(str(gt_path))
         names = {c["id"]: c["name"] for c in gt.loadCats(gt.getCatIds())}
@@ -53,6 +54,8 @@ def coco_metrics(gt_path: str | Path, results: list[dict[str, Any]], image_size:
         dt = gt.loadRes(results)
         ev = COCOeval_faster(gt, dt, "bbox")
         ev.params.areaRng = area_ranges(image_size)
+        if image_ids is not None:
+            ev.params.imgIds = list(image_ids)
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
@@ -90,8 +93,10 @@ def trajectory_rng(seed: int, task: int, stream: int = EVAL_STREAM) -> np.random
 
 
 def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int,
-                    batch_size: int = 16, progress: bool = False) -> dict[str, Any]:
-    """COCO metrics of ``method`` on frame 0 of every task of ``split``, frames from ``cache``.
+                    batch_size: int = 16, progress: bool = False, limit: int | None = None
+                    ) -> dict[str, Any]:
+    """COCO metrics of ``method`` on frame 0 of every task of ``split`` (the first ``limit``
+    tasks if given), frames from ``cache``.
 
     Each task's trajectory follows the method's policy in the stored action tree (random
     policies draw from :func:`trajectory_rng`, so a seed gives the same episodes every time).
@@ -101,7 +106,7 @@ def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int
     was_training = method.training
     method.eval()
     results = []
-    n = cache.num_tasks
+    n = cache.num_tasks if limit is None else min(limit, cache.num_tasks)
     for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress):
         tasks = list(range(start, min(n, start + batch_size)))
         with torch.no_grad():
@@ -112,4 +117,5 @@ def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int
             dets = method.detector.detections(method.predict(frames))
         results += to_coco_results(dets, [t + 1 for t in tasks])
     method.train(was_training)
-    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)
+    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
+                        None if limit is None else list(range(1, n + 1)))

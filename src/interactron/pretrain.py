@@ -15,10 +15,10 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from interactron.checkpoint import load_weights, read_checkpoint, save_checkpoint
+from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, collate
-from interactron.data.store import Store
+from interactron.data.store import Store, StoreError
 from interactron.evaluate import evaluate_single_frame
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
@@ -69,8 +69,12 @@ def batch_indices(step: int, batch: int, n: int, seed: int) -> list[int]:
 
 
 def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path | None = None,
-             max_minutes: float | None = None, progress: bool = True) -> dict[str, Any]:
-    """Train (or resume training) the detector; returns the last evaluation."""
+             max_minutes: float | None = None, progress: bool = True,
+             extra_store: str | Path | None = None, init: str | Path | None = None
+             ) -> dict[str, Any]:
+    """Train (or resume training) the detector; returns the last evaluation (on the store's
+    test tasks). ``extra_store`` adds another store's pretraining frames (e.g. another domain);
+    ``init`` starts from that detector checkpoint instead of from scratch."""
     p = cfg.pretrain
     torch.set_num_threads(p.threads)
     out = Path(out or p.out)
@@ -80,6 +84,11 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
     torch.manual_seed(cfg.seed)
     model = build_detector(cfg, store)
     criterion = build_criterion(cfg, len(store.categories))
+    if init is not None:
+        weights, _, init_meta = read_checkpoint(init)
+        if init_meta["categories"] != store.categories:
+            raise CheckpointError(f"{init} was trained on other categories than {store.root}")
+        load_weights(model, weights, str(init))
     backbone = [q for n, q in model.named_parameters() if n.startswith("backbone.")]
     rest = [q for n, q in model.named_parameters() if not n.startswith("backbone.")]
     opt = torch.optim.AdamW([{"params": backbone, "lr": p.lr_backbone},
@@ -92,7 +101,12 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
         load_weights(model, state["model"], str(out / "state.pt"))
         opt.load_state_dict(state["optimizer"])
         step, elapsed = state["step"], state["elapsed_s"]
-    data = PretrainFrames(store)
+    data: torch.utils.data.Dataset = PretrainFrames(store)
+    if extra_store is not None:
+        extra = Store(extra_store)
+        if extra.categories != store.categories or extra.image_size != store.image_size:
+            raise StoreError(f"{extra_store} has other categories or image size than {store.root}")
+        data = torch.utils.data.ConcatDataset([data, PretrainFrames(extra)])
     meta = {"categories": store.categories, "image_size": store.image_size}
     out.mkdir(parents=True, exist_ok=True)
     log = RunLog(out)

@@ -158,3 +158,215 @@ def write_report(runs: str | Path, out: str | Path, detector: str | Path | None 
                                     + markdown_table(summary)
                                     + "\n\n![Learning curves](curves.png)\n")
     return out
+
+
+# --- the study report (`interactron reproduce`) ----------------------------------------------
+PAPER_AP50 = {  # AP50 of the paper's ablation tables (3, 4, 5), appendix and Table 2
+    "interactron (no train at test)": 0.28,
+    "interactron-rand (repeated first frame)": 0.51,
+    "multi-frame + pseudo-labels": 0.538,
+    "interactron (5 frames)": 0.575, "interactron (7 frames)": 0.568,
+    "interactron (9 frames)": 0.579, "multi-frame (5 frames)": 0.517,
+    "multi-frame (7 frames)": 0.518, "multi-frame (9 frames)": 0.521,
+}
+PAPER_TRANSFER = {  # Table 2 (AI2-THOR -> Habitat); AP75 not given
+    "single-frame (default domain)": {"AP": 0.17, "AP50": 0.20, "APs": 0.08, "APm": 0.17,
+                                      "APl": 0.30},
+    "single-frame (alt domain included)": {"AP": 0.24, "AP50": 0.30, "APs": 0.13, "APm": 0.22,
+                                           "APl": 0.39},
+    "interactron-rand": {"AP": 0.22, "AP50": 0.26, "APs": 0.14, "APm": 0.19, "APl": 0.32},
+    "interactron": {"AP": 0.22, "AP50": 0.27, "APs": 0.16, "APm": 0.20, "APl": 0.32},
+}
+TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
+    "main": ("Main table (paper Table 1)", ()),
+    "no-train": ("No train at test (paper Table 3)", ("single-frame", "multi-frame",
+                                                      "interactron-rand", "interactron")),
+    "repeated": ("Repeated first frame (paper Table 5)", ("single-frame", "multi-frame",
+                                                          "interactron-rand")),
+    "peers": ("Hand-designed test-time losses (pseudo-labels: paper appendix; TENT: not in "
+              "the paper)", ("single-frame", "multi-frame", "interactron-rand", "interactron")),
+    "frames": ("Number of frames (paper Table 4)", ()),
+    "transfer": ("Transfer to the alt appearance domain (paper Table 2: AI2-THOR -> Habitat)",
+                 ()),
+}
+
+
+def paper_ap50(table: str, row: str) -> float | None:
+    if table == "transfer":
+        return PAPER_TRANSFER.get(row, {}).get("AP50")
+    return PAPER.get(row, {}).get("AP50", PAPER_AP50.get(row))
+
+
+def table_markdown(table: str, summary: dict[str, dict[str, Any]],
+                   main: dict[str, dict[str, Any]]) -> str:
+    """One table: the context rows from the main table, then the table's own rows."""
+    title, context = TABLES[table]
+    rows = [(r, main[r]) for r in context if r in main] + list(summary.items())
+    lines = [f"### {title}", "", "| row | seeds | " + " | ".join(METRICS) + " | paper AP50 |",
+             "|---" * (len(METRICS) + 3) + "|"]
+    for name, s in rows:
+        cells = [f"{s[k]:.3f} ± {s[k + '_std']:.3f}" if s["seeds"] > 1 else f"{s[k]:.3f}"
+                 for k in METRICS]
+        paper = paper_ap50(table, name)
+        lines.append(f"| {name} | {s['seeds']} | " + " | ".join(cells)
+                     + f" | {'–' if paper is None else paper} |")
+    return "\n".join(lines)
+
+
+def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """The paper's orderings, each checked against the measured AP50 means."""
+    def get(table: str, row: str) -> float | None:
+        return s.get(table, {}).get(row, {}).get("AP50")
+
+    pairs = [("main", "interactron-rand", "main", "multi-frame", "Table 1"),
+             ("main", "multi-frame", "main", "single-frame", "Table 1"),
+             ("main", "interactron", "main", "interactron-rand", "Table 1"),
+             ("main", "single-frame", "no-train", "interactron (no train at test)", "Table 3"),
+             ("main", "interactron-rand", "repeated", "interactron-rand (repeated first frame)",
+              "Table 5"),
+             ("repeated", "interactron-rand (repeated first frame)", "main", "single-frame",
+              "Table 5"),
+             ("peers", "multi-frame + pseudo-labels", "main", "multi-frame", "appendix"),
+             ("main", "interactron", "peers", "multi-frame + pseudo-labels", "appendix"),
+             ("transfer", "interactron", "transfer", "single-frame (default domain)", "Table 2"),
+             ("transfer", "single-frame (alt domain included)", "transfer", "interactron",
+              "Table 2")]
+    out = []
+    for ta, a, tb, b, where in pairs:
+        va, vb = get(ta, a), get(tb, b)
+        if va is None or vb is None:
+            continue
+        verdict = "holds" if va > vb else "does NOT hold"
+        out.append(f"- {where}: {a} > {b}: {verdict} here ({va:.3f} vs {vb:.3f}).")
+    return out
+
+
+def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
+    """AP50 (mean ± std over seeds) of every row of the main, ablation and peer tables, with
+    the paper's AP50 as a marker."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(t, r, v) for t in ("main", "no-train", "repeated", "peers") for r, v in
+            s.get(t, {}).items()]
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(rows) + 2), 4), dpi=110)
+    x = np.arange(len(rows))
+    ax.bar(x, [v["AP50"] for _, _, v in rows], yerr=[v["AP50_std"] for _, _, v in rows],
+           capsize=3, color=["tab:blue" if t == "main" else "tab:grey" for t, _, _ in rows],
+           label="this benchmark (mean ± std over seeds)")
+    paper = [paper_ap50(t, r) for t, r, _ in rows]
+    ax.plot([i for i, p in enumerate(paper) if p is not None], [p for p in paper if p is not None],
+            "r_", ms=22, mew=2, label="paper (AI2-THOR)")
+    ax.set_xticks(x, [r for _, r, _ in rows], rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("AP50, frame 0 of the test tasks")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
+    """AP50 against the number of frames (paper Table 4), ours and the paper's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=110)
+    for method, colour in (("interactron", "tab:red"), ("multi-frame", "tab:orange")):
+        ours = sorted((int(r.split("(")[1].split()[0]), v["AP50"]) for r, v in s.items()
+                      if r.startswith(method + " ("))
+        if ours:
+            ax.plot(*zip(*ours, strict=True), "o-", color=colour, label=f"{method} (here)")
+        paper = sorted((n, PAPER_AP50[f"{method} ({n} frames)"]) for n in (5, 7, 9))
+        ax.plot(*zip(*paper, strict=True), "s--", color=colour, alpha=0.5,
+                label=f"{method} (paper)")
+    ax.set_xlabel("frames (1 + actions)")
+    ax.set_ylabel("AP50")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def rollouts(run: Path, detector: Path, out: Path, episodes: int = 2) -> list[Path]:
+    """Fig. 4-style strips of live episodes of a trained model on the first test scenes."""
+    from interactron.agent import episode_strip, run_episode
+    from interactron.pretrain import load_detector
+    from interactron.sim import make_simulator, scene_ids
+    from interactron.train import load_method
+
+    model = load_method(run)
+    frozen = load_detector(detector)[0]
+    sim = make_simulator(model.cfg.sim)
+    paths = []
+    try:
+        for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
+            ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
+            paths.append(episode_strip(ep, model.categories, 0.5, out / f"rollout_{k}.png",
+                                       f"{model.name}, test scene {scene}: detections >= 0.5"))
+    finally:
+        sim.close()
+    return paths
+
+
+def write_study(study: Any, out: Path) -> Path:
+    """report.md, results.json and the figures of a ``reproduce`` study under ``out``."""
+    import datetime
+    import os
+    import platform
+
+    import torch
+
+    out.mkdir(parents=True, exist_ok=True)
+    s = {t: summarise(rows) for t, rows in study.rows.items()}
+    budget = study.stage_table()
+    (out / "results.json").write_text(json.dumps(
+        {"summary": s, "rows": study.rows, "budget": budget, "paper": PAPER,
+         "paper_ablations": PAPER_AP50, "paper_transfer": PAPER_TRANSFER}, indent=1))
+    figures = [plot_bars(s, out / "ap50.png").name]
+    plot_curves(study.out, out / "curves.png")
+    figures.append("curves.png")
+    if "frames" in s:
+        figures.append(plot_frames(s["frames"], out / "frames.png").name)
+    run = study.out / "interactron" / f"seed{study.seeds[0]}"
+    figures += [p.name for p in rollouts(run, Path(study.cfg.train.detector), out)]
+    main = s["main"]
+    gap = 100 * (main["interactron"]["AP50"] - main["single-frame"]["AP50"])
+    paper_gap = 100 * (PAPER["interactron"]["AP50"] - PAPER["single-frame"]["AP50"])
+    command = (f"interactron reproduce --preset {study.preset} --seeds {len(study.seeds)} "
+               f"--out {study.out}" + (f" --ablations {','.join(study.ablations)}"
+                                       if study.ablations else ""))
+    verdicts = claims(s)
+    held = sum("holds here" in v for v in verdicts)
+    total = sum(b["minutes"] or 0 for b in budget)
+    lines = [f"# Interactron on the embedded benchmark: preset `{study.preset}`", "",
+             f"Command: `{command}`  ",
+             f"Date: {datetime.date.today().isoformat()}; machine: {platform.machine()}, "
+             f"{os.cpu_count()} CPUs, no GPU; torch {torch.__version__}.", "",
+             "AP metrics of the detections on frame 0 of every test task (mean ± std over "
+             "seeds where there are several). Paper numbers are AI2-THOR's (DETR-R50, 300 px); "
+             "this benchmark is a much smaller detector in an embedded simulator, so compare "
+             "orderings and gaps, not values.", ""]
+    for table in TABLES:
+        if table in s:
+            lines += [table_markdown(table, s[table], main if table != "main" else {}), ""]
+    lines += ["## Where this benchmark agrees with the paper", "",
+              f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
+              f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "
+              f"{len(verdicts)} hold:", "", *verdicts, ""]
+    lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
+    lines += ["## Budget", "", "| stage | this run | minutes | made |", "|---|---|---|---|"]
+    for b in budget:
+        minutes = "–" if b["minutes"] is None else f"{b['minutes']:.1f}"
+        lines.append(f"| {b['stage']} | {b['status']} | {minutes} | {b['made'] or '–'} |")
+    lines += ["", f"Total of the stages' own times: {total:.0f} minutes "
+              "(cached stages count the time they took when they were made).", ""]
+    (out / "report.md").write_text("\n".join(lines))
+    return out

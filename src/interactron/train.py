@@ -22,10 +22,10 @@ from tqdm import tqdm
 from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
-from interactron.data.store import Store
+from interactron.data.store import Store, sha256
 from interactron.data.tree import follow
 from interactron.evaluate import evaluate_method
-from interactron.methods import METHODS, TRAINABLE, Method, build_method
+from interactron.methods import METHODS, TEST_TIME, TRAINABLE, Method, build_method
 from interactron.pretrain import batch_indices, build_criterion, load_detector
 from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
@@ -156,7 +156,8 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
         average = WeightAverage(state["average"])
     meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n_tasks,
             "categories": store.categories,
-            "image_size": store.image_size, "detector": t.detector}
+            "image_size": store.image_size, "detector": t.detector,
+            "detector_sha256": sha256(Path(t.detector) / "model.safetensors")}
     out.mkdir(parents=True, exist_ok=True)
     log = RunLog(out)
     record = log.record
@@ -236,13 +237,20 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     return metrics
 
 
-def load_method(directory: str | Path) -> Method:
-    """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``."""
+def load_method(directory: str | Path, as_method: str | None = None) -> Method:
+    """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``;
+    ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it."""
     d = Path(directory)
     weights, cfg, meta = read_checkpoint(d)
-    name = meta.get("method", "single-frame")
-    if name not in METHODS:
-        raise CheckpointError(f"{d}: unknown method '{name}'")
+    stored = meta.get("method", "single-frame")
+    if stored not in METHODS:
+        raise CheckpointError(f"{d}: unknown method '{stored}'")
+    name = as_method or stored
+    if name in TEST_TIME and TEST_TIME[name][1] != stored:
+        raise CheckpointError(f"{d} holds a {stored} model; {name} adapts a "
+                              f"{TEST_TIME[name][1]} checkpoint")
+    if name not in TEST_TIME and name != stored:
+        raise CheckpointError(f"{d} holds a {stored} model, not {name}")
     from interactron.models.detr.detector import Detector
 
     detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
@@ -250,6 +258,6 @@ def load_method(directory: str | Path) -> Method:
                           meta.get("frames", 1), meta.get("train_tasks", 0))
     from interactron.checkpoint import load_weights
 
-    load_weights(method if name in TRAINABLE else detector, weights, str(d))
+    load_weights(method if stored in TRAINABLE else detector, weights, str(d))
     method.categories = meta["categories"]
     return method.eval()

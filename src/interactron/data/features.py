@@ -102,8 +102,9 @@ class FeatureCache:
         return TaskFrames(memory, ref, targets)
 
 
-def cache_dir(detector_dir: str | Path, split: str) -> Path:
-    return Path(detector_dir) / "features" / split
+def cache_dir(detector_dir: str | Path, store: Store, split: str) -> Path:
+    """Beside the detector, one folder a store (named as the store's folder), one a split."""
+    return Path(detector_dir) / "features" / store.root.resolve().name / split
 
 
 @torch.no_grad()
@@ -111,7 +112,7 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
                 ) -> FeatureCache:
     """Open the split's cache, computing it first if it is missing or stale."""
-    directory = cache_dir(detector_dir, split)
+    directory = cache_dir(detector_dir, store, split)
     identity = cache_identity(Path(detector_dir), store, dtype)
     meta_path = directory / "meta.json"
     if meta_path.is_file() and json.loads(meta_path.read_text()).get("identity") == identity:

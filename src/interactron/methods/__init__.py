@@ -7,22 +7,28 @@ from interactron.methods.base import Method
 from interactron.methods.interactron import Interactron
 from interactron.methods.interactron_rand import InteractronRand
 from interactron.methods.multi_frame import MultiFrame
+from interactron.methods.pseudo_label import PseudoLabel
 from interactron.methods.single_frame import SingleFrame
+from interactron.methods.tent import Tent
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 
 METHODS: dict[str, type[Method]] = {m.name: m for m in (SingleFrame, MultiFrame,
                                                         InteractronRand, Interactron)}
 TRAINABLE = tuple(name for name, m in METHODS.items() if m.uses_supervisor)
+# test-time baselines: built around a trained checkpoint (``of``), nothing of their own to train
+TEST_TIME: dict[str, tuple[type[Method], str]] = {
+    Tent.name: (Tent, "single-frame"), PseudoLabel.name: (PseudoLabel, "multi-frame")}
 
 
 def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCriterion,
                  frames: int, train_tasks: int = 0) -> Method:
     """The method called ``name`` around ``detector``, for tasks of ``frames`` frames
     (``train_tasks`` sizes the learned policy's trajectory table)."""
-    if name not in METHODS:
-        raise ValueError(f"unknown method '{name}'; choose one of {', '.join(METHODS)}")
-    cls = METHODS[name]
+    if name not in METHODS and name not in TEST_TIME:
+        raise ValueError(f"unknown method '{name}'; choose one of "
+                         f"{', '.join([*METHODS, *TEST_TIME])}")
+    cls = METHODS[name] if name in METHODS else TEST_TIME[name][0]
     if cls.uses_supervisor:
         return cls(cfg, detector, criterion, frames, train_tasks)  # type: ignore[call-arg]
     return cls(cfg, detector, criterion)

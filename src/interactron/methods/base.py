@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call, vmap
+from torch.func import functional_call, grad, vmap
 
 from interactron.config import Config
 from interactron.data.features import TaskFrames
@@ -65,6 +65,8 @@ class Method(nn.Module):
         """States visited (frame 0 first) following the policy for ``depth`` steps in ``tree``;
         ``frames_of(states)`` gives the frames a learned policy looks at."""
         states = [0]
+        if self.moves and self.cfg.train.repeat_first_frame:
+            return states * (depth + 1)
         for _ in range(depth if self.moves else 0):
             frames = frames_of(states) if frames_of is not None and self.looks else None
             states.append(int(tree[states[-1], self.next_action(frames, rng)]))
@@ -127,6 +129,17 @@ class Method(nn.Module):
     def detection_loss(self, out: dict[str, Any], targets: list[dict[str, Tensor]]) -> Tensor:
         """L_det: the DETR set loss (with auxiliary decoder layers) of flat (N, Q, ·) outputs."""
         return self.criterion(out, targets)[0]
+
+
+def sgd_step(loss: Callable[[Params, Tensor, Tensor | None], Tensor], params: Params,
+             frames: TaskFrames, lr: float) -> Params:
+    """One SGD step of ``params`` on ``loss(params, memory, ref)`` for every task at once:
+    the adapted parameters of each task (leading dim B). For hand-designed test-time losses."""
+    params = {k: v.detach() for k, v in params.items()}
+    ref_dim = 0 if frames.ref is not None else None
+    with torch.enable_grad():
+        grads = vmap(grad(loss), in_dims=(None, 0, ref_dim))(params, frames.memory, frames.ref)
+    return {k: v - lr * grads[k].detach() for k, v in params.items()}
 
 
 def frame(out: dict[str, Any], k: int) -> dict[str, Any]:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from interactron.data.features import TaskFrames
-from interactron.methods.base import SupervisorMethod, frame
+from interactron.methods.base import Params, SupervisorMethod, frame
 from interactron.models.detr.box_ops import inverse_sigmoid
 
 
@@ -17,7 +17,11 @@ class MultiFrame(SupervisorMethod):
     name = "multi-frame"
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        out = self.decode(self.theta(), frames, per_task=False)
+        return self.predict_with(self.theta(), frames, per_task=False)
+
+    def predict_with(self, theta: Params, frames: TaskFrames, per_task: bool) -> dict[str, Any]:
+        """Fused frame-0 outputs with decoder parameters ``theta`` (per task: leading B dim)."""
+        out = self.decode(theta, frames, per_task=per_task)
         images = self.image_tokens(frames)
         d_logits, d_boxes = self.supervisor.fuse(images, out["embed"], out["logits"],
                                                  out["boxes"])

@@ -1,0 +1,414 @@
+"""`interactron reproduce`: the whole study in one command, stage by stage.
+
+collect → detector (pretrain, or the shipped checkpoint) → feature caches → train every method
+for every seed → evaluations and ablations → report. Each stage is keyed by a hash of what
+determines its result (the config without paths and logging cadence, and the digests of the
+store and detector it reads); a stage whose output exists with the same key is skipped, and a
+stage killed half-way resumes (collection and training resume from their own checkpoints).
+``stages.json`` in the output directory records how long each stage took (the budget).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from interactron import atomic
+from interactron.config import Config, load_config
+from interactron.data.store import Store, StoreError, sha256, store_identity
+
+ROOT = Path(__file__).resolve().parents[2]
+PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
+SHIPPED = ROOT / "checkpoints"  # {preset}/detector, {preset}/{method}: shipped weights
+METHODS = ("multi-frame", "interactron-rand", "interactron")
+ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
+             "frames")
+FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
+# the parts of a config that change no number: where things go, how often to log, threads
+VOLATILE = {"store", "train.out", "train.detector", "pretrain.out", "collect.workers",
+            "pretrain.threads", "train.threads", "pretrain.log_every", "train.log_every",
+            "pretrain.checkpoint_every", "train.checkpoint_every", "pretrain.eval_every",
+            "train.eval_every", "test_time"}
+
+
+class ReproduceError(RuntimeError):
+    """A stage cannot run (e.g. an output directory holds a run of another config)."""
+
+
+def identity(cfg: Config) -> dict[str, Any]:
+    """The config without its volatile parts (paths, cadence, threads)."""
+    out = cfg.to_dict()
+    for dotted in VOLATILE:
+        *parents, leaf = dotted.split(".")
+        d = out
+        for p in parents:
+            d = d[p]
+        d.pop(leaf, None)
+    return out
+
+
+def stage_key(*parts: Any) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def store_key(cfg: Config) -> str:
+    return stage_key(store_identity(cfg.to_dict()))
+
+
+def detector_key(cfg: Config, init: str | None = None, extra: str | None = None) -> str:
+    ident = identity(cfg)
+    return stage_key("detector", ident["seed"], ident["detector"], ident["pretrain"],
+                     store_key(cfg), init, extra)
+
+
+def train_key(cfg: Config, method: str, detector_digest: str) -> str:
+    return stage_key("train", method, identity(cfg), detector_digest)
+
+
+def run_key(run: Path, method: str) -> str | None:
+    """The key of a finished run directory (None if it is not finished)."""
+    if not (run / "test_metrics.json").is_file():
+        return None
+    cfg = load_config(run / "config.yaml")
+    meta = json.loads((run / "meta.json").read_text())
+    digest = meta.get("detector_sha256")
+    if digest is None:  # runs made before the digest was recorded: the detector they name
+        weights = Path(meta.get("detector", cfg.train.detector)) / "model.safetensors"
+        digest = sha256(weights) if weights.is_file() else "missing"
+    return train_key(cfg, method, digest)
+
+
+class Budget:
+    """``stages.json``: per stage its key, how long it took, and whether this run redid it."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / "stages.json"
+        self.stages: dict[str, dict[str, Any]] = (json.loads(self.path.read_text())
+                                                  if self.path.is_file() else {})
+        self.now: dict[str, str] = {}  # stage -> "ran" | "cached", this invocation
+
+    def run(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
+            past_seconds: Callable[[], float | None] = lambda: None, echo=print) -> None:
+        """Skip ``work`` when ``done()``; else run it and record its time."""
+        if done():
+            rec = self.stages.get(name, {})
+            if rec.get("key") != key:  # made by an earlier command: adopt it
+                self.stages[name] = {"key": key, "seconds": past_seconds(), "made": "before"}
+                self.save()
+            self.now[name] = "cached"
+            echo(f"[cached] {name}")
+            return
+        echo(f"[run]    {name}")
+        t0 = time.perf_counter()
+        work()
+        self.stages[name] = {"key": key, "seconds": time.perf_counter() - t0,
+                             "made": time.strftime("%Y-%m-%d %H:%M")}
+        self.now[name] = "ran"
+        self.save()
+
+    def save(self) -> None:
+        tmp = atomic.temp_path(self.path)
+        tmp.write_text(json.dumps(self.stages, indent=1))
+        atomic.commit(tmp, self.path)
+
+
+def log_minutes(run: Path) -> float | None:
+    """Seconds a finished run's log says it took."""
+    log = run / "log.jsonl"
+    if not log.is_file():
+        return None
+    lines = [json.loads(x) for x in log.read_text().splitlines() if x]
+    return 60 * lines[-1]["minutes"] if lines and "minutes" in lines[-1] else None
+
+
+def variant(cfg: Config, **sections: dict[str, Any]) -> Config:
+    """``cfg`` with some fields of some sections replaced (``store`` as a plain value)."""
+    changes: dict[str, Any] = {}
+    for name, fields in sections.items():
+        changes[name] = (fields if not isinstance(fields, dict)
+                         else dataclasses.replace(getattr(cfg, name), **fields))
+    return dataclasses.replace(cfg, **changes)
+
+
+def write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = atomic.temp_path(path)
+    tmp.write_text(json.dumps(data, indent=1))
+    atomic.commit(tmp, path)
+
+
+def keyed_json(path: Path, key: str) -> bool:
+    return path.is_file() and json.loads(path.read_text()).get("key") == key
+
+
+class Study:
+    """The stages of one preset, in order; ``run()`` does what is not done yet."""
+
+    def __init__(self, preset: str, out: Path, seeds: int, ablations: tuple[str, ...],
+                 overrides: list[str] | None = None, shipped: bool = True,
+                 progress: bool = True, echo: Callable[[str], None] = print) -> None:
+        if preset not in PRESETS:
+            raise ReproduceError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
+        bad = sorted(set(ablations) - set(ABLATIONS))
+        if bad:
+            raise ReproduceError(f"unknown ablation {bad[0]!r}; choose from {', '.join(ABLATIONS)}")
+        self.preset, self.out, self.seeds = preset, Path(out), list(range(seeds))
+        self.ablations, self.shipped, self.progress, self.echo = ablations, shipped, progress, echo
+        det = self.out / "detector"
+        self.cfg = load_config(PRESETS[preset], [f"train.out={self.out}",
+                                                 f"train.detector={det}",
+                                                 f"pretrain.out={det}", *(overrides or [])])
+        self.budget = Budget(self.out)
+        self.rows: dict[str, dict[str, list[dict[str, Any]]]] = {}  # table -> row -> seeds
+
+    # --- helpers ---------------------------------------------------------------------------
+    def stage(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
+              past: Callable[[], float | None] = lambda: None) -> None:
+        self.budget.run(name, key, done, work, past, self.echo)
+
+    def add(self, table: str, row: str, metrics: dict[str, Any]) -> None:
+        self.rows.setdefault(table, {}).setdefault(row, []).append(metrics)
+
+    def collect(self, cfg: Config, name: str) -> Store:
+        from interactron.data.collect import collect
+
+        def done() -> bool:
+            try:
+                Store(cfg.store, expect=cfg.to_dict())
+                return True
+            except StoreError:
+                return False
+
+        self.stage(name, store_key(cfg), done,
+                   lambda: collect(cfg, cfg.store, progress=self.progress))
+        return Store(cfg.store)
+
+    def detector(self, cfg: Config, out: Path, name: str, init: Path | None = None,
+                 extra: str | None = None) -> str:
+        """Pretrain (or copy the shipped) detector into ``out``; returns its weights' digest."""
+        from interactron.pretrain import pretrain
+
+        inputs = self._det_inputs(init, extra)
+        key = detector_key(cfg, *inputs)
+
+        def finished(d: Path) -> bool:
+            if not (d / "model.safetensors").is_file():
+                return False
+            meta = json.loads((d / "meta.json").read_text())
+            return (meta.get("step") == cfg.pretrain.iterations
+                    and detector_key(load_config(d / "config.yaml"), *inputs) == key)
+
+        def work() -> None:
+            shipped = SHIPPED / self.preset / "detector"
+            if init is None and self.shipped and finished(shipped):
+                out.mkdir(parents=True, exist_ok=True)
+                for f in shipped.iterdir():
+                    if f.is_file():
+                        shutil.copy2(f, out / f.name)
+                self.echo(f"         copied the shipped detector from {shipped}")
+                return
+            pretrain(cfg, cfg.store, out, progress=self.progress, extra_store=extra, init=init)
+
+        self.stage(name, key, lambda: finished(out), work, lambda: log_minutes(out))
+        return sha256(out / "model.safetensors")
+
+    @staticmethod
+    def _det_inputs(init: Path | None, extra: str | None) -> tuple[str | None, str | None]:
+        """What a detector starts from besides its config: the initial weights' digest and
+        the content of the extra store of pretraining frames."""
+        return (None if init is None else sha256(init / "model.safetensors"),
+                None if extra is None else stage_key(Store(extra).manifest["identity"]))
+
+    def features(self, store: Store, name: str, splits: tuple[str, ...] = ("train", "test")
+                 ) -> None:
+        from interactron.data.features import build_cache, cache_dir, cache_identity
+        from interactron.pretrain import load_detector
+
+        det_dir = Path(self.cfg.train.detector)
+        dtype = self.cfg.train.feature_dtype
+        ident = cache_identity(det_dir, store, dtype)
+
+        def done() -> bool:
+            for split in splits:
+                meta = cache_dir(det_dir, store, split) / "meta.json"
+                if not meta.is_file() or json.loads(meta.read_text()).get("identity") != ident:
+                    return False
+            return True
+
+        def work() -> None:
+            detector = load_detector(det_dir)[0]
+            for split in splits:
+                build_cache(detector, det_dir, store, split, dtype, progress=self.progress)
+
+        self.stage(name, stage_key("features", ident, splits), done, work)
+
+    def train(self, cfg: Config, method: str, run: Path, name: str) -> dict[str, Any]:
+        from interactron.train import train
+
+        digest = sha256(Path(cfg.train.detector) / "model.safetensors")
+        key = train_key(cfg, method, digest)
+        if ((run / "config.yaml").is_file() and not (run / "test_metrics.json").is_file()
+                and train_key(load_config(run / "config.yaml"), method, digest) != key):
+            raise ReproduceError(f"{run} holds an unfinished run of another config; "
+                                     "move it away or pass another --out")
+        if run_key(run, method) not in (None, key):
+            raise ReproduceError(f"{run} holds a run of another config; move it away or pass "
+                                 "another --out (nothing was overwritten)")
+        self.stage(name, key, lambda: run_key(run, method) == key,
+                   lambda: train(cfg, method, run, progress=self.progress),
+                   lambda: log_minutes(run))
+        return json.loads((run / "test_metrics.json").read_text())
+
+    def evaluation(self, name: str, path: Path, key: str, fn: Callable[[], dict[str, Any]]
+                   ) -> dict[str, Any]:
+        self.stage(name, key, lambda: keyed_json(path, key),
+                   lambda: write_json(path, {"key": key, "metrics": fn()}))
+        return json.loads(path.read_text())["metrics"]
+
+    def evaluate(self, checkpoint: Path, store: Store, seed: int, as_method: str | None = None,
+                 adapt: bool = True) -> dict[str, Any]:
+        from interactron.data.features import build_cache
+        from interactron.evaluate import evaluate_method
+        from interactron.train import load_method
+
+        model = load_method(checkpoint, as_method)
+        model.cfg = dataclasses.replace(model.cfg, test_time=self.cfg.test_time)
+        if not adapt:
+            model.adapt_at_test = False
+        det_dir = Path(self.cfg.train.detector)
+        cache = build_cache(model.detector, det_dir, store, "test", self.cfg.train.feature_dtype,
+                            progress=False)
+        return evaluate_method(model, cache, store, "test", seed, progress=self.progress)
+
+    def eval_key(self, *parts: Any) -> str:
+        return stage_key("eval", *parts, dataclasses.asdict(self.cfg.test_time))
+
+    # --- the study -------------------------------------------------------------------------
+    def run(self) -> Path:
+        cfg, out = self.cfg, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        self.echo(f"reproduce --preset {self.preset}: {len(self.seeds)} seed(s), ablations: "
+                  f"{', '.join(self.ablations) or 'none'} -> {out}")
+        store = self.collect(cfg, "collect")
+        det_dir = Path(cfg.train.detector)
+        digest = self.detector(cfg, det_dir, "pretrain detector")
+        self.features(store, "feature caches")
+        det_eval = lambda seed, **kw: self.evaluate(det_dir, store, seed, **kw)  # noqa: E731
+        self.add("main", "single-frame", self.evaluation(
+            "evaluate single-frame", out / "evals" / "single-frame.json",
+            self.eval_key("single-frame", digest, store_key(cfg)), lambda: det_eval(cfg.seed)))
+        runs: dict[tuple[str, int], Path] = {}
+        for seed in self.seeds:
+            cs = variant(cfg, seed=seed)
+            for method in METHODS:
+                run = out / method / f"seed{seed}"
+                self.add("main", method, self.train(cs, method, run, f"train {method} seed{seed}"))
+                runs[method, seed] = run
+        for seed in self.seeds:
+            self.ablation_evals(store, runs, seed, digest)
+        if "repeated-first-frame" in self.ablations:
+            cs = variant(cfg, seed=self.seeds[0], train={"repeat_first_frame": True})
+            run = out / "ablations" / "repeated-first-frame" / "interactron-rand" / "seed0"
+            self.add("repeated", "interactron-rand (repeated first frame)",
+                     self.train(cs, "interactron-rand", run,
+                                "train interactron-rand, repeated first frame"))
+        if "frames" in self.ablations:
+            self.frames_ablation()
+        if "transfer" in self.ablations:
+            self.transfer(runs, digest)
+        self.echo("[run]    report")
+        from interactron.report import write_study
+
+        return write_study(self, out / "report")
+
+    def ablation_evals(self, store: Store, runs: dict[tuple[str, int], Path], seed: int,
+                       digest: str) -> None:
+        """The ablations that only evaluate: (no train at test, TENT, pseudo-labels)."""
+        det_dir = Path(self.cfg.train.detector)
+        inter, mf = runs["interactron", seed], runs["multi-frame", seed]
+        plans = [  # ablation, table, row, checkpoint, what identifies it, as_method, adapt
+            ("no-train-at-test", "no-train", "interactron (no train at test)", inter,
+             run_key(inter, "interactron"), None, False),
+            ("tent", "peers", "tent (single-frame + TENT)", det_dir, digest, "tent", True),
+            ("pseudo-label", "peers", "multi-frame + pseudo-labels", mf,
+             run_key(mf, "multi-frame"), "multi-frame-pseudo-label", True)]
+        for ablation, table, row, checkpoint, ident, as_method, adapt in plans:
+            if ablation not in self.ablations:
+                continue
+            self.add(table, row, self.evaluation(
+                f"evaluate {row}, seed{seed}",
+                self.out / "evals" / ablation / f"seed{seed}.json",
+                self.eval_key(ablation, ident, seed),
+                lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
+
+    def frames_ablation(self) -> None:
+        """Paper Table 4: longer trajectories need deeper trees: a store of its own."""
+        cfg, seed = self.cfg, self.seeds[0]
+        self.add("frames", f"interactron ({cfg.collect.depth + 1} frames)",
+                 self.rows["main"]["interactron"][0])
+        self.add("frames", f"multi-frame ({cfg.collect.depth + 1} frames)",
+                 self.rows["main"]["multi-frame"][0])
+        for frames in FRAMES[self.preset]:
+            deep = variant(cfg, seed=seed, store=f"{cfg.store}-frames{frames}",
+                           collect={"depth": frames - 1, "n_pretrain_frames": 0})
+            self.collect(deep, f"collect {frames}-frame trees")
+            for method in ("multi-frame", "interactron"):
+                run = self.out / "ablations" / f"frames{frames}" / method / f"seed{seed}"
+                self.add("frames", f"{method} ({frames} frames)",
+                         self.train(deep, method, run, f"train {method}, {frames} frames"))
+
+    def transfer(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
+        """Paper Table 2: evaluate in the other appearance domain, next to a detector that
+        was pretrained with that domain's frames included."""
+        cfg, out = self.cfg, self.out
+        alt = variant(cfg, store=f"{cfg.store}-alt", sim={"domain": "alt"},
+                      collect={"n_train_tasks": 0})
+        store = self.collect(alt, "collect alt domain")
+        self.features(store, "feature caches, alt domain", splits=("test",))
+        det_dir = Path(cfg.train.detector)
+        seed0 = self.seeds[0]
+        self.add("transfer", "single-frame (default domain)", self.evaluation(
+            "evaluate single-frame, alt domain", out / "evals" / "transfer" / "single-frame.json",
+            self.eval_key("transfer", digest, store_key(alt)),
+            lambda: self.evaluate(det_dir, store, seed0)))
+        ref_dir = out / "ablations" / "transfer" / "detector-alt"
+        ref = variant(alt, pretrain={"iterations": max(1, cfg.pretrain.iterations // 4),
+                                     "warmup": max(1, cfg.pretrain.warmup // 4)})
+        self.detector(ref, ref_dir, "pretrain detector with the alt domain", init=det_dir,
+                      extra=cfg.store)
+        self.add("transfer", "single-frame (alt domain included)", self.evaluation(
+            "evaluate single-frame (alt included), alt domain",
+            out / "evals" / "transfer" / "single-frame-alt.json",
+            self.eval_key("transfer-ref", sha256(ref_dir / "model.safetensors"), store_key(alt)),
+            lambda: self.evaluate_reference(ref_dir, store, seed0)))
+        for (method, seed), run in runs.items():
+            self.add("transfer", method, self.evaluation(
+                f"evaluate {method} seed{seed}, alt domain",
+                out / "evals" / "transfer" / method / f"seed{seed}.json",
+                self.eval_key("transfer", run_key(run, method), store_key(alt), seed),
+                lambda run=run, seed=seed: self.evaluate(run, store, seed)))
+
+    def evaluate_reference(self, ref_dir: Path, store: Store, seed: int) -> dict[str, Any]:
+        """The alt-included detector on the alt test tasks (its own cache, beside it)."""
+        from interactron.data.features import build_cache
+        from interactron.evaluate import evaluate_method
+        from interactron.train import load_method
+
+        model = load_method(ref_dir)
+        cache = build_cache(model.detector, ref_dir, store, "test",
+                            self.cfg.train.feature_dtype, progress=False)
+        return evaluate_method(model, cache, store, "test", seed)
+
+    def stage_table(self) -> list[dict[str, Any]]:
+        """Budget rows: each stage of this study, cached or run now, and its minutes."""
+        return [{"stage": name, "status": self.budget.now.get(name, "?"),
+                 "minutes": None if rec.get("seconds") is None else rec["seconds"] / 60,
+                 "made": rec.get("made")}
+                for name, rec in self.budget.stages.items() if name in self.budget.now]
+

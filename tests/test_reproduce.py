@@ -1,0 +1,90 @@
+"""`interactron reproduce --preset smoke`: every stage runs, the report is well-formed, a rerun
+(also after kill -9) redoes nothing, and a changed config never overwrites a finished run."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.image as mpimg
+from typer.testing import CliRunner
+
+from interactron.cli import app
+from interactron.reproduce import ABLATIONS
+
+KILL_AFTER = "train multi-frame seed0"  # the stage after which the first run is killed
+
+
+def stages_line(output: str) -> dict[str, str]:
+    """stage -> 'run' | 'cached' from the command's progress lines (progress bars interleave)."""
+    found = re.findall(r"\[(run|cached)\] +([^\r\n]+)", output)
+    return {name.strip(): status for status, name in found}
+
+
+def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> None:
+    args = ["reproduce", "--preset", "smoke", "--out", str(tmp_path / "out"),
+            "--set", f"store={tmp_path / 'store'}"]
+    # 1. a run killed with SIGKILL once a training stage has been recorded
+    proc = subprocess.Popen([sys.executable, "-m", "interactron", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    stages = tmp_path / "out" / "stages.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if stages.is_file() and KILL_AFTER in stages.read_text():
+            proc.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.05)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the smoke study ended before it could be killed"
+    before = json.loads(stages.read_text())
+    assert KILL_AFTER in before and "collect" in before
+
+    # 2. the same command finishes the study, redoing nothing that was recorded
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    seen = stages_line(res.output)
+    assert all(seen[name] == "cached" for name in before), seen
+    assert {n for n, s in seen.items() if s == "run"} - {"report"}, "nothing was left to run?"
+
+    report = tmp_path / "out" / "report"
+    text = (report / "report.md").read_text()
+    for title in ("Main table", "No train at test", "Repeated first frame",
+                  "Hand-designed test-time", "Number of frames", "Transfer", "Budget"):
+        assert title in text, title
+    results = json.loads((report / "results.json").read_text())
+    assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "frames",
+                                       "transfer"}
+    assert set(results["summary"]["main"]) == {"single-frame", "multi-frame",
+                                               "interactron-rand", "interactron"}
+    for table in results["summary"].values():
+        for row in table.values():
+            assert 0 <= row["AP50"] <= 1 and row["seeds"] >= 1
+    assert len(results["budget"]) == len(seen) - 1  # every stage but the report, timed
+    for png in ("ap50.png", "curves.png", "frames.png", "rollout_0.png", "rollout_1.png"):
+        image = mpimg.imread(report / png)
+        assert image.ndim == 3 and min(image.shape[:2]) > 50, png
+        assert f"({png})" in text
+    assert len(ABLATIONS) == 6
+
+    # 3. a rerun redoes nothing and rewrites no weights
+    weights = sorted((tmp_path / "out").rglob("model.safetensors"))
+    stamps = [w.stat().st_mtime_ns for w in weights]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    seen = stages_line(res.output)
+    assert {n for n, s in seen.items() if s == "run"} == {"report"}, seen
+    assert [w.stat().st_mtime_ns for w in weights] == stamps
+
+    # 4. another config over the same output refuses in one line and overwrites nothing
+    res = CliRunner().invoke(app, [*args, "--set", "train.epochs=2"])
+    assert res.exit_code == 2
+    assert "another config" in res.output and "--out" in res.output
+    assert len(res.output.strip().splitlines()[-1]) < 300
+    assert [w.stat().st_mtime_ns for w in weights] == stamps

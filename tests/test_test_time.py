@@ -1,0 +1,73 @@
+"""The hand-designed test-time baselines (TENT, pseudo-labels) and the repeated-frame option."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.func import grad
+
+from interactron.checkpoint import CheckpointError
+from interactron.methods.tent import query_entropy
+from interactron.train import load_method
+
+from .test_methods import F, tiny_method
+
+torch.set_num_threads(1)
+
+
+def test_tent_step_zero_is_the_detector_and_a_step_lowers_every_tasks_entropy() -> None:
+    tent, frames = tiny_method("tent", "test_time.tent_lr=0.0")
+    single, _ = tiny_method("single-frame")
+    with torch.no_grad():
+        assert torch.equal(tent.predict(frames)["logits"], single.predict(frames)["logits"])
+    norms = tent.norms()
+    assert norms and all(".norm" in k and k.startswith("decoder.") for k in norms)
+    for i in range(frames.memory.shape[0]):
+        mem, ref = frames.memory[i], frames.ref[i]
+        g = grad(tent.entropy)(norms, mem, ref)
+        after = {k: v - 1e-2 * g[k] for k, v in norms.items()}
+        assert tent.entropy(after, mem, ref) < tent.entropy(norms, mem, ref)
+    tent.cfg.test_time.tent_lr = 1.0
+    with torch.no_grad():
+        assert not torch.equal(tent.predict(frames)["logits"], single.predict(frames)["logits"])
+
+
+def test_query_entropy_is_zero_for_certain_and_log_c_for_uniform_queries() -> None:
+    certain = torch.tensor([[50.0, 0.0, 0.0]])
+    assert query_entropy(certain) < 1e-6
+    assert torch.isclose(query_entropy(torch.zeros(4, 3)), torch.log(torch.tensor(3.0)))
+
+
+def test_pseudo_label_step_lowers_its_loss_and_without_confident_labels_suppresses() -> None:
+    pl, frames = tiny_method("multi-frame-pseudo-label", "test_time.pseudo_lr=0.0")
+    mf, _ = tiny_method("multi-frame")
+    with torch.no_grad():
+        assert torch.equal(pl.predict(frames)["logits"], mf.predict(frames)["logits"])
+    theta = {k: v.detach() for k, v in pl.theta().items()}
+    for i in range(frames.memory.shape[0]):
+        mem, ref = frames.memory[i], frames.ref[i]
+        g = grad(pl.pseudo_loss)(theta, mem, ref)
+        after = {k: v - 1e-2 * g[k] for k, v in theta.items()}
+        assert pl.pseudo_loss(after, mem, ref) < pl.pseudo_loss(theta, mem, ref)
+    # no detection is confident enough to be a label: the step pushes every query to background
+    pl.cfg.test_time.pseudo_threshold, pl.cfg.test_time.pseudo_lr = 1.01, 1.0
+    with torch.no_grad():
+        before = mf.predict(frames)["logits"].sigmoid().max(-1).values
+        after = pl.predict(frames)["logits"].sigmoid().max(-1).values
+    assert (after < before).float().mean() > 0.9
+
+
+def test_repeated_first_frame_walks_nowhere() -> None:
+    method, _ = tiny_method("interactron-rand", "train.repeat_first_frame=true")
+    tree = np.arange(1, 1 + 4 * 30).reshape(30, 4) % 30
+    assert method.trajectory(tree, F - 1, np.random.default_rng(0)) == [0] * F
+    moving, _ = tiny_method("interactron-rand")
+    walks = [moving.trajectory(tree, F - 1, np.random.default_rng(s)) for s in range(5)]
+    assert any(w != [0] * F for w in walks)
+
+
+def test_a_test_time_baseline_refuses_the_wrong_checkpoint(smoke_detector: Path) -> None:
+    assert load_method(smoke_detector, "tent").name == "tent"
+    with pytest.raises(CheckpointError, match="adapts a multi-frame checkpoint"):
+        load_method(smoke_detector, "multi-frame-pseudo-label")
