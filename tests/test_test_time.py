@@ -71,3 +71,38 @@ def test_a_test_time_baseline_refuses_the_wrong_checkpoint(smoke_detector: Path)
     assert load_method(smoke_detector, "tent").name == "tent"
     with pytest.raises(CheckpointError, match="adapts a multi-frame checkpoint"):
         load_method(smoke_detector, "multi-frame-pseudo-label")
+
+
+def test_an_exported_checkpoint_detects_like_the_original(smoke_store: Path, smoke_detector: Path,
+                                                          tmp_path: Path) -> None:
+    """export: exact without float16, within float16 rounding with it; the method file holds
+    only what differs from the detector; a missing or other detector is refused in one line."""
+    from safetensors.torch import load_file
+
+    from interactron.checkpoint import export_checkpoint
+    from interactron.data.store import Store
+    from interactron.train import train
+
+    from .conftest import smoke_config, train_overrides
+
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path / "runs"),
+                       "train.epochs=1")
+    run = tmp_path / "run"
+    train(cfg, "interactron", run, progress=False)
+    det = export_checkpoint(smoke_detector, tmp_path / "ship" / "detector", half=False)
+    exact = export_checkpoint(run, tmp_path / "ship" / "exact", det, half=False)
+    small = export_checkpoint(run, tmp_path / "ship" / "interactron", det)
+    stored = load_file(str(small / "model.safetensors"))
+    assert all(k.startswith(("supervisor.", "detector.head.")) for k in stored)
+    assert "cost_table" not in stored and len(stored) < len(load_file(str(run /
+                                                                           "model.safetensors")))
+    store = Store(smoke_store)
+    images = [store.task("test", 0).frame(s).rgb for s in (0, 1, 2)]
+    ref = load_method(run).detect(images)
+    got = load_method(exact).detect(images)
+    assert torch.equal(ref["boxes"], got["boxes"]) and torch.equal(ref["scores"], got["scores"])
+    half = load_method(small).detect(images)
+    assert torch.allclose(ref["scores"], half["scores"], atol=2e-2)
+    (det / "model.safetensors").rename(det / "gone.safetensors")
+    with pytest.raises(CheckpointError, match="keep the two directories side by side"):
+        load_method(small)

@@ -7,6 +7,7 @@ trained with) and ``meta.json`` (class names, image size, step); trainers add ``
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from safetensors.torch import load_file, save_file
 
 from interactron import atomic
 from interactron.config import Config, build
+from interactron.data.store import sha256
 
 
 class CheckpointError(RuntimeError):
@@ -43,17 +45,68 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
 
 
 def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Config, dict]:
-    """(weights, config, meta) of a checkpoint directory."""
+    """(weights, config, meta) of a checkpoint directory; an exported one is completed from
+    the detector it names (``meta['base']``) and cast back to float32."""
     d = Path(directory)
     if not (d / "model.safetensors").is_file():
         raise CheckpointError(f"no checkpoint in {d}; train one first (or pass its directory)")
     cfg = build(Config, yaml.safe_load((d / "config.yaml").read_text()), str(d / "config.yaml"))
-    return load_file(str(d / "model.safetensors")), cfg, json.loads((d / "meta.json").read_text())
+    meta = json.loads((d / "meta.json").read_text())
+    weights = load_file(str(d / "model.safetensors"))
+    if meta.get("half"):
+        weights = {k: v.float() if v.dtype == torch.float16 else v for k, v in weights.items()}
+    if "base" in meta:
+        base = d / meta["base"]
+        if not (base / "model.safetensors").is_file():
+            raise CheckpointError(f"{d} is exported against the detector {base}, which is "
+                                  "missing; keep the two directories side by side")
+        if sha256(base / "model.safetensors") != meta["base_sha256"]:
+            raise CheckpointError(f"{d} was exported against another detector than {base}; "
+                                  "export it again")
+        full = {f"detector.{k}": v for k, v in load_file(str(base / "model.safetensors")).items()}
+        weights = {**full, **weights}
+    return weights, cfg, meta
 
 
-def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], source: str) -> None:
-    """Load ``weights`` into ``model`` or fail in one line naming the first mismatch."""
+NOT_SHIPPED = ("cost_table",)  # training state only (the exploration table), not for inference
+
+
+def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None = None,
+                      half: bool = True) -> Path:
+    """A compact copy of a checkpoint for shipping: without the training state, the detector
+    weights it shares with ``base`` (an exported detector) left out, floats in float16."""
+    import os
+
+    weights, cfg, meta = read_checkpoint(src)
+    out, meta = Path(dst), {k: v for k, v in meta.items() if k != "detector_sha256"}
+    keep = {k: v for k, v in weights.items() if k.split(".")[-1] not in NOT_SHIPPED}
+    if base is not None:
+        shared = {f"detector.{k}": v for k, v in load_file(
+            str(Path(base) / "model.safetensors")).items()}
+        keep = {k: v for k, v in keep.items() if k not in shared or not torch.equal(v, shared[k])}
+        meta.update(base=os.path.relpath(base, out), base_sha256=sha256(
+            Path(base) / "model.safetensors"), detector=str(base))
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, detector=str(base)))
+    meta["not_shipped"] = sorted(k for k in weights if k.split(".")[-1] in NOT_SHIPPED)
+    if half:
+        keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
+        meta["half"] = True
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = atomic.temp_path(out / "model.safetensors")
+    save_file({k: v.contiguous() for k, v in keep.items()}, str(tmp))
+    atomic.commit(tmp, out / "model.safetensors")
+    for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
+                       ("meta.json", json.dumps(meta, indent=1))):
+        atomic.write_bytes(out / name, text.encode())
+    return out
+
+
+def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], source: str,
+                 optional: tuple[str, ...] | list[str] = ()) -> None:
+    """Load ``weights`` into ``model`` or fail in one line naming the first mismatch; keys in
+    ``optional`` may be missing (the model keeps its own values there)."""
     own = model.state_dict()
+    weights = {**{k: own[k] for k in optional if k in own and k not in weights}, **weights}
     missing = sorted(set(own) - set(weights))
     unexpected = sorted(set(weights) - set(own))
     if missing or unexpected:

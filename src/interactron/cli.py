@@ -392,6 +392,30 @@ def report(
 
 
 @app.command()
+def export(
+    checkpoint: Annotated[Path, typer.Option(help="A run directory (detector or method).")],
+    out: Annotated[Path, typer.Option(help="Directory of the compact copy.")],
+    base: Annotated[Path | None, typer.Option(
+        help="An exported detector: weights equal to its are left out and read from it.")
+                    ] = None,
+    half: Annotated[bool, typer.Option(help="Store floats as float16.")] = True,
+) -> None:
+    """A compact, inference-only copy of a checkpoint (how checkpoints/ is made).
+
+    Leaves out the training state, and with --base the detector weights that did not change;
+    `evaluate`, `run-agent` and `load_method` read the copy like the original.
+    """
+    from interactron.checkpoint import CheckpointError, export_checkpoint
+
+    try:
+        path = export_checkpoint(checkpoint, out, base, half)
+    except CheckpointError as exc:
+        _fail(str(exc))
+    size = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+    typer.echo(f"wrote {path} ({size / 1e6:.1f} MB)")
+
+
+@app.command()
 def reproduce(
     preset: Annotated[str, typer.Option(help="cpu (the study, ~2 h from the shipped detector) "
                                              "or smoke (every stage, tiny, ~2 min).")] = "cpu",

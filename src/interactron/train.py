@@ -258,6 +258,7 @@ def load_method(directory: str | Path, as_method: str | None = None) -> Method:
                           meta.get("frames", 1), meta.get("train_tasks", 0))
     from interactron.checkpoint import load_weights
 
-    load_weights(method if stored in TRAINABLE else detector, weights, str(d))
+    load_weights(method if stored in TRAINABLE else detector, weights, str(d),
+                 meta.get("not_shipped", ()))
     method.categories = meta["categories"]
     return method.eval()
