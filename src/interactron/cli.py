@@ -195,12 +195,16 @@ def train(
              "resumed.")] = None,
     max_minutes: Annotated[float | None, typer.Option(
         help="Stop (with a checkpoint) after this many minutes; rerun to continue.")] = None,
+    device: Annotated[str, typer.Option(
+        help="cpu or cuda (under torchrun: each process its LOCAL_RANK's GPU).")] = "cpu",
     overrides: SetOpt = None,
 ) -> None:
     """Train a method on the stored training tasks (meta-training for Interactron).
 
     The first run caches the pretrained detector's encoder outputs for every stored frame
-    (train.detector/features/); later runs reuse them.
+    (train.detector/features/); later runs reuse them. Under `torchrun --nproc_per_node N -m
+    interactron train ...` the N processes split each batch (train.batch_size is the whole
+    batch) and apply the same updates; rank 0 writes the run.
     """
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
@@ -210,11 +214,15 @@ def train(
 
     if method not in TRAINABLE:
         _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
+    if device not in ("cpu", "cuda"):
+        _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
     try:
-        metrics = run_train(cfg, method, out, max_minutes)
+        metrics = run_train(cfg, method, out, max_minutes, device=device)
     except (StoreError, CheckpointError, TrainingError) as exc:
         _fail(str(exc))
+    if not metrics:  # a torchrun rank other than 0: rank 0 reports
+        return
     if "AP50" in metrics:
         _print_metrics(f"{method} (test, frame 0)", metrics)
     else:

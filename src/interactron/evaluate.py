@@ -107,7 +107,7 @@ def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int
         with torch.no_grad():
             states = [method.trajectory(cache.tree(t), cache.depth, trajectory_rng(seed, t),
                                         lambda s, t=t: cache.gather([t], [s])) for t in tasks]
-        frames = cache.gather(tasks, states)
+        frames = cache.gather(tasks, states).to(method.device)
         with torch.no_grad():
             dets = method.detector.detections(method.predict(frames))
         results += to_coco_results(dets, [t + 1 for t in tasks])

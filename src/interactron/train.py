@@ -5,6 +5,9 @@ in the stored action tree, reads those frames from the feature cache, asks the m
 the gradients (for Interactron: one meta-step of Algorithm 1), clips and applies them with Adam.
 Batch order and trajectories are functions of (seed, step), and ``state.pt`` holds everything
 else, so a killed run resumed with the same command ends with the same weights.
+
+Under torchrun each process takes its contiguous slice of the (global) batch; the gradients are
+summed over processes before clipping, so every process applies the update one process would.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from interactron import distributed
 from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
@@ -87,8 +91,9 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
         raise CheckpointError(f"{t.detector} was trained on other categories or image size "
                               f"than store {store.root}")
-    caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
-                          progress=progress) for split in ("train", "test")]
+    with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
+        caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
+                              progress=progress) for split in ("train", "test")]
     torch.manual_seed(cfg.seed)
     method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
                           caches[0].depth + 1, caches[0].num_tasks)
@@ -122,16 +127,31 @@ def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: 
 
 def train(cfg: Config, name: str, out: str | Path | None = None,
           max_minutes: float | None = None, max_steps: int | None = None,
-          progress: bool = True) -> dict[str, Any]:
-    """Train (or resume) ``name``; returns the final test metrics of the averaged weights."""
+          progress: bool = True, device: str = "cpu") -> dict[str, Any]:
+    """Train (or resume) ``name`` on ``device`` (cpu or cuda); returns the final test metrics
+    of the averaged weights (on rank 0; other torchrun ranks return {})."""
     if name not in TRAINABLE:
         raise ValueError(f"method '{name}' has nothing to train; trainable: "
                          f"{', '.join(TRAINABLE)}")
+    created = distributed.init(device)
+    try:
+        return _train(cfg, name, out, max_minutes, max_steps, progress, device)
+    finally:
+        distributed.close(created)
+
+
+def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | None,
+           max_steps: int | None, progress: bool, device: str) -> dict[str, Any]:
     t = cfg.train
     torch.set_num_threads(t.threads)
+    lay = distributed.layout()
+    if t.batch_size < lay.world:
+        raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
+                            "processes; raise it or start fewer processes")
+    dev = distributed.device_for(device, lay)
     out = Path(out) if out is not None else run_dir(cfg, name)
-    method, store, train_cache, test_cache = prepare(cfg, name, progress)
-    method.train()
+    method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
+    method.to(dev).train()
     groups = method.param_groups()
     opt = torch.optim.Adam(groups)
     base_lrs = [g["lr"] for g in groups]
@@ -146,7 +166,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     average_from = max(0, t.epochs - t.average_last)  # epochs after which weights are averaged
     step, elapsed, average, skipped, in_row = 0, 0.0, WeightAverage(), 0, 0
     if (out / "state.pt").is_file():
-        state = torch.load(out / "state.pt", weights_only=False)
+        state = torch.load(out / "state.pt", weights_only=False, map_location=dev)
         if state["method"] != name:
             raise CheckpointError(f"{out} holds a {state['method']} run, not {name}; "
                                   "choose another --out")
@@ -157,14 +177,18 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n_tasks,
             "categories": store.categories,
             "image_size": store.image_size, "detector": t.detector}
-    out.mkdir(parents=True, exist_ok=True)
-    log = RunLog(out)
-    record = log.record
-    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not progress,
+    if lay.main:  # only rank 0 writes
+        out.mkdir(parents=True, exist_ok=True)
+        log = RunLog(out)
+    record = log.record if lay.main else (lambda entry: None)
+    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not (progress and lay.main),
                dynamic_ncols=True)
     start = time.perf_counter() - elapsed
+    params = [p for g in groups for p in g["params"]]
 
     def checkpoint(final: bool = False) -> None:
+        if not lay.main:
+            return
         now = time.perf_counter() - start
         state = {"method": name, "model": method.state_dict(), "optimizer": opt.state_dict(),
                  "step": step, "elapsed_s": now, "skipped": skipped, "average": average.state()}
@@ -174,18 +198,23 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
 
     stopped = False
     while step < total:
-        if (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes) or (
-                max_steps is not None and step >= max_steps):
+        if distributed.any_rank(  # every rank stops at the same step
+                (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes)
+                or (max_steps is not None and step >= max_steps)):
             stopped = True
             break
         tasks = batch_indices(step, b, n_tasks, cfg.seed)
         epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
-        frames = batch_frames(method, train_cache, tasks, epochs, [
-            np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks])
+        rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
+        mine = distributed.local_slice(range(b), lay)  # this rank's part of the global batch
+        with torch.no_grad():
+            frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
+                                  [epochs[j] for j in mine], [rngs[j] for j in mine])
         for g, base in zip(opt.param_groups, base_lrs, strict=True):
             g["lr"] = base * lr_factor(step, total, t.warmup)
         opt.zero_grad(set_to_none=True)
-        logs = method.backward(frames, np.random.default_rng([cfg.seed, step]))
+        logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]))
+        distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
         norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
                  for g in opt.param_groups}
         if all(math.isfinite(v) for v in norms.values()):
@@ -212,7 +241,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
                     "lr": opt.param_groups[0]["lr"]})
         if step % t.checkpoint_every == 0:
             checkpoint()
-        if (t.eval_every and epoch_at(step) > epoch_at(step - 1)
+        if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
                 and epoch_at(step) % t.eval_every == 0 and step < total):
             m = evaluate_method(method, test_cache, store, "test", cfg.seed)
             record({"step": step, "epoch": step / steps_per_epoch,
@@ -221,10 +250,15 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     bar.close()
     if stopped:
         checkpoint()
-        log.close()
+        if lay.main:
+            log.close()
+        distributed.barrier()
         return {"stopped_at_step": step}
     if average.count:  # the final model is the uniform average of the last epochs' weights
         method.load_state_dict({**method.state_dict(), **average.weights()})
+    if not lay.main:
+        distributed.barrier()  # wait for rank 0's evaluation and checkpoint
+        return {}
     metrics = evaluate_method(method, test_cache, store, "test", cfg.seed)
     record({"step": step, "epoch": step / steps_per_epoch,
             "minutes": (time.perf_counter() - start) / 60, "averaged_epochs": average.count,
@@ -233,6 +267,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
     log.close()
     plot_training_curve(out / "log.jsonl", out / "curve.png")
+    distributed.barrier()
     return metrics
 
 

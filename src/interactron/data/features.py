@@ -41,6 +41,14 @@ class TaskFrames:
     actions: list[list[int]] | None = None
     explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
 
+    def to(self, device: torch.device | str) -> TaskFrames:
+        """The same frames (and targets, and explored frames) on ``device``."""
+        move = lambda t: {k: v.to(device) for k, v in t.items()}  # noqa: E731
+        return TaskFrames(self.memory.to(device), None if self.ref is None else
+                          self.ref.to(device), [[move(t) for t in task] for task in self.targets],
+                          self.tasks, self.actions,
+                          None if self.explored is None else self.explored.to(device))
+
 
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:
     """What a cache depends on: the detector weights, the store's content and the dtype."""

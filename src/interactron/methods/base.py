@@ -17,6 +17,7 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call, vmap
 
+from interactron import distributed
 from interactron.config import Config
 from interactron.data.features import TaskFrames
 from interactron.models.detr.criterion import SetCriterion
@@ -107,11 +108,22 @@ class Method(nn.Module):
         out = self.predict(self.encode_frames(images))
         return self.detector.detections(out, max_detections)[0]
 
+    @property
+    def max_frames(self) -> int | None:
+        """The most frames an episode may have (None: any number)."""
+        return None
+
+    @property
+    def device(self) -> torch.device:
+        """Where the method's weights (and so its inputs) live."""
+        return self.detector.pos.device
+
     @torch.no_grad()
     def encode_frames(self, images: list[np.ndarray] | np.ndarray) -> TaskFrames:
         """One episode's uint8 (H, W, 3) frames through the frozen backbone + encoder, as the
         TaskFrames (1 task × F frames) the cache would give."""
-        x = self.detector.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(images))))
+        batch = episode_array(images, self.detector.image_size, self.max_frames)
+        x = self.detector.preprocess(torch.from_numpy(batch).to(self.device))
         enc = self.detector.encode(x)
         return TaskFrames(enc["memory"][None], enc["ref"][None] if "ref" in enc else None, [])
 
@@ -124,9 +136,38 @@ class Method(nn.Module):
         return [{"name": "detector", "lr": self.cfg.train.lr_detector,
                  "params": [p for p in self.detector.parameters() if p.requires_grad]}]
 
-    def detection_loss(self, out: dict[str, Any], targets: list[dict[str, Tensor]]) -> Tensor:
-        """L_det: the DETR set loss (with auxiliary decoder layers) of flat (N, Q, ·) outputs."""
-        return self.criterion(out, targets)[0]
+    def detection_loss(self, out: dict[str, Any], targets: list[dict[str, Tensor]],
+                       global_batch: bool = False) -> Tensor:
+        """L_det: the DETR set loss (with auxiliary decoder layers) of flat (N, Q, ·) outputs.
+        ``global_batch``: these are this rank's tasks of a batch split over processes, so the
+        loss is divided by the whole batch's box count (its share of the batch's loss)."""
+        total = distributed.total if global_batch else (lambda n: n)
+        return self.criterion(out, targets, total)[0]
+
+
+def episode_array(images: list[np.ndarray] | np.ndarray, size: int, max_frames: int | None
+                  ) -> np.ndarray:
+    """An episode's frames as one (F, size, size, 3) uint8 array, or a ValueError naming what
+    the frames must be (the detector's input size is fixed by its checkpoint)."""
+    want = f"frames must be uint8 RGB arrays of shape ({size}, {size}, 3)"
+    if isinstance(images, np.ndarray) and images.ndim == 3:
+        raise ValueError(f"got one array of shape {images.shape}; pass a list of frames "
+                         f"(frame 0 first): {want}")
+    frames = list(images)
+    if not frames:
+        raise ValueError(f"got no frames; {want}, frame 0 first")
+    if max_frames is not None and len(frames) > max_frames:
+        raise ValueError(f"got {len(frames)} frames; this model takes at most {max_frames} "
+                         "(frame 0 and one per action)")
+    for i, f in enumerate(frames):
+        if not isinstance(f, np.ndarray):
+            raise ValueError(f"frame {i} is a {type(f).__name__}; {want}")
+        if f.dtype != np.uint8:
+            raise ValueError(f"frame {i} has dtype {f.dtype}; {want} (0..255)")
+        if f.shape != (size, size, 3):
+            raise ValueError(f"frame {i} has shape {f.shape}; {want}: resize to {size}x{size} "
+                             "px")
+    return np.ascontiguousarray(np.stack(frames))
 
 
 def frame(out: dict[str, Any], k: int) -> dict[str, Any]:
@@ -171,6 +212,10 @@ class SupervisorMethod(Method):
         self.supervisor = Supervisor(cfg.supervisor, frames, detector.cfg.d_model,
                                      detector.head.class_embed.out_features,
                                      detector.cfg.num_queries, detector.grid, self.n_actions)
+
+    @property
+    def max_frames(self) -> int | None:
+        return self.supervisor.frames
 
     def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
         return int(rng.integers(0, self.n_actions))

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.func import grad, vmap
 
+from interactron import distributed
 from interactron.config import Config
 from interactron.data.features import TaskFrames
 from interactron.methods.base import (
@@ -95,10 +96,11 @@ class Interactron(SupervisorMethod):
         out = self.decode(theta_i, frames, per_task=True)  # the adapted detector, every frame
         # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame instead)
         k = 0 if t.theta_frames == "first" else int(rng.integers(0, len(targets[0])))
-        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets])
+        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets],
+                                         global_batch=True)
         # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
         loss_phi = loss_theta if t.phi_frames == "first" else self.detection_loss(
-            flat(out), [f for task in targets for f in task])
+            flat(out), [f for task in targets for f in task], global_batch=True)
         return loss_theta, loss_phi, g_ada
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
@@ -120,10 +122,12 @@ class Interactron(SupervisorMethod):
         with torch.no_grad():  # for the log: what the inner step gained on frame 0
             before = self.detection_loss(frame(self.decode(self.theta(), first_frame(frames),
                                                            per_task=False), 0),
-                                         [f[0] for f in frames.targets])
-        return {"loss": loss_theta.item(), "loss_all_frames": loss_phi.item(),
-                "loss_unadapted": before.item(),
-                "inner_gain": before.item() - loss_theta.item(), **logs}
+                                         [f[0] for f in frames.targets], global_batch=True)
+        # each rank's losses are its shares of the batch's: their sums are the batch's losses
+        loss, loss_all, unadapted = distributed.global_sum(
+            [loss_theta.item(), loss_phi.item(), before.item()])
+        return {"loss": loss, "loss_all_frames": loss_all, "loss_unadapted": unadapted,
+                "inner_gain": unadapted - loss, **logs}
 
     # --- IFGA, the exploration table, P_exp and the policy loss ----------------------------
     def detection_gradients(self, frames: TaskFrames) -> Params:
@@ -178,12 +182,20 @@ class Interactron(SupervisorMethod):
         return self.supervisor.policy(self.image_tokens(frames), out["embed"], out["logits"],
                                       out["boxes"])
 
-    def record_costs(self, frames: TaskFrames, costs: Tensor) -> None:
-        """Store each trajectory's latest cost in the table (revisits overwrite)."""
+    def cost_updates(self, frames: TaskFrames, costs: Tensor) -> list[tuple[int, int, float]]:
+        """(task, trajectory row, cost) of each of the frames' trajectories."""
         if frames.tasks is None or frames.actions is None:
             raise ValueError("policy training needs the tasks and actions of the frames")
-        for task, actions, c in zip(frames.tasks, frames.actions, costs.tolist(), strict=True):
-            self.cost_table[task, self.trajectory_index(actions)] = c
+        return [(task, self.trajectory_index(actions), c) for task, actions, c in
+                zip(frames.tasks, frames.actions, costs.tolist(), strict=True)]
+
+    def record_costs(self, updates: list[tuple[int, int, float]]) -> None:
+        """Store the latest cost of each trajectory in the table (revisits overwrite), the
+        updates of every rank in rank order: the table stays the same on every rank, and the
+        same as one process's with the whole batch."""
+        for rank_updates in distributed.all_gather(updates):
+            for task, row, c in rank_updates:
+                self.cost_table[task, row] = c
 
     def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
         """Record the cost of every trajectory taken or explored, then L_pol = −P_expᵀ log P_int
@@ -191,29 +203,32 @@ class Interactron(SupervisorMethod):
         g_det = (self.detection_gradients(frames) if self.cfg.train.trajectory_cost == "ifga"
                  else None)
         costs = self.trajectory_costs(frames, g_ada, g_det)
-        self.record_costs(frames, costs)
+        self.record_costs(self.cost_updates(frames, costs))
         walked = [frames]
         if frames.explored is not None:  # more trajectories of the same tasks: scored only
             x = frames.explored
             theta = {k: v.detach() for k, v in self.theta().items()}
             rows = [frames.tasks.index(k) for k in x.tasks]  # same tasks, same frame 0
             g_det_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
-            self.record_costs(x, self.trajectory_costs(x, self.inner_gradients(theta, x, False),
-                                                       g_det_x))
+            self.record_costs(self.cost_updates(x, self.trajectory_costs(
+                x, self.inner_gradients(theta, x, False), g_det_x)))
             walked.append(x)
         losses, agree = [], []
         for w in walked:
             expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
-                                   zip(w.tasks, w.actions, strict=True)])
+                                   zip(w.tasks, w.actions, strict=True)], device=w.memory.device)
             logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
                 w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], []))
             losses.append(F.cross_entropy(logits.flatten(0, 1), expert.flatten(),
                                           ignore_index=-1, reduction="sum"))
             agree.append((logits.argmax(-1) == expert)[expert >= 0].float())
-        loss = sum(losses) / sum(len(a) for a in agree)
-        logs.update({"trajectory_cost": costs.mean().item(), "policy_loss": loss.item(),
-                     "policy_agreement": torch.cat(agree).mean().item(),
-                     "table_coverage": self.coverage()})
+        agreed = torch.cat(agree)
+        count, agreed_sum, cost_sum, cost_count = distributed.global_sum(  # over the batch
+            [len(agreed), agreed.sum().item(), costs.sum().item(), len(costs)])
+        loss = sum(losses) / count
+        logs.update({"trajectory_cost": cost_sum / cost_count,
+                     "policy_loss": distributed.total(loss.item()),
+                     "policy_agreement": agreed_sum / count, "table_coverage": self.coverage()})
         return loss
 
     def coverage(self) -> float:
@@ -225,7 +240,7 @@ class Interactron(SupervisorMethod):
     def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
         if not self.learned_policy:
             return super().next_action(frames, rng)
-        return int(self.policy_logits(frames)[0, -1].argmax())
+        return int(self.policy_logits(frames.to(self.device))[0, -1].argmax())
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
                          ) -> list[list[int]] | None:

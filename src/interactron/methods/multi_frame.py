@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from interactron import distributed
 from interactron.data.features import TaskFrames
 from interactron.methods.base import SupervisorMethod, frame
 from interactron.models.detr.box_ops import inverse_sigmoid
@@ -26,6 +27,7 @@ class MultiFrame(SupervisorMethod):
                 "boxes": (inverse_sigmoid(f0["boxes"]) + d_boxes).sigmoid()}
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
-        loss = self.detection_loss(self.predict(frames), [t[0] for t in frames.targets])
+        loss = self.detection_loss(self.predict(frames), [t[0] for t in frames.targets],
+                                   global_batch=True)
         loss.backward()
-        return {"loss": loss.item()}
+        return {"loss": distributed.total(loss.item())}

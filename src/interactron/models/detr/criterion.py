@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -20,12 +22,21 @@ def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float, gamma: floa
     return loss.sum()
 
 
+Total = Callable[[float], float]  # a count of this batch -> the count its losses divide by
+
+
+def _own(count: float) -> float:
+    return count
+
+
 class SetCriterion:
     """Loss of a detector's output dict against targets [{labels (N,), boxes (N, 4) cxcywh}].
 
     The output holds ``logits`` and ``boxes`` of the last decoder layer, optionally ``aux``
     (earlier layers) and ``enc`` (dense predictions on encoder tokens); each is matched and
-    scored on its own, and the weighted terms are summed.
+    scored on its own, and the weighted terms are summed. Every term is a sum divided by a
+    count of the batch (boxes, or class weights); ``total`` maps that count to the one to
+    divide by, so that a slice of a batch split over processes gives its share of the loss.
     """
 
     def __init__(self, num_classes: int, matcher: HungarianMatcher, w_class: float,
@@ -36,7 +47,7 @@ class SetCriterion:
         self.focal, self.eos_coef, self.alpha, self.gamma = focal, eos_coef, alpha, gamma
 
     def single(self, logits: Tensor, boxes: Tensor, targets: list[dict[str, Tensor]],
-               num_boxes: float) -> dict[str, Tensor]:
+               num_boxes: float, total: Total = _own) -> dict[str, Tensor]:
         """Class, L1 and GIoU terms for one set of predictions."""
         indices = self.matcher(logits, boxes, targets)
         batch = torch.cat([torch.full_like(p, b) for b, (p, _) in enumerate(indices)])
@@ -50,28 +61,32 @@ class SetCriterion:
             onehot[batch, pred, tgt_labels] = 1.0
             loss_class = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma) / num_boxes
         else:
-            classes = torch.full(logits.shape[:2], self.num_classes, dtype=torch.int64)
+            classes = torch.full(logits.shape[:2], self.num_classes, dtype=torch.int64,
+                                 device=logits.device)
             classes[batch, pred] = tgt_labels
-            weight = torch.ones(self.num_classes + 1, dtype=logits.dtype)
+            weight = torch.ones(self.num_classes + 1, dtype=logits.dtype, device=logits.device)
             weight[-1] = self.eos_coef
-            loss_class = F.cross_entropy(logits.transpose(1, 2), classes, weight)
+            # the weighted mean of cross-entropy, as a sum over the (global) weight sum
+            loss_class = F.cross_entropy(logits.transpose(1, 2), classes, weight,
+                                         reduction="sum") / total(float(weight[classes].sum()))
         src = boxes[batch, pred]
         loss_bbox = (src - tgt_boxes).abs().sum() / num_boxes
         giou = torch.diag(generalized_iou(cxcywh_to_xyxy(src), cxcywh_to_xyxy(tgt_boxes)))
         loss_giou = (1 - giou).sum() / num_boxes
         return {"class": loss_class, "bbox": loss_bbox, "giou": loss_giou}
 
-    def __call__(self, out: dict, targets: list[dict[str, Tensor]]) -> tuple[Tensor, dict]:
+    def __call__(self, out: dict, targets: list[dict[str, Tensor]], total: Total = _own
+                 ) -> tuple[Tensor, dict]:
         """Total weighted loss and its unweighted parts (for logging)."""
-        num_boxes = max(float(sum(len(t["labels"]) for t in targets)), 1.0)
+        num_boxes = max(total(float(sum(len(t["labels"]) for t in targets))), 1.0)
         sets = [("", out)] + [(f"aux{i}_", a) for i, a in enumerate(out.get("aux", []))]
         if "enc" in out:
             sets.append(("enc_", out["enc"]))
-        total = out["logits"].new_zeros(())
+        loss = out["logits"].new_zeros(())
         parts: dict[str, Tensor] = {}
         for prefix, o in sets:
-            terms = self.single(o["logits"], o["boxes"], targets, num_boxes)
-            total = total + (self.w_class * terms["class"] + self.w_bbox * terms["bbox"]
-                             + self.w_giou * terms["giou"])
+            terms = self.single(o["logits"], o["boxes"], targets, num_boxes, total)
+            loss = loss + (self.w_class * terms["class"] + self.w_bbox * terms["bbox"]
+                           + self.w_giou * terms["giou"])
             parts.update({prefix + k: v.detach() for k, v in terms.items()})
-        return total, parts
+        return loss, parts

@@ -28,7 +28,7 @@ class HungarianMatcher:
         for b, tgt in enumerate(targets):
             labels, tboxes = tgt["labels"], tgt["boxes"]
             if len(labels) == 0:
-                empty = torch.zeros(0, dtype=torch.int64)
+                empty = torch.zeros(0, dtype=torch.int64, device=logits.device)
                 out.append((empty, empty))
                 continue
             if self.focal:
@@ -45,6 +45,6 @@ class HungarianMatcher:
             # so that the trainer can skip the step) instead of crashing scipy
             cost = torch.nan_to_num(cost.detach(), nan=1e8, posinf=1e8, neginf=-1e8)
             rows, cols = linear_sum_assignment(cost.cpu().numpy())
-            out.append((torch.as_tensor(rows, dtype=torch.int64),
-                        torch.as_tensor(cols, dtype=torch.int64)))
+            out.append((torch.as_tensor(rows, dtype=torch.int64, device=logits.device),
+                        torch.as_tensor(cols, dtype=torch.int64, device=logits.device)))
         return out
