@@ -31,6 +31,7 @@ collect:
   image_quality: 92
   max_pose_tries: 500
   pretrain_shard_frames: 50
+  max_retries: 2
 detector:
   backbone: small
   backbone_channels: [32, 64, 128, 256]

@@ -154,3 +154,74 @@ def test_dataloader_workers_read_states_at_random(smoke_store: Path) -> None:
     got = torch.cat(list(loader))
     want = torch.stack([States()[k] for k in order])
     assert torch.equal(got, want)
+
+
+def test_two_shards_merge_into_the_direct_collection(smoke_store: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from interactron.cli import app
+
+    runner = CliRunner()
+    shards = [tmp_path / f"shard{i}" for i in range(2)]
+    for i, d in enumerate(shards):
+        res = runner.invoke(app, ["collect", "-c", str(SMOKE), "--shard", f"{i}/2", "--out",
+                                  str(d), "--workers", "0"])
+        assert res.exit_code == 0, res.output
+    own = [{str(p.relative_to(d)) for p in d.glob("*/*.h5")} for d in shards]
+    every = {str(p.relative_to(smoke_store)) for p in smoke_store.glob("*/*.h5")}
+    assert own[0] and own[1] and not own[0] & own[1] and own[0] | own[1] == every
+    with pytest.raises(StoreError, match="one shard of a collection; merge"):
+        Store(shards[0])
+    merged = tmp_path / "merged"
+    res = runner.invoke(app, ["merge-stores", str(merged), *map(str, shards)])
+    assert res.exit_code == 0, res.output
+    a = json.loads((merged / "manifest.json").read_text())
+    b = json.loads((smoke_store / "manifest.json").read_text())
+    for key in ("identity", "counts", "pretrain_shards", "checksums", "categories", "bytes"):
+        assert a[key] == b[key], key
+    for name in ("pretrain", "train_frame0", "test_frame0"):
+        assert (merged / "coco" / f"{name}.json").read_bytes() == \
+            (smoke_store / "coco" / f"{name}.json").read_bytes()
+    for rel in every:
+        x, y = FramesFile(merged / rel), FramesFile(smoke_store / rel)
+        assert len(x) == len(y) > 0
+        for i in range(len(x)):
+            fx, fy = x.frame(i), y.frame(i)
+            assert np.array_equal(fx.rgb, fy.rgb) and np.array_equal(fx.boxes, fy.boxes)
+    # a shard of another config (another seed) is refused in one line, and so is a gap
+    other = tmp_path / "other"
+    res = runner.invoke(app, ["collect", "-c", str(SMOKE), "--set", "seed=1", "--shard", "1/2",
+                              "--out", str(other), "--workers", "0"])
+    assert res.exit_code == 0, res.output
+    for args, message in (([shards[0], other], "another config than"),
+                          ([shards[0]], "shards 1/2 are missing"),
+                          ([shards[0], tmp_path / "none"], "not a collection shard")):
+        res = runner.invoke(app, ["merge-stores", str(tmp_path / "refused"), *map(str, args)])
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+    assert not (tmp_path / "refused").exists()
+
+
+def test_simulator_crashes_are_retried_then_reported(smoke_store: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    from interactron.cli import app
+    from interactron.data.collect import FAULT_ENV
+
+    runner = CliRunner()
+    root = tmp_path / "crashy"
+    args = ["collect", "-c", str(SMOKE), "--out", str(root), "--workers", "0", "--set",
+            "collect.max_retries=2"]
+    monkeypatch.setenv(FAULT_ENV, "train:1:3")  # one crash more than the retries allow
+    res = runner.invoke(app, args)
+    errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]  # after the bar
+    assert res.exit_code == 2 and len(errors) == 1 and "Traceback" not in res.output
+    assert "train unit 1 " in errors[0] and "failed 3 times" in errors[0], errors[0]
+    assert not unit_path(root, "train", 1).exists() and not (root / "manifest.json").exists()
+    monkeypatch.setenv(FAULT_ENV, "train:1:2")  # the rerun resumes; two crashes are retried
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    retried = json.loads((root / "manifest.json").read_text())
+    assert retried["checksums"] == json.loads((smoke_store / "manifest.json").read_text())[
+        "checksums"]

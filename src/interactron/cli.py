@@ -25,6 +25,21 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _os_message(exc: OSError, where: Path) -> str:
+    """One line for a failed write or read: what failed, where, and what to do."""
+    import errno
+
+    what = exc.strerror or str(exc)
+    path = exc.filename or where
+    if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        return (f"cannot write {path}: {what}; free disk space (or raise the file-size limit) "
+                f"under {where} and rerun the same command: finished work is kept")
+    if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
+        return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
+                "can be created and written")
+    return f"{path}: {what}"
+
+
 def _load(config: Path | None, overrides: list[str] | None):
     try:
         return load_config(config, overrides)
@@ -39,6 +54,9 @@ def collect(
         help="Store directory (default: the config's `store`).")] = None,
     workers: Annotated[int | None, typer.Option(
         help="Worker processes (default: collect.workers; 0 = in this process).")] = None,
+    shard: Annotated[str | None, typer.Option(
+        help="I/N: render only the units with index % N == I into --out; merge the N shard "
+             "directories with `interactron merge-stores`.")] = None,
     overrides: SetOpt = None,
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
@@ -49,19 +67,47 @@ def collect(
     """
     from interactron.data.collect import CollectionError
     from interactron.data.collect import collect as run_collect
+    from interactron.data.shards import parse_shard
     from interactron.data.store import StoreError
 
     cfg = _load(config, overrides)
-    try:
-        manifest = run_collect(cfg, out, workers)
-    except (StoreError, CollectionError) as exc:
-        _fail(str(exc))
     root = out or Path(cfg.store)
+    try:
+        part = parse_shard(shard) if shard is not None else None
+        if part is not None and out is None:
+            _fail("--shard needs its own --out directory (one per shard)")
+        manifest = run_collect(cfg, out, workers, shard=part)
+    except (StoreError, CollectionError, OSError) as exc:
+        _fail(_os_message(exc, root) if isinstance(exc, OSError) else str(exc))
+    if part is not None:
+        typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
+                   "all shards with `interactron merge-stores OUT SHARD_DIR...`")
+        return
     c = manifest["counts"]
     typer.echo(f"store {root}: {c['pretrain_frames']} pretraining frames, "
                f"{c['train_tasks']} train / {c['test_tasks']} test tasks "
                f"({c['train_frames'] + c['test_frames']} tree frames), "
                f"{manifest['bytes'] / 1e6:.1f} MB")
+
+
+@app.command("merge-stores")
+def merge_stores(
+    out: Annotated[Path, typer.Argument(help="The store to write.")],
+    shards: Annotated[list[Path], typer.Argument(
+        help="Every shard directory of one collection (`collect --shard I/N --out DIR`).")],
+) -> None:
+    """Merge the N complete shards of a collection into one store, the same as collecting it
+    in one go; shards of different configs are refused."""
+    from interactron.data.shards import merge_stores as run_merge
+    from interactron.data.store import StoreError
+
+    try:
+        manifest = run_merge(out, shards)
+    except (StoreError, OSError) as exc:
+        _fail(_os_message(exc, out) if isinstance(exc, OSError) else str(exc))
+    c = manifest["counts"]
+    typer.echo(f"store {out}: {c['pretrain_frames']} pretraining frames, {c['train_tasks']} "
+               f"train / {c['test_tasks']} test tasks from {len(shards)} shards")
 
 
 @app.command()

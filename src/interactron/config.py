@@ -58,6 +58,7 @@ class CollectConfig:
     image_quality: int = 92  # for lossy formats
     max_pose_tries: int = 500  # random poses tried before a scene is declared unusable
     pretrain_shard_frames: int = 50  # pretraining frames per shard file
+    max_retries: int = 2  # a unit whose rendering raises is retried on a fresh simulator
 
 
 @dataclass
@@ -289,6 +290,7 @@ def validate(cfg: Config, source: str) -> Config:
         (cfg.sim.clutter > 0 and cfg.sim.object_scale > 0, "clutter/object_scale must be > 0"),
         (1 <= cfg.collect.depth <= 10, "collect.depth must lie in 1..10"),
         (cfg.collect.workers >= 0, "collect.workers must be >= 0"),
+        (cfg.collect.max_retries >= 0, "collect.max_retries must be >= 0"),
         (cfg.collect.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
         (1 <= cfg.collect.image_quality <= 100, "collect.image_quality must lie in 1..100"),
         (

@@ -2,13 +2,17 @@
 
 Work is split into units (a pretraining shard of one scene, or one task), each a pure function
 of the config seed and its index, written to its own file atomically. A rerun skips the units
-already on disk, so a killed collection resumes; the manifest is written last.
+already on disk, so a killed collection resumes; the manifest is written last. A unit whose
+rendering raises is retried on a fresh simulator (``collect.max_retries``). ``shard=(i, n)``
+renders only the units with index % n == i, for :func:`interactron.data.shards.merge_stores`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +40,11 @@ from interactron.data.tree import build_tree
 from interactron.sim import Action, Observation, Pose, Simulator, make_simulator, scene_ids
 
 SPLIT_CODE = {"pretrain": 0, "train": 1, "test": 2}
+SHARD_RECORD = "shard.json"  # written last in a shard's directory: the shard is complete
+# Testing hook: "split:index:times" makes the rendering of that unit raise its first `times`
+# attempts in a worker, as a crashing simulator would.
+FAULT_ENV = "INTERACTRON_FAULT_SIM_CRASH"
+Shard = tuple[int, int]  # (i, n): the units with index % n == i
 
 
 class CollectionError(RuntimeError):
@@ -136,26 +145,66 @@ def collect_pretrain(sim: Simulator, cfg: Config, unit: Unit
 _WORKER: dict[str, Any] = {}
 
 
+class SimulatorCrash(RuntimeError):
+    """A crash injected through ``INTERACTRON_FAULT_SIM_CRASH`` (testing hook)."""
+
+
+def _injected_crash(unit: Unit) -> None:
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    split, index, times = spec.split(":")
+    key = (split, int(index))
+    if (unit.split, unit.index) == key:
+        crashes = _WORKER.setdefault("crashes", {})
+        crashes[key] = crashes.get(key, 0) + 1
+        if crashes[key] <= int(times):
+            raise SimulatorCrash(f"injected crash {crashes[key]} of {times} ({FAULT_ENV})")
+
+
 def _init_worker(cfg_dict: dict[str, Any], root: str) -> None:
     cfg = build(Config, cfg_dict)
-    _WORKER.update(cfg=cfg, root=Path(root), sim=make_simulator(cfg.sim))
+    _WORKER.update(cfg=cfg, root=Path(root), sim=make_simulator(cfg.sim), crashes={})
+
+
+def _render(unit: Unit) -> tuple[list[Observation], dict, dict]:
+    """Render ``unit``, retrying on a fresh simulator when the simulator fails."""
+    cfg = _WORKER["cfg"]
+    make = collect_pretrain if unit.split == "pretrain" else collect_task
+    tries = cfg.collect.max_retries + 1
+    for attempt in range(tries):
+        try:
+            _injected_crash(unit)
+            return make(_WORKER["sim"], cfg, unit)
+        except CollectionError:  # the config's fault: a retry would render the same
+            raise
+        except Exception as exc:
+            with contextlib.suppress(Exception):
+                _WORKER["sim"].close()
+            _WORKER["sim"] = make_simulator(cfg.sim)
+            if attempt == tries - 1:
+                text = (str(exc).strip().splitlines() or [""])[0]
+                raise CollectionError(
+                    f"{unit.split} unit {unit.index} (scene {unit.scene}) failed {tries} times, "
+                    f"last with {type(exc).__name__}: {text}; rerun to resume (finished units "
+                    "are kept) or raise collect.max_retries") from None
+    raise AssertionError("unreachable")
 
 
 def _run_unit(unit: Unit) -> tuple[Unit, int, float]:
     """Render and write one unit in this worker; returns (unit, frames, seconds)."""
     t0 = time.perf_counter()
-    cfg, sim = _WORKER["cfg"], _WORKER["sim"]
-    make = collect_pretrain if unit.split == "pretrain" else collect_task
-    frames, arrays, meta = make(sim, cfg, unit)
+    cfg = _WORKER["cfg"]
+    frames, arrays, meta = _render(unit)
     write_frames_file(unit_path(_WORKER["root"], unit.split, unit.index), frames, meta, arrays,
                       cfg.collect.image_format, cfg.collect.image_quality)
     return unit, len(frames), time.perf_counter() - t0
 
 
-def _check_progress(cfg: Config, root: Path) -> None:
-    """Refuse to mix configs in one store; record the config of a new collection."""
+def _check_progress(cfg: Config, root: Path, shard: Shard | None = None) -> None:
+    """Refuse to mix configs (or shards) in one store; record the config of a new one."""
     identity = store_identity(cfg.to_dict())
-    for name in ("manifest.json", "progress.json"):
+    for name in ("manifest.json", SHARD_RECORD, "progress.json"):
         path = root / name
         if path.is_file():
             recorded = json.loads(path.read_text())
@@ -166,23 +215,32 @@ def _check_progress(cfg: Config, root: Path) -> None:
             if diff:
                 raise StoreError(f"{root} holds a collection with another config ({diff}); "
                                  "use a new --out or the original config")
+            held = tuple(recorded["shard"]) if recorded.get("shard") else None
+            if held != shard:
+                what = lambda s: f"shard {s[0]}/{s[1]}" if s else "a whole store"  # noqa: E731
+                raise StoreError(f"{root} holds {what(held)}, not {what(shard)}; use a new "
+                                 "--out")
             return
     root.mkdir(parents=True, exist_ok=True)
     atomic_write_json(root / "progress.json", {"format_version": FORMAT_VERSION,
-                                               "identity": identity,
+                                               "identity": identity, "shard": shard,
                                                "code_version": code_version()})
 
 
 def collect(cfg: Config, root: str | Path | None = None, workers: int | None = None,
-            progress: bool = True) -> dict[str, Any]:
-    """Collect (or finish collecting) the store for ``cfg``; returns the manifest."""
+            progress: bool = True, shard: Shard | None = None) -> dict[str, Any]:
+    """Collect (or finish collecting) the store for ``cfg``; returns the manifest (for a
+    ``shard`` (i, n): the shard's record, see :func:`finish_shard`)."""
     root = Path(root or cfg.store)
-    _check_progress(cfg, root)
-    if (root / "manifest.json").is_file():
-        return json.loads((root / "manifest.json").read_text())
+    if shard is not None and not 0 <= shard[0] < shard[1]:
+        raise StoreError(f"shard {shard[0]}/{shard[1]} does not exist; use I/N with 0 <= I < N")
+    _check_progress(cfg, root, shard)
+    done = root / ("manifest.json" if shard is None else SHARD_RECORD)
+    if done.is_file():
+        return json.loads(done.read_text())
     for tmp in root.glob("*/.*.tmp"):  # leftovers of a killed run
         tmp.unlink()
-    units = plan_units(cfg)
+    units = [u for u in plan_units(cfg) if shard is None or u.index % shard[1] == shard[0]]
     todo = [u for u in units if not unit_path(root, u.split, u.index).is_file()]
     workers = cfg.collect.workers if workers is None else workers
     t0 = time.perf_counter()
@@ -206,7 +264,20 @@ def collect(cfg: Config, root: str | Path | None = None, workers: int | None = N
             _WORKER.pop("sim").close()
         else:
             pool.terminate()
+    if shard is not None:
+        return finish_shard(cfg, root, units, shard)
     return finalize(cfg, root, units, time.perf_counter() - t0)
+
+
+def finish_shard(cfg: Config, root: Path, units: list[Unit], shard: Shard) -> dict[str, Any]:
+    """Write the shard's record (last: it marks the shard complete): its config, which shard
+    it is and the checksum of each of its unit files."""
+    files = [unit_path(root, u.split, u.index) for u in units]
+    record = {"format_version": FORMAT_VERSION, "identity": store_identity(cfg.to_dict()),
+              "config": cfg.to_dict(), "shard": list(shard), "code_version": code_version(),
+              "checksums": {str(f.relative_to(root)): sha256(f) for f in files}}
+    atomic_write_json(root / SHARD_RECORD, record)
+    return record
 
 
 def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float) -> dict[str, Any]:

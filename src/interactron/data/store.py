@@ -165,10 +165,13 @@ def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
     return None if a == b else f"{prefix[:-1]} is {a!r} in the store but {b!r} in the config"
 
 
+HOW_NOT_WHAT = ("workers", "max_retries")  # collect settings that do not change the content
+
+
 def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
     """The part of a config that determines a store's content."""
     return {"seed": cfg_dict["seed"], "sim": cfg_dict["sim"],
-            "collect": {k: v for k, v in cfg_dict["collect"].items() if k != "workers"}}
+            "collect": {k: v for k, v in cfg_dict["collect"].items() if k not in HOW_NOT_WHAT}}
 
 
 class Store:
@@ -178,6 +181,9 @@ class Store:
         self.root = Path(root)
         manifest = self.root / "manifest.json"
         if not manifest.is_file():
+            if (self.root / "shard.json").is_file():
+                raise StoreError(f"{self.root} is one shard of a collection; merge all of its "
+                                 "shards with `interactron merge-stores OUT SHARD_DIR...`")
             if (self.root / "progress.json").is_file():
                 raise StoreError(f"store {self.root} is incomplete (its collection was "
                                  "interrupted); rerun the same `interactron collect` to finish it")
