@@ -237,7 +237,8 @@ def test_training_resumes_after_kill_minus_9(smoke_store: Path, smoke_detector: 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path),
             "train.epochs=12", "train.eval_every=0", "train.alpha=0.01"]
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "interactron", "train", "--method", "interactron-rand", "-c",
+    # Interactron: the meta-step of Interactron-Rand plus the policy and its trajectory table
+    cmd = [sys.executable, "-m", "interactron", "train", "--method", "interactron", "-c",
            str(SMOKE), "--out", str(killed)]
     for o in over:
         cmd += ["--set", o]
@@ -253,11 +254,14 @@ def test_training_resumes_after_kill_minus_9(smoke_store: Path, smoke_detector: 
     stopped = json.loads(meta.read_text())["step"]
     assert 3 <= stopped < 24, "the kill should land mid-training"
     cfg = smoke_config(*over)
-    train(cfg, "interactron-rand", killed, progress=False)
-    train(cfg, "interactron-rand", tmp_path / "straight", progress=False)
+    train(cfg, "interactron", killed, progress=False)
+    train(cfg, "interactron", tmp_path / "straight", progress=False)
     a = load_file(str(killed / "model.safetensors"))
     b = load_file(str(tmp_path / "straight" / "model.safetensors"))
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert a.keys() == b.keys() and all(torch.equal(a[k].nan_to_num(), b[k].nan_to_num())
+                                        for k in a)
+    table = a["cost_table"]  # NaN = never scored: the same pairs were scored in both runs
+    assert torch.equal(table.isnan(), b["cost_table"].isnan()) and (~table.isnan()).sum() > 3
     assert json.loads(meta.read_text())["averaged_epochs"] == cfg.train.average_last
 
 

@@ -23,7 +23,17 @@ def commit(tmp: Path, path: Path) -> None:
 
 
 def write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write ``data`` to ``path`` atomically. A failed write (disk full, file-size limit)
+    raises its OSError, leaves the previous ``path`` as it was and no temporary behind."""
     tmp = temp_path(path)
-    tmp.write_bytes(data)
-    commit(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        commit(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename is None:  # a failed write names no file: name the one meant
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

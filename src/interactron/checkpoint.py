@@ -2,18 +2,21 @@
 
 A checkpoint directory holds ``model.safetensors``, ``config.yaml`` (the full config it was
 trained with) and ``meta.json`` (class names, image size, step); trainers add ``state.pt``
-(weights, optimiser and progress in one file) for resuming.
+(weights, optimiser and progress in one file) for resuming. Files are serialised in memory and
+written by Python, so a full disk surfaces as an OSError naming the file (torch's own writer
+reports it as an opaque RuntimeError), and the previous file stays whole.
 """
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 from typing import Any
 
 import torch
 import yaml
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from interactron import atomic
 from interactron.config import Config, build
@@ -30,12 +33,10 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
     d.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     if state is not None:  # first: resuming reads this file alone, so it is self-consistent
-        tmp = atomic.temp_path(d / "state.pt")
-        torch.save(state, tmp)
-        atomic.commit(tmp, d / "state.pt")
-    tmp = atomic.temp_path(d / "model.safetensors")
-    save_file(tensors, str(tmp))
-    atomic.commit(tmp, d / "model.safetensors")
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic.write_bytes(d / "state.pt", buf.getvalue())
+    atomic.write_bytes(d / "model.safetensors", save(tensors))
     for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
                        ("meta.json", json.dumps(meta, indent=1))):
         atomic.write_bytes(d / name, text.encode())

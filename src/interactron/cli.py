@@ -69,6 +69,7 @@ def collect(
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
     from interactron.data.store import StoreError
+    from interactron.sim.base import SimulatorUnavailable
 
     cfg = _load(config, overrides)
     root = out or Path(cfg.store)
@@ -77,7 +78,7 @@ def collect(
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
         manifest = run_collect(cfg, out, workers, shard=part)
-    except (StoreError, CollectionError, OSError) as exc:
+    except (StoreError, CollectionError, SimulatorUnavailable, OSError) as exc:
         _fail(_os_message(exc, root) if isinstance(exc, OSError) else str(exc))
     if part is not None:
         typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
@@ -135,43 +136,46 @@ def show(
         st = Store(store)
     except StoreError as exc:
         _fail(str(exc))
-    tiles = []
-    if split == "pretrain":
-        frames = st.pretrain_index()
-        if not 0 <= index < len(frames):
-            _fail(f"--index {index} is out of range: the store has {len(frames)} pretraining "
-                  "frames")
-        for k in range(index, min(len(frames), index + max_frames)):
-            shard, row = frames[k]
-            fr = st.file("pretrain", shard).frame(row)
-            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                    fr.categories, caption=f"frame {k}"))
-        title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
-    else:
-        if not 0 <= index < st.num_tasks(split):
-            _fail(f"--index {index} is out of range: split {split} has "
-                  f"{st.num_tasks(split)} tasks")
-        task = st.task(split, index)
-        if trajectory:
-            try:
-                actions = [int(a) for a in trajectory.split(",")]
-                states = task.follow(actions)
-            except ValueError as exc:
-                _fail(f"--trajectory {trajectory}: {exc}")
-            names = ["start", *(ACTION_NAMES[a] for a in actions)]
+    try:  # a damaged unit file says so in one line
+        tiles = []
+        if split == "pretrain":
+            frames = st.pretrain_index()
+            if not 0 <= index < len(frames):
+                _fail(f"--index {index} is out of range: the store has {len(frames)} pretraining "
+                      "frames")
+            for k in range(index, min(len(frames), index + max_frames)):
+                shard, row = frames[k]
+                fr = st.file("pretrain", shard).frame(row)
+                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                        fr.categories, caption=f"frame {k}"))
+            title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
         else:
-            states = list(range(min(task.num_states, max_frames)))
-            names = [f"d{task.depth[s]}" for s in states]
-        for s, name in zip(states[:max_frames], names, strict=False):
-            fr = task.frame(s)
-            x, y, yaw = task.poses[s]
-            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                    fr.categories,
-                                    caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
-        title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
-                 f"{task.num_states} states)")
-    path = out or Path(f"{split}_{index}.png")
-    save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+            if not 0 <= index < st.num_tasks(split):
+                _fail(f"--index {index} is out of range: split {split} has "
+                      f"{st.num_tasks(split)} tasks")
+            task = st.task(split, index)
+            if trajectory:
+                try:
+                    actions = [int(a) for a in trajectory.split(",")]
+                    states = task.follow(actions)
+                except ValueError as exc:
+                    _fail(f"--trajectory {trajectory}: {exc}")
+                names = ["start", *(ACTION_NAMES[a] for a in actions)]
+            else:
+                states = list(range(min(task.num_states, max_frames)))
+                names = [f"d{task.depth[s]}" for s in states]
+            for s, name in zip(states[:max_frames], names, strict=False):
+                fr = task.frame(s)
+                x, y, yaw = task.poses[s]
+                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                        fr.categories,
+                                        caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
+            title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
+                     f"{task.num_states} states)")
+        path = out or Path(f"{split}_{index}.png")
+        save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+    except StoreError as exc:
+        _fail(str(exc))
     typer.echo(f"wrote {path}")
 
 
@@ -195,6 +199,8 @@ def pretrain(
         metrics = run_pretrain(cfg, store, out, max_minutes)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(_os_message(exc, out or Path(cfg.pretrain.out)))
     if metrics:
         _print_metrics("single-frame (test, frame 0)", metrics)
 
@@ -254,8 +260,9 @@ def train(
     """
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
+    from interactron.distributed import DeviceError
     from interactron.methods import TRAINABLE
-    from interactron.train import TrainingError
+    from interactron.train import TrainingError, run_dir
     from interactron.train import train as run_train
 
     if method not in TRAINABLE:
@@ -265,8 +272,10 @@ def train(
     cfg = _load(config, overrides)
     try:
         metrics = run_train(cfg, method, out, max_minutes, device=device)
-    except (StoreError, CheckpointError, TrainingError) as exc:
+    except (StoreError, CheckpointError, TrainingError, DeviceError) as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(_os_message(exc, out or run_dir(cfg, method)))
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
     if "AP50" in metrics:

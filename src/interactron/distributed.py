@@ -19,6 +19,10 @@ import torch.distributed as dist
 T = TypeVar("T")
 
 
+class DeviceError(RuntimeError):
+    """The device asked for is not there."""
+
+
 @dataclass(frozen=True)
 class Layout:
     """This process's place among ``world`` processes (torchrun's RANK / LOCAL_RANK)."""
@@ -54,7 +58,7 @@ def device_for(kind: str, lay: Layout) -> torch.device:
     """``cpu``, or this rank's own GPU (``cuda:LOCAL_RANK``) for ``cuda``."""
     if kind == "cuda":
         if not torch.cuda.is_available():
-            raise RuntimeError("--device cuda but no CUDA device is visible; use --device cpu")
+            raise DeviceError("--device cuda but no CUDA device is visible; use --device cpu")
         torch.cuda.set_device(lay.local_rank)
         return torch.device("cuda", lay.local_rank)
     return torch.device("cpu")

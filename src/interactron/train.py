@@ -26,7 +26,7 @@ from interactron import distributed
 from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
-from interactron.data.store import Store
+from interactron.data.store import Store, StoreError
 from interactron.data.tree import follow
 from interactron.evaluate import evaluate_method
 from interactron.methods import METHODS, TRAINABLE, Method, build_method
@@ -88,6 +88,9 @@ def prepare(cfg: Config, name: str, progress: bool = True
         raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
                               "its config (or point train.detector to a matching checkpoint)")
     store = Store(cfg.store)
+    if store.num_tasks("train") == 0:
+        raise StoreError(f"store {store.root} has no training tasks; collect one with "
+                         "collect.n_train_tasks > 0")
     if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
         raise CheckpointError(f"{t.detector} was trained on other categories or image size "
                               f"than store {store.root}")
@@ -150,6 +153,8 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
                             "processes; raise it or start fewer processes")
     dev = distributed.device_for(device, lay)
     out = Path(out) if out is not None else run_dir(cfg, name)
+    if lay.main:  # only rank 0 writes; an unusable directory fails before any work
+        out.mkdir(parents=True, exist_ok=True)
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     method.to(dev).train()
     groups = method.param_groups()
@@ -177,8 +182,7 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
     meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n_tasks,
             "categories": store.categories,
             "image_size": store.image_size, "detector": t.detector}
-    if lay.main:  # only rank 0 writes
-        out.mkdir(parents=True, exist_ok=True)
+    if lay.main:
         log = RunLog(out)
     record = log.record if lay.main else (lambda entry: None)
     bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not (progress and lay.main),
@@ -196,58 +200,60 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
                                            "averaged_epochs": average.count if final else 0},
                         state)
 
-    stopped = False
-    while step < total:
-        if distributed.any_rank(  # every rank stops at the same step
-                (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes)
-                or (max_steps is not None and step >= max_steps)):
-            stopped = True
-            break
-        tasks = batch_indices(step, b, n_tasks, cfg.seed)
-        epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
-        rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
-        mine = distributed.local_slice(range(b), lay)  # this rank's part of the global batch
-        with torch.no_grad():
-            frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
-                                  [epochs[j] for j in mine], [rngs[j] for j in mine])
-        for g, base in zip(opt.param_groups, base_lrs, strict=True):
-            g["lr"] = base * lr_factor(step, total, t.warmup)
-        opt.zero_grad(set_to_none=True)
-        logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]))
-        distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
-        norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
-                 for g in opt.param_groups}
-        if all(math.isfinite(v) for v in norms.values()):
-            opt.step()
-            in_row = 0
-        else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
-            skipped, in_row = skipped + 1, in_row + 1
-            record({"step": step + 1, "skipped_step": step + 1,
-                    **{f"grad_norm_{k}": v for k, v in norms.items()}})
-            if in_row >= t.max_bad_steps:
-                raise TrainingError(
-                    f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients and were "
-                    "skipped; lower train.alpha or the learning rates (a rerun resumes from "
-                    f"the last checkpoint in {out})")
-        step += 1
-        bar.update(1)
-        if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
-            average.add(trainable_state(method))  # once after each of the last K epochs
-        if step % t.log_every == 0 or step == 1:
-            bar.set_postfix(loss=f"{logs['loss']:.3f}")
-            record({"step": step, "epoch": step / steps_per_epoch,
-                    "minutes": (time.perf_counter() - start) / 60, **logs,
-                    **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
-                    "lr": opt.param_groups[0]["lr"]})
-        if step % t.checkpoint_every == 0:
-            checkpoint()
-        if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
-                and epoch_at(step) % t.eval_every == 0 and step < total):
-            m = evaluate_method(method, test_cache, store, "test", cfg.seed)
-            record({"step": step, "epoch": step / steps_per_epoch,
-                    "minutes": (time.perf_counter() - start) / 60,
-                    **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
-    bar.close()
+    try:  # the bar ends its line before any error message
+        stopped = False
+        while step < total:
+            if distributed.any_rank(  # every rank stops at the same step
+                    (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes)
+                    or (max_steps is not None and step >= max_steps)):
+                stopped = True
+                break
+            tasks = batch_indices(step, b, n_tasks, cfg.seed)
+            epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
+            rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
+            mine = distributed.local_slice(range(b), lay)  # this rank's part of the global batch
+            with torch.no_grad():
+                frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
+                                      [epochs[j] for j in mine], [rngs[j] for j in mine])
+            for g, base in zip(opt.param_groups, base_lrs, strict=True):
+                g["lr"] = base * lr_factor(step, total, t.warmup)
+            opt.zero_grad(set_to_none=True)
+            logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]))
+            distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
+            norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
+                     for g in opt.param_groups}
+            if all(math.isfinite(v) for v in norms.values()):
+                opt.step()
+                in_row = 0
+            else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
+                skipped, in_row = skipped + 1, in_row + 1
+                record({"step": step + 1, "skipped_step": step + 1,
+                        **{f"grad_norm_{k}": v for k, v in norms.items()}})
+                if in_row >= t.max_bad_steps:
+                    raise TrainingError(
+                        f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients "
+                        "and were skipped; lower train.alpha or the learning rates (a rerun "
+                        f"resumes from the last checkpoint in {out})")
+            step += 1
+            bar.update(1)
+            if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
+                average.add(trainable_state(method))  # once after each of the last K epochs
+            if step % t.log_every == 0 or step == 1:
+                bar.set_postfix(loss=f"{logs['loss']:.3f}")
+                record({"step": step, "epoch": step / steps_per_epoch,
+                        "minutes": (time.perf_counter() - start) / 60, **logs,
+                        **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
+                        "lr": opt.param_groups[0]["lr"]})
+            if step % t.checkpoint_every == 0:
+                checkpoint()
+            if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
+                    and epoch_at(step) % t.eval_every == 0 and step < total):
+                m = evaluate_method(method, test_cache, store, "test", cfg.seed)
+                record({"step": step, "epoch": step / steps_per_epoch,
+                        "minutes": (time.perf_counter() - start) / 60,
+                        **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+    finally:
+        bar.close()
     if stopped:
         checkpoint()
         if lay.main:

@@ -243,6 +243,8 @@ def collect(cfg: Config, root: str | Path | None = None, workers: int | None = N
     units = [u for u in plan_units(cfg) if shard is None or u.index % shard[1] == shard[0]]
     todo = [u for u in units if not unit_path(root, u.split, u.index).is_file()]
     workers = cfg.collect.workers if workers is None else workers
+    if todo and workers > 0:  # a backend that cannot start fails here, in one line, instead
+        make_simulator(cfg.sim).close()  # of in pool workers that the pool would respawn
     t0 = time.perf_counter()
     bar = tqdm(total=len(units), initial=len(units) - len(todo), unit="file", disable=not progress,
                desc=f"collect {root.name}", dynamic_ncols=True)

@@ -111,7 +111,13 @@ class FramesFile:
     @property
     def h5(self) -> h5py.File:
         if self._h5 is None or self._pid != os.getpid():  # reopen after a fork
-            self._h5 = h5py.File(self.path, "r")
+            try:
+                self._h5 = h5py.File(self.path, "r")
+            except OSError as exc:
+                text = (str(exc).strip().splitlines() or [""])[0]
+                raise StoreError(f"{self.path} is damaged ({text}); delete it and the store's "
+                                 "manifest.json, then rerun the same `interactron collect` to "
+                                 "render it again") from exc
             self._pid = os.getpid()
         return self._h5
 

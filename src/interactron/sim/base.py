@@ -14,6 +14,10 @@ from typing import Protocol
 import numpy as np
 
 
+class SimulatorUnavailable(RuntimeError):
+    """A backend that cannot start here (not installed, no build); the message says the fix."""
+
+
 class Action(IntEnum):
     """The paper's action set; the integer value is the action's index everywhere."""
 

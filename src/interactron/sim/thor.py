@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from interactron.config import SimConfig
-from interactron.sim.base import Action, Observation, Pose
+from interactron.sim.base import Action, Observation, Pose, SimulatorUnavailable
 
 # iTHOR room types: the first FloorPlan number of each; every type has 30 scenes.
 ROOM_BASES = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
@@ -174,12 +174,13 @@ class ThorSimulator:
         self.categories: list[str] = list(THOR_CATEGORIES)
         exe = Path(cfg.thor_executable).expanduser() if cfg.thor_executable else None
         if exe is not None and not exe.is_file():
-            raise RuntimeError(f"sim.thor_executable is {cfg.thor_executable!r} but no such file "
-                               "exists; point it at the AI2-THOR Unity executable or unset it")
+            raise SimulatorUnavailable(
+                f"sim.thor_executable is {cfg.thor_executable!r} but no such file exists; point "
+                "it at the AI2-THOR Unity executable or unset it")
         try:
             from ai2thor.controller import Controller
         except ImportError as exc:
-            raise RuntimeError("sim.backend 'thor' needs AI2-THOR, which is not installed; "
+            raise SimulatorUnavailable("sim.backend 'thor' needs AI2-THOR, which is not installed; "
                                'install it with `pip install -e ".[thor]"`') from exc
         settings: dict[str, Any] = dict(
             agentMode="default", gridSize=cfg.move_step, rotateStepDegrees=cfg.rotate_step_deg,
@@ -191,9 +192,10 @@ class ThorSimulator:
             self._controller: Any = Controller(**settings)
         except Exception as exc:
             if exe is not None:
-                raise RuntimeError(f"AI2-THOR could not start sim.thor_executable {str(exe)!r} "
-                                   f"({_first_line(exc)})") from exc
-            raise RuntimeError(
+                raise SimulatorUnavailable(
+                    f"AI2-THOR could not start sim.thor_executable {str(exe)!r} "
+                    f"({_first_line(exc)})") from exc
+            raise SimulatorUnavailable(
                 f"AI2-THOR could not start ({_first_line(exc)}); if its Unity build is missing "
                 "and cannot be downloaded here, run `ai2thor.controller.Controller("
                 "download_only=True)` on a connected machine and copy ~/.ai2thor to this one, "

@@ -1,0 +1,76 @@
+"""Faults with real injection: a full disk (file-size limit) and an unusable output path."""
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from typer.testing import CliRunner
+
+from interactron.cli import app
+
+from .conftest import ROOT, SMOKE, smoke_config, train_overrides
+
+FILE_LIMIT = 256 * 1024  # bytes: above a log line, below the smoke run's 2 MB state.pt
+runner = CliRunner()
+
+
+def _file_size_limit() -> None:
+    """In the child: writes past FILE_LIMIT fail with EFBIG (SIGXFSZ ignored), as on a full
+    disk; an ignored signal stays ignored across exec."""
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (FILE_LIMIT, FILE_LIMIT))
+
+
+def _one_error_line(output: str) -> str:
+    errors = [ln for ln in output.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in output, output
+    return errors[0]
+
+
+def test_a_full_disk_stops_training_in_one_line_and_keeps_the_checkpoint(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    from interactron.train import load_method, train
+
+    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0"]
+    run = tmp_path / "run"
+    train(smoke_config(*over), "interactron", run, max_steps=2, progress=False)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and p.suffix in (
+        ".pt", ".safetensors", ".yaml")}
+    assert len(before["state.pt"]) > FILE_LIMIT, "the limit must cut the next checkpoint"
+    cmd = [sys.executable, "-m", "interactron", "train", "--method", "interactron", "-c",
+           str(SMOKE), "--out", str(run), *[x for o in over for x in ("--set", o)]]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "src"),
+           "PYTHONDONTWRITEBYTECODE": "1"}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300,
+                         preexec_fn=_file_size_limit)
+    assert res.returncode == 2, res.stderr[-2000:]
+    line = _one_error_line(res.stderr)
+    assert "File too large" in line and f"under {run} " in line and "free disk space" in line
+    assert not [p.name for p in run.iterdir() if p.name.endswith(".tmp")], "no temp left"
+    after = {name: (run / name).read_bytes() for name in before}
+    assert after == before, "the last whole checkpoint is untouched"
+    state = torch.load(run / "state.pt", weights_only=False)
+    assert state["step"] == 2 and json.loads((run / "meta.json").read_text())["step"] == 2
+    assert load_method(run).cost_table.isnan().sum() < load_method(run).cost_table.numel()
+    train(smoke_config(*over), "interactron", run, max_steps=3, progress=False)  # resumes
+    assert torch.load(run / "state.pt", weights_only=False)["step"] == 3
+
+
+def test_an_output_under_a_regular_file_is_one_line(smoke_store: Path, smoke_detector: Path,
+                                                     tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    sets = [x for o in train_overrides(smoke_store, smoke_detector, tmp_path)
+            for x in ("--set", o)]
+    for args in (["train", "--method", "multi-frame", "-c", str(SMOKE), *sets],
+                 ["collect", "-c", str(SMOKE), "--workers", "0"],
+                 ["pretrain", "-c", str(SMOKE), "--store", str(smoke_store)]):
+        res = runner.invoke(app, [*args, "--out", str(blocker / "out")])
+        assert res.exit_code == 2, (args, res.output)
+        line = _one_error_line(res.output)
+        assert f"cannot write to {blocker / 'out'}" in line and "choose an output" in line, line
