@@ -2,19 +2,22 @@
 
 A checkpoint directory holds ``model.safetensors``, ``config.yaml`` (the full config it was
 trained with) and ``meta.json`` (class names, image size, step); trainers add ``state.pt``
-(weights, optimiser and progress in one file) for resuming.
+(weights, optimiser and progress in one file) for resuming. Files are serialised in memory and
+written by Python, so a full disk surfaces as an OSError naming the file (torch's own writer
+reports it as an opaque RuntimeError), and the previous file stays whole.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 from pathlib import Path
 from typing import Any
 
 import torch
 import yaml
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from interactron import atomic
 from interactron.config import Config, build
@@ -32,12 +35,10 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
     d.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     if state is not None:  # first: resuming reads this file alone, so it is self-consistent
-        tmp = atomic.temp_path(d / "state.pt")
-        torch.save(state, tmp)
-        atomic.commit(tmp, d / "state.pt")
-    tmp = atomic.temp_path(d / "model.safetensors")
-    save_file(tensors, str(tmp))
-    atomic.commit(tmp, d / "model.safetensors")
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic.write_bytes(d / "state.pt", buf.getvalue())
+    atomic.write_bytes(d / "model.safetensors", save(tensors))
     for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
                        ("meta.json", json.dumps(meta, indent=1))):
         atomic.write_bytes(d / name, text.encode())
@@ -92,9 +93,8 @@ def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None 
         keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
         meta["half"] = True
     out.mkdir(parents=True, exist_ok=True)
-    tmp = atomic.temp_path(out / "model.safetensors")
-    save_file({k: v.contiguous() for k, v in keep.items()}, str(tmp))
-    atomic.commit(tmp, out / "model.safetensors")
+    atomic.write_bytes(out / "model.safetensors", save({k: v.contiguous() for k, v in
+                                                        keep.items()}))
     for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
                        ("meta.json", json.dumps(meta, indent=1))):
         atomic.write_bytes(out / name, text.encode())

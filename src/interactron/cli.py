@@ -25,6 +25,21 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _os_message(exc: OSError, where: Path) -> str:
+    """One line for a failed write or read: what failed, where, and what to do."""
+    import errno
+
+    what = exc.strerror or str(exc)
+    path = exc.filename or where
+    if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        return (f"cannot write {path}: {what}; free disk space (or raise the file-size limit) "
+                f"under {where} and rerun the same command: finished work is kept")
+    if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
+        return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
+                "can be created and written")
+    return f"{path}: {what}"
+
+
 def _load(config: Path | None, overrides: list[str] | None):
     try:
         return load_config(config, overrides)
@@ -39,6 +54,9 @@ def collect(
         help="Store directory (default: the config's `store`).")] = None,
     workers: Annotated[int | None, typer.Option(
         help="Worker processes (default: collect.workers; 0 = in this process).")] = None,
+    shard: Annotated[str | None, typer.Option(
+        help="I/N: render only the units with index % N == I into --out; merge the N shard "
+             "directories with `interactron merge-stores`.")] = None,
     overrides: SetOpt = None,
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
@@ -49,19 +67,48 @@ def collect(
     """
     from interactron.data.collect import CollectionError
     from interactron.data.collect import collect as run_collect
+    from interactron.data.shards import parse_shard
     from interactron.data.store import StoreError
+    from interactron.sim.base import SimulatorUnavailable
 
     cfg = _load(config, overrides)
-    try:
-        manifest = run_collect(cfg, out, workers)
-    except (StoreError, CollectionError) as exc:
-        _fail(str(exc))
     root = out or Path(cfg.store)
+    try:
+        part = parse_shard(shard) if shard is not None else None
+        if part is not None and out is None:
+            _fail("--shard needs its own --out directory (one per shard)")
+        manifest = run_collect(cfg, out, workers, shard=part)
+    except (StoreError, CollectionError, SimulatorUnavailable, OSError) as exc:
+        _fail(_os_message(exc, root) if isinstance(exc, OSError) else str(exc))
+    if part is not None:
+        typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
+                   "all shards with `interactron merge-stores OUT SHARD_DIR...`")
+        return
     c = manifest["counts"]
     typer.echo(f"store {root}: {c['pretrain_frames']} pretraining frames, "
                f"{c['train_tasks']} train / {c['test_tasks']} test tasks "
                f"({c['train_frames'] + c['test_frames']} tree frames), "
                f"{manifest['bytes'] / 1e6:.1f} MB")
+
+
+@app.command("merge-stores")
+def merge_stores(
+    out: Annotated[Path, typer.Argument(help="The store to write.")],
+    shards: Annotated[list[Path], typer.Argument(
+        help="Every shard directory of one collection (`collect --shard I/N --out DIR`).")],
+) -> None:
+    """Merge the N complete shards of a collection into one store, the same as collecting it
+    in one go; shards of different configs are refused."""
+    from interactron.data.shards import merge_stores as run_merge
+    from interactron.data.store import StoreError
+
+    try:
+        manifest = run_merge(out, shards)
+    except (StoreError, OSError) as exc:
+        _fail(_os_message(exc, out) if isinstance(exc, OSError) else str(exc))
+    c = manifest["counts"]
+    typer.echo(f"store {out}: {c['pretrain_frames']} pretraining frames, {c['train_tasks']} "
+               f"train / {c['test_tasks']} test tasks from {len(shards)} shards")
 
 
 @app.command()
@@ -89,43 +136,46 @@ def show(
         st = Store(store)
     except StoreError as exc:
         _fail(str(exc))
-    tiles = []
-    if split == "pretrain":
-        frames = st.pretrain_index()
-        if not 0 <= index < len(frames):
-            _fail(f"--index {index} is out of range: the store has {len(frames)} pretraining "
-                  "frames")
-        for k in range(index, min(len(frames), index + max_frames)):
-            shard, row = frames[k]
-            fr = st.file("pretrain", shard).frame(row)
-            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                    fr.categories, caption=f"frame {k}"))
-        title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
-    else:
-        if not 0 <= index < st.num_tasks(split):
-            _fail(f"--index {index} is out of range: split {split} has "
-                  f"{st.num_tasks(split)} tasks")
-        task = st.task(split, index)
-        if trajectory:
-            try:
-                actions = [int(a) for a in trajectory.split(",")]
-                states = task.follow(actions)
-            except ValueError as exc:
-                _fail(f"--trajectory {trajectory}: {exc}")
-            names = ["start", *(ACTION_NAMES[a] for a in actions)]
+    try:  # a damaged unit file says so in one line
+        tiles = []
+        if split == "pretrain":
+            frames = st.pretrain_index()
+            if not 0 <= index < len(frames):
+                _fail(f"--index {index} is out of range: the store has {len(frames)} pretraining "
+                      "frames")
+            for k in range(index, min(len(frames), index + max_frames)):
+                shard, row = frames[k]
+                fr = st.file("pretrain", shard).frame(row)
+                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                        fr.categories, caption=f"frame {k}"))
+            title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
         else:
-            states = list(range(min(task.num_states, max_frames)))
-            names = [f"d{task.depth[s]}" for s in states]
-        for s, name in zip(states[:max_frames], names, strict=False):
-            fr = task.frame(s)
-            x, y, yaw = task.poses[s]
-            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                    fr.categories,
-                                    caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
-        title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
-                 f"{task.num_states} states)")
-    path = out or Path(f"{split}_{index}.png")
-    save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+            if not 0 <= index < st.num_tasks(split):
+                _fail(f"--index {index} is out of range: split {split} has "
+                      f"{st.num_tasks(split)} tasks")
+            task = st.task(split, index)
+            if trajectory:
+                try:
+                    actions = [int(a) for a in trajectory.split(",")]
+                    states = task.follow(actions)
+                except ValueError as exc:
+                    _fail(f"--trajectory {trajectory}: {exc}")
+                names = ["start", *(ACTION_NAMES[a] for a in actions)]
+            else:
+                states = list(range(min(task.num_states, max_frames)))
+                names = [f"d{task.depth[s]}" for s in states]
+            for s, name in zip(states[:max_frames], names, strict=False):
+                fr = task.frame(s)
+                x, y, yaw = task.poses[s]
+                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
+                                        fr.categories,
+                                        caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
+            title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
+                     f"{task.num_states} states)")
+        path = out or Path(f"{split}_{index}.png")
+        save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+    except StoreError as exc:
+        _fail(str(exc))
     typer.echo(f"wrote {path}")
 
 
@@ -149,6 +199,8 @@ def pretrain(
         metrics = run_pretrain(cfg, store, out, max_minutes)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(_os_message(exc, out or Path(cfg.pretrain.out)))
     if metrics:
         _print_metrics("single-frame (test, frame 0)", metrics)
 
@@ -195,26 +247,37 @@ def train(
              "resumed.")] = None,
     max_minutes: Annotated[float | None, typer.Option(
         help="Stop (with a checkpoint) after this many minutes; rerun to continue.")] = None,
+    device: Annotated[str, typer.Option(
+        help="cpu or cuda (under torchrun: each process its LOCAL_RANK's GPU).")] = "cpu",
     overrides: SetOpt = None,
 ) -> None:
     """Train a method on the stored training tasks (meta-training for Interactron).
 
     The first run caches the pretrained detector's encoder outputs for every stored frame
-    (train.detector/features/); later runs reuse them.
+    (train.detector/features/); later runs reuse them. Under `torchrun --nproc_per_node N -m
+    interactron train ...` the N processes split each batch (train.batch_size is the whole
+    batch) and apply the same updates; rank 0 writes the run.
     """
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
+    from interactron.distributed import DeviceError
     from interactron.methods import TRAINABLE
-    from interactron.train import TrainingError
+    from interactron.train import TrainingError, run_dir
     from interactron.train import train as run_train
 
     if method not in TRAINABLE:
         _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
+    if device not in ("cpu", "cuda"):
+        _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
     try:
-        metrics = run_train(cfg, method, out, max_minutes)
-    except (StoreError, CheckpointError, TrainingError) as exc:
+        metrics = run_train(cfg, method, out, max_minutes, device=device)
+    except (StoreError, CheckpointError, TrainingError, DeviceError) as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(_os_message(exc, out or run_dir(cfg, method)))
+    if not metrics:  # a torchrun rank other than 0: rank 0 reports
+        return
     if "AP50" in metrics:
         _print_metrics(f"{method} (test, frame 0)", metrics)
     else:

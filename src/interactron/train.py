@@ -5,6 +5,9 @@ in the stored action tree, reads those frames from the feature cache, asks the m
 the gradients (for Interactron: one meta-step of Algorithm 1), clips and applies them with Adam.
 Batch order and trajectories are functions of (seed, step), and ``state.pt`` holds everything
 else, so a killed run resumed with the same command ends with the same weights.
+
+Under torchrun each process takes its contiguous slice of the (global) batch; the gradients are
+summed over processes before clipping, so every process applies the update one process would.
 """
 
 from __future__ import annotations
@@ -19,10 +22,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from interactron import distributed
 from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
-from interactron.data.store import Store, sha256
+from interactron.data.store import Store, StoreError, sha256
 from interactron.data.tree import follow
 from interactron.evaluate import evaluate_method
 from interactron.methods import METHODS, TEST_TIME, TRAINABLE, Method, build_method
@@ -84,11 +88,15 @@ def prepare(cfg: Config, name: str, progress: bool = True
         raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
                               "its config (or point train.detector to a matching checkpoint)")
     store = Store(cfg.store)
+    if store.num_tasks("train") == 0:
+        raise StoreError(f"store {store.root} has no training tasks; collect one with "
+                         "collect.n_train_tasks > 0")
     if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
         raise CheckpointError(f"{t.detector} was trained on other categories or image size "
                               f"than store {store.root}")
-    caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
-                          progress=progress) for split in ("train", "test")]
+    with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
+        caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
+                              progress=progress) for split in ("train", "test")]
     torch.manual_seed(cfg.seed)
     method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
                           caches[0].depth + 1, caches[0].num_tasks)
@@ -122,16 +130,33 @@ def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: 
 
 def train(cfg: Config, name: str, out: str | Path | None = None,
           max_minutes: float | None = None, max_steps: int | None = None,
-          progress: bool = True) -> dict[str, Any]:
-    """Train (or resume) ``name``; returns the final test metrics of the averaged weights."""
+          progress: bool = True, device: str = "cpu") -> dict[str, Any]:
+    """Train (or resume) ``name`` on ``device`` (cpu or cuda); returns the final test metrics
+    of the averaged weights (on rank 0; other torchrun ranks return {})."""
     if name not in TRAINABLE:
         raise ValueError(f"method '{name}' has nothing to train; trainable: "
                          f"{', '.join(TRAINABLE)}")
+    created = distributed.init(device)
+    try:
+        return _train(cfg, name, out, max_minutes, max_steps, progress, device)
+    finally:
+        distributed.close(created)
+
+
+def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | None,
+           max_steps: int | None, progress: bool, device: str) -> dict[str, Any]:
     t = cfg.train
     torch.set_num_threads(t.threads)
+    lay = distributed.layout()
+    if t.batch_size < lay.world:
+        raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
+                            "processes; raise it or start fewer processes")
+    dev = distributed.device_for(device, lay)
     out = Path(out) if out is not None else run_dir(cfg, name)
-    method, store, train_cache, test_cache = prepare(cfg, name, progress)
-    method.train()
+    if lay.main:  # only rank 0 writes; an unusable directory fails before any work
+        out.mkdir(parents=True, exist_ok=True)
+    method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
+    method.to(dev).train()
     groups = method.param_groups()
     opt = torch.optim.Adam(groups)
     base_lrs = [g["lr"] for g in groups]
@@ -146,7 +171,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     average_from = max(0, t.epochs - t.average_last)  # epochs after which weights are averaged
     step, elapsed, average, skipped, in_row = 0, 0.0, WeightAverage(), 0, 0
     if (out / "state.pt").is_file():
-        state = torch.load(out / "state.pt", weights_only=False)
+        state = torch.load(out / "state.pt", weights_only=False, map_location=dev)
         if state["method"] != name:
             raise CheckpointError(f"{out} holds a {state['method']} run, not {name}; "
                                   "choose another --out")
@@ -158,14 +183,17 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
             "categories": store.categories,
             "image_size": store.image_size, "detector": t.detector,
             "detector_sha256": sha256(Path(t.detector) / "model.safetensors")}
-    out.mkdir(parents=True, exist_ok=True)
-    log = RunLog(out)
-    record = log.record
-    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not progress,
+    if lay.main:
+        log = RunLog(out)
+    record = log.record if lay.main else (lambda entry: None)
+    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not (progress and lay.main),
                dynamic_ncols=True)
     start = time.perf_counter() - elapsed
+    params = [p for g in groups for p in g["params"]]
 
     def checkpoint(final: bool = False) -> None:
+        if not lay.main:
+            return
         now = time.perf_counter() - start
         state = {"method": name, "model": method.state_dict(), "optimizer": opt.state_dict(),
                  "step": step, "elapsed_s": now, "skipped": skipped, "average": average.state()}
@@ -173,59 +201,71 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
                                            "averaged_epochs": average.count if final else 0},
                         state)
 
-    stopped = False
-    while step < total:
-        if (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes) or (
-                max_steps is not None and step >= max_steps):
-            stopped = True
-            break
-        tasks = batch_indices(step, b, n_tasks, cfg.seed)
-        epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
-        frames = batch_frames(method, train_cache, tasks, epochs, [
-            np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks])
-        for g, base in zip(opt.param_groups, base_lrs, strict=True):
-            g["lr"] = base * lr_factor(step, total, t.warmup)
-        opt.zero_grad(set_to_none=True)
-        logs = method.backward(frames, np.random.default_rng([cfg.seed, step]))
-        norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
-                 for g in opt.param_groups}
-        if all(math.isfinite(v) for v in norms.values()):
-            opt.step()
-            in_row = 0
-        else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
-            skipped, in_row = skipped + 1, in_row + 1
-            record({"step": step + 1, "skipped_step": step + 1,
-                    **{f"grad_norm_{k}": v for k, v in norms.items()}})
-            if in_row >= t.max_bad_steps:
-                raise TrainingError(
-                    f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients and were "
-                    "skipped; lower train.alpha or the learning rates (a rerun resumes from "
-                    f"the last checkpoint in {out})")
-        step += 1
-        bar.update(1)
-        if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
-            average.add(trainable_state(method))  # once after each of the last K epochs
-        if step % t.log_every == 0 or step == 1:
-            bar.set_postfix(loss=f"{logs['loss']:.3f}")
-            record({"step": step, "epoch": step / steps_per_epoch,
-                    "minutes": (time.perf_counter() - start) / 60, **logs,
-                    **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
-                    "lr": opt.param_groups[0]["lr"]})
-        if step % t.checkpoint_every == 0:
-            checkpoint()
-        if (t.eval_every and epoch_at(step) > epoch_at(step - 1)
-                and epoch_at(step) % t.eval_every == 0 and step < total):
-            m = evaluate_method(method, test_cache, store, "test", cfg.seed)
-            record({"step": step, "epoch": step / steps_per_epoch,
-                    "minutes": (time.perf_counter() - start) / 60,
-                    **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
-    bar.close()
+    try:  # the bar ends its line before any error message
+        stopped = False
+        while step < total:
+            if distributed.any_rank(  # every rank stops at the same step
+                    (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes)
+                    or (max_steps is not None and step >= max_steps)):
+                stopped = True
+                break
+            tasks = batch_indices(step, b, n_tasks, cfg.seed)
+            epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
+            rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
+            mine = distributed.local_slice(range(b), lay)  # this rank's part of the global batch
+            with torch.no_grad():
+                frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
+                                      [epochs[j] for j in mine], [rngs[j] for j in mine])
+            for g, base in zip(opt.param_groups, base_lrs, strict=True):
+                g["lr"] = base * lr_factor(step, total, t.warmup)
+            opt.zero_grad(set_to_none=True)
+            logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]))
+            distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
+            norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
+                     for g in opt.param_groups}
+            if all(math.isfinite(v) for v in norms.values()):
+                opt.step()
+                in_row = 0
+            else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
+                skipped, in_row = skipped + 1, in_row + 1
+                record({"step": step + 1, "skipped_step": step + 1,
+                        **{f"grad_norm_{k}": v for k, v in norms.items()}})
+                if in_row >= t.max_bad_steps:
+                    raise TrainingError(
+                        f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients "
+                        "and were skipped; lower train.alpha or the learning rates (a rerun "
+                        f"resumes from the last checkpoint in {out})")
+            step += 1
+            bar.update(1)
+            if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
+                average.add(trainable_state(method))  # once after each of the last K epochs
+            if step % t.log_every == 0 or step == 1:
+                bar.set_postfix(loss=f"{logs['loss']:.3f}")
+                record({"step": step, "epoch": step / steps_per_epoch,
+                        "minutes": (time.perf_counter() - start) / 60, **logs,
+                        **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
+                        "lr": opt.param_groups[0]["lr"]})
+            if step % t.checkpoint_every == 0:
+                checkpoint()
+            if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
+                    and epoch_at(step) % t.eval_every == 0 and step < total):
+                m = evaluate_method(method, test_cache, store, "test", cfg.seed)
+                record({"step": step, "epoch": step / steps_per_epoch,
+                        "minutes": (time.perf_counter() - start) / 60,
+                        **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+    finally:
+        bar.close()
     if stopped:
         checkpoint()
-        log.close()
+        if lay.main:
+            log.close()
+        distributed.barrier()
         return {"stopped_at_step": step}
     if average.count:  # the final model is the uniform average of the last epochs' weights
         method.load_state_dict({**method.state_dict(), **average.weights()})
+    if not lay.main:
+        distributed.barrier()  # wait for rank 0's evaluation and checkpoint
+        return {}
     metrics = evaluate_method(method, test_cache, store, "test", cfg.seed)
     record({"step": step, "epoch": step / steps_per_epoch,
             "minutes": (time.perf_counter() - start) / 60, "averaged_epochs": average.count,
@@ -234,6 +274,7 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
     log.close()
     plot_training_curve(out / "log.jsonl", out / "curve.png")
+    distributed.barrier()
     return metrics
 
 
