@@ -1,0 +1,42 @@
+"""The shipped CPU-preset checkpoints: they load, detect, and still match configs/cpu.yaml (so
+`interactron reproduce --preset cpu` starts from the shipped detector instead of pretraining)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from interactron.config import load_config
+from interactron.reproduce import PRESETS, SHIPPED, detector_key
+from interactron.train import load_method
+
+torch.set_num_threads(1)
+CPU = SHIPPED / "cpu"
+
+
+def test_the_shipped_detector_is_the_cpu_presets_finished_detector() -> None:
+    cfg = load_config(PRESETS["cpu"])
+    shipped = load_config(CPU / "detector" / "config.yaml")
+    assert detector_key(shipped) == detector_key(cfg)
+    assert json.loads((CPU / "detector" / "meta.json").read_text())["step"] == \
+        cfg.pretrain.iterations
+
+
+@pytest.mark.parametrize("method", ["detector", "multi-frame", "interactron-rand",
+                                    "interactron"])
+def test_a_shipped_checkpoint_loads_and_detects(method: str) -> None:
+    model = load_method(CPU / method)
+    assert model.name == ("single-frame" if method == "detector" else method)
+    size = model.detector.image_size
+    frames = np.random.default_rng(0).integers(0, 256, (5, size, size, 3), dtype=np.uint8)
+    det = model.detect(list(frames) if model.moves else frames[:1])
+    assert det["scores"].numel() > 0 and bool(((det["scores"] >= 0) & (det["scores"] <= 1)).all())
+    assert bool((det["boxes"] >= 0).all() and (det["boxes"] <= size).all())
+
+
+def test_shipped_files_are_small() -> None:
+    total = sum(f.stat().st_size for f in Path(CPU).rglob("*") if f.is_file()
+                and "features" not in f.parts)
+    assert total < 50e6
