@@ -106,3 +106,21 @@ def test_an_exported_checkpoint_detects_like_the_original(smoke_store: Path, smo
     (det / "model.safetensors").rename(det / "gone.safetensors")
     with pytest.raises(CheckpointError, match="keep the two directories side by side"):
         load_method(small)
+
+
+def test_evaluate_runs_a_test_time_baseline_from_the_cli(smoke_store: Path, smoke_detector: Path,
+                                                         tmp_path: Path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from interactron.cli import app
+
+    out = tmp_path / "tent.json"
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--method",
+                                   "tent", "--store", str(smoke_store), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["method"] == "tent"
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--method",
+                                   "multi-frame-pseudo-label", "--store", str(smoke_store)])
+    assert res.exit_code == 2 and "adapts a multi-frame checkpoint" in res.output

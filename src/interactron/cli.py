@@ -290,8 +290,9 @@ def evaluate(
     checkpoint: Annotated[Path, typer.Option(
         help="A run directory: the pretrained detector (pretrain's out) or a trained method.")],
     method: Annotated[str | None, typer.Option(
-        help="single-frame, multi-frame, interactron-rand or interactron; only checks that "
-             "the checkpoint holds that method.")] = None,
+        help="single-frame, multi-frame, interactron-rand or interactron: checks that the "
+             "checkpoint holds that method; tent (on a detector) or multi-frame-pseudo-label "
+             "(on a multi-frame run): that test-time baseline around it.")] = None,
     no_adapt: Annotated[bool, typer.Option(
         "--no-adapt", help="Interactron: follow the policy but skip the test-time step "
                            "(the paper's 'no train at test' ablation).")] = False,
@@ -324,7 +325,9 @@ def evaluate(
         _fail(f"--split is '{split}'; choose train or test")
     torch.set_num_threads(1)
     try:
-        model = load_method(checkpoint)
+        from interactron.methods import TEST_TIME
+
+        model = load_method(checkpoint, method if method in TEST_TIME else None)
         name = model.name
         if method is not None and method != name:
             _fail(f"{checkpoint} holds a {name} model, not {method}; pass that method's run "
@@ -339,7 +342,8 @@ def evaluate(
         if st.image_size != model.detector.image_size:
             _fail(f"store {st.root} has {st.image_size} px frames but the checkpoint was "
                   f"trained at {model.detector.image_size} px; evaluate on a matching store")
-        det_dir = checkpoint if model.name == "single-frame" else Path(cfg.train.detector)
+        det_dir = (checkpoint if model.name in ("single-frame", "tent")
+                   else Path(cfg.train.detector))
         cache = build_cache(model.detector, det_dir, st, split, cfg.train.feature_dtype)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
