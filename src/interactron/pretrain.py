@@ -40,7 +40,10 @@ def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, An
 
 
 def build_criterion(cfg: Config, num_classes: int) -> SetCriterion:
+    """The set loss over the detector's classes: the data's, or ``detector.num_classes`` where
+    the head is wider (the paper's 1235 LVIS classes over fewer AI2-THOR categories)."""
     d = cfg.detector
+    num_classes = max(num_classes, d.num_classes)
     matcher = HungarianMatcher(d.cost_class, d.cost_bbox, d.cost_giou, d.focal)
     return SetCriterion(num_classes, matcher, d.cost_class, d.cost_bbox, d.cost_giou, d.focal,
                         d.eos_coef)
