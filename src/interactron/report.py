@@ -213,10 +213,13 @@ def table_markdown(table: str, summary: dict[str, dict[str, Any]],
     return "\n".join(lines)
 
 
+TIE = 0.002  # AP50 differences this small (or within a seed std) are called ties
+
+
 def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
     """The paper's orderings, each checked against the measured AP50 means."""
-    def get(table: str, row: str) -> float | None:
-        return s.get(table, {}).get(row, {}).get("AP50")
+    def get(table: str, row: str) -> dict[str, Any] | None:
+        return s.get(table, {}).get(row)
 
     pairs = [("main", "interactron-rand", "main", "multi-frame", "Table 1"),
              ("main", "multi-frame", "main", "single-frame", "Table 1"),
@@ -233,11 +236,14 @@ def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
               "Table 2")]
     out = []
     for ta, a, tb, b, where in pairs:
-        va, vb = get(ta, a), get(tb, b)
-        if va is None or vb is None:
+        ra, rb = get(ta, a), get(tb, b)
+        if ra is None or rb is None:
             continue
-        verdict = "holds" if va > vb else "does NOT hold"
-        out.append(f"- {where}: {a} > {b}: {verdict} here ({va:.3f} vs {vb:.3f}).")
+        va, vb = ra["AP50"], rb["AP50"]
+        noise = max(ra["AP50_std"], rb["AP50_std"], TIE)
+        verdict = ("holds" if va - vb > noise else "does NOT hold" if vb - va > noise
+                   else "is a tie (within seed noise)")
+        out.append(f"- {where}: {a} > {b}: {verdict} here ({va:.4f} vs {vb:.4f}).")
     return out
 
 
@@ -345,6 +351,7 @@ def write_study(study: Any, out: Path) -> Path:
                                        if study.ablations else ""))
     verdicts = claims(s)
     held = sum("holds here" in v for v in verdicts)
+    ties = sum("tie" in v for v in verdicts)
     total = sum(b["minutes"] or 0 for b in budget)
     lines = [f"# Interactron on the embedded benchmark: preset `{study.preset}`", "",
              f"Command: `{command}`  ",
@@ -360,7 +367,8 @@ def write_study(study: Any, out: Path) -> Path:
     lines += ["## Where this benchmark agrees with the paper", "",
               f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "
-              f"{len(verdicts)} hold:", "", *verdicts, ""]
+              f"{len(verdicts)} hold and {ties} are ties (a difference within the larger "
+              f"seed std, or under {TIE}):", "", *verdicts, ""]
     lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
     lines += ["## Budget", "", "| stage | this run | minutes | made |", "|---|---|---|---|"]
     for b in budget:
