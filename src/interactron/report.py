@@ -248,8 +248,9 @@ def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
 
 
 def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
-    """AP50 (mean ± std over seeds) of every row of the main, ablation and peer tables, with
-    the paper's AP50 as a marker."""
+    """Left: AP50 (mean ± std over seeds) of every row of the main, ablation and peer tables,
+    the paper's as markers. Right: each row's gain over the single-frame detector, in AP50
+    points, here and in the paper (values differ by benchmark; gains are comparable)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -257,18 +258,29 @@ def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
 
     rows = [(t, r, v) for t in ("main", "no-train", "repeated", "peers") for r, v in
             s.get(t, {}).items()]
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(rows) + 2), 4), dpi=110)
+    names = [r for _, r, _ in rows]
     x = np.arange(len(rows))
-    ax.bar(x, [v["AP50"] for _, _, v in rows], yerr=[v["AP50_std"] for _, _, v in rows],
-           capsize=3, color=["tab:blue" if t == "main" else "tab:grey" for t, _, _ in rows],
-           label="this benchmark (mean ± std over seeds)")
+    colours = ["tab:blue" if t == "main" else "tab:grey" for t, _, _ in rows]
     paper = [paper_ap50(t, r) for t, r, _ in rows]
-    ax.plot([i for i, p in enumerate(paper) if p is not None], [p for p in paper if p is not None],
-            "r_", ms=22, mew=2, label="paper (AI2-THOR)")
-    ax.set_xticks(x, [r for _, r, _ in rows], rotation=30, ha="right", fontsize=8)
+    base, paper_base = s["main"]["single-frame"]["AP50"], PAPER["single-frame"]["AP50"]
+    fig, (ax, gx) = plt.subplots(1, 2, figsize=(max(10.0, 1.6 * len(rows) + 2), 4.4), dpi=110)
+    ax.bar(x, [v["AP50"] for _, _, v in rows], yerr=[v["AP50_std"] for _, _, v in rows],
+           capsize=3, color=colours, label="this benchmark (mean ± std over seeds)")
+    ax.plot([i for i, q in enumerate(paper) if q is not None],
+            [q for q in paper if q is not None], "r_", ms=18, mew=2, label="paper (AI2-THOR)")
     ax.set_ylabel("AP50, frame 0 of the test tasks")
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8)
+    gx.bar(x - 0.2, [100 * (v["AP50"] - base) for _, _, v in rows], 0.4,
+           yerr=[100 * v["AP50_std"] for _, _, v in rows], capsize=3, color=colours,
+           label="here")
+    gx.bar([i + 0.2 for i, q in enumerate(paper) if q is not None],
+           [100 * (q - paper_base) for q in paper if q is not None], 0.4, color="tab:red",
+           alpha=0.6, label="paper")
+    gx.axhline(0, color="black", lw=0.8)
+    gx.set_ylabel("AP50 gain over single-frame (points)")
+    for a in (ax, gx):
+        a.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+        a.grid(axis="y", alpha=0.3)
+        a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png)
     plt.close(fig)
