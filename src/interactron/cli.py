@@ -484,8 +484,9 @@ def export(
 
 @app.command()
 def reproduce(
-    preset: Annotated[str, typer.Option(help="cpu (the study, ~2 h from the shipped detector) "
-                                             "or smoke (every stage, tiny, ~2 min).")] = "cpu",
+    preset: Annotated[str, typer.Option(
+        help="cpu (the study: about 76 min a seed from the shipped detector, one thread) or "
+             "smoke (every stage on a tiny configuration, about 30 s).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).")] = 1,
     out: Annotated[Path | None, typer.Option(
         help="Where runs, evaluations and the report go (default: runs/PRESET).")] = None,
