@@ -185,8 +185,11 @@ class Study:
             except StoreError:
                 return False
 
+        def past() -> float | None:  # what the collection that made the store took
+            return Store(cfg.store).manifest.get("collect_seconds_last_run")
+
         self.stage(name, store_key(cfg), done,
-                   lambda: collect(cfg, cfg.store, progress=self.progress))
+                   lambda: collect(cfg, cfg.store, progress=self.progress), past)
         return Store(cfg.store)
 
     def detector(self, cfg: Config, out: Path, name: str, init: Path | None = None,
@@ -246,7 +249,12 @@ class Study:
             for split in splits:
                 build_cache(detector, det_dir, store, split, dtype, progress=self.progress)
 
-        self.stage(name, stage_key("features", ident, splits), done, work)
+        def past() -> float | None:  # what building the caches took (recorded since v0.1)
+            times = [json.loads((cache_dir(det_dir, store, split) / "meta.json").read_text())
+                     .get("seconds") for split in splits]
+            return None if None in times else sum(times)
+
+        self.stage(name, stage_key("features", ident, splits), done, work, past)
 
     def train(self, cfg: Config, method: str, run: Path, name: str) -> dict[str, Any]:
         from interactron.train import train

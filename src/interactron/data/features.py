@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -131,6 +132,7 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
+    started = time.perf_counter()
     n_tasks = store.num_tasks(split)
     counts = [store.task(split, t).num_states for t in range(n_tasks)]
     state_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
@@ -186,8 +188,8 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     np.save(tmp / "transitions.npy", np.concatenate(transitions).reshape(total, -1))
     depth = int(store.manifest["identity"]["collect"]["depth"])
     atomic.write_bytes(tmp / "meta.json", json.dumps(
-        {"identity": identity, "split": split, "states": total, "depth": depth},
-        indent=1).encode())
+        {"identity": identity, "split": split, "states": total, "depth": depth,
+         "seconds": time.perf_counter() - started}, indent=1).encode())
     tmp.rename(directory)
     detector.train(was_training)
     return FeatureCache(directory)
