@@ -415,8 +415,10 @@ class Study:
 
     def stage_table(self) -> list[dict[str, Any]]:
         """Budget rows: each stage of this study, cached or run now, and its minutes."""
-        return [{"stage": name, "status": self.budget.now.get(name, "?"),
-                 "minutes": None if rec.get("seconds") is None else rec["seconds"] / 60,
-                 "made": rec.get("made")}
-                for name, rec in self.budget.stages.items() if name in self.budget.now]
+        rows = []
+        for name, status in self.budget.now.items():  # in the order this run met them
+            rec = self.budget.stages[name]
+            rows.append({"stage": name, "status": status, "made": rec.get("made"),
+                         "minutes": None if rec.get("seconds") is None else rec["seconds"] / 60})
+        return rows
 
