@@ -38,11 +38,17 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
         buf = io.BytesIO()
         torch.save(state, buf)
         atomic.write_bytes(d / "state.pt", buf.getvalue())
+    write_weights_config_meta(d, tensors, cfg, meta)
+    return d
+
+
+def write_weights_config_meta(d: Path, tensors: dict[str, torch.Tensor], cfg: Config,
+                              meta: dict[str, Any]) -> None:
+    """The three files every checkpoint directory holds, each written atomically."""
     atomic.write_bytes(d / "model.safetensors", save(tensors))
     for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
                        ("meta.json", json.dumps(meta, indent=1))):
         atomic.write_bytes(d / name, text.encode())
-    return d
 
 
 def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Config, dict]:
@@ -93,11 +99,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None 
         keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
         meta["half"] = True
     out.mkdir(parents=True, exist_ok=True)
-    atomic.write_bytes(out / "model.safetensors", save({k: v.contiguous() for k, v in
-                                                        keep.items()}))
-    for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
-                       ("meta.json", json.dumps(meta, indent=1))):
-        atomic.write_bytes(out / name, text.encode())
+    write_weights_config_meta(out, {k: v.contiguous() for k, v in keep.items()}, cfg, meta)
     return out
 
 

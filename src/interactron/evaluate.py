@@ -119,3 +119,28 @@ def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int
     method.train(was_training)
     return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
                         None if limit is None else list(range(1, n + 1)))
+
+
+def evaluate_checkpoint(checkpoint: str | Path, detector_dir: str | Path | None = None,
+                        store: Store | None = None, seed: int | None = None,
+                        as_method: str | None = None, adapt: bool = True,
+                        test_time: Any = None, dtype: str | None = None,
+                        progress: bool = False) -> dict[str, Any]:
+    """Test metrics of a checkpoint (or of the test-time baseline ``as_method`` around it),
+    frames from the feature cache beside ``detector_dir``; ``adapt=False`` skips Interactron's
+    test-time step. Detector, store, seed and cache dtype default to the checkpoint's config."""
+    import dataclasses
+
+    from interactron.data.features import build_cache
+    from interactron.train import load_method
+
+    model = load_method(checkpoint, as_method)
+    if test_time is not None:
+        model.cfg = dataclasses.replace(model.cfg, test_time=test_time)
+    if not adapt:
+        model.adapt_at_test = False
+    store = store if store is not None else Store(model.cfg.store)
+    cache = build_cache(model.detector, detector_dir or model.cfg.train.detector, store, "test",
+                        dtype or model.cfg.train.feature_dtype, progress=False)
+    return evaluate_method(model, cache, store, "test", model.cfg.seed if seed is None else seed,
+                           progress=progress)

@@ -37,10 +37,7 @@ def seed_runs(runs: Path, method: str) -> list[Path]:
 
 def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dict[str, Any]]]:
     """Per method, the test metrics of each seed (evaluating what is not stored)."""
-    from interactron.data.features import build_cache
-    from interactron.data.store import Store
-    from interactron.evaluate import evaluate_method
-    from interactron.train import load_method
+    from interactron.evaluate import evaluate_checkpoint
 
     rows: dict[str, list[dict[str, Any]]] = {}
     for method in ("multi-frame", "interactron-rand", "interactron"):
@@ -48,19 +45,10 @@ def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dic
             rows.setdefault(method, []).append(json.loads((run / "test_metrics.json")
                                                           .read_text()))
             if method == "interactron":  # the ablation: policy rollout, no inner step
-                model = load_method(run)
-                model.adapt_at_test = False
-                store = Store(model.cfg.store)
-                cache = build_cache(model.detector, model.cfg.train.detector, store, "test",
-                                    model.cfg.train.feature_dtype, progress=False)
                 rows.setdefault("interactron (no train at test)", []).append(
-                    evaluate_method(model, cache, store, "test", model.cfg.seed))
+                    evaluate_checkpoint(run, adapt=False))
     if detector is not None and (detector / "model.safetensors").is_file():
-        model = load_method(detector)
-        store = Store(model.cfg.store)
-        cache = build_cache(model.detector, detector, store, "test",
-                            model.cfg.train.feature_dtype, progress=False)
-        rows["single-frame"] = [evaluate_method(model, cache, store, "test", model.cfg.seed)]
+        rows["single-frame"] = [evaluate_checkpoint(detector, detector)]
     return rows
 
 
@@ -74,19 +62,23 @@ def summarise(rows: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]
     return out
 
 
-def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
-    lines = ["| method | seeds | " + " | ".join(METRICS) + " | paper AP50 |",
+def metric_table(rows: list[tuple[str, dict[str, Any], float | None]], label: str = "row"
+                 ) -> str:
+    """A markdown table of (name, summary, paper AP50) rows: every metric, mean ± std over
+    seeds where there are several."""
+    lines = [f"| {label} | seeds | " + " | ".join(METRICS) + " | paper AP50 |",
              "|---" * (len(METRICS) + 3) + "|"]
-    for method in ORDER:
-        if method not in summary:
-            continue
-        s = summary[method]
+    for name, s, paper in rows:
         cells = [f"{s[k]:.3f} ± {s[k + '_std']:.3f}" if s["seeds"] > 1 else f"{s[k]:.3f}"
                  for k in METRICS]
-        paper = PAPER.get(method, {}).get("AP50")
-        lines.append(f"| {method} | {s['seeds']} | " + " | ".join(cells)
-                     + f" | {paper if paper is not None else '–'} |")
+        lines.append(f"| {name} | {s['seeds']} | " + " | ".join(cells)
+                     + f" | {'–' if paper is None else paper} |")
     return "\n".join(lines)
+
+
+def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
+    return metric_table([(m, summary[m], PAPER.get(m, {}).get("AP50")) for m in ORDER
+                         if m in summary], label="method")
 
 
 def plot_curves(runs: Path, png: Path) -> Path:
@@ -202,15 +194,7 @@ def table_markdown(table: str, summary: dict[str, dict[str, Any]],
     """One table: the context rows from the main table, then the table's own rows."""
     title, context = TABLES[table]
     rows = [(r, main[r]) for r in context if r in main] + list(summary.items())
-    lines = [f"### {title}", "", "| row | seeds | " + " | ".join(METRICS) + " | paper AP50 |",
-             "|---" * (len(METRICS) + 3) + "|"]
-    for name, s in rows:
-        cells = [f"{s[k]:.3f} ± {s[k + '_std']:.3f}" if s["seeds"] > 1 else f"{s[k]:.3f}"
-                 for k in METRICS]
-        paper = paper_ap50(table, name)
-        lines.append(f"| {name} | {s['seeds']} | " + " | ".join(cells)
-                     + f" | {'–' if paper is None else paper} |")
-    return "\n".join(lines)
+    return f"### {title}\n\n" + metric_table([(n, r, paper_ap50(table, n)) for n, r in rows])
 
 
 TIE = 0.002  # AP50 differences this small (or within a seed std) are called ties

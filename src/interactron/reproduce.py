@@ -71,12 +71,14 @@ def train_key(cfg: Config, method: str, detector_digest: str) -> str:
     return stage_key("train", method, identity(cfg), detector_digest)
 
 
-def run_key(run: Path, method: str) -> str | None:
-    """The key of a finished run directory (None if it is not finished)."""
-    if not (run / "test_metrics.json").is_file():
+def run_key(run: Path, method: str, finished: bool = True) -> str | None:
+    """The key of a run directory; None if it is not finished (``finished``) or holds no
+    checkpoint yet."""
+    if not (run / ("test_metrics.json" if finished else "config.yaml")).is_file():
         return None
     cfg = load_config(run / "config.yaml")
-    meta = json.loads((run / "meta.json").read_text())
+    meta = (json.loads((run / "meta.json").read_text()) if (run / "meta.json").is_file()
+            else {})
     digest = meta.get("detector_sha256")
     if digest is None:  # runs made before the digest was recorded: the detector they name
         weights = Path(meta.get("detector", cfg.train.detector)) / "model.safetensors"
@@ -113,12 +115,10 @@ class Budget:
         self.save()
 
     def save(self) -> None:
-        tmp = atomic.temp_path(self.path)
-        tmp.write_text(json.dumps(self.stages, indent=1))
-        atomic.commit(tmp, self.path)
+        write_json(self.path, self.stages)
 
 
-def log_minutes(run: Path) -> float | None:
+def log_seconds(run: Path) -> float | None:
     """Seconds a finished run's log says it took."""
     log = run / "log.jsonl"
     if not log.is_file():
@@ -137,10 +137,7 @@ def variant(cfg: Config, **sections: dict[str, Any]) -> Config:
 
 
 def write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = atomic.temp_path(path)
-    tmp.write_text(json.dumps(data, indent=1))
-    atomic.commit(tmp, path)
+    atomic.write_bytes(path, json.dumps(data, indent=1).encode())
 
 
 def keyed_json(path: Path, key: str) -> bool:
@@ -218,7 +215,7 @@ class Study:
                 return
             pretrain(cfg, cfg.store, out, progress=self.progress, extra_store=extra, init=init)
 
-        self.stage(name, key, lambda: finished(out), work, lambda: log_minutes(out))
+        self.stage(name, key, lambda: finished(out), work, lambda: log_seconds(out))
         return sha256(out / "model.safetensors")
 
     @staticmethod
@@ -230,7 +227,12 @@ class Study:
 
     def features(self, store: Store, name: str, splits: tuple[str, ...] = ("train", "test")
                  ) -> None:
-        from interactron.data.features import build_cache, cache_dir, cache_identity
+        from interactron.data.features import (
+            build_cache,
+            cache_dir,
+            cache_identity,
+            cache_is_fresh,
+        )
         from interactron.pretrain import load_detector
 
         det_dir = Path(self.cfg.train.detector)
@@ -238,11 +240,8 @@ class Study:
         ident = cache_identity(det_dir, store, dtype)
 
         def done() -> bool:
-            for split in splits:
-                meta = cache_dir(det_dir, store, split) / "meta.json"
-                if not meta.is_file() or json.loads(meta.read_text()).get("identity") != ident:
-                    return False
-            return True
+            return all(cache_is_fresh(cache_dir(det_dir, store, split), ident)
+                       for split in splits)
 
         def work() -> None:
             detector = load_detector(det_dir)[0]
@@ -256,21 +255,18 @@ class Study:
 
         self.stage(name, stage_key("features", ident, splits), done, work, past)
 
-    def train(self, cfg: Config, method: str, run: Path, name: str) -> dict[str, Any]:
+    def train(self, cfg: Config, method: str, run: Path, name: str, detector_digest: str
+              ) -> dict[str, Any]:
+        """Train ``method`` into ``run`` on the study's detector (weights ``detector_digest``)."""
         from interactron.train import train
 
-        digest = sha256(Path(cfg.train.detector) / "model.safetensors")
-        key = train_key(cfg, method, digest)
-        if ((run / "config.yaml").is_file() and not (run / "test_metrics.json").is_file()
-                and train_key(load_config(run / "config.yaml"), method, digest) != key):
-            raise ReproduceError(f"{run} holds an unfinished run of another config; "
-                                     "move it away or pass another --out")
-        if run_key(run, method) not in (None, key):
+        key = train_key(cfg, method, detector_digest)
+        if run_key(run, method, finished=False) not in (None, key):  # finished or not
             raise ReproduceError(f"{run} holds a run of another config; move it away or pass "
                                  "another --out (nothing was overwritten)")
         self.stage(name, key, lambda: run_key(run, method) == key,
                    lambda: train(cfg, method, run, progress=self.progress),
-                   lambda: log_minutes(run))
+                   lambda: log_seconds(run))
         return json.loads((run / "test_metrics.json").read_text())
 
     def evaluation(self, name: str, path: Path, key: str, fn: Callable[[], dict[str, Any]]
@@ -281,18 +277,13 @@ class Study:
 
     def evaluate(self, checkpoint: Path, store: Store, seed: int, as_method: str | None = None,
                  adapt: bool = True) -> dict[str, Any]:
-        from interactron.data.features import build_cache
-        from interactron.evaluate import evaluate_method
-        from interactron.train import load_method
+        """Test metrics from the cache of the study's detector, with the preset's test-time
+        settings."""
+        from interactron.evaluate import evaluate_checkpoint
 
-        model = load_method(checkpoint, as_method)
-        model.cfg = dataclasses.replace(model.cfg, test_time=self.cfg.test_time)
-        if not adapt:
-            model.adapt_at_test = False
-        det_dir = Path(self.cfg.train.detector)
-        cache = build_cache(model.detector, det_dir, store, "test", self.cfg.train.feature_dtype,
-                            progress=False)
-        return evaluate_method(model, cache, store, "test", seed, progress=self.progress)
+        return evaluate_checkpoint(checkpoint, self.cfg.train.detector, store, seed, as_method,
+                                   adapt, self.cfg.test_time, self.cfg.train.feature_dtype,
+                                   self.progress)
 
     def eval_key(self, *parts: Any) -> str:
         return stage_key("eval", *parts, dataclasses.asdict(self.cfg.test_time))
@@ -316,7 +307,8 @@ class Study:
             cs = variant(cfg, seed=seed)
             for method in METHODS:
                 run = out / method / f"seed{seed}"
-                self.add("main", method, self.train(cs, method, run, f"train {method} seed{seed}"))
+                self.add("main", method, self.train(cs, method, run,
+                                                    f"train {method} seed{seed}", digest))
                 runs[method, seed] = run
         for seed in self.seeds:
             self.ablation_evals(store, runs, seed, digest)
@@ -325,9 +317,9 @@ class Study:
             run = out / "ablations" / "repeated-first-frame" / "interactron-rand" / "seed0"
             self.add("repeated", "interactron-rand (repeated first frame)",
                      self.train(cs, "interactron-rand", run,
-                                "train interactron-rand, repeated first frame"))
+                                "train interactron-rand, repeated first frame", digest))
         if "frames" in self.ablations:
-            self.frames_ablation()
+            self.frames_ablation(digest)
         if "transfer" in self.ablations:
             self.transfer(runs, digest)
         self.echo("[run]    report")
@@ -355,7 +347,7 @@ class Study:
                 self.eval_key(ablation, ident, seed),
                 lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
 
-    def frames_ablation(self) -> None:
+    def frames_ablation(self, digest: str) -> None:
         """Paper Table 4: longer trajectories need deeper trees: a store of its own."""
         cfg, seed = self.cfg, self.seeds[0]
         self.add("frames", f"interactron ({cfg.collect.depth + 1} frames)",
@@ -369,7 +361,8 @@ class Study:
             for method in ("multi-frame", "interactron"):
                 run = self.out / "ablations" / f"frames{frames}" / method / f"seed{seed}"
                 self.add("frames", f"{method} ({frames} frames)",
-                         self.train(deep, method, run, f"train {method}, {frames} frames"))
+                         self.train(deep, method, run, f"train {method}, {frames} frames",
+                                    digest))
 
     def transfer(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
         """Paper Table 2: evaluate in the other appearance domain, next to a detector that
@@ -404,14 +397,10 @@ class Study:
 
     def evaluate_reference(self, ref_dir: Path, store: Store, seed: int) -> dict[str, Any]:
         """The alt-included detector on the alt test tasks (its own cache, beside it)."""
-        from interactron.data.features import build_cache
-        from interactron.evaluate import evaluate_method
-        from interactron.train import load_method
+        from interactron.evaluate import evaluate_checkpoint
 
-        model = load_method(ref_dir)
-        cache = build_cache(model.detector, ref_dir, store, "test",
-                            self.cfg.train.feature_dtype, progress=False)
-        return evaluate_method(model, cache, store, "test", seed)
+        return evaluate_checkpoint(ref_dir, ref_dir, store, seed,
+                                   dtype=self.cfg.train.feature_dtype)
 
     def stage_table(self) -> list[dict[str, Any]]:
         """Budget rows: each stage of this study, cached or run now, and its minutes."""

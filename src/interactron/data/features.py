@@ -116,6 +116,12 @@ def cache_dir(detector_dir: str | Path, store: Store, split: str) -> Path:
     return Path(detector_dir) / "features" / store.root.resolve().name / split
 
 
+def cache_is_fresh(directory: Path, identity: dict[str, Any]) -> bool:
+    """Whether ``directory`` holds a complete cache made with ``identity``."""
+    meta = directory / "meta.json"
+    return meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
+
+
 @torch.no_grad()
 def build_cache(detector: Detector, detector_dir: str | Path, store: Store, split: str,
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
@@ -123,8 +129,7 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     """Open the split's cache, computing it first if it is missing or stale."""
     directory = cache_dir(detector_dir, store, split)
     identity = cache_identity(Path(detector_dir), store, dtype)
-    meta_path = directory / "meta.json"
-    if meta_path.is_file() and json.loads(meta_path.read_text()).get("identity") == identity:
+    if cache_is_fresh(directory, identity):
         return FeatureCache(directory)
     if directory.exists():
         shutil.rmtree(directory)
