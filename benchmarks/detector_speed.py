@@ -15,8 +15,8 @@ from pathlib import Path
 import torch
 
 from interactron.config import load_config
+from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.pretrain import build_criterion
 
 
 def main() -> None:
@@ -35,7 +35,7 @@ def main() -> None:
     n_adapted = sum(p.numel() for p in model.adapted_parameters().values())
     print(f"{args.config}: {n_params / 1e6:.2f} M parameters ({n_adapted / 1e6:.2f} M adapted), "
           f"{model.grid}x{model.grid} tokens, {args.threads} threads")
-    crit = build_criterion(cfg, model.num_classes)
+    crit = build_criterion(cfg.detector, model.num_classes)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
     x = torch.rand(batch, 3, size, size)
     g = torch.Generator().manual_seed(0)

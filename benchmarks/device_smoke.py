@@ -24,8 +24,8 @@ import torch
 from interactron.config import load_config
 from interactron.data.features import TaskFrames
 from interactron.methods import build_method
+from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.pretrain import build_criterion
 
 PRESETS = {"cpu": "configs/cpu.yaml", "paper": "configs/paper.yaml"}
 N_CLASSES = 25  # categories of the data (the paper preset's head has its own 1235)
@@ -65,7 +65,7 @@ def run(preset: str, device: torch.device, tasks: int, steps: int) -> dict[str, 
     cfg = load_config(PRESETS[preset])
     torch.manual_seed(0)
     det = Detector(cfg.detector, N_CLASSES, cfg.sim.image_size).to(device)
-    method = build_method("interactron", cfg, det, build_criterion(cfg, N_CLASSES),
+    method = build_method("interactron", cfg, det, build_criterion(cfg.detector, N_CLASSES),
                           cfg.collect.depth + 1, tasks).to(device).train()
     frames = batch(method, cfg, tasks, device)
     rng = np.random.default_rng(0)

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from interactron.config import load_config
+from interactron.data.datasets import batch_indices
 from interactron.methods.base import first_frame, frame
-from interactron.pretrain import batch_indices
 from interactron.train import batch_frames, prepare
 
 SUBSETS = {

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from interactron.config import load_config
+from interactron.data.datasets import batch_indices
 from interactron.evaluate import trajectory_rng
 from interactron.methods.base import flat, frame
-from interactron.pretrain import batch_indices
 from interactron.train import prepare
 
 

@@ -19,7 +19,7 @@ import torch
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.evaluate import evaluate_method
-from interactron.train import load_method
+from interactron.methods import load_method
 
 
 def main() -> None:

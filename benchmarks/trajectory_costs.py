@@ -23,8 +23,8 @@ from interactron.data.features import TaskFrames, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluate import coco_metrics, to_coco_results, trajectory_rng
+from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.train import load_method
 
 
 def main() -> None:

@@ -230,11 +230,11 @@ def test_paper_preset_runs_and_loads_a_public_detr_layout() -> None:
     assert out["logits"].shape == (1, 50, 1236) and out["boxes"].shape == (1, 50, 4)
     # the set loss runs over the head's 1235 classes although the data has 117 categories
     full = load_config(ROOT / "configs" / "paper.yaml")
-    from interactron.pretrain import build_criterion
+    from interactron.models.detr.criterion import build_criterion
 
     targets = [{"labels": torch.tensor([3, 116]), "boxes": torch.tensor([[0.5, 0.5, 0.2, 0.2],
                                                                           [0.3, 0.6, 0.1, 0.3]])}]
-    loss, _ = build_criterion(full, 117)(out, targets)
+    loss, _ = build_criterion(full.detector, 117)(out, targets)
     (loss + out["boxes"].sum()).backward()
     assert torch.isfinite(loss) and model.head.class_embed.weight.grad is not None
     # A randomly initialised state dict of the public DETR-R50 layout (COCO: 91 classes,

@@ -34,7 +34,8 @@ def _one_error_line(output: str) -> str:
 
 def test_a_full_disk_stops_training_in_one_line_and_keeps_the_checkpoint(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
-    from interactron.train import load_method, train
+    from interactron.methods import load_method
+    from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0"]
     run = tmp_path / "run"

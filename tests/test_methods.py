@@ -15,8 +15,8 @@ import torch
 
 from interactron.data.features import TaskFrames
 from interactron.methods import build_method
+from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.pretrain import build_criterion
 
 from .conftest import SMOKE, smoke_config, train_overrides
 
@@ -29,7 +29,7 @@ def tiny_method(name: str, *overrides: str, dtype: torch.dtype = torch.float32):
     cfg = smoke_config(*overrides)
     torch.manual_seed(0)
     det = Detector(cfg.detector, 5, 64)
-    method = build_method(name, cfg, det, build_criterion(cfg, 5), F).to(dtype)
+    method = build_method(name, cfg, det, build_criterion(cfg.detector, 5), F).to(dtype)
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         enc = det.encode(torch.randn(B * F, 3, 64, 64, generator=g, dtype=dtype))
@@ -205,7 +205,7 @@ def test_feature_cache_matches_the_detector_on_images(smoke_store: Path,
                                                       smoke_detector: Path) -> None:
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.pretrain import load_detector
+    from interactron.models.detr.detector import load_detector
 
     det, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)
@@ -271,7 +271,7 @@ def test_train_evaluate_and_detect_from_python(smoke_store: Path, smoke_detector
 
     from interactron.cli import app
     from interactron.data.store import Store
-    from interactron.train import load_method
+    from interactron.methods import load_method
 
     over = train_overrides(smoke_store, smoke_detector, tmp_path)
     sets = [x for o in over for x in ("--set", o)]
@@ -322,7 +322,7 @@ def test_cached_single_frame_evaluation_equals_the_image_path(smoke_store: Path,
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.evaluate import evaluate_method, evaluate_single_frame
-    from interactron.train import load_method
+    from interactron.methods import load_method
 
     model = load_method(smoke_detector)
     store = Store(smoke_store)
@@ -340,7 +340,7 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
 
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.pretrain import load_detector
+    from interactron.models.detr.detector import load_detector
     from interactron.train import TrainingError, train
 
     detector = tmp_path / "detector"  # a private copy whose cached features get corrupted

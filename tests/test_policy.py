@@ -71,7 +71,8 @@ def test_exploration_visits_every_trajectory() -> None:
 
 def test_policy_training_fills_the_table_and_it_survives_resume(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
-    from interactron.train import load_method, train
+    from interactron.methods import load_method
+    from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=8",
             "train.eval_every=0", "train.average_last=1", "train.explore_per_step=2"]
@@ -92,7 +93,8 @@ def test_policy_training_fills_the_table_and_it_survives_resume(
 def test_live_agent_follows_the_learned_policy(smoke_store: Path, smoke_detector: Path,
                                                tmp_path: Path) -> None:
     from interactron.agent import run_episode
-    from interactron.train import load_method, train
+    from interactron.methods import load_method
+    from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.epochs=1",
             "train.eval_every=0", "train.average_last=1"]

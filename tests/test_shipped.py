@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from interactron.config import load_config
+from interactron.methods import load_method
 from interactron.reproduce import PRESETS, SHIPPED, detector_key
-from interactron.train import load_method
 
 torch.set_num_threads(1)
 CPU = SHIPPED / "cpu"

@@ -8,8 +8,8 @@ import torch
 from torch.func import grad
 
 from interactron.checkpoint import CheckpointError
+from interactron.methods import load_method
 from interactron.methods.tent import query_entropy
-from interactron.train import load_method
 
 from .test_methods import F, tiny_method
 

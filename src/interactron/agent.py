@@ -6,7 +6,7 @@ adapts the detector on the episode and detects the objects of the first frame. N
 read from the store: this is how the model would run on a robot.
 
     from interactron.agent import run_episode
-    from interactron.train import load_method
+    from interactron.methods import load_method
     episode = run_episode(load_method("runs/cpu/interactron/seed0"), scene=100, seed=0)
 """
 

@@ -319,7 +319,7 @@ def evaluate(
     from interactron.data.features import build_cache
     from interactron.data.store import Store, StoreError
     from interactron.evaluate import evaluate_method, trajectory_rng
-    from interactron.train import load_method
+    from interactron.methods import load_method
 
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
@@ -399,9 +399,9 @@ def run_agent(
 
     from interactron.agent import episode_strip, run_episode
     from interactron.checkpoint import CheckpointError
-    from interactron.pretrain import load_detector
+    from interactron.methods import load_method
+    from interactron.models.detr.detector import load_detector
     from interactron.sim import ACTION_NAMES, make_simulator, scene_ids
-    from interactron.train import load_method
 
     torch.set_num_threads(1)
     try:

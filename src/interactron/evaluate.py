@@ -132,7 +132,7 @@ def evaluate_checkpoint(checkpoint: str | Path, detector_dir: str | Path | None 
     import dataclasses
 
     from interactron.data.features import build_cache
-    from interactron.train import load_method
+    from interactron.methods import load_method
 
     model = load_method(checkpoint, as_method)
     if test_time is not None:

@@ -17,36 +17,13 @@ from tqdm import tqdm
 
 from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint, save_checkpoint
 from interactron.config import Config
-from interactron.data.datasets import PretrainFrames, augment, collate
+from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import Store, StoreError
 from interactron.evaluate import evaluate_single_frame
-from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.models.detr.matcher import HungarianMatcher
 from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
-
-
-def build_detector(cfg: Config, store: Store) -> Detector:
-    return Detector(cfg.detector, len(store.categories), store.image_size)
-
-
-def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, Any]]:
-    """(frozen-in-eval-mode detector, its config, its meta) from a checkpoint directory."""
-    weights, cfg, meta = read_checkpoint(directory)
-    model = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
-    load_weights(model, weights, str(directory))
-    return model.eval(), cfg, meta
-
-
-def build_criterion(cfg: Config, num_classes: int) -> SetCriterion:
-    """The set loss over the detector's classes: the data's, or ``detector.num_classes`` where
-    the head is wider (the paper's 1235 LVIS classes over fewer AI2-THOR categories)."""
-    d = cfg.detector
-    num_classes = max(num_classes, d.num_classes)
-    matcher = HungarianMatcher(d.cost_class, d.cost_bbox, d.cost_giou, d.focal)
-    return SetCriterion(num_classes, matcher, d.cost_class, d.cost_bbox, d.cost_giou, d.focal,
-                        d.eos_coef)
 
 
 def lr_factor(step: int, cfg: Config) -> float:
@@ -56,19 +33,6 @@ def lr_factor(step: int, cfg: Config) -> float:
         return (step + 1) / p.warmup
     t = (step - p.warmup) / max(1, p.iterations - p.warmup)
     return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
-
-
-def batch_indices(step: int, batch: int, n: int, seed: int) -> list[int]:
-    """Frames of step ``step``: consecutive slices of a per-epoch permutation."""
-    out = []
-    pos = step * batch
-    while len(out) < batch:
-        epoch, offset = divmod(pos, n)
-        perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
-        take = perm[offset: offset + batch - len(out)].tolist()
-        out += take
-        pos += len(take)
-    return out
 
 
 def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path | None = None,
@@ -85,8 +49,8 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
         cfg = dataclasses.replace(cfg, store=str(store_root))
     store = Store(cfg.store, expect=cfg.to_dict())
     torch.manual_seed(cfg.seed)
-    model = build_detector(cfg, store)
-    criterion = build_criterion(cfg, len(store.categories))
+    model = Detector(cfg.detector, len(store.categories), store.image_size)
+    criterion = build_criterion(cfg.detector, len(store.categories))
     if init is not None:
         weights, _, init_meta = read_checkpoint(init)
         if init_meta["categories"] != store.categories:

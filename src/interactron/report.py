@@ -300,9 +300,9 @@ def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
 def rollouts(run: Path, detector: Path, out: Path, episodes: int = 2) -> list[Path]:
     """Fig. 4-style strips of live episodes of a trained model on the first test scenes."""
     from interactron.agent import episode_strip, run_episode
-    from interactron.pretrain import load_detector
+    from interactron.methods import load_method
+    from interactron.models.detr.detector import load_detector
     from interactron.sim import make_simulator, scene_ids
-    from interactron.train import load_method
 
     model = load_method(run)
     frozen = load_detector(detector)[0]

@@ -233,7 +233,7 @@ class Study:
             cache_identity,
             cache_is_fresh,
         )
-        from interactron.pretrain import load_detector
+        from interactron.models.detr.detector import load_detector
 
         det_dir = Path(self.cfg.train.detector)
         dtype = self.cfg.train.feature_dtype

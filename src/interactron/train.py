@@ -23,14 +23,16 @@ import torch
 from tqdm import tqdm
 
 from interactron import distributed
-from interactron.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from interactron.checkpoint import CheckpointError, save_checkpoint
 from interactron.config import Config
+from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
 from interactron.data.store import Store, StoreError, sha256
 from interactron.data.tree import follow
 from interactron.evaluate import evaluate_method
-from interactron.methods import METHODS, TEST_TIME, TRAINABLE, Method, build_method
-from interactron.pretrain import batch_indices, build_criterion, load_detector
+from interactron.methods import TRAINABLE, Method, build_method
+from interactron.models.detr.criterion import build_criterion
+from interactron.models.detr.detector import load_detector
 from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
 
@@ -98,7 +100,8 @@ def prepare(cfg: Config, name: str, progress: bool = True
         caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
                               progress=progress) for split in ("train", "test")]
     torch.manual_seed(cfg.seed)
-    method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
+    method = build_method(name, cfg, detector, build_criterion(cfg.detector,
+                                                               len(meta["categories"])),
                           caches[0].depth + 1, caches[0].num_tasks)
     return method, store, caches[0], caches[1]
 
@@ -276,30 +279,3 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
     plot_training_curve(out / "log.jsonl", out / "curve.png")
     distributed.barrier()
     return metrics
-
-
-def load_method(directory: str | Path, as_method: str | None = None) -> Method:
-    """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``;
-    ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it."""
-    d = Path(directory)
-    weights, cfg, meta = read_checkpoint(d)
-    stored = meta.get("method", "single-frame")
-    if stored not in METHODS:
-        raise CheckpointError(f"{d}: unknown method '{stored}'")
-    name = as_method or stored
-    if name in TEST_TIME and TEST_TIME[name][1] != stored:
-        raise CheckpointError(f"{d} holds a {stored} model; {name} adapts a "
-                              f"{TEST_TIME[name][1]} checkpoint")
-    if name not in TEST_TIME and name != stored:
-        raise CheckpointError(f"{d} holds a {stored} model, not {name}")
-    from interactron.models.detr.detector import Detector
-
-    detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
-    method = build_method(name, cfg, detector, build_criterion(cfg, len(meta["categories"])),
-                          meta.get("frames", 1), meta.get("train_tasks", 0))
-    from interactron.checkpoint import load_weights
-
-    load_weights(method if stored in TRAINABLE else detector, weights, str(d),
-                 meta.get("not_shipped", ()))
-    method.categories = meta["categories"]
-    return method.eval()

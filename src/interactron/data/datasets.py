@@ -48,6 +48,20 @@ class FirstFrames(torch.utils.data.Dataset):
                 target_from_frame(frame, self.store.image_size), i + 1)
 
 
+def batch_indices(step: int, batch: int, n: int, seed: int) -> list[int]:
+    """Items of training step ``step``: consecutive slices of a per-epoch permutation of
+    ``n`` items (a function of (seed, step), so a resumed run draws what it would have)."""
+    out = []
+    pos = step * batch
+    while len(out) < batch:
+        epoch, offset = divmod(pos, n)
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+        take = perm[offset: offset + batch - len(out)].tolist()
+        out += take
+        pos += len(take)
+    return out
+
+
 def collate(batch: list[tuple]) -> tuple:
     """Stack images; keep targets (and anything after them) as lists."""
     images = torch.stack([b[0] for b in batch])

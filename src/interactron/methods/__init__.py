@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
 from interactron.config import Config
 from interactron.methods.base import Method
 from interactron.methods.interactron import Interactron
@@ -10,7 +13,7 @@ from interactron.methods.multi_frame import MultiFrame
 from interactron.methods.pseudo_label import PseudoLabel
 from interactron.methods.single_frame import SingleFrame
 from interactron.methods.tent import Tent
-from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.criterion import SetCriterion, build_criterion
 from interactron.models.detr.detector import Detector
 
 METHODS: dict[str, type[Method]] = {m.name: m for m in (SingleFrame, MultiFrame,
@@ -32,3 +35,27 @@ def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCrite
     if cls.uses_supervisor:
         return cls(cfg, detector, criterion, frames, train_tasks)  # type: ignore[call-arg]
     return cls(cfg, detector, criterion)
+
+
+def load_method(directory: str | Path, as_method: str | None = None) -> Method:
+    """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``;
+    ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it."""
+    d = Path(directory)
+    weights, cfg, meta = read_checkpoint(d)
+    stored = meta.get("method", "single-frame")
+    if stored not in METHODS:
+        raise CheckpointError(f"{d}: unknown method '{stored}'")
+    name = as_method or stored
+    if name in TEST_TIME and TEST_TIME[name][1] != stored:
+        raise CheckpointError(f"{d} holds a {stored} model; {name} adapts a "
+                              f"{TEST_TIME[name][1]} checkpoint")
+    if name not in TEST_TIME and name != stored:
+        raise CheckpointError(f"{d} holds a {stored} model, not {name}")
+    detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
+    method = build_method(name, cfg, detector, build_criterion(cfg.detector,
+                                                               len(meta["categories"])),
+                          meta.get("frames", 1), meta.get("train_tasks", 0))
+    load_weights(method if stored in TRAINABLE else detector, weights, str(d),
+                 meta.get("not_shipped", ()))
+    method.categories = meta["categories"]
+    return method.eval()

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from interactron.config import DetectorConfig
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, generalized_iou
 from interactron.models.detr.matcher import HungarianMatcher
 
@@ -90,3 +91,12 @@ class SetCriterion:
                            + self.w_giou * terms["giou"])
             parts.update({prefix + k: v.detach() for k, v in terms.items()})
         return loss, parts
+
+
+def build_criterion(cfg: DetectorConfig, num_classes: int) -> SetCriterion:
+    """The set loss over the detector's classes: the data's, or ``cfg.num_classes`` where the
+    head is wider (the paper's 1235 LVIS classes over fewer AI2-THOR categories)."""
+    num_classes = max(num_classes, cfg.num_classes)
+    matcher = HungarianMatcher(cfg.cost_class, cfg.cost_bbox, cfg.cost_giou, cfg.focal)
+    return SetCriterion(num_classes, matcher, cfg.cost_class, cfg.cost_bbox, cfg.cost_giou,
+                        cfg.focal, cfg.eos_coef)
