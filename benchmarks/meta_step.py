@@ -46,9 +46,14 @@ def box_weights(targets: list[list[dict]], n: int, m: int) -> tuple[float, float
             sum(len(f["labels"]) for f in targets) / max(m, 1))
 
 
+def outer_losses(method, frames) -> tuple[torch.Tensor, torch.Tensor]:
+    """Lines 12-15 of Algorithm 1: the inner step (second order), then θ's and φ's losses."""
+    theta_i = method.adapt(method.theta(), frames, create_graph=True)
+    return method.outer_losses(theta_i, frames, np.random.default_rng(0))
+
+
 def ours(method, cache, tasks, states) -> list[torch.Tensor]:
-    frames = cache.gather(tasks, states)
-    return grads_of(method, *method.meta_objective(frames, np.random.default_rng(0))[:2])
+    return grads_of(method, *outer_losses(method, cache.gather(tasks, states)))
 
 
 def totals(targets: list[list[dict]]) -> tuple[int, int]:
@@ -61,8 +66,7 @@ def ours_looped(method, cache, tasks, states) -> list[torch.Tensor]:
     n, m = totals(cache.gather(tasks, states).targets)
     for t, s in zip(tasks, states, strict=True):
         frames = cache.gather([t], [s])
-        losses = method.meta_objective(frames, np.random.default_rng(0))[:2]
-        g = grads_of(method, *losses, *box_weights(frames.targets[0], n, m))
+        g = grads_of(method, *outer_losses(method, frames), *box_weights(frames.targets[0], n, m))
         total = g if total is None else [a + b for a, b in zip(total, g, strict=True)]
     return total
 

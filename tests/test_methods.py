@@ -108,7 +108,8 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
         with torch.no_grad():
             for p, d in zip(phi, direction, strict=True):
                 p += sign * eps * d
-        value = method.meta_objective(frames, np.random.default_rng(0))[1].item()
+        theta_i = method.adapt(method.theta(), frames, create_graph=True)
+        value = method.outer_losses(theta_i, frames, np.random.default_rng(0))[1].item()
         with torch.no_grad():
             for p, d in zip(phi, direction, strict=True):
                 p -= sign * eps * d

@@ -31,12 +31,16 @@ from interactron.data.store import Store, StoreError, sha256
 from interactron.data.tree import follow
 from interactron.evaluate import evaluate_method
 from interactron.methods import TRAINABLE, Method, build_method
+from interactron.methods.base import Reduction
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import load_detector
 from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
+# what a method's slice of the batch needs of the others: totals over the processes, and the
+# cost-table updates of every process in rank order (the identity in one process)
+ACROSS_PROCESSES = Reduction(total=distributed.total, gather=distributed.all_gather)
 
 
 class TrainingError(RuntimeError):
@@ -222,7 +226,8 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
             for g, base in zip(opt.param_groups, base_lrs, strict=True):
                 g["lr"] = base * lr_factor(step, total, t.warmup)
             opt.zero_grad(set_to_none=True)
-            logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]))
+            logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]),
+                                   ACROSS_PROCESSES)
             distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
             norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
                      for g in opt.param_groups}

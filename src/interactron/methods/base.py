@@ -10,6 +10,7 @@ tasks, so a batch of tasks is one batched computation rather than a Python loop.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,10 +18,9 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call, grad, vmap
 
-from interactron import distributed
 from interactron.config import Config
 from interactron.data.features import TaskFrames
-from interactron.models.detr.criterion import SetCriterion
+from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import Supervisor
 
@@ -28,6 +28,19 @@ Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
            "decoder_and_class_head": ("decoder.", "class_embed.")}
 FramesOf = Callable[[list[int]], TaskFrames]
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """How a method that holds one slice of a batch sees the whole batch; the trainer hands it
+    over. ``total`` sums a number over every slice (a loss's normaliser, a logged sum) and
+    ``gather`` lists one record of every slice in batch order. Alone: the identity."""
+
+    total: Total
+    gather: Callable[[Any], list[Any]]
+
+
+alone = Reduction(total=lambda x: x, gather=lambda x: [x])  # one process holds the batch
 
 
 class Method(nn.Module):
@@ -129,8 +142,10 @@ class Method(nn.Module):
         enc = self.detector.encode(x)
         return TaskFrames(enc["memory"][None], enc["ref"][None] if "ref" in enc else None, [])
 
-    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
-        """Compute the training loss of a batch and fill ``.grad``; returns numbers to log."""
+    def backward(self, frames: TaskFrames, rng: np.random.Generator,
+                 reduction: Reduction = alone) -> dict[str, float]:
+        """Compute the training loss of a batch (``frames``: this process's slice of it, see
+        :class:`Reduction`) and fill ``.grad``; returns numbers to log, for the whole batch."""
         raise NotImplementedError(f"{self.name} is not trained")
 
     def param_groups(self) -> list[dict[str, Any]]:
@@ -139,11 +154,10 @@ class Method(nn.Module):
                  "params": [p for p in self.detector.parameters() if p.requires_grad]}]
 
     def detection_loss(self, out: dict[str, Any], targets: list[dict[str, Tensor]],
-                       global_batch: bool = False) -> Tensor:
+                       total: Total = alone.total) -> Tensor:
         """L_det: the DETR set loss (with auxiliary decoder layers) of flat (N, Q, ·) outputs.
-        ``global_batch``: these are this rank's tasks of a batch split over processes, so the
-        loss is divided by the whole batch's box count (its share of the batch's loss)."""
-        total = distributed.total if global_batch else (lambda n: n)
+        ``total`` (a :class:`Reduction`'s): these are one slice of a batch, so the loss is
+        divided by the whole batch's box count (it is the slice's share of the batch's loss)."""
         return self.criterion(out, targets, total)[0]
 
 

@@ -16,12 +16,14 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.func import grad, vmap
 
-from interactron import distributed
 from interactron.config import Config
 from interactron.data.features import TaskFrames
 from interactron.methods.base import (
     Params,
+    Reduction,
     SupervisorMethod,
+    Total,
+    alone,
     first_frame,
     flat,
     frame,
@@ -84,48 +86,58 @@ class Interactron(SupervisorMethod):
         return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)
 
     # --- Algorithm 1 -----------------------------------------------------------------------
-    def meta_objective(self, frames: TaskFrames, rng: np.random.Generator
-                       ) -> tuple[Tensor, Tensor, Params]:
-        """Lines 12–15 on a batch of tasks whose trajectories Fᵢ were already taken (lines
-        3–11): the outer losses whose gradients update θ and φ, and the inner gradients."""
+    def outer_losses(self, theta_i: Params, frames: TaskFrames, rng: np.random.Generator,
+                     total: Total = alone.total) -> tuple[Tensor, Tensor]:
+        """L_det(θᵢ, f₀), whose gradient updates θ (line 14), and L_det(θᵢ, Fᵢ), whose gradient
+        through θᵢ updates φ (line 15), of the adapted detectors ``theta_i`` (leading dim B)."""
         t, targets = self.cfg.train, frames.targets
-        theta = self.theta()
-        # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), graph kept for the second-order term
-        g_ada = self.inner_gradients(theta, frames, create_graph=t.second_order)
-        theta_i = self.inner_step(theta, g_ada)
         out = self.decode(theta_i, frames, per_task=True)  # the adapted detector, every frame
-        # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame instead)
         k = 0 if t.theta_frames == "first" else int(rng.integers(0, len(targets[0])))
-        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets],
-                                         global_batch=True)
-        # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
+        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets], total)
         loss_phi = loss_theta if t.phi_frames == "first" else self.detection_loss(
-            flat(out), [f for task in targets for f in task], global_batch=True)
-        return loss_theta, loss_phi, g_ada
+            flat(out), [f for task in targets for f in task], total)
+        return loss_theta, loss_phi
 
-    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
-        """One training step of Algorithm 1: fill the gradients of θ, φ (and ρ)."""
-        theta, phi = list(self.theta().values()), list(self.supervisor.parameters())
-        loss_theta, loss_phi, g_ada = self.meta_objective(frames, rng)
-        logs: dict[str, float] = {}
-        # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ))
-        loss_pol = self.policy_loss(frames, g_ada, logs) if self.learned_policy else None
-        g_theta = torch.autograd.grad(loss_theta, theta, retain_graph=True)
-        # first order: θᵢ does not depend on φ, so the learned loss gets no gradient at all
-        phi_objective = loss_phi if self.cfg.train.second_order else None
+    def backward(self, frames: TaskFrames, rng: np.random.Generator,
+                 reduction: Reduction = alone) -> dict[str, float]:
+        """One meta-step of Algorithm 1 on a batch whose trajectories Fᵢ were taken (lines
+        3–11): fill the gradients of θ, φ and ρ (lines 12–16); returns numbers to log."""
+        second_order, total = self.cfg.train.second_order, reduction.total
+        theta, phi = self.theta(), list(self.supervisor.parameters())
+        # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), all tasks at once, graph kept (second order)
+        g_ada = self.inner_gradients(theta, frames, create_graph=second_order)
+        theta_i = self.inner_step(theta, g_ada)
+        # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame of Fᵢ)
+        # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
+        loss_theta, loss_phi = self.outer_losses(theta_i, frames, rng, total)
+        # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ)), P_exp from the cost table, into
+        # which the costs of this batch's trajectories (every slice's) are recorded first
+        loss_pol, logs = None, {}
+        if self.learned_policy:
+            costs, explored = self.walked_costs(frames, g_ada)
+            self.record_costs(reduction.gather(self.cost_updates(frames, costs)))
+            if explored is not None:
+                self.record_costs(reduction.gather(self.cost_updates(frames.explored,
+                                                                     explored)))
+            logs["trajectory_cost"] = total(costs.sum().item()) / total(float(len(costs)))
+            loss_pol, pol_logs = self.policy_loss(frames, total)
+            logs.update(pol_logs)
+        # the gradients: θ's of line 14; φ's of line 15 (second order only: first order, θᵢ
+        # does not depend on φ, so the learned loss gets none) and ρ's of line 16
+        g_theta = torch.autograd.grad(loss_theta, list(theta.values()), retain_graph=True)
+        phi_objective = loss_phi if second_order else None
         if loss_pol is not None:
             phi_objective = loss_pol if phi_objective is None else phi_objective + loss_pol
         g_phi = (torch.autograd.grad(phi_objective, phi, allow_unused=True)
                  if phi_objective is not None else [None] * len(phi))
-        for p, g in zip([*theta, *phi], [*g_theta, *g_phi], strict=True):
+        for p, g in zip([*theta.values(), *phi], [*g_theta, *g_phi], strict=True):
             p.grad = None if g is None else g.detach()
         with torch.no_grad():  # for the log: what the inner step gained on frame 0
             before = self.detection_loss(frame(self.decode(self.theta(), first_frame(frames),
                                                            per_task=False), 0),
-                                         [f[0] for f in frames.targets], global_batch=True)
-        # each rank's losses are its shares of the batch's: their sums are the batch's losses
-        loss, loss_all, unadapted = distributed.global_sum(
-            [loss_theta.item(), loss_phi.item(), before.item()])
+                                         [f[0] for f in frames.targets], total)
+        # each slice's losses are its shares of the batch's: their totals are the batch's
+        loss, loss_all, unadapted = (total(x.item()) for x in (loss_theta, loss_phi, before))
         return {"loss": loss, "loss_all_frames": loss_all, "loss_unadapted": unadapted,
                 "inner_gain": unadapted - loss, **logs}
 
@@ -189,32 +201,35 @@ class Interactron(SupervisorMethod):
         return [(task, self.trajectory_index(actions), c) for task, actions, c in
                 zip(frames.tasks, frames.actions, costs.tolist(), strict=True)]
 
-    def record_costs(self, updates: list[tuple[int, int, float]]) -> None:
-        """Store the latest cost of each trajectory in the table (revisits overwrite), the
-        updates of every rank in rank order: the table stays the same on every rank, and the
-        same as one process's with the whole batch."""
-        for rank_updates in distributed.all_gather(updates):
-            for task, row, c in rank_updates:
-                self.cost_table[task, row] = c
-
-    def policy_loss(self, frames: TaskFrames, g_ada: Params, logs: dict[str, float]) -> Tensor:
-        """Record the cost of every trajectory taken or explored, then L_pol = −P_expᵀ log P_int
-        along each of them (the frames before each action are the policy's input)."""
+    def walked_costs(self, frames: TaskFrames, g_ada: Params) -> tuple[Tensor, Tensor | None]:
+        """The cost of each task's trajectory (B,) and of each explored one (None where none
+        were explored), from the inner gradients ``g_ada`` of the trajectories trained on."""
         g_det = (self.detection_gradients(frames) if self.cfg.train.trajectory_cost == "ifga"
                  else None)
         costs = self.trajectory_costs(frames, g_ada, g_det)
-        self.record_costs(self.cost_updates(frames, costs))
-        walked = [frames]
-        if frames.explored is not None:  # more trajectories of the same tasks: scored only
-            x = frames.explored
-            theta = {k: v.detach() for k, v in self.theta().items()}
-            rows = [frames.tasks.index(k) for k in x.tasks]  # same tasks, same frame 0
-            g_det_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
-            self.record_costs(self.cost_updates(x, self.trajectory_costs(
-                x, self.inner_gradients(theta, x, False), g_det_x)))
-            walked.append(x)
+        x = frames.explored
+        if x is None:
+            return costs, None
+        theta = {k: v.detach() for k, v in self.theta().items()}
+        rows = [frames.tasks.index(k) for k in x.tasks]  # the same tasks: the same frame 0
+        g_det_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
+        return costs, self.trajectory_costs(x, self.inner_gradients(theta, x, False), g_det_x)
+
+    def record_costs(self, slices: list[list[tuple[int, int, float]]]) -> None:
+        """Store the latest cost of each trajectory in the table (revisits overwrite), the
+        updates of every slice of the batch in batch order: the table is then the same in
+        every process, and the same as one process's with the whole batch."""
+        for updates in slices:
+            for task, row, c in updates:
+                self.cost_table[task, row] = c
+
+    def policy_loss(self, frames: TaskFrames, total: Total = alone.total
+                    ) -> tuple[Tensor, dict[str, float]]:
+        """L_pol = −P_expᵀ log P_int^ρ along every trajectory walked or explored (the frames
+        before each action are the policy's input, P_exp comes from the cost table), and the
+        numbers to log: the loss, how often the policy picks P_exp's action, the coverage."""
         losses, agree = [], []
-        for w in walked:
+        for w in [frames] if frames.explored is None else [frames, frames.explored]:
             expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
                                    zip(w.tasks, w.actions, strict=True)], device=w.memory.device)
             logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
@@ -223,13 +238,11 @@ class Interactron(SupervisorMethod):
                                           ignore_index=-1, reduction="sum"))
             agree.append((logits.argmax(-1) == expert)[expert >= 0].float())
         agreed = torch.cat(agree)
-        count, agreed_sum, cost_sum, cost_count = distributed.global_sum(  # over the batch
-            [len(agreed), agreed.sum().item(), costs.sum().item(), len(costs)])
+        count = total(float(len(agreed)))  # decisions with an expert action, over the batch
         loss = sum(losses) / count
-        logs.update({"trajectory_cost": cost_sum / cost_count,
-                     "policy_loss": distributed.total(loss.item()),
-                     "policy_agreement": agreed_sum / count, "table_coverage": self.coverage()})
-        return loss
+        return loss, {"policy_loss": total(loss.item()),
+                      "policy_agreement": total(agreed.sum().item()) / count,
+                      "table_coverage": self.coverage()}
 
     def coverage(self) -> float:
         """Fraction of (task, trajectory) pairs with a recorded cost."""

@@ -8,9 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from interactron import distributed
 from interactron.data.features import TaskFrames
-from interactron.methods.base import Params, SupervisorMethod, frame
+from interactron.methods.base import Params, Reduction, SupervisorMethod, alone, frame
 from interactron.models.detr.box_ops import inverse_sigmoid
 
 
@@ -30,8 +29,10 @@ class MultiFrame(SupervisorMethod):
         return {"logits": f0["logits"] + d_logits, "embed": f0["embed"],
                 "boxes": (inverse_sigmoid(f0["boxes"]) + d_boxes).sigmoid()}
 
-    def backward(self, frames: TaskFrames, rng: np.random.Generator) -> dict[str, float]:
+    def backward(self, frames: TaskFrames, rng: np.random.Generator,
+                 reduction: Reduction = alone) -> dict[str, float]:
+        """L_det of the fused frame-0 detections; fills the gradients of θ and φ."""
         loss = self.detection_loss(self.predict(frames), [t[0] for t in frames.targets],
-                                   global_batch=True)
+                                   reduction.total)
         loss.backward()
-        return {"loss": distributed.total(loss.item())}
+        return {"loss": reduction.total(loss.item())}
