@@ -28,6 +28,11 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing or does not fit the model asked for."""
 
 
+def article(word: str | None) -> str:
+    """``word`` with its indefinite article, for messages: 'a multi-frame', 'an interactron'."""
+    return f"{'an' if str(word)[:1].lower() in 'aeiou' else 'a'} {word}"
+
+
 def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
                     meta: dict[str, Any], state: dict[str, Any] | None = None) -> Path:
     """Write weights, config, meta (and optional trainer state), each atomically."""

@@ -8,22 +8,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
-from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint, save_checkpoint
+from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import Store, StoreError
 from interactron.evaluate import evaluate_single_frame
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.runlog import RunLog
-from interactron.viz import plot_training_curve
+from interactron.trainer import Run, set_lr
 
 
 def lr_factor(step: int, cfg: Config) -> float:
@@ -62,12 +59,6 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
                              {"params": rest, "lr": p.lr}], weight_decay=p.weight_decay,
                             fused=True)
     base_lrs = [p.lr_backbone, p.lr]
-    step, elapsed = 0, 0.0
-    if (out / "state.pt").is_file():  # resume from the one self-consistent file
-        state = torch.load(out / "state.pt", weights_only=False)
-        load_weights(model, state["model"], str(out / "state.pt"))
-        opt.load_state_dict(state["optimizer"])
-        step, elapsed = state["step"], state["elapsed_s"]
     data: torch.utils.data.Dataset = PretrainFrames(store)
     if extra_store is not None:
         extra = Store(extra_store)
@@ -75,51 +66,33 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
             raise StoreError(f"{extra_store} has other categories or image size than {store.root}")
         data = torch.utils.data.ConcatDataset([data, PretrainFrames(extra)])
     meta = {"categories": store.categories, "image_size": store.image_size}
-    out.mkdir(parents=True, exist_ok=True)
-    log = RunLog(out)
-    record = log.record
-    bar = tqdm(total=p.iterations, initial=step, desc="pretrain", disable=not progress,
-               dynamic_ncols=True)
-    start = time.perf_counter() - elapsed
+    run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress)
     last_eval: dict[str, Any] = {}
-
-    def checkpoint() -> None:
-        now = time.perf_counter() - start
-        save_checkpoint(out, model, cfg, {**meta, "step": step, "elapsed_s": now},
-                        {"model": model.state_dict(), "optimizer": opt.state_dict(),
-                         "step": step, "elapsed_s": now})
-
     model.train()
-    while step < p.iterations:
-        if max_minutes is not None and time.perf_counter() - start > 60 * max_minutes:
-            break
+    while run.step < p.iterations and not run.out_of_time(max_minutes):
+        step = run.step
         items = [data[i] for i in batch_indices(step, p.batch_size, len(data), cfg.seed)]
         images, targets = collate(items)
         gen = torch.Generator().manual_seed(cfg.seed * 7919 + step)
         x, targets = augment(images, targets, gen, p.hflip, p.scale_jitter, p.colour_jitter)
-        for g, base in zip(opt.param_groups, base_lrs, strict=True):
-            g["lr"] = base * lr_factor(step, cfg)
+        set_lr(opt, base_lrs, lr_factor(step, cfg))
         loss, parts = criterion(model(model.normalize(x)), targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), p.grad_clip)
         opt.step()
-        step += 1
-        bar.update(1)
+        step = run.advance()
         if step % p.log_every == 0 or step == 1:
-            bar.set_postfix(loss=f"{loss.item():.3f}")
-            record({"step": step, "minutes": (time.perf_counter() - start) / 60,
-                    "loss": loss.item(), "grad_norm": float(gnorm),
-                    "lr": opt.param_groups[1]["lr"],
-                    **{f"loss_{k}": float(v) for k, v in parts.items() if "_" not in k}})
+            run.bar.set_postfix(loss=f"{loss.item():.3f}")
+            run.record({"step": step, "minutes": run.minutes(), "loss": loss.item(),
+                        "grad_norm": float(gnorm), "lr": opt.param_groups[1]["lr"],
+                        **{f"loss_{k}": float(v) for k, v in parts.items() if "_" not in k}})
         if step % p.checkpoint_every == 0:
-            checkpoint()
+            run.checkpoint()
         if step % p.eval_every == 0 or step == p.iterations:
             last_eval = evaluate_single_frame(model, store, "test")
-            record({"step": step, "minutes": (time.perf_counter() - start) / 60,
-                    **{f"test_{k}": v for k, v in last_eval.items() if k != "per_class"}})
-    bar.close()
-    checkpoint()
-    log.close()
-    plot_training_curve(out / "log.jsonl", out / "curve.png")
+            run.record({"step": step, "minutes": run.minutes(),
+                        **{f"test_{k}": v for k, v in last_eval.items() if k != "per_class"}})
+    run.checkpoint()
+    run.close()
     return last_eval

@@ -14,16 +14,14 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from interactron import distributed
-from interactron.checkpoint import CheckpointError, save_checkpoint
+from interactron.checkpoint import CheckpointError
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
@@ -34,8 +32,7 @@ from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import load_detector
-from interactron.runlog import RunLog
-from interactron.viz import plot_training_curve
+from interactron.trainer import Run, set_lr
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
 # what a method's slice of the batch needs of the others: totals over the processes, and the
@@ -152,9 +149,8 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
 
 def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | None,
            max_steps: int | None, progress: bool, device: str) -> dict[str, Any]:
-    t = cfg.train
+    t, lay = cfg.train, distributed.layout()
     torch.set_num_threads(t.threads)
-    lay = distributed.layout()
     if t.batch_size < lay.world:
         raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
                             "processes; raise it or start fewer processes")
@@ -164,71 +160,58 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
         out.mkdir(parents=True, exist_ok=True)
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     method.to(dev).train()
-    groups = method.param_groups()
-    opt = torch.optim.Adam(groups)
-    base_lrs = [g["lr"] for g in groups]
-    n_tasks = train_cache.num_tasks
-    b = t.batch_size
-    steps_per_epoch = n_tasks / b  # batches run on across epoch boundaries
-    total = math.ceil(t.epochs * n_tasks / b)
+    opt = torch.optim.Adam(method.param_groups())
+    base_lrs = [g["lr"] for g in opt.param_groups]
+    params = [p for g in opt.param_groups for p in g["params"]]
+    n, b = train_cache.num_tasks, t.batch_size
+    steps_per_epoch = n / b  # batches run on across epoch boundaries
+    total = math.ceil(t.epochs * n / b)
+    meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n,
+            "categories": store.categories, "image_size": store.image_size,
+            "detector": t.detector, "detector_sha256": sha256(Path(t.detector) /
+                                                              "model.safetensors")}
+    run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev)
+    skipped, in_row = run.state.get("skipped", 0), 0
+    average = WeightAverage(run.state.get("average"))  # of the weights after the last epochs
+    average_from = max(0, t.epochs - t.average_last)
 
     def epoch_at(step: int) -> int:  # completed epochs after ``step`` steps
-        return min(t.epochs, step * b // n_tasks)
-
-    average_from = max(0, t.epochs - t.average_last)  # epochs after which weights are averaged
-    step, elapsed, average, skipped, in_row = 0, 0.0, WeightAverage(), 0, 0
-    if (out / "state.pt").is_file():
-        state = torch.load(out / "state.pt", weights_only=False, map_location=dev)
-        if state["method"] != name:
-            raise CheckpointError(f"{out} holds a {state['method']} run, not {name}; "
-                                  "choose another --out")
-        method.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step, elapsed, skipped = state["step"], state["elapsed_s"], state["skipped"]
-        average = WeightAverage(state["average"])
-    meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n_tasks,
-            "categories": store.categories,
-            "image_size": store.image_size, "detector": t.detector,
-            "detector_sha256": sha256(Path(t.detector) / "model.safetensors")}
-    if lay.main:
-        log = RunLog(out)
-    record = log.record if lay.main else (lambda entry: None)
-    bar = tqdm(total=total, initial=step, desc=f"train {name}", disable=not (progress and lay.main),
-               dynamic_ncols=True)
-    start = time.perf_counter() - elapsed
-    params = [p for g in groups for p in g["params"]]
+        return min(t.epochs, step * b // n)
 
     def checkpoint(final: bool = False) -> None:
-        if not lay.main:
-            return
-        now = time.perf_counter() - start
-        state = {"method": name, "model": method.state_dict(), "optimizer": opt.state_dict(),
-                 "step": step, "elapsed_s": now, "skipped": skipped, "average": average.state()}
-        save_checkpoint(out, method, cfg, {**meta, "step": step, "elapsed_s": now,
-                                           "averaged_epochs": average.count if final else 0},
-                        state)
+        run.checkpoint({"averaged_epochs": average.count if final else 0},
+                       {"skipped": skipped, "average": average.state()})
 
+    def test_metrics(**extra: Any) -> dict[str, Any]:
+        m = evaluate_method(method, test_cache, store, "test", cfg.seed)
+        run.record({"step": run.step, "epoch": run.step / steps_per_epoch,
+                    "minutes": run.minutes(), **extra,
+                    **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+        return m
+
+    stopped = False
     try:  # the bar ends its line before any error message
-        stopped = False
-        while step < total:
-            if distributed.any_rank(  # every rank stops at the same step
-                    (max_minutes is not None and time.perf_counter() - start > 60 * max_minutes)
-                    or (max_steps is not None and step >= max_steps)):
+        while run.step < total:
+            step = run.step
+            if distributed.any_rank(run.out_of_time(max_minutes) or  # every rank stops here
+                                    (max_steps is not None and step >= max_steps)):
                 stopped = True
                 break
-            tasks = batch_indices(step, b, n_tasks, cfg.seed)
-            epochs = [(step * b + j) // n_tasks for j in range(b)]  # each task's own visit count
+            # the batch: tasks of (seed, step); this process's slice, each task's trajectory
+            tasks = batch_indices(step, b, n, cfg.seed)
+            epochs = [(step * b + j) // n for j in range(b)]  # each task's own visit count
             rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
-            mine = distributed.local_slice(range(b), lay)  # this rank's part of the global batch
+            mine = distributed.local_slice(range(b), lay)
             with torch.no_grad():
                 frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
                                       [epochs[j] for j in mine], [rngs[j] for j in mine])
-            for g, base in zip(opt.param_groups, base_lrs, strict=True):
-                g["lr"] = base * lr_factor(step, total, t.warmup)
+            # the update: the method fills the gradients (Algorithm 1 for Interactron), each
+            # process's being its share of the batch's; summed, clipped per group, applied
+            set_lr(opt, base_lrs, lr_factor(step, total, t.warmup))
             opt.zero_grad(set_to_none=True)
             logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]),
                                    ACROSS_PROCESSES)
-            distributed.sum_gradients(params)  # each rank's loss is its share of the batch's
+            distributed.sum_gradients(params)
             norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
                      for g in opt.param_groups}
             if all(math.isfinite(v) for v in norms.values()):
@@ -236,51 +219,42 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
                 in_row = 0
             else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
                 skipped, in_row = skipped + 1, in_row + 1
-                record({"step": step + 1, "skipped_step": step + 1,
-                        **{f"grad_norm_{k}": v for k, v in norms.items()}})
+                run.record({"step": step + 1, "skipped_step": step + 1,
+                            **{f"grad_norm_{k}": v for k, v in norms.items()}})
                 if in_row >= t.max_bad_steps:
                     raise TrainingError(
                         f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients "
                         "and were skipped; lower train.alpha or the learning rates (a rerun "
                         f"resumes from the last checkpoint in {out})")
-            step += 1
-            bar.update(1)
+            step = run.advance()
             if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
                 average.add(trainable_state(method))  # once after each of the last K epochs
             if step % t.log_every == 0 or step == 1:
-                bar.set_postfix(loss=f"{logs['loss']:.3f}")
-                record({"step": step, "epoch": step / steps_per_epoch,
-                        "minutes": (time.perf_counter() - start) / 60, **logs,
-                        **{f"grad_norm_{k}": v for k, v in norms.items()}, "skipped": skipped,
-                        "lr": opt.param_groups[0]["lr"]})
+                run.bar.set_postfix(loss=f"{logs['loss']:.3f}")
+                run.record({"step": step, "epoch": step / steps_per_epoch,
+                            "minutes": run.minutes(), **logs,
+                            **{f"grad_norm_{k}": v for k, v in norms.items()},
+                            "skipped": skipped, "lr": opt.param_groups[0]["lr"]})
             if step % t.checkpoint_every == 0:
                 checkpoint()
             if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
                     and epoch_at(step) % t.eval_every == 0 and step < total):
-                m = evaluate_method(method, test_cache, store, "test", cfg.seed)
-                record({"step": step, "epoch": step / steps_per_epoch,
-                        "minutes": (time.perf_counter() - start) / 60,
-                        **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+                test_metrics()  # logged for the curve, never used to select weights
     finally:
-        bar.close()
+        run.bar.close()
     if stopped:
         checkpoint()
-        if lay.main:
-            log.close()
+        run.close(curve=False)
         distributed.barrier()
-        return {"stopped_at_step": step}
+        return {"stopped_at_step": run.step}
     if average.count:  # the final model is the uniform average of the last epochs' weights
         method.load_state_dict({**method.state_dict(), **average.weights()})
     if not lay.main:
         distributed.barrier()  # wait for rank 0's evaluation and checkpoint
         return {}
-    metrics = evaluate_method(method, test_cache, store, "test", cfg.seed)
-    record({"step": step, "epoch": step / steps_per_epoch,
-            "minutes": (time.perf_counter() - start) / 60, "averaged_epochs": average.count,
-            **{f"test_{k}": v for k, v in metrics.items() if k != "per_class"}})
+    metrics = test_metrics(averaged_epochs=average.count)
     checkpoint(final=True)
     (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
-    log.close()
-    plot_training_curve(out / "log.jsonl", out / "curve.png")
+    run.close()
     distributed.barrier()
     return metrics

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
+from interactron.checkpoint import CheckpointError, article, load_weights, read_checkpoint
 from interactron.config import Config
 from interactron.methods.base import Method
 from interactron.methods.interactron import Interactron
@@ -47,10 +47,10 @@ def load_method(directory: str | Path, as_method: str | None = None) -> Method:
         raise CheckpointError(f"{d}: unknown method '{stored}'")
     name = as_method or stored
     if name in TEST_TIME and TEST_TIME[name][1] != stored:
-        raise CheckpointError(f"{d} holds a {stored} model; {name} adapts a "
-                              f"{TEST_TIME[name][1]} checkpoint")
+        raise CheckpointError(f"{d} holds {article(stored)} model; {name} adapts "
+                              f"{article(TEST_TIME[name][1])} checkpoint")
     if name not in TEST_TIME and name != stored:
-        raise CheckpointError(f"{d} holds a {stored} model, not {name}")
+        raise CheckpointError(f"{d} holds {article(stored)} model, not {name}")
     detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
     method = build_method(name, cfg, detector, build_criterion(cfg.detector,
                                                                len(meta["categories"])),
