@@ -16,10 +16,11 @@ import time
 
 import torch
 
+from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
-from interactron.evaluate import evaluate_method
 from interactron.methods import load_method
+from interactron.metrics import evaluate_method
 
 
 def main() -> None:
@@ -32,7 +33,7 @@ def main() -> None:
     torch.set_num_threads(1)
     model = load_method(args.checkpoint, args.method)
     store = Store(model.cfg.store)
-    cache = build_cache(model.detector, model.cfg.train.detector, store, "train",
+    cache = build_cache(model.detector, detector_of(args.checkpoint), store, "train",
                         model.cfg.train.feature_dtype, progress=False)
     field = "tent_lr" if args.method == "tent" else "pseudo_lr"
     print(f"{args.method} on the first {args.tasks} training tasks")

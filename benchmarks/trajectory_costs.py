@@ -19,12 +19,13 @@ import torch
 from scipy.stats import spearmanr
 from tqdm import tqdm
 
+from interactron.checkpoint import detector_of
 from interactron.data.features import TaskFrames, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
-from interactron.evaluate import coco_metrics, to_coco_results, trajectory_rng
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
+from interactron.metrics import coco_metrics, to_coco_results, trajectory_rng
 
 
 def main() -> None:
@@ -37,7 +38,7 @@ def main() -> None:
     model = load_method(args.checkpoint)
     cfg = model.cfg
     store = Store(cfg.store)
-    cache = build_cache(model.detector, cfg.train.detector, store, "test",
+    cache = build_cache(model.detector, detector_of(args.checkpoint), store, "test",
                         cfg.train.feature_dtype)
     depth = cache.depth
     every = [list(a) for a in itertools.product(range(model.n_actions), repeat=depth)]
@@ -70,8 +71,7 @@ def main() -> None:
         picks["lowest IFGA"].append(dets[int(ifga_all.argmin())])
         picks["lowest adapted loss"].append(dets[int(loss_all.argmin())])
         with torch.no_grad():
-            states = model.trajectory(tree, depth, trajectory_rng(cfg.seed, t),
-                                      lambda s, t=t: cache.gather([t], [s]))
+            states = model.rollout(cache, t, trajectory_rng(cfg.seed, t))
             own = cache.gather([t], [states])
             picks["the model's policy"].append(model.detector.detections(model.predict(
                 TaskFrames(own.memory, own.ref, own.targets)))[0])

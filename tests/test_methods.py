@@ -165,7 +165,7 @@ def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
 
 
 def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
-    from interactron.evaluate import trajectory_rng
+    from interactron.metrics import trajectory_rng
 
     method, _ = tiny_method("interactron-rand")
 
@@ -322,8 +322,8 @@ def test_cached_single_frame_evaluation_equals_the_image_path(smoke_store: Path,
                                                               smoke_detector: Path) -> None:
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.evaluate import evaluate_method, evaluate_single_frame
     from interactron.methods import load_method
+    from interactron.metrics import evaluate_method, evaluate_single_frame
 
     model = load_method(smoke_detector)
     store = Store(smoke_store)

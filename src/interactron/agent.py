@@ -99,22 +99,17 @@ def episode_strip(episode: Episode, categories: list[str], threshold: float, pat
                   title: str) -> Path:
     """A PNG like the paper's Fig. 4: frozen vs adapted detections on frame 0, the truth, and
     the frames the agent saw after each action."""
-    from interactron.viz import contact_sheet, draw_boxes, save_png
-
-    def tile(det: dict[str, Tensor], caption: str):
-        keep = det["scores"] >= threshold
-        labels = [f"{categories[c]} {s:.2f}" for c, s in
-                  zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(), strict=True)]
-        return draw_boxes(episode.frames[0], det["boxes"][keep].numpy(), labels,
-                          det["labels"][keep].numpy(), caption=caption)
+    from interactron.viz import contact_sheet, draw_boxes, draw_detections, draw_truth, save_png
 
     tiles = []
     if episode.frozen is not None:
-        tiles.append(tile(episode.frozen, "frozen detector"))
-    tiles.append(tile(episode.adapted, "adapted (ours)"))
+        tiles.append(draw_detections(episode.frames[0], episode.frozen, categories, threshold,
+                                     "frozen detector"))
+    tiles.append(draw_detections(episode.frames[0], episode.adapted, categories, threshold,
+                                 "adapted (ours)"))
     truth = episode.truth
-    tiles.append(draw_boxes(truth.rgb, truth.boxes, [categories[c] for c in truth.categories],
-                            truth.categories, caption="ground truth"))
+    tiles.append(draw_truth(truth.rgb, truth.boxes, truth.categories, categories,
+                            "ground truth"))
     for k, (rgb, a) in enumerate(zip(episode.frames[1:], episode.actions, strict=True)):
         tiles.append(draw_boxes(rgb, np.zeros((0, 4)), [], np.zeros(0, int),
                                 caption=f"step {k + 1}: {ACTION_NAMES[Action(a)]}"))

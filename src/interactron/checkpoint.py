@@ -23,6 +23,8 @@ from interactron import atomic
 from interactron.config import Config, build
 from interactron.data.store import sha256
 
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"  # {preset}/{detector, method}
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing or does not fit the model asked for."""
@@ -78,6 +80,24 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
         full = {f"detector.{k}": v for k, v in load_file(str(base / "model.safetensors")).items()}
         weights = {**full, **weights}
     return weights, cfg, meta
+
+
+def is_shipped(directory: str | Path) -> bool:
+    """Whether ``directory`` is one of the checkpoints shipped with the code (never written)."""
+    return SHIPPED in Path(directory).resolve().parents
+
+
+def detector_of(directory: str | Path) -> Path:
+    """The pretrained detector a checkpoint builds on (its frozen backbone + encoder): the
+    checkpoint itself for a detector, the detector an exported copy names beside it, else the
+    ``train.detector`` of its config."""
+    d = Path(directory)
+    meta = json.loads((d / "meta.json").read_text())
+    if "method" not in meta:
+        return d
+    if "base" in meta:
+        return d / meta["base"]
+    return Path(yaml.safe_load((d / "config.yaml").read_text())["train"]["detector"])
 
 
 NOT_SHIPPED = ("cost_table",)  # training state only (the exploration table), not for inference

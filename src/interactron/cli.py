@@ -128,7 +128,7 @@ def show(
     """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
     from interactron.data.store import Store, StoreError
     from interactron.sim.base import ACTION_NAMES
-    from interactron.viz import contact_sheet, draw_boxes, save_png
+    from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
@@ -146,8 +146,8 @@ def show(
             for k in range(index, min(len(frames), index + max_frames)):
                 shard, row = frames[k]
                 fr = st.file("pretrain", shard).frame(row)
-                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                        fr.categories, caption=f"frame {k}"))
+                tiles.append(draw_truth(fr.rgb, fr.boxes, fr.categories, st.categories,
+                                        f"frame {k}"))
             title = f"{store.name}: pretraining frames {index}..{index + len(tiles) - 1}"
         else:
             if not 0 <= index < st.num_tasks(split):
@@ -167,9 +167,8 @@ def show(
             for s, name in zip(states[:max_frames], names, strict=False):
                 fr = task.frame(s)
                 x, y, yaw = task.poses[s]
-                tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                        fr.categories,
-                                        caption=f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
+                tiles.append(draw_truth(fr.rgb, fr.boxes, fr.categories, st.categories,
+                                        f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
             title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
                      f"{task.num_states} states)")
         path = out or Path(f"{split}_{index}.png")
@@ -209,9 +208,10 @@ def _print_metrics(title: str, metrics: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from interactron.evaluate import METRICS
+    from interactron.metrics import METRICS, MINUS_ONE
 
-    table = Table(title=title)
+    table = Table(title=title, caption=MINUS_ONE if any(metrics[k] == -1 for k in METRICS)
+                  else None)
     for k in METRICS:
         table.add_column(k, justify="right")
     table.add_row(*(f"{metrics[k]:.3f}" for k in METRICS))
@@ -303,81 +303,33 @@ def evaluate(
         help="Seed of the random policy's episodes (default: the config's).")] = None,
     out: Annotated[Path | None, typer.Option(help="Write metrics (+ per class) as JSON.")] = None,
     pictures: Annotated[int, typer.Option(
-        help="Also draw predictions vs ground truth of this many tasks (PNG beside --out).")] = 0,
+        help="Also draw predictions vs ground truth of this many tasks (a PNG beside --out, "
+             "else in runs/evaluate/).")] = 0,
     threshold: Annotated[float, typer.Option(help="Score threshold for pictures.")] = 0.5,
 ) -> None:
     """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
 
     Multi-frame methods move by their policy in each task's stored action tree, adapt where
-    they do, then detect in frame 0; frames come from the detector's feature cache.
+    they do, then detect in frame 0; frames come from the detector's feature cache (beside the
+    detector, or for a shipped one under ~/.cache/interactron).
     """
-    import json
-
     import torch
 
     from interactron.checkpoint import CheckpointError
-    from interactron.data.features import build_cache
-    from interactron.data.store import Store, StoreError
-    from interactron.evaluate import evaluate_method, trajectory_rng
-    from interactron.methods import load_method
+    from interactron.data.store import StoreError
+    from interactron.evaluate import evaluate as run_evaluate
 
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
     torch.set_num_threads(1)
     try:
-        from interactron.methods import TEST_TIME
-
-        model = load_method(checkpoint, method if method in TEST_TIME else None)
-        name = model.name
-        if method is not None and method != name:
-            _fail(f"{checkpoint} holds a {name} model, not {method}; pass that method's run "
-                  f"directory (train it with `interactron train --method {method}`)")
-        if no_adapt:
-            if not hasattr(model, "adapt_at_test"):
-                _fail(f"--no-adapt needs an Interactron model; {checkpoint} holds {name}")
-            model.adapt_at_test = False
-            name += " (no train at test)"
-        cfg = model.cfg
-        st = Store(store or cfg.store)
-        if st.image_size != model.detector.image_size:
-            _fail(f"store {st.root} has {st.image_size} px frames but the checkpoint was "
-                  f"trained at {model.detector.image_size} px; evaluate on a matching store")
-        det_dir = (checkpoint if model.name in ("single-frame", "tent")
-                   else Path(cfg.train.detector))
-        cache = build_cache(model.detector, det_dir, st, split, cfg.train.feature_dtype)
+        name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
+                                              seed, out, pictures, threshold)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
-    seed = cfg.seed if seed is None else seed
-    metrics = evaluate_method(model, cache, st, split, seed, progress=True)
     _print_metrics(f"{name} ({split}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"method": name, "split": split, "seed": seed, "checkpoint":
-                                   str(checkpoint), **metrics}, indent=1))
-        typer.echo(f"wrote {out}")
-    if pictures:
-        from interactron.viz import contact_sheet, draw_boxes, save_png
-
-        tiles = []
-        for i in range(min(pictures, st.num_tasks(split))):
-            task = st.task(split, i)
-            with torch.no_grad():
-                states = model.trajectory(task.transitions, cache.depth, trajectory_rng(seed, i),
-                                          lambda s, i=i: cache.gather([i], [s]))
-            frames = [task.frame(s) for s in states]
-            det = model.detect([f.rgb for f in frames])
-            fr = frames[0]
-            keep = det["scores"] >= threshold
-            labels = [f"{st.categories[c]} {s:.2f}" for c, s in
-                      zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(),
-                          strict=True)]
-            tiles.append(draw_boxes(fr.rgb, det["boxes"][keep].numpy(), labels,
-                                    det["labels"][keep].numpy(), caption=f"task {i}: predicted"))
-            tiles.append(draw_boxes(fr.rgb, fr.boxes, [st.categories[c] for c in fr.categories],
-                                    fr.categories, caption=f"task {i}: ground truth"))
-        path = (out.with_suffix(".png") if out else Path(f"{name}_{split}.png"))
-        save_png(contact_sheet(tiles, 2, f"{name}: predictions >= {threshold} vs truth"), path)
+    for path in written:
         typer.echo(f"wrote {path}")
 
 
@@ -402,6 +354,7 @@ def run_agent(
     from interactron.methods import load_method
     from interactron.models.detr.detector import load_detector
     from interactron.sim import ACTION_NAMES, make_simulator, scene_ids
+    from interactron.viz import detection_labels
 
     torch.set_num_threads(1)
     try:
@@ -424,9 +377,7 @@ def run_agent(
             for title, det in (("frozen detector", ep.frozen), (model.name, ep.adapted)):
                 if det is None:
                     continue
-                keep = det["scores"] >= threshold
-                found = [f"{cats[c]} {s:.2f}" for c, s in zip(
-                    det["labels"][keep].tolist(), det["scores"][keep].tolist(), strict=True)]
+                found = detection_labels(det, cats, threshold)[1]
                 typer.echo(f"  {title}: {', '.join(found) or 'nothing'} (>= {threshold})")
             truth = sorted(cats[c] for c in ep.truth.categories)
             typer.echo(f"  ground truth: {', '.join(truth)}")

@@ -1,146 +1,57 @@
-"""The evaluator: COCO metrics (faster-coco-eval) of detections on frame 0 of every task.
-
-COCO's size thresholds (32² and 96² pixels) are meant for ~640 px images; they are rescaled by
-``image_size / 640`` so that small / medium / large keep their meaning at 128 or 300 px.
-"""
+"""`interactron evaluate`: a checkpoint's COCO metrics on frame 0 of every task of a split,
+written as JSON, and pictures of its predictions next to the ground truth."""
 
 from __future__ import annotations
 
-import contextlib
-import io
+import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from faster_coco_eval import COCO, COCOeval_faster
 
-from interactron.data.datasets import FirstFrames, collate
-from interactron.data.store import Store
+from interactron.metrics import evaluate_method, open_checkpoint, trajectory_rng
 
-COCO_REFERENCE_SIZE = 640
-METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl")
+PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
 
 
-def area_ranges(image_size: int) -> list[list[float]]:
-    """[all, small, medium, large] area ranges in pixels² for ``image_size`` images."""
-    s = image_size / COCO_REFERENCE_SIZE
-    small, medium = (32 * s) ** 2, (96 * s) ** 2
-    return [[0.0, 1e10], [0.0, small], [small, medium], [medium, 1e10]]
+def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = True,
+             store: str | Path | None = None, split: str = "test", seed: int | None = None,
+             out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
+             progress: bool = True) -> tuple[str, dict[str, Any], list[Path]]:
+    """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
+    test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
+    step). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
+    predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
+    Returns the row's name, the metrics and the files written."""
+    model, st, cache = open_checkpoint(checkpoint, store, split, method, adapt,
+                                       progress=progress)
+    name = model.name if adapt else f"{model.name} (no train at test)"
+    seed = model.cfg.seed if seed is None else seed
+    metrics = evaluate_method(model, cache, st, split, seed, progress=progress)
+    written = []
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"method": name, "split": split, "seed": seed,
+                                   "checkpoint": str(checkpoint), **metrics}, indent=1))
+        written.append(out)
+    if pictures:
+        from interactron.viz import contact_sheet, draw_detections, draw_truth, save_png
 
-
-def to_coco_results(detections: list[dict[str, torch.Tensor]], image_ids: list[int]
-                    ) -> list[dict[str, Any]]:
-    """Detections (xyxy pixel boxes, scores, 0-based labels) as COCO result records."""
-    out = []
-    for det, image_id in zip(detections, image_ids, strict=True):
-        for box, score, label in zip(det["boxes"].tolist(), det["scores"].tolist(),
-                                     det["labels"].tolist(), strict=True):
-            x0, y0, x1, y1 = box
-            out.append({"image_id": int(image_id), "category_id": int(label) + 1,
-                        "bbox": [x0, y0, x1 - x0, y1 - y0], "score": float(score)})
-    return out
-
-
-def coco_metrics(gt_path: str | Path, results: list[dict[str, Any]], image_size: int,
-                 image_ids: list[int] | None = None) -> dict[str, Any]:
-    """AP, AP50, AP75, APs, APm, APl and per-class AP (NaN where a class has no ground truth);
-    ``image_ids``: score only these images (default: all of the ground truth)."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        gt = COCO(str(gt_path))
-        names = {c["id"]: c["name"] for c in gt.loadCats(gt.getCatIds())}
-        if not results:
-            return {**dict.fromkeys(METRICS, 0.0), "per_class": {}}
-        dt = gt.loadRes(results)
-        ev = COCOeval_faster(gt, dt, "bbox")
-        ev.params.areaRng = area_ranges(image_size)
-        if image_ids is not None:
-            ev.params.imgIds = list(image_ids)
-        ev.evaluate()
-        ev.accumulate()
-        ev.summarize()
-    stats = {k: float(v) for k, v in zip(METRICS, ev.stats[:6], strict=True)}
-    precision = np.asarray(ev.eval["precision"])  # (iou, recall, class, area, maxdets)
-    per_class = {}
-    for k, cat_id in enumerate(ev.params.catIds):
-        p = precision[:, :, k, 0, -1]
-        per_class[names[cat_id]] = float(p[p > -1].mean()) if (p > -1).any() else float("nan")
-    return {**stats, "per_class": per_class}
-
-
-@torch.no_grad()
-def evaluate_single_frame(detector: torch.nn.Module, store: Store, split: str = "test",
-                          batch_size: int = 32) -> dict[str, Any]:
-    """COCO metrics of the (frozen) detector on frame 0 of every task of ``split``."""
-    was_training = detector.training
-    detector.eval()
-    loader = torch.utils.data.DataLoader(FirstFrames(store, split), batch_size=batch_size,
-                                         collate_fn=collate)
-    results = []
-    for images, _, ids in loader:
-        dets = detector.detections(detector(detector.preprocess(images)))
-        results += to_coco_results(dets, ids)
-    detector.train(was_training)
-    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)
-
-
-EVAL_STREAM = 1_000_003  # keeps evaluation trajectories apart from training ones
-
-
-def trajectory_rng(seed: int, task: int, stream: int = EVAL_STREAM) -> np.random.Generator:
-    """The random generator of one task's trajectory: a function of (seed, stream, task)."""
-    return np.random.default_rng([seed, stream, task])
-
-
-def evaluate_method(method: Any, cache: Any, store: Store, split: str, seed: int,
-                    batch_size: int = 16, progress: bool = False, limit: int | None = None
-                    ) -> dict[str, Any]:
-    """COCO metrics of ``method`` on frame 0 of every task of ``split`` (the first ``limit``
-    tasks if given), frames from ``cache``.
-
-    Each task's trajectory follows the method's policy in the stored action tree (random
-    policies draw from :func:`trajectory_rng`, so a seed gives the same episodes every time).
-    """
-    from tqdm import tqdm
-
-    was_training = method.training
-    method.eval()
-    results = []
-    n = cache.num_tasks if limit is None else min(limit, cache.num_tasks)
-    for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress):
-        tasks = list(range(start, min(n, start + batch_size)))
-        with torch.no_grad():
-            states = [method.trajectory(cache.tree(t), cache.depth, trajectory_rng(seed, t),
-                                        lambda s, t=t: cache.gather([t], [s])) for t in tasks]
-        frames = cache.gather(tasks, states).to(method.device)
-        with torch.no_grad():
-            dets = method.detector.detections(method.predict(frames))
-        results += to_coco_results(dets, [t + 1 for t in tasks])
-    method.train(was_training)
-    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
-                        None if limit is None else list(range(1, n + 1)))
-
-
-def evaluate_checkpoint(checkpoint: str | Path, detector_dir: str | Path | None = None,
-                        store: Store | None = None, seed: int | None = None,
-                        as_method: str | None = None, adapt: bool = True,
-                        test_time: Any = None, dtype: str | None = None,
-                        progress: bool = False) -> dict[str, Any]:
-    """Test metrics of a checkpoint (or of the test-time baseline ``as_method`` around it),
-    frames from the feature cache beside ``detector_dir``; ``adapt=False`` skips Interactron's
-    test-time step. Detector, store, seed and cache dtype default to the checkpoint's config."""
-    import dataclasses
-
-    from interactron.data.features import build_cache
-    from interactron.methods import load_method
-
-    model = load_method(checkpoint, as_method)
-    if test_time is not None:
-        model.cfg = dataclasses.replace(model.cfg, test_time=test_time)
-    if not adapt:
-        model.adapt_at_test = False
-    store = store if store is not None else Store(model.cfg.store)
-    cache = build_cache(model.detector, detector_dir or model.cfg.train.detector, store, "test",
-                        dtype or model.cfg.train.feature_dtype, progress=False)
-    return evaluate_method(model, cache, store, "test", model.cfg.seed if seed is None else seed,
-                           progress=progress)
+        tiles = []
+        for i in range(min(pictures, st.num_tasks(split))):
+            task = st.task(split, i)
+            with torch.no_grad():
+                states = model.rollout(cache, i, trajectory_rng(seed, i))
+            frames = [task.frame(s) for s in states]
+            det = model.detect([f.rgb for f in frames])
+            f0 = frames[0]
+            tiles += [draw_detections(f0.rgb, det, st.categories, threshold,
+                                      f"task {i}: predicted"),
+                      draw_truth(f0.rgb, f0.boxes, f0.categories, st.categories,
+                                 f"task {i}: ground truth")]
+        stem = model.name if adapt else f"{model.name}-no-adapt"
+        path = out.with_suffix(".png") if out is not None else PICTURES / f"{stem}_{split}.png"
+        written.append(save_png(contact_sheet(tiles, 2, f"{name}: predictions >= {threshold} "
+                                              "vs truth"), path))
+    return name, metrics, written

@@ -17,7 +17,7 @@ from interactron.checkpoint import CheckpointError, load_weights, read_checkpoin
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import Store, StoreError
-from interactron.evaluate import evaluate_single_frame
+from interactron.metrics import evaluate_single_frame
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
 from interactron.trainer import Run, set_lr

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from interactron.evaluate import METRICS
+from interactron.metrics import METRICS
 
 PAPER = {  # Table 1 and Table 3 of the paper (AI2-THOR, 5 frames)
     "single-frame": {"AP": 0.256, "AP50": 0.448, "AP75": 0.207, "APs": 0.112, "APm": 0.368,
@@ -37,7 +37,7 @@ def seed_runs(runs: Path, method: str) -> list[Path]:
 
 def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dict[str, Any]]]:
     """Per method, the test metrics of each seed (evaluating what is not stored)."""
-    from interactron.evaluate import evaluate_checkpoint
+    from interactron.metrics import evaluate_checkpoint
 
     rows: dict[str, list[dict[str, Any]]] = {}
     for method in ("multi-frame", "interactron-rand", "interactron"):
@@ -48,7 +48,7 @@ def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dic
                 rows.setdefault("interactron (no train at test)", []).append(
                     evaluate_checkpoint(run, adapt=False))
     if detector is not None and (detector / "model.safetensors").is_file():
-        rows["single-frame"] = [evaluate_checkpoint(detector, detector)]
+        rows["single-frame"] = [evaluate_checkpoint(detector)]
     return rows
 
 
@@ -297,29 +297,9 @@ def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
     return png
 
 
-def rollouts(run: Path, detector: Path, out: Path, episodes: int = 2) -> list[Path]:
-    """Fig. 4-style strips of live episodes of a trained model on the first test scenes."""
-    from interactron.agent import episode_strip, run_episode
-    from interactron.methods import load_method
-    from interactron.models.detr.detector import load_detector
-    from interactron.sim import make_simulator, scene_ids
-
-    model = load_method(run)
-    frozen = load_detector(detector)[0]
-    sim = make_simulator(model.cfg.sim)
-    paths = []
-    try:
-        for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
-            ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
-            paths.append(episode_strip(ep, model.categories, 0.5, out / f"rollout_{k}.png",
-                                       f"{model.name}, test scene {scene}: detections >= 0.5"))
-    finally:
-        sim.close()
-    return paths
-
-
-def write_study(study: Any, out: Path) -> Path:
-    """report.md, results.json and the figures of a ``reproduce`` study under ``out``."""
+def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
+    """report.md, results.json and the figures of a ``reproduce`` study under ``out``, with
+    ``strips``: pictures of live episodes (in ``out``) to show."""
     import datetime
     import os
     import platform
@@ -337,8 +317,7 @@ def write_study(study: Any, out: Path) -> Path:
     figures.append("curves.png")
     if "frames" in s:
         figures.append(plot_frames(s["frames"], out / "frames.png").name)
-    run = study.out / "interactron" / f"seed{study.seeds[0]}"
-    figures += [p.name for p in rollouts(run, Path(study.cfg.train.detector), out)]
+    figures += [p.name for p in strips]
     main = s["main"]
     gap = 100 * (main["interactron"]["AP50"] - main["single-frame"]["AP50"])
     paper_gap = 100 * (PAPER["interactron"]["AP50"] - PAPER["single-frame"]["AP50"])

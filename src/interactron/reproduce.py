@@ -20,12 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from interactron import atomic
+from interactron.checkpoint import SHIPPED
 from interactron.config import Config, load_config
 from interactron.data.store import Store, StoreError, sha256, store_identity
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
-SHIPPED = ROOT / "checkpoints"  # {preset}/detector, {preset}/{method}: shipped weights
 METHODS = ("multi-frame", "interactron-rand", "interactron")
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
              "frames")
@@ -229,9 +229,9 @@ class Study:
                  ) -> None:
         from interactron.data.features import (
             build_cache,
-            cache_dir,
             cache_identity,
             cache_is_fresh,
+            find_cache,
         )
         from interactron.models.detr.detector import load_detector
 
@@ -240,7 +240,7 @@ class Study:
         ident = cache_identity(det_dir, store, dtype)
 
         def done() -> bool:
-            return all(cache_is_fresh(cache_dir(det_dir, store, split), ident)
+            return all(cache_is_fresh(find_cache(det_dir, store, split, dtype), ident)
                        for split in splits)
 
         def work() -> None:
@@ -249,8 +249,8 @@ class Study:
                 build_cache(detector, det_dir, store, split, dtype, progress=self.progress)
 
         def past() -> float | None:  # what building the caches took (recorded since v0.1)
-            times = [json.loads((cache_dir(det_dir, store, split) / "meta.json").read_text())
-                     .get("seconds") for split in splits]
+            metas = [find_cache(det_dir, store, split, dtype) / "meta.json" for split in splits]
+            times = [json.loads(m.read_text()).get("seconds") for m in metas]
             return None if None in times else sum(times)
 
         self.stage(name, stage_key("features", ident, splits), done, work, past)
@@ -277,13 +277,12 @@ class Study:
 
     def evaluate(self, checkpoint: Path, store: Store, seed: int, as_method: str | None = None,
                  adapt: bool = True) -> dict[str, Any]:
-        """Test metrics from the cache of the study's detector, with the preset's test-time
-        settings."""
-        from interactron.evaluate import evaluate_checkpoint
+        """Test metrics (from the cache of the checkpoint's detector) with the preset's
+        test-time settings."""
+        from interactron.metrics import evaluate_checkpoint
 
-        return evaluate_checkpoint(checkpoint, self.cfg.train.detector, store, seed, as_method,
-                                   adapt, self.cfg.test_time, self.cfg.train.feature_dtype,
-                                   self.progress)
+        return evaluate_checkpoint(checkpoint, store, seed, as_method, adapt, self.cfg.test_time,
+                                   self.cfg.train.feature_dtype, self.progress)
 
     def eval_key(self, *parts: Any) -> str:
         return stage_key("eval", *parts, dataclasses.asdict(self.cfg.test_time))
@@ -325,7 +324,7 @@ class Study:
         self.echo("[run]    report")
         from interactron.report import write_study
 
-        return write_study(self, out / "report")
+        return write_study(self, out / "report", self.rollouts(out / "report"))
 
     def ablation_evals(self, store: Store, runs: dict[tuple[str, int], Path], seed: int,
                        digest: str) -> None:
@@ -387,7 +386,7 @@ class Study:
             "evaluate single-frame (alt included), alt domain",
             out / "evals" / "transfer" / "single-frame-alt.json",
             self.eval_key("transfer-ref", sha256(ref_dir / "model.safetensors"), store_key(alt)),
-            lambda: self.evaluate_reference(ref_dir, store, seed0)))
+            lambda: self.evaluate(ref_dir, store, seed0)))
         for (method, seed), run in runs.items():
             self.add("transfer", method, self.evaluation(
                 f"evaluate {method} seed{seed}, alt domain",
@@ -395,12 +394,27 @@ class Study:
                 self.eval_key("transfer", run_key(run, method), store_key(alt), seed),
                 lambda run=run, seed=seed: self.evaluate(run, store, seed)))
 
-    def evaluate_reference(self, ref_dir: Path, store: Store, seed: int) -> dict[str, Any]:
-        """The alt-included detector on the alt test tasks (its own cache, beside it)."""
-        from interactron.evaluate import evaluate_checkpoint
+    def rollouts(self, out: Path, episodes: int = 2) -> list[Path]:
+        """Fig. 4-style strips of live episodes of seed 0's Interactron on the first test
+        scenes, next to the study's detector alone."""
+        from interactron.agent import episode_strip, run_episode
+        from interactron.methods import load_method
+        from interactron.models.detr.detector import load_detector
+        from interactron.sim import make_simulator, scene_ids
 
-        return evaluate_checkpoint(ref_dir, ref_dir, store, seed,
-                                   dtype=self.cfg.train.feature_dtype)
+        model = load_method(self.out / "interactron" / f"seed{self.seeds[0]}")
+        frozen = load_detector(self.cfg.train.detector)[0]
+        sim = make_simulator(model.cfg.sim)
+        paths = []
+        try:
+            for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
+                ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
+                paths.append(episode_strip(ep, model.categories, 0.5, out / f"rollout_{k}.png",
+                                           f"{model.name}, test scene {scene}: detections >= "
+                                           "0.5"))
+        finally:
+            sim.close()
+        return paths
 
     def stage_table(self) -> list[dict[str, Any]]:
         """Budget rows: each stage of this study, cached or run now, and its minutes."""

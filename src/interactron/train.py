@@ -27,9 +27,9 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
 from interactron.data.store import Store, StoreError, sha256
 from interactron.data.tree import follow
-from interactron.evaluate import evaluate_method
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
+from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import load_detector
 from interactron.trainer import Run, set_lr
@@ -113,13 +113,11 @@ def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: 
     schedule, or else its policy) read from the cache, with tasks and actions attached."""
     states, actions, extra = [], [], []
     for k, epoch, rng in zip(tasks, epochs, rngs, strict=True):
-        tree = cache.tree(k)
         planned = method.training_actions(k, epoch, cache.depth, rng)
         if planned is None:
-            states.append(method.trajectory(tree, cache.depth, rng, lambda s, k=k: cache.gather(
-                [k], [s])))
+            states.append(method.rollout(cache, k, rng))
         else:
-            states.append(follow(tree, planned[0]))
+            states.append(follow(cache.tree(k), planned[0]))
             actions.append(planned[0])
             extra += [(k, a) for a in planned[1:]]
     frames = cache.gather(tasks, states)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
@@ -35,6 +36,29 @@ def draw_boxes(rgb: np.ndarray, boxes: np.ndarray, labels: list[str], cats: np.n
                        fill=(0, 0, 0))
         draw.text((2, h * scale - 12), caption, fill=(255, 255, 255), font=font)
     return im
+
+
+def detection_labels(det: dict[str, Any], categories: list[str], threshold: float
+                     ) -> tuple[Any, list[str]]:
+    """Which of ``det``'s detections (scores, labels: tensors) reach ``threshold`` (a mask),
+    and their labels as 'class 0.87'."""
+    keep = det["scores"] >= threshold
+    return keep, [f"{categories[c]} {s:.2f}" for c, s in
+                  zip(det["labels"][keep].tolist(), det["scores"][keep].tolist(), strict=True)]
+
+
+def draw_detections(rgb: np.ndarray, det: dict[str, Any], categories: list[str],
+                    threshold: float, caption: str) -> Image.Image:
+    """``rgb`` with the detections (xyxy pixel boxes, scores, labels) reaching ``threshold``."""
+    keep, labels = detection_labels(det, categories, threshold)
+    return draw_boxes(rgb, det["boxes"][keep].numpy(), labels, det["labels"][keep].numpy(),
+                      caption=caption)
+
+
+def draw_truth(rgb: np.ndarray, boxes: np.ndarray, cats: np.ndarray, categories: list[str],
+               caption: str) -> Image.Image:
+    """``rgb`` with its ground-truth boxes (category indices ``cats``), named."""
+    return draw_boxes(rgb, boxes, [categories[c] for c in cats], cats, caption=caption)
 
 
 def contact_sheet(tiles: list[Image.Image], columns: int, title: str | None = None

@@ -2,8 +2,10 @@
 
 Meta-training adapts only the decoder and heads, so the backbone + encoder output of a frame
 never changes: it is computed once per (detector, store) and kept on disk as memory-mapped
-``.npy`` arrays beside the detector checkpoint, with the ground truth of every state in flat
-arrays, so that a training step reads a task's frames without decoding a single image.
+``.npy`` arrays, with the ground truth of every state in flat arrays, so that a training step
+reads a task's frames without decoding a single image. A cache lives beside its detector
+(``features/{store}-{store digest}/{split}``, one folder per store content), or, for a shipped
+detector, which stays as shipped, under the user cache (:func:`cache_root`).
 ``meta.json`` is written last: a cache without it is incomplete and is rebuilt.
 """
 
@@ -21,7 +23,8 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from interactron import atomic
+from interactron import atomic, cache_home
+from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
 from interactron.data.store import Store, sha256
 from interactron.models.detr.detector import Detector
@@ -54,8 +57,8 @@ class TaskFrames:
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:
     """What a cache depends on: the detector weights, the store's content and the dtype."""
     return {"version": CACHE_VERSION, "dtype": dtype,
-            "detector": sha256(detector_dir / "model.safetensors"),
-            "store_manifest": sha256(store.root / "manifest.json")}
+            "detector": sha256(Path(detector_dir) / "model.safetensors"),
+            "store_manifest": store.digest}
 
 
 class FeatureCache:
@@ -111,9 +114,30 @@ class FeatureCache:
         return TaskFrames(memory, ref, targets)
 
 
-def cache_dir(detector_dir: str | Path, store: Store, split: str) -> Path:
-    """Beside the detector, one folder a store (named as the store's folder), one a split."""
-    return Path(detector_dir) / "features" / store.root.resolve().name / split
+def cache_root(detector_dir: str | Path) -> Path:
+    """Where the caches of a detector go: beside it (``features/``), or for a shipped detector
+    (``checkpoints/``, left as shipped) under the user cache, per detector digest."""
+    d = Path(detector_dir)
+    if is_shipped(d):
+        return cache_home() / "features" / sha256(d / "model.safetensors")[:16]
+    return d / "features"
+
+
+def cache_dir(root: str | Path, store: Store, split: str) -> Path:
+    """One folder per store content (its folder name and digest), one per split, in ``root``."""
+    return Path(root) / f"{store.root.resolve().name}-{store.digest[:12]}" / split
+
+
+def find_cache(detector_dir: str | Path, store: Store, split: str, dtype: str) -> Path:
+    """The folder of a detector's cache of ``split``: where it is or will be built; a cache
+    made under the store's folder name alone (before caches were keyed by content) is used
+    where it holds the same content."""
+    root, identity = cache_root(detector_dir), cache_identity(Path(detector_dir), store, dtype)
+    directory = cache_dir(root, store, split)
+    legacy = root / store.root.resolve().name / split
+    if not cache_is_fresh(directory, identity) and cache_is_fresh(legacy, identity):
+        return legacy
+    return directory
 
 
 def cache_is_fresh(directory: Path, identity: dict[str, Any]) -> bool:
@@ -127,7 +151,7 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
                 ) -> FeatureCache:
     """Open the split's cache, computing it first if it is missing or stale."""
-    directory = cache_dir(detector_dir, store, split)
+    directory = find_cache(detector_dir, store, split, dtype)
     identity = cache_identity(Path(detector_dir), store, dtype)
     if cache_is_fresh(directory, identity):
         return FeatureCache(directory)

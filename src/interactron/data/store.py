@@ -172,12 +172,25 @@ def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
 
 
 HOW_NOT_WHAT = ("workers", "max_retries")  # collect settings that do not change the content
+# what decides the test tasks (their scenes, start poses, trees and truth) besides the seed: the
+# other settings change only how they look (sim.domain: the transfer domain shows the same
+# tasks) or the other splits
+NOT_TEST_TASKS = {"sim": ("domain", "shadows", "thor_executable"),
+                  "collect": ("n_pretrain_frames", "n_train_tasks", "pretrain_shard_frames",
+                              "image_format", "image_quality")}
 
 
 def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
     """The part of a config that determines a store's content."""
     return {"seed": cfg_dict["seed"], "sim": cfg_dict["sim"],
             "collect": {k: v for k, v in cfg_dict["collect"].items() if k not in HOW_NOT_WHAT}}
+
+
+def test_task_identity(identity: dict[str, Any]) -> dict[str, Any]:
+    """The part of a store identity (:func:`store_identity`) that decides its test tasks."""
+    return {section: ({k: v for k, v in value.items() if k not in NOT_TEST_TASKS[section]}
+                      if section in NOT_TEST_TASKS else value)
+            for section, value in identity.items()}
 
 
 class Store:
@@ -213,6 +226,21 @@ class Store:
         self.counts: dict[str, int] = self.manifest["counts"]
         self.image_size: int = self.manifest["identity"]["sim"]["image_size"]
         self._files: dict[tuple[str, int], FramesFile] = {}
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of the manifest (which lists every file's): the identity of the content."""
+        return sha256(self.root / "manifest.json")
+
+    def check_test_tasks(self, cfg_dict: dict[str, Any], whose: str) -> None:
+        """Refuse a store whose test tasks are not the ones ``cfg_dict`` (``whose`` config)
+        defines, naming the first difference."""
+        diff = first_difference(test_task_identity(self.manifest["identity"]),
+                                test_task_identity(store_identity(cfg_dict)))
+        if diff:
+            raise StoreError(f"store {self.root} holds other test tasks than {whose} config: "
+                             f"{diff}; use a store collected with that config (only sim.domain "
+                             "may differ)")
 
     def file(self, split: str, index: int) -> FramesFile:
         key = (split, index)

@@ -50,7 +50,8 @@ def load_method(directory: str | Path, as_method: str | None = None) -> Method:
         raise CheckpointError(f"{d} holds {article(stored)} model; {name} adapts "
                               f"{article(TEST_TIME[name][1])} checkpoint")
     if name not in TEST_TIME and name != stored:
-        raise CheckpointError(f"{d} holds {article(stored)} model, not {name}")
+        raise CheckpointError(f"{d} holds {article(stored)} model, not {name}; pass the "
+                              f"directory of {article(name)} checkpoint")
     detector = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
     method = build_method(name, cfg, detector, build_criterion(cfg.detector,
                                                                len(meta["categories"])),

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from torch.func import functional_call, grad, vmap
 
 from interactron.config import Config
-from interactron.data.features import TaskFrames
+from interactron.data.features import FeatureCache, TaskFrames
 from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import Supervisor
@@ -85,6 +85,12 @@ class Method(nn.Module):
             frames = frames_of(states) if frames_of is not None and self.looks else None
             states.append(int(tree[states[-1], self.next_action(frames, rng)]))
         return states
+
+    def rollout(self, cache: FeatureCache, task: int, rng: np.random.Generator) -> list[int]:
+        """States visited (frame 0 first) following the policy in the stored tree of ``task``,
+        the frames seen so far read from ``cache``: what the method does on a stored task."""
+        return self.trajectory(cache.tree(task), cache.depth, rng,
+                               lambda states: cache.gather([task], [states]))
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
                          ) -> list[list[int]] | None:

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from interactron import atomic
+from interactron import atomic, cache_home
 from interactron.config import SimConfig
 from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
 from interactron.sim.bullet.assets import (
@@ -48,8 +47,7 @@ class _Loaded:
 
 def asset_cache() -> Path:
     """Where generated textures and room meshes live (``INTERACTRON_CACHE`` overrides)."""
-    default = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "interactron"
-    return Path(os.environ.get("INTERACTRON_CACHE", default)) / "assets"
+    return cache_home() / "assets"
 
 
 class BulletSimulator:

@@ -1,0 +1,167 @@
+"""The one evaluator: COCO metrics (faster-coco-eval) of the detections on frame 0 of every
+task, for a detector on images, a method on the feature cache, or a checkpoint.
+
+COCO's size thresholds (32² and 96² pixels) are meant for ~640 px images; they are rescaled by
+``image_size / 640`` so that small / medium / large keep their meaning at 128 or 300 px. An AP
+of -1 (COCO's convention) means the ground truth holds no object of that size.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from faster_coco_eval import COCO, COCOeval_faster
+
+from interactron.checkpoint import CheckpointError, article, detector_of
+from interactron.data.datasets import FirstFrames, collate
+from interactron.data.features import FeatureCache, build_cache
+from interactron.data.store import Store, StoreError
+from interactron.methods import Method, load_method
+
+COCO_REFERENCE_SIZE = 640
+METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl")
+MINUS_ONE = "-1: the test tasks hold no object of that size (COCO's convention)"
+
+
+def area_ranges(image_size: int) -> list[list[float]]:
+    """[all, small, medium, large] area ranges in pixels² for ``image_size`` images."""
+    s = image_size / COCO_REFERENCE_SIZE
+    small, medium = (32 * s) ** 2, (96 * s) ** 2
+    return [[0.0, 1e10], [0.0, small], [small, medium], [medium, 1e10]]
+
+
+def to_coco_results(detections: list[dict[str, torch.Tensor]], image_ids: list[int]
+                    ) -> list[dict[str, Any]]:
+    """Detections (xyxy pixel boxes, scores, 0-based labels) as COCO result records."""
+    out = []
+    for det, image_id in zip(detections, image_ids, strict=True):
+        for box, score, label in zip(det["boxes"].tolist(), det["scores"].tolist(),
+                                     det["labels"].tolist(), strict=True):
+            x0, y0, x1, y1 = box
+            out.append({"image_id": int(image_id), "category_id": int(label) + 1,
+                        "bbox": [x0, y0, x1 - x0, y1 - y0], "score": float(score)})
+    return out
+
+
+def coco_metrics(gt_path: str | Path, results: list[dict[str, Any]], image_size: int,
+                 image_ids: list[int] | None = None) -> dict[str, Any]:
+    """AP, AP50, AP75, APs, APm, APl and per-class AP (NaN where a class has no ground truth);
+    ``image_ids``: score only these images (default: all of the ground truth)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(gt_path))
+        names = {c["id"]: c["name"] for c in gt.loadCats(gt.getCatIds())}
+        if not results:
+            return {**dict.fromkeys(METRICS, 0.0), "per_class": {}}
+        dt = gt.loadRes(results)
+        ev = COCOeval_faster(gt, dt, "bbox")
+        ev.params.areaRng = area_ranges(image_size)
+        if image_ids is not None:
+            ev.params.imgIds = list(image_ids)
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    stats = {k: float(v) for k, v in zip(METRICS, ev.stats[:6], strict=True)}
+    precision = np.asarray(ev.eval["precision"])  # (iou, recall, class, area, maxdets)
+    per_class = {}
+    for k, cat_id in enumerate(ev.params.catIds):
+        p = precision[:, :, k, 0, -1]
+        per_class[names[cat_id]] = float(p[p > -1].mean()) if (p > -1).any() else float("nan")
+    return {**stats, "per_class": per_class}
+
+
+@torch.no_grad()
+def evaluate_single_frame(detector: torch.nn.Module, store: Store, split: str = "test",
+                          batch_size: int = 32) -> dict[str, Any]:
+    """COCO metrics of the (frozen) detector on frame 0 of every task of ``split``."""
+    was_training = detector.training
+    detector.eval()
+    loader = torch.utils.data.DataLoader(FirstFrames(store, split), batch_size=batch_size,
+                                         collate_fn=collate)
+    results = []
+    for images, _, ids in loader:
+        dets = detector.detections(detector(detector.preprocess(images)))
+        results += to_coco_results(dets, ids)
+    detector.train(was_training)
+    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)
+
+
+EVAL_STREAM = 1_000_003  # keeps evaluation trajectories apart from training ones
+
+
+def trajectory_rng(seed: int, task: int, stream: int = EVAL_STREAM) -> np.random.Generator:
+    """The random generator of one task's trajectory: a function of (seed, stream, task)."""
+    return np.random.default_rng([seed, stream, task])
+
+
+def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: str, seed: int,
+                    batch_size: int = 16, progress: bool = False, limit: int | None = None
+                    ) -> dict[str, Any]:
+    """COCO metrics of ``method`` on frame 0 of every task of ``split`` (the first ``limit``
+    tasks if given), frames from ``cache``.
+
+    Each task's trajectory follows the method's policy in the stored action tree (random
+    policies draw from :func:`trajectory_rng`, so a seed gives the same episodes every time).
+    """
+    from tqdm import tqdm
+
+    was_training = method.training
+    method.eval()
+    results = []
+    n = cache.num_tasks if limit is None else min(limit, cache.num_tasks)
+    for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress):
+        tasks = list(range(start, min(n, start + batch_size)))
+        with torch.no_grad():
+            states = [method.rollout(cache, t, trajectory_rng(seed, t)) for t in tasks]
+        frames = cache.gather(tasks, states).to(method.device)
+        with torch.no_grad():
+            dets = method.detector.detections(method.predict(frames))
+        results += to_coco_results(dets, [t + 1 for t in tasks])
+    method.train(was_training)
+    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
+                        None if limit is None else list(range(1, n + 1)))
+
+
+def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
+                    split: str = "test", as_method: str | None = None, adapt: bool = True,
+                    test_time: Any = None, dtype: str | None = None, progress: bool = False
+                    ) -> tuple[Method, Store, FeatureCache]:
+    """A checkpoint's method (or the test-time baseline ``as_method`` around it), the store to
+    evaluate it on (default: its config's; its test tasks must be the config's) and the
+    feature cache of ``split`` (built if missing, where :func:`~interactron.data.features.
+    cache_root` says). ``adapt=False``: Interactron without its test-time step."""
+    import dataclasses
+
+    model = load_method(checkpoint, as_method)
+    if test_time is not None:
+        model.cfg = dataclasses.replace(model.cfg, test_time=test_time)
+    if not adapt:
+        if not hasattr(model, "adapt_at_test"):
+            raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
+                                  f"{checkpoint} holds {article(model.name)} model")
+        model.adapt_at_test = False
+    st = store if isinstance(store, Store) else Store(store or model.cfg.store)
+    if st.image_size != model.detector.image_size:
+        raise StoreError(f"store {st.root} has {st.image_size} px frames but the checkpoint "
+                         f"was trained at {model.detector.image_size} px; evaluate on a "
+                         "matching store")
+    st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
+    cache = build_cache(model.detector, detector_of(checkpoint), st, split,
+                        dtype or model.cfg.train.feature_dtype, progress=progress)
+    return model, st, cache
+
+
+def evaluate_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
+                        seed: int | None = None, as_method: str | None = None,
+                        adapt: bool = True, test_time: Any = None, dtype: str | None = None,
+                        progress: bool = False) -> dict[str, Any]:
+    """Test metrics of a checkpoint (see :func:`open_checkpoint`); the seed of the random
+    policies' episodes defaults to the checkpoint's."""
+    model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, adapt, test_time,
+                                       dtype, progress)
+    return evaluate_method(model, cache, st, "test", model.cfg.seed if seed is None else seed,
+                           progress=progress)

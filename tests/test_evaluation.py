@@ -1,0 +1,111 @@
+"""One evaluation pipeline: feature caches keyed by the store's content and kept out of shipped
+folders, a store's test tasks checked against the checkpoint's config, stages side by side."""
+
+import ast
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from interactron import cache_home
+from interactron.checkpoint import SHIPPED, detector_of
+from interactron.cli import app
+from interactron.data.collect import collect
+from interactron.data.features import build_cache, cache_root, find_cache
+from interactron.data.store import Store, sha256
+from interactron.models.detr.detector import load_detector
+
+from .conftest import ROOT, smoke_config
+
+SRC = ROOT / "src" / "interactron"
+
+
+def _other_store(root: Path, *overrides: str) -> Path:
+    """A small store of the smoke config but for ``overrides`` (no training tasks)."""
+    collect(smoke_config("collect.n_train_tasks=0", "collect.n_pretrain_frames=4", *overrides),
+            root, workers=0, progress=False)
+    return root
+
+
+def test_caches_of_two_stores_of_one_name_live_side_by_side(smoke_store: Path,
+                                                             smoke_detector: Path,
+                                                             tmp_path: Path) -> None:
+    detector = tmp_path / "detector"
+    shutil.copytree(smoke_detector, detector, ignore=shutil.ignore_patterns("features"))
+    det = load_detector(detector)[0]
+    other = Store(_other_store(tmp_path / "elsewhere" / smoke_store.name,
+                               "collect.n_test_tasks=1"))
+    mine = Store(smoke_store)
+    assert other.root.name == mine.root.name and other.digest != mine.digest
+    a = build_cache(det, detector, mine, "test", "float32", progress=False)
+    b = build_cache(det, detector, other, "test", "float32", progress=False)
+    assert a.dir != b.dir and a.num_tasks == 2 and b.num_tasks == 1
+    stamp = (a.dir / "meta.json").stat().st_mtime_ns
+    again = build_cache(det, detector, mine, "test", "float32", progress=False)
+    assert again.dir == a.dir and (a.dir / "meta.json").stat().st_mtime_ns == stamp, \
+        "the other store's cache must not evict this one"
+    # a cache made under the store's folder name alone (before the key) is still used
+    legacy = detector / "features" / mine.root.name / "test"
+    shutil.rmtree(b.dir.parent)
+    legacy.parent.mkdir()
+    a.dir.rename(legacy)
+    assert find_cache(detector, mine, "test", "float32") == legacy
+    assert build_cache(det, detector, mine, "test", "float32", progress=False).dir == legacy
+    assert find_cache(detector, mine, "test", "float16") != legacy  # other dtype: rebuilt
+
+
+def test_a_shipped_detector_keeps_its_folder_as_shipped() -> None:
+    shipped = SHIPPED / "cpu" / "detector"
+    digest = sha256(shipped / "model.safetensors")
+    assert cache_root(shipped) == cache_home() / "features" / digest[:16]
+    assert detector_of(SHIPPED / "cpu" / "interactron").resolve() == shipped.resolve()
+    assert detector_of(shipped) == shipped
+
+
+def test_evaluate_refuses_a_store_of_other_test_tasks(smoke_store: Path, smoke_detector: Path,
+                                                      tmp_path: Path) -> None:
+    other = _other_store(tmp_path / "fewer", "collect.n_test_tasks=1")
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
+                                   str(other)])
+    assert res.exit_code == 2, res.output
+    line = res.output.strip()
+    assert "holds other test tasks than the checkpoint's config: collect.n_test_tasks is 1 in " \
+        "the store but 2 in the config" in line and "\n" not in line
+    # the same tasks in the other appearance domain (the transfer evaluation) are accepted
+    alt = _other_store(tmp_path / "alt", "sim.domain=alt")
+    out = tmp_path / "alt.json"
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
+                                   str(alt), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert 0 <= json.loads(out.read_text())["AP50"] <= 1
+
+
+def _imports(path: Path) -> set[str]:
+    """The interactron modules ``path`` imports (anywhere in it, lazily or not)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+    return {m for m in found if m.startswith("interactron")}
+
+
+def test_the_stages_stand_side_by_side() -> None:
+    stages = ("pretrain", "train", "evaluate", "report", "agent")
+    for stage in stages:
+        others = {f"interactron.{s}" for s in stages if s != stage}
+        assert not _imports(SRC / f"{stage}.py") & others, stage
+    below = [*SRC.glob("methods/*.py"), *SRC.glob("models/**/*.py"), *SRC.glob("data/*.py"),
+             SRC / "metrics.py", SRC / "trainer.py"]
+    for path in below:  # the layers below know nothing of the stages or of processes
+        assert not _imports(path) & {f"interactron.{s}" for s in (*stages, "reproduce", "cli",
+                                                                  "distributed")}, path
+
+
+@pytest.mark.parametrize("name", ["multi-frame", "interactron"])
+def test_methods_hold_no_process_group(name: str) -> None:
+    text = (SRC / "methods" / f"{name.replace('-', '_')}.py").read_text()
+    assert "distributed" not in text and "all_gather" not in text
