@@ -38,7 +38,7 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=16)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.config, ["train.adapted=decoder_and_heads"])
+    cfg = load_config(args.config, ["adapt.theta=decoder_and_heads"])
     method, _, cache, _ = prepare(cfg, "interactron-rand", progress=True)
     tasks = batch_indices(0, args.tasks, cache.num_tasks, cfg.seed)
     frames = batch_frames(method, cache, tasks, [0] * len(tasks),

@@ -108,8 +108,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=3, help="repeats; the best is reported")
     args = ap.parse_args()
-    cfg = load_config(args.config)
-    cfg.train.threads = args.threads
+    cfg = load_config(args.config, [f"train.threads={args.threads}"])
     torch.set_num_threads(args.threads)
     method, store, cache, _ = prepare(cfg, "interactron-rand", progress=True)
     method.train()

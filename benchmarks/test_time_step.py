@@ -5,13 +5,12 @@
         --checkpoint runs/cpu/multi-frame/seed0
 
 Prints frame-0 AP50 / AP of the first ``--tasks`` training tasks for each step size (0 = no
-adaptation), so the value in ``test_time`` of the config is chosen without seeing test tasks.
+adaptation), so the value in the config's ``adapt`` section is chosen without seeing test tasks.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import torch
@@ -39,8 +38,7 @@ def main() -> None:
     print(f"{args.method} on the first {args.tasks} training tasks")
     print(f"{'step':>8} {'AP50':>7} {'AP':>7} {'s':>5}")
     for lr in (float(x) for x in args.steps.split(",")):
-        model.cfg = dataclasses.replace(model.cfg, test_time=dataclasses.replace(
-            model.cfg.test_time, **{field: lr}))
+        model = load_method(args.checkpoint, args.method, {field: lr})
         t0 = time.perf_counter()
         m = evaluate_method(model, cache, store, "train", model.cfg.seed, limit=args.tasks)
         print(f"{lr:>8g} {m['AP50']:>7.4f} {m['AP']:>7.4f} {time.perf_counter() - t0:>5.0f}",

@@ -90,9 +90,6 @@ train:
   lr_policy: 1.0e-4
   warmup: 50
   grad_clip: 1.0
-  adapted: decoder_and_class_head  # see README: the box head's curvature caps one step
-  alpha: 0.03
-  inner_clip: 0.0
   second_order: true
   theta_frames: first
   phi_frames: all
@@ -105,3 +102,12 @@ train:
   log_every: 10
   eval_every: 2
   checkpoint_every: 50
+adapt:
+  theta: decoder_and_class_head  # see docs/design.md: the box head's curvature caps one step
+  alpha: 0.03
+  inner_clip: 0.0
+  at_test: true
+  repeat_first_frame: false
+  pseudo_threshold: 0.5
+  pseudo_lr: 0.001
+  tent_lr: 0.1

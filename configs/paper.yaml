@@ -53,9 +53,10 @@ train:
   lr_policy: 1.0e-4
   warmup: 0
   grad_clip: 1.0
-  adapted: decoder_and_heads
-  alpha: 1.0e-3
   average_last: 500
   threads: 8
   checkpoint_every: 500
   eval_every: 100
+adapt:
+  theta: decoder_and_heads
+  alpha: 1.0e-3

@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -48,6 +49,7 @@ def test_bad_values_fail_with_one_line(tmp_path: Path, text: str, pattern: str) 
 def test_float_fields_accept_ints_and_overrides_apply() -> None:
     cfg = load_config(SMOKE, ["sim.fov_deg=60", "collect.n_test_tasks=7"])
     assert cfg.sim.fov_deg == 60.0 and isinstance(cfg.sim.fov_deg, float)
+    assert load_config(SMOKE, ["adapt.alpha=1e-3"]).adapt.alpha == 1e-3  # YAML: a string
     assert cfg.collect.n_test_tasks == 7
     assert parse_override("a.b.c=[1, 2]") == {"a": {"b": {"c": [1, 2]}}}
     with pytest.raises(ConfigError, match=r"section\.key=value"):
@@ -57,3 +59,72 @@ def test_float_fields_accept_ints_and_overrides_apply() -> None:
 def test_missing_file_is_reported(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("train.batch_size=0", "train.epochs and train.batch_size must be >= 1"),
+    ("supervisor.image_pool=5", "supervisor.image_pool must lie in 0..4 (the detector's 4x4"),
+    ("adapt.alpha=.nan", "adapt.alpha is nan; it must be a finite number"),
+    ("sim.fov_deg=.inf", "sim.fov_deg is inf; it must be a finite number"),
+    ("detector.n_heads=3", "detector.d_model (32) must be a multiple of 4 (sine positions) and "
+                           "of detector.n_heads (3)"),
+    ("supervisor.n_heads=3", "supervisor.width (32) must be a multiple of supervisor.n_heads"),
+    ("detector.dropout=1.0", "detector.dropout must lie in [0, 1)"),
+    ("pretrain.hflip=1.5", "pretrain.hflip and colour_jitter must lie in [0, 1]"),
+    ("pretrain.lr=0", "pretrain.lr and grad_clip must be > 0"),
+    ("train.grad_clip=0", "train.grad_clip > 0"),
+    ("train.explore_per_step=0", "train.explore_per_step, max_bad_steps"),
+    ("adapt.pseudo_threshold=2", "adapt.pseudo_threshold must lie in [0, 1]"),
+    ("adapt.tent_lr=-1", "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
+    ("collect.max_pose_tries=0", "collect.max_pose_tries must be >= 1"),
+    ("sim.rotate_step_deg=0", "sim.rotate_step_deg must lie in (0, 360)"),
+])
+def test_every_section_is_validated(override: str, message: str) -> None:
+    load_config(SMOKE)  # valid without the override
+    with pytest.raises(ConfigError) as info:
+        load_config(SMOKE, [override])
+    text = str(info.value)
+    assert text.startswith(f"--set {override}: ") and message in text and "\n" not in text
+
+
+def test_an_unknown_or_ill_typed_set_key_is_blamed_on_the_set() -> None:
+    with pytest.raises(ConfigError, match=r"^--set collect\.dpth=1: unknown key 'collect\.dpth'"):
+        load_config(SMOKE, ["collect.dpth=1"])
+    with pytest.raises(ConfigError, match=r"^--set sim\.image_size=big: 'sim\.image_size' must be"):
+        load_config(SMOKE, ["sim.image_size=big"])
+
+
+def test_the_feature_grid_is_the_detectors() -> None:
+    from interactron.config import feature_grid
+    from interactron.models.detr.detector import Detector
+
+    for name in ("cpu", "smoke", "paper"):
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+        assert feature_grid(cfg) == Detector(cfg.detector, 25, cfg.sim.image_size).grid, name
+
+
+def test_moved_keys_are_read_at_their_new_place(tmp_path: Path) -> None:
+    from interactron.config import MOVED
+
+    old = _write(tmp_path, "extends: " + str(SMOKE) + "\ntrain:\n  alpha: 0.2\n  adapted: "
+                 "decoder_and_heads\n  repeat_first_frame: true\n  epochs: 5\ntest_time:\n"
+                 "  tent_lr: 0.5\n")
+    cfg = load_config(old)
+    assert (cfg.adapt.alpha, cfg.adapt.theta, cfg.adapt.repeat_first_frame,
+            cfg.adapt.tent_lr, cfg.train.epochs) == (0.2, "decoder_and_heads", True, 0.5, 5)
+    assert load_config(SMOKE, ["train.inner_clip=0.01"]).adapt.inner_clip == 0.01
+    assert set(MOVED.values()) <= {f"adapt.{f}" for f in Config().adapt.__dataclass_fields__}
+    with pytest.raises(ConfigError, match=r"both 'train\.alpha' and 'adapt\.alpha' are given"):
+        load_config(_write(tmp_path, "train:\n  alpha: 0.1\nadapt:\n  alpha: 0.2\n"))
+
+
+def test_checkpoints_written_before_the_move_still_load() -> None:
+    from interactron.checkpoint import SHIPPED, read_checkpoint
+
+    for method in ("detector", "multi-frame", "interactron-rand", "interactron"):
+        path = SHIPPED / "cpu" / method / "config.yaml"
+        assert "alpha" in path.read_text() and "adapt:" not in path.read_text(), "old layout"
+        cfg = load_config(path)
+        assert cfg.adapt == Config().adapt, method
+        assert dataclasses.replace(cfg.train, detector="runs/cpu/detector") == Config().train
+        assert read_checkpoint(path.parent)[1] == cfg

@@ -52,19 +52,59 @@ def train_supervisor_a_little(method, frames, steps: int = 3) -> None:
 
 
 def test_alpha_zero_leaves_the_detector_as_it_was() -> None:
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.0")
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.0")
     single, _ = tiny_method("single-frame")
     with torch.no_grad():
         a, b = method.predict(frames), single.predict(frames)
     assert torch.equal(a["logits"], b["logits"]) and torch.equal(a["boxes"], b["boxes"])
-    method.cfg.train.alpha = 1e-2
+    stepping, _ = tiny_method("interactron-rand", "adapt.alpha=0.01")
     with torch.no_grad():
-        c = method.predict(frames)
+        c = stepping.predict(frames)
     assert not torch.allclose(c["logits"], b["logits"]), "a non-zero step must change θ"
 
 
+def test_no_train_at_test_detects_with_the_unadapted_detector() -> None:
+    skipping, frames = tiny_method("interactron", "adapt.alpha=0.05", "adapt.at_test=false")
+    single, _ = tiny_method("single-frame")
+    with torch.no_grad():
+        torch.testing.assert_close(skipping.predict(frames)["logits"],
+                                   single.predict(frames)["logits"], rtol=0, atol=0)
+
+
+def test_inner_clip_bounds_every_element_of_the_step() -> None:
+    free, frames = tiny_method("interactron-rand", "adapt.alpha=1.0", dtype=torch.float64)
+    clipped, _ = tiny_method("interactron-rand", "adapt.alpha=1.0", "adapt.inner_clip=1e-4",
+                             dtype=torch.float64)
+    theta = {k: v.detach() for k, v in free.theta().items()}
+    g = free.inner_gradients(theta, frames, create_graph=False)
+    steps = {k: (theta[k] - clipped.inner_step(theta, g)[k]).abs() for k in theta}
+    assert max(v.max().item() for v in steps.values()) <= 1e-4 * (1 + 1e-9)
+    unclipped = {k: (theta[k] - free.inner_step(theta, g)[k]).abs() for k in theta}
+    assert max(v.max().item() for v in unclipped.values()) > 1e-3, "the clip must bite"
+
+
+def test_theta_and_phi_frames_pick_the_outer_losses() -> None:
+    from interactron.methods.base import flat, frame
+
+    for option, check in (("train.theta_frames=random", "theta"),
+                          ("train.phi_frames=first", "phi")):
+        method, frames = tiny_method("interactron-rand", "adapt.alpha=0.01", option)
+        theta_i = method.adapt(method.theta(), frames, create_graph=False)
+        out = method.decode(theta_i, frames, per_task=True)
+        rng = np.random.default_rng(5)
+        loss_theta, loss_phi = method.outer_losses(theta_i, frames, rng)
+        if check == "theta":  # the authors' choice: one random frame of the trajectory
+            k = int(np.random.default_rng(5).integers(0, F))
+            want = method.detection_loss(frame(out, k), [f[k] for f in frames.targets])
+            torch.testing.assert_close(loss_theta, want)
+            every = method.detection_loss(flat(out), [f for t in frames.targets for f in t])
+            torch.testing.assert_close(loss_phi, every)
+        else:  # φ's loss on frame 0 only: the same as θ's
+            assert loss_phi is loss_theta
+
+
 def test_the_inner_step_changes_theta_only() -> None:
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.01")
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.01")
     theta = method.theta()
     adapted = method.adapt(theta, frames, create_graph=False)
     head = {f"head.{k}" for k in theta}
@@ -79,7 +119,7 @@ def test_the_inner_step_changes_theta_only() -> None:
 
 
 def test_vmapped_inner_step_equals_a_loop_over_tasks() -> None:
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.01")
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.01")
     theta = {k: v.detach() for k, v in method.theta().items()}
     batched = method.adapt(theta, frames, create_graph=False)
     for i in range(B):
@@ -92,7 +132,7 @@ def test_vmapped_inner_step_equals_a_loop_over_tasks() -> None:
 def test_meta_gradient_of_phi_matches_finite_differences() -> None:
     # box refinement detaches the reference box between decoder layers (a deliberate stop-
     # gradient that finite differences would see through), so it is off here
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.05",
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
                                  "detector.box_refine=false", dtype=torch.float64)
     train_supervisor_a_little(method, frames)
     phi = list(method.supervisor.parameters())
@@ -121,9 +161,9 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
 
 
 def test_first_order_drops_the_second_order_term() -> None:
-    first, frames = tiny_method("interactron-rand", "train.alpha=0.05",
+    first, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
                                 "train.second_order=false", dtype=torch.float64)
-    second, _ = tiny_method("interactron-rand", "train.alpha=0.05", dtype=torch.float64)
+    second, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", dtype=torch.float64)
     second.load_state_dict(first.state_dict())
     train_supervisor_a_little(second, frames)
     first.load_state_dict(second.state_dict())
@@ -236,7 +276,7 @@ def test_training_resumes_after_kill_minus_9(smoke_store: Path, smoke_detector: 
     from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path),
-            "train.epochs=12", "train.eval_every=0", "train.alpha=0.01"]
+            "train.epochs=12", "train.eval_every=0", "adapt.alpha=0.01"]
     killed = tmp_path / "killed"
     # Interactron: the meta-step of Interactron-Rand plus the policy and its trajectory table
     cmd = [sys.executable, "-m", "interactron", "train", "--method", "interactron", "-c",

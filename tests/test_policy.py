@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 
 
 def test_ifga_is_zero_for_identical_gradients_and_positive_otherwise() -> None:
-    method, frames = tiny_method("interactron", "train.alpha=0.01")
+    method, frames = tiny_method("interactron", "adapt.alpha=0.01")
     g_det = method.detection_gradients(frames)
     assert torch.equal(method.ifga(frames, g_det), torch.zeros(B))
     shifted = {k: v.clone() for k, v in g_det.items()}
@@ -64,8 +64,8 @@ def test_exploration_visits_every_trajectory() -> None:
         assert len(set(seen)) == 16
     assert [method.training_actions(0, e, depth, None) for e in range(3)] != \
         [method.training_actions(5, e, depth, None) for e in range(3)]
-    method.cfg.train.explore_per_step = 4  # 4 a step: all 16 in 4 epochs, none twice
-    walked = [tuple(a) for e in range(4) for a in method.training_actions(0, e, depth, None)]
+    four, _ = tiny_method("interactron", "train.explore_per_step=4")  # all 16 in 4 epochs
+    walked = [tuple(a) for e in range(4) for a in four.training_actions(0, e, depth, None)]
     assert len(walked) == 16 and len(set(walked)) == 16
 
 

@@ -20,7 +20,7 @@ import yaml
 from safetensors.torch import load_file, save
 
 from interactron import atomic
-from interactron.config import Config, build
+from interactron.config import Config, build, migrate
 from interactron.data.store import sha256
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"  # {preset}/{detector, method}
@@ -64,7 +64,8 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
     d = Path(directory)
     if not (d / "model.safetensors").is_file():
         raise CheckpointError(f"no checkpoint in {d}; train one first (or pass its directory)")
-    cfg = build(Config, yaml.safe_load((d / "config.yaml").read_text()), str(d / "config.yaml"))
+    source = str(d / "config.yaml")  # written by any version: moved keys are read anew
+    cfg = build(Config, migrate(yaml.safe_load((d / "config.yaml").read_text()), source), source)
     meta = json.loads((d / "meta.json").read_text())
     weights = load_file(str(d / "model.safetensors"))
     if meta.get("half"):

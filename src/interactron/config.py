@@ -1,13 +1,17 @@
 """Typed configuration: dataclasses loaded from YAML with strict validation.
 
 A YAML file may name a parent with ``extends: other.yaml`` (resolved relative to the file);
-its keys are merged over the parent's. Unknown keys or values of the wrong type fail with one
-line that names the key and the file.
+its keys are merged over the parent's, then ``--set section.key=value`` overrides over both.
+Unknown keys, values of the wrong type and values out of range fail with one line that names
+the key and where it came from (the file, or the ``--set``). Keys that moved to another
+section (:data:`MOVED`) are read at their new place, so configs written before the move (the
+``config.yaml`` of every checkpoint) still load.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -137,19 +141,12 @@ class TrainConfig:
     lr_policy: float = 1e-4  # beta_3 (Adam), for the policy tokens and head
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
-    adapted: Literal["decoder_and_heads", "decoder_and_class_head"] = "decoder_and_class_head"
-    # θ: the decoder and every head (paper), or without the box head and query / anchor
-    # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
-    alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
-    inner_clip: float = 0.0  # clip each element of alpha * grad to +-this; 0 = off (paper)
     second_order: bool = True  # differentiate through the inner step (Algorithm 1)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
     trajectory_cost: Literal["ifga", "adapted_loss"] = "ifga"  # the policy's target: lowest
     # IFGA (paper) or lowest post-adaptation frame-0 loss (the authors' code)
-    repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
-    # copies of frame 0, in training and at test
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs
@@ -162,9 +159,19 @@ class TrainConfig:
 
 
 @dataclass
-class TestTimeConfig:
-    """Hand-designed test-time adaptation baselines: one SGD step on an unsupervised loss."""
+class AdaptConfig:
+    """Adaptation at test time: the inner step (which meta-training also takes), the episode it
+    adapts on, and the hand-designed baselines' steps. Evaluation reads this section."""
 
+    theta: Literal["decoder_and_heads", "decoder_and_class_head"] = "decoder_and_class_head"
+    # θ: the decoder and every head (paper), or without the box head and query / anchor
+    # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
+    alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
+    inner_clip: float = 0.0  # clip each element of alpha * grad to +-this; 0 = off (paper)
+    at_test: bool = True  # false: Interactron follows its policy but skips the inner step
+    # (the paper's "no train at test" ablation, Table 3)
+    repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
+    # copies of frame 0, in training and at test
     pseudo_threshold: float = 0.5  # multi-frame's detections at least this confident are labels
     # step sizes: the best of a grid on 200 training tasks (benchmarks/test_time_step.py)
     pseudo_lr: float = 0.001  # the pseudo-label step (adapted parameters)
@@ -183,7 +190,7 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    test_time: TestTimeConfig = field(default_factory=TestTimeConfig)
+    adapt: AdaptConfig = field(default_factory=AdaptConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, suitable for YAML/JSON and for hashing."""
@@ -230,6 +237,11 @@ def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
         return value
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if tp is float and isinstance(value, str):  # YAML reads 1e-3 (no dot) as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
     if tp in (int, float) and isinstance(value, bool):
         raise ConfigError(f"{source}: '{where}' must be {tp.__name__}, got {value!r}")
     if not isinstance(value, tp):
@@ -260,6 +272,38 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+MOVED = {  # old key -> where it lives now; configs that use the old key still load
+    "train.adapted": "adapt.theta",
+    "train.alpha": "adapt.alpha",
+    "train.inner_clip": "adapt.inner_clip",
+    "train.repeat_first_frame": "adapt.repeat_first_frame",
+    "test_time.pseudo_threshold": "adapt.pseudo_threshold",
+    "test_time.pseudo_lr": "adapt.pseudo_lr",
+    "test_time.tent_lr": "adapt.tent_lr",
+}
+
+
+def migrate(data: dict[str, Any], source: str) -> dict[str, Any]:
+    """``data`` (one file's or one override's sections) with every key of :data:`MOVED` at its
+    new place; a section left empty by the move goes. Both places given at once is an error."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in MOVED.items():
+        (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
+        section = out.get(old_section)
+        if not isinstance(section, dict) or old_key not in section:
+            continue
+        target = out.setdefault(new_section, {})
+        if not isinstance(target, dict):
+            continue  # the wrong type is reported where the config is built
+        if new_key in target:
+            raise ConfigError(f"{source}: both '{old}' and '{new}' are given; '{old}' is the "
+                              f"old name of '{new}': keep '{new}' only")
+        target[new_key] = section.pop(old_key)
+        if not section:
+            del out[old_section]
+    return out
+
+
 def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist; pass an existing YAML file")
@@ -272,6 +316,7 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
     parent = data.pop("extends", None)
+    data = migrate(data, str(path))
     if parent is not None:
         base = _read_yaml(path.parent / parent, (*seen, path.resolve()))
         data = _merge(base, data)
@@ -281,7 +326,7 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
 def parse_override(text: str) -> dict[str, Any]:
     """Turn ``'collect.depth=2'`` into ``{'collect': {'depth': 2}}`` (value parsed as YAML)."""
     if "=" not in text:
-        raise ConfigError(f"override '{text}' must look like section.key=value")
+        raise ConfigError(f"--set {text} must look like section.key=value")
     key, raw = text.split("=", 1)
     value = yaml.safe_load(raw) if raw else None
     out: dict[str, Any] = {}
@@ -293,35 +338,140 @@ def parse_override(text: str) -> dict[str, Any]:
     return out
 
 
-def validate(cfg: Config, source: str) -> Config:
-    """Cross-field checks that types alone cannot express."""
-    checks = [
-        (cfg.sim.image_size >= 16, "sim.image_size must be at least 16"),
-        (0 < cfg.sim.fov_deg < 170, "sim.fov_deg must lie in (0, 170)"),
-        (cfg.sim.n_train_scenes >= 1 and cfg.sim.n_test_scenes >= 1, "need >= 1 scene a split"),
-        (cfg.sim.min_box_area >= 1, "sim.min_box_area must be >= 1"),
-        (cfg.sim.clutter > 0 and cfg.sim.object_scale > 0, "clutter/object_scale must be > 0"),
-        (1 <= cfg.collect.depth <= 10, "collect.depth must lie in 1..10"),
-        (cfg.collect.workers >= 0, "collect.workers must be >= 0"),
-        (cfg.collect.max_retries >= 0, "collect.max_retries must be >= 0"),
-        (cfg.collect.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
-        (1 <= cfg.collect.image_quality <= 100, "collect.image_quality must lie in 1..100"),
-        (
-            min(cfg.collect.n_pretrain_frames, cfg.collect.n_train_tasks, cfg.collect.n_test_tasks)
-            >= 0,
-            "collect counts must be >= 0",
-        ),
+def feature_grid(cfg: Config) -> int:
+    """Side of the detector's token grid: the image size halved (rounding up) once per
+    stride-2 layer of the backbone (the small one: one per stage, ``2 ** len(channels)``;
+    ResNet-50: stride 32, or 16 with ``dilation``)."""
+    d = cfg.detector
+    stride = 2 ** len(d.backbone_channels) if d.backbone == "small" else 16 if d.dilation else 32
+    grid = cfg.sim.image_size
+    for _ in range(stride.bit_length() - 1):
+        grid = -(-grid // 2)
+    return grid
+
+
+def _non_finite(node: Any, prefix: str = "") -> str | None:
+    """The first float field of ``node`` (a dataclass) that is NaN or infinite."""
+    for f in dataclasses.fields(node):
+        value = getattr(node, f.name)
+        if dataclasses.is_dataclass(value):
+            found = _non_finite(value, f"{prefix}{f.name}.")
+            if found:
+                return found
+        elif isinstance(value, float) and not math.isfinite(value):
+            return f"{prefix}{f.name} is {value}; it must be a finite number"
+    return None
+
+
+def _checks(cfg: Config) -> list[tuple[bool, str]]:
+    """(holds, what to do otherwise) for every range and cross-field rule of every section."""
+    s, c, d, p, u, t, a = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain, cfg.supervisor,
+                           cfg.train, cfg.adapt)
+    grid = feature_grid(cfg) if d.backbone_channels else 0
+    return [
+        (bool(cfg.store), "store must name a directory"),
+        # sim
+        (s.image_size >= 16, "sim.image_size must be at least 16"),
+        (0 < s.fov_deg < 170, "sim.fov_deg must lie in (0, 170)"),
+        (-90 < s.camera_pitch_deg < 90, "sim.camera_pitch_deg must lie in (-90, 90)"),
+        (s.camera_height > 0 and s.move_step > 0 and s.agent_radius > 0,
+         "sim.camera_height, sim.move_step and sim.agent_radius must be > 0"),
+        (0 < s.rotate_step_deg < 360, "sim.rotate_step_deg must lie in (0, 360)"),
+        (s.n_train_scenes >= 1 and s.n_test_scenes >= 1, "need >= 1 scene a split"),
+        (s.min_box_area >= 1, "sim.min_box_area must be >= 1"),
+        (s.clutter > 0 and s.object_scale > 0, "clutter/object_scale must be > 0"),
+        # collect
+        (1 <= c.depth <= 10, "collect.depth must lie in 1..10"),
+        (c.min_objects >= 0, "collect.min_objects must be >= 0"),
+        (c.workers >= 0, "collect.workers must be >= 0"),
+        (c.max_pose_tries >= 1, "collect.max_pose_tries must be >= 1"),
+        (c.max_retries >= 0, "collect.max_retries must be >= 0"),
+        (c.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
+        (1 <= c.image_quality <= 100, "collect.image_quality must lie in 1..100"),
+        (min(c.n_pretrain_frames, c.n_train_tasks, c.n_test_tasks) >= 0,
+         "collect counts must be >= 0"),
+        # detector
+        (len(d.backbone_channels) >= 1 and min(d.backbone_channels, default=0) >= 1,
+         "detector.backbone_channels must list >= 1 positive channel counts"),
+        (d.n_heads >= 1 and d.d_model % 4 == 0 and d.d_model % d.n_heads == 0,
+         f"detector.d_model ({d.d_model}) must be a multiple of 4 (sine positions) and of "
+         f"detector.n_heads ({d.n_heads})"),
+        (d.enc_layers >= 0 and d.dec_layers >= 1, "detector.enc_layers must be >= 0 and "
+         "detector.dec_layers >= 1"),
+        (d.ffn_dim >= 1 and d.num_queries >= 1 and d.max_detections >= 1,
+         "detector.ffn_dim, num_queries and max_detections must be >= 1"),
+        (0 <= d.dropout < 1, "detector.dropout must lie in [0, 1)"),
+        (d.num_classes >= 0, "detector.num_classes must be >= 0 (0: the store's categories)"),
+        (min(d.cost_class, d.cost_bbox, d.cost_giou) >= 0 and 0 < d.eos_coef <= 1,
+         "detector costs must be >= 0 and detector.eos_coef in (0, 1]"),
+        # pretrain
+        (p.iterations >= 1 and p.batch_size >= 1, "pretrain.iterations and "
+         "pretrain.batch_size must be >= 1"),
+        (p.lr > 0 and p.lr_backbone >= 0 and p.weight_decay >= 0 and p.grad_clip > 0,
+         "pretrain.lr and grad_clip must be > 0, lr_backbone and weight_decay >= 0"),
+        (p.warmup >= 0, "pretrain.warmup must be >= 0"),
+        (0 <= p.hflip <= 1 and 0 <= p.scale_jitter < 1 and 0 <= p.colour_jitter <= 1,
+         "pretrain.hflip and colour_jitter must lie in [0, 1], scale_jitter in [0, 1)"),
+        (min(p.threads, p.log_every, p.eval_every, p.checkpoint_every) >= 1,
+         "pretrain.threads, log_every, eval_every and checkpoint_every must be >= 1"),
+        # supervisor
+        (u.layers >= 1 and u.n_heads >= 1 and u.width % u.n_heads == 0,
+         f"supervisor.width ({u.width}) must be a multiple of supervisor.n_heads "
+         f"({u.n_heads}), with >= 1 layer"),
+        (u.mlp_ratio >= 1 and u.head_layers >= 1 and u.loss_dim >= 1,
+         "supervisor.mlp_ratio, head_layers and loss_dim must be >= 1"),
+        (0 <= u.dropout < 1, "supervisor.dropout must lie in [0, 1)"),
+        (0 <= u.image_pool <= grid, f"supervisor.image_pool must lie in 0..{grid} (the "
+         f"detector's {grid}x{grid} token grid at {s.image_size} px; 0 = every token)"),
+        # train
+        (t.epochs >= 1 and t.batch_size >= 1, "train.epochs and train.batch_size must be >= 1"),
+        (min(t.lr_detector, t.lr_supervisor, t.lr_policy) >= 0 and t.grad_clip > 0,
+         "train learning rates must be >= 0 and train.grad_clip > 0"),
+        (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0,
+         "train.warmup, average_last and eval_every must be >= 0"),
+        (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
+             t.checkpoint_every) >= 1,
+         "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "
+         "must be >= 1"),
+        # adapt
+        (a.alpha >= 0 and a.inner_clip >= 0, "adapt.alpha and adapt.inner_clip must be >= 0"),
+        (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),
+        (a.pseudo_lr >= 0 and a.tent_lr >= 0, "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
     ]
-    for ok, message in checks:
+
+
+def validate(cfg: Config, source: str) -> Config:
+    """Every section's ranges and cross-field rules that types alone cannot express."""
+    bad = _non_finite(cfg)
+    if bad:
+        raise ConfigError(f"{source}: {bad}")
+    for ok, message in _checks(cfg):
         if not ok:
             raise ConfigError(f"{source}: {message}")
     return cfg
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Load a YAML config (defaults when ``path`` is None), then apply ``key=value`` overrides."""
+    """Load a YAML config (defaults when ``path`` is None), then apply ``key=value`` overrides;
+    a bad key or value is blamed on the file or on the ``--set`` that brought it."""
     source = str(path) if path is not None else "<defaults>"
     data = _read_yaml(Path(path)) if path is not None else {}
+    base = build(Config, data, source)
     for text in overrides or []:
-        data = _merge(data, parse_override(text))
-    return validate(build(Config, data, source), source)
+        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
+        build(Config, data, f"--set {text}")
+    cfg = build(Config, data, source)
+    try:
+        return validate(cfg, source)
+    except ConfigError:
+        if not overrides or _fails(base):
+            raise
+    return validate(cfg, "--set " + " ".join(overrides))  # the overrides broke a rule
+
+
+def _fails(cfg: Config) -> bool:
+    try:
+        validate(cfg, "")
+    except ConfigError:
+        return True
+    return False

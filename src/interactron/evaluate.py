@@ -23,7 +23,8 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     step). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
     predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
     Returns the row's name, the metrics and the files written."""
-    model, st, cache = open_checkpoint(checkpoint, store, split, method, adapt,
+    model, st, cache = open_checkpoint(checkpoint, store, split, method,
+                                       None if adapt else {"at_test": False},
                                        progress=progress)
     name = model.name if adapt else f"{model.name} (no train at test)"
     seed = model.cfg.seed if seed is None else seed

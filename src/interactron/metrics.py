@@ -22,6 +22,7 @@ from interactron.data.datasets import FirstFrames, collate
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store, StoreError
 from interactron.methods import Method, load_method
+from interactron.methods.interactron import Interactron
 
 COCO_REFERENCE_SIZE = 640
 METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl")
@@ -127,23 +128,17 @@ def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: st
 
 
 def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
-                    split: str = "test", as_method: str | None = None, adapt: bool = True,
-                    test_time: Any = None, dtype: str | None = None, progress: bool = False
-                    ) -> tuple[Method, Store, FeatureCache]:
-    """A checkpoint's method (or the test-time baseline ``as_method`` around it), the store to
-    evaluate it on (default: its config's; its test tasks must be the config's) and the
-    feature cache of ``split`` (built if missing, where :func:`~interactron.data.features.
-    cache_root` says). ``adapt=False``: Interactron without its test-time step."""
-    import dataclasses
-
-    model = load_method(checkpoint, as_method)
-    if test_time is not None:
-        model.cfg = dataclasses.replace(model.cfg, test_time=test_time)
-    if not adapt:
-        if not hasattr(model, "adapt_at_test"):
-            raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
-                                  f"{checkpoint} holds {article(model.name)} model")
-        model.adapt_at_test = False
+                    split: str = "test", as_method: str | None = None,
+                    adapt: dict[str, Any] | None = None, dtype: str | None = None,
+                    progress: bool = False) -> tuple[Method, Store, FeatureCache]:
+    """A checkpoint's method (or the test-time baseline ``as_method`` around it; ``adapt``:
+    values of the ``adapt`` section instead of the checkpoint's), the store to evaluate it on
+    (default: its config's; its test tasks must be the config's) and the feature cache of
+    ``split`` (built if missing, where :func:`~interactron.data.features.cache_root` says)."""
+    model = load_method(checkpoint, as_method, adapt)
+    if not model.cfg.adapt.at_test and not isinstance(model, Interactron):
+        raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
+                              f"{checkpoint} holds {article(model.name)} model")
     st = store if isinstance(store, Store) else Store(store or model.cfg.store)
     if st.image_size != model.detector.image_size:
         raise StoreError(f"store {st.root} has {st.image_size} px frames but the checkpoint "
@@ -157,11 +152,11 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
 
 def evaluate_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                         seed: int | None = None, as_method: str | None = None,
-                        adapt: bool = True, test_time: Any = None, dtype: str | None = None,
+                        adapt: dict[str, Any] | None = None, dtype: str | None = None,
                         progress: bool = False) -> dict[str, Any]:
     """Test metrics of a checkpoint (see :func:`open_checkpoint`); the seed of the random
     policies' episodes defaults to the checkpoint's."""
-    model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, adapt, test_time,
-                                       dtype, progress)
+    model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, adapt, dtype,
+                                       progress)
     return evaluate_method(model, cache, st, "test", model.cfg.seed if seed is None else seed,
                            progress=progress)

@@ -46,7 +46,7 @@ def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dic
                                                           .read_text()))
             if method == "interactron":  # the ablation: policy rollout, no inner step
                 rows.setdefault("interactron (no train at test)", []).append(
-                    evaluate_checkpoint(run, adapt=False))
+                    evaluate_checkpoint(run, adapt={"at_test": False}))
     if detector is not None and (detector / "model.safetensors").is_file():
         rows["single-frame"] = [evaluate_checkpoint(detector)]
     return rows

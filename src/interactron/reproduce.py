@@ -30,11 +30,13 @@ METHODS = ("multi-frame", "interactron-rand", "interactron")
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
              "frames")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
+TEST_ONLY = ("at_test", "pseudo_threshold", "pseudo_lr", "tent_lr")  # adapt knobs training
+# never reads: evaluations use the preset's, whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = {"store", "train.out", "train.detector", "pretrain.out", "collect.workers",
             "pretrain.threads", "train.threads", "pretrain.log_every", "train.log_every",
             "pretrain.checkpoint_every", "train.checkpoint_every", "pretrain.eval_every",
-            "train.eval_every", "test_time"}
+            "train.eval_every", *(f"adapt.{k}" for k in TEST_ONLY)}
 
 
 class ReproduceError(RuntimeError):
@@ -281,11 +283,13 @@ class Study:
         test-time settings."""
         from interactron.metrics import evaluate_checkpoint
 
-        return evaluate_checkpoint(checkpoint, store, seed, as_method, adapt, self.cfg.test_time,
+        knobs = {k: getattr(self.cfg.adapt, k) for k in TEST_ONLY if k != "at_test"}
+        return evaluate_checkpoint(checkpoint, store, seed, as_method,
+                                   {**knobs, **({} if adapt else {"at_test": False})},
                                    self.cfg.train.feature_dtype, self.progress)
 
     def eval_key(self, *parts: Any) -> str:
-        return stage_key("eval", *parts, dataclasses.asdict(self.cfg.test_time))
+        return stage_key("eval", *parts, {k: getattr(self.cfg.adapt, k) for k in TEST_ONLY})
 
     # --- the study -------------------------------------------------------------------------
     def run(self) -> Path:
@@ -312,7 +316,7 @@ class Study:
         for seed in self.seeds:
             self.ablation_evals(store, runs, seed, digest)
         if "repeated-first-frame" in self.ablations:
-            cs = variant(cfg, seed=self.seeds[0], train={"repeat_first_frame": True})
+            cs = variant(cfg, seed=self.seeds[0], adapt={"repeat_first_frame": True})
             run = out / "ablations" / "repeated-first-frame" / "interactron-rand" / "seed0"
             self.add("repeated", "interactron-rand (repeated first frame)",
                      self.train(cs, "interactron-rand", run,

@@ -222,7 +222,7 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
                 if in_row >= t.max_bad_steps:
                     raise TrainingError(
                         f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients "
-                        "and were skipped; lower train.alpha or the learning rates (a rerun "
+                        "and were skipped; lower adapt.alpha or the learning rates (a rerun "
                         f"resumes from the last checkpoint in {out})")
             step = run.advance()
             if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 from interactron.checkpoint import CheckpointError, article, load_weights, read_checkpoint
-from interactron.config import Config
+from interactron.config import Config, validate
 from interactron.methods.base import Method
 from interactron.methods.interactron import Interactron
 from interactron.methods.interactron_rand import InteractronRand
@@ -37,11 +39,16 @@ def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCrite
     return cls(cfg, detector, criterion)
 
 
-def load_method(directory: str | Path, as_method: str | None = None) -> Method:
+def load_method(directory: str | Path, as_method: str | None = None,
+                adapt: dict[str, Any] | None = None) -> Method:
     """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``;
-    ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it."""
+    ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it;
+    ``adapt``: values of the ``adapt`` section to use instead of the checkpoint's."""
     d = Path(directory)
     weights, cfg, meta = read_checkpoint(d)
+    if adapt:
+        cfg = validate(dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, **adapt)),
+                       f"{d} with adapt {adapt}")
     stored = meta.get("method", "single-frame")
     if stored not in METHODS:
         raise CheckpointError(f"{d}: unknown method '{stored}'")

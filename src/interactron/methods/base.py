@@ -52,7 +52,7 @@ class Method(nn.Module):
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion) -> None:
         super().__init__()
         self.cfg, self.detector, self.criterion = cfg, detector, criterion
-        keep = ADAPTED[cfg.train.adapted]
+        keep = ADAPTED[cfg.adapt.theta]
         for name, p in detector.named_parameters():
             p.requires_grad_(name.startswith("head.") and name[5:].startswith(keep))
 
@@ -79,7 +79,7 @@ class Method(nn.Module):
         """States visited (frame 0 first) following the policy for ``depth`` steps in ``tree``;
         ``frames_of(states)`` gives the frames a learned policy looks at."""
         states = [0]
-        if self.moves and self.cfg.train.repeat_first_frame:
+        if self.moves and self.cfg.adapt.repeat_first_frame:
             return states * (depth + 1)
         for _ in range(depth if self.moves else 0):
             frames = frames_of(states) if frames_of is not None and self.looks else None
@@ -100,7 +100,7 @@ class Method(nn.Module):
 
     # --- detector pieces ----------------------------------------------------------------
     def theta(self) -> Params:
-        """θ: the adapted parameters (``train.adapted`` of the decoder + heads), by name."""
+        """θ: the adapted parameters (``adapt.theta`` of the decoder + heads), by name."""
         return {k: v for k, v in self.detector.adapted_parameters().items() if v.requires_grad}
 
     def decode_task(self, params: Params, memory: Tensor, ref: Tensor | None) -> dict[str, Any]:

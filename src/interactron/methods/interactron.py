@@ -38,7 +38,6 @@ EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
 class Interactron(SupervisorMethod):
     name = "interactron"
     learned_policy = True
-    adapt_at_test = True  # False: the paper's "no train at test" ablation
 
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
                  frames: int, train_tasks: int = 0) -> None:
@@ -66,12 +65,12 @@ class Interactron(SupervisorMethod):
 
     def inner_step(self, theta: Params, grads: Params) -> Params:
         """θᵢ = θ − α gᵢ (each element of α gᵢ clipped to ±inner_clip where that is set)."""
-        t = self.cfg.train
+        a = self.cfg.adapt
         out = {}
         for k, g in grads.items():
-            step = t.alpha * g
-            if t.inner_clip > 0:
-                step = step.clamp(-t.inner_clip, t.inner_clip)
+            step = a.alpha * g
+            if a.inner_clip > 0:
+                step = step.clamp(-a.inner_clip, a.inner_clip)
             out[k] = theta[k] - step
         return out
 
@@ -79,7 +78,7 @@ class Interactron(SupervisorMethod):
         return self.inner_step(theta, self.inner_gradients(theta, frames, create_graph))
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        if not self.adapt_at_test:
+        if not self.cfg.adapt.at_test:  # the paper's "no train at test" ablation
             return super().predict(frames)
         theta = {k: v.detach() for k, v in self.theta().items()}
         adapted = self.adapt(theta, frames, create_graph=False)

@@ -36,5 +36,5 @@ class Tent(Method):
         return query_entropy(self.decode_task(norms, memory, ref)["logits"])
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = sgd_step(self.entropy, self.norms(), frames, self.cfg.test_time.tent_lr)
+        adapted = sgd_step(self.entropy, self.norms(), frames, self.cfg.adapt.tent_lr)
         return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)
