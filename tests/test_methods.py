@@ -398,3 +398,49 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
         train(smoke_config(*over), "interactron-rand", tmp_path / "run", progress=False)
     log = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [e["skipped_step"] for e in log if "skipped_step" in e] == [1, 2, 3]
+
+
+def test_a_supervisor_holds_only_the_heads_its_method_uses() -> None:
+    held = {}
+    for name in ("multi-frame", "interactron-rand", "interactron"):
+        method, _ = tiny_method(name)
+        held[name] = {n.split(".")[0] for n, _ in method.supervisor.named_parameters()}
+        groups = {g["name"] for g in method.param_groups()}
+        assert groups == {"detector", "supervisor"} | ({"policy"} if name == "interactron"
+                                                       else set()), name
+    assert held["multi-frame"] >= {"fuse_class", "fuse_box"}
+    assert not held["multi-frame"] & {"loss_head", "policy_head", "policy_tokens"}
+    assert "loss_head" in held["interactron-rand"]
+    assert not held["interactron-rand"] & {"fuse_class", "fuse_box", "policy_head"}
+    assert held["interactron"] - held["interactron-rand"] == {"policy_head", "policy_tokens"}
+    # the parts every method holds start from the same random values whatever it keeps
+    a, _ = tiny_method("multi-frame")
+    b, _ = tiny_method("interactron")
+    for n, p in a.supervisor.named_parameters():
+        if not n.startswith("fuse"):
+            assert torch.equal(p, b.supervisor.get_parameter(n)), n
+
+
+def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke_detector: Path,
+                                                        tmp_path: Path, monkeypatch) -> None:
+    """A state.pt from before the supervisor held only its method's heads (every method then
+    carried the loss, fusion and policy heads) resumes and ends as a run of today's layout."""
+    from safetensors.torch import load_file
+
+    from interactron.methods.interactron_rand import InteractronRand
+    from interactron.models.supervisor import HEADS
+    from interactron.train import train
+
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
+                       "train.eval_every=0", "train.epochs=2")
+    old = tmp_path / "old"
+    with monkeypatch.context() as m:
+        m.setattr(InteractronRand, "heads", tuple(HEADS))
+        train(cfg, "interactron-rand", old, max_steps=2, progress=False)
+    assert any("fuse_class" in k for k in torch.load(old / "state.pt",
+                                                     weights_only=False)["model"])
+    train(cfg, "interactron-rand", old, progress=False)
+    train(cfg, "interactron-rand", tmp_path / "straight", progress=False)
+    a = load_file(str(old / "model.safetensors"))
+    b = load_file(str(tmp_path / "straight" / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

@@ -168,7 +168,8 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
             "categories": store.categories, "image_size": store.image_size,
             "detector": t.detector, "detector_sha256": sha256(Path(t.detector) /
                                                               "model.safetensors")}
-    run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev)
+    run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev,
+              method.upgrade_state)
     skipped, in_row = run.state.get("skipped", 0), 0
     average = WeightAverage(run.state.get("average"))  # of the weights after the last epochs
     average_from = max(0, t.epochs - t.average_last)

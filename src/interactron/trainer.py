@@ -7,6 +7,7 @@ training step reads top to bottom in the stage's file (nanoGPT-style).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +25,16 @@ class Run:
     optimiser, step, time and whatever else the stage saved, in :attr:`state`).
 
     ``writes``: whether this process writes the run (under torchrun, rank 0 only); ``kind``,
-    if given, is saved with the state and a run of another kind is refused on resume.
+    if given, is saved with the state and a run of another kind is refused on resume;
+    ``upgrade`` makes a state of an older layout fit the model.
     """
 
     def __init__(self, out: Path, model: torch.nn.Module, opt: torch.optim.Optimizer,
                  cfg: Config, meta: dict[str, Any], total: int, desc: str,
                  progress: bool = True, writes: bool = True, kind: str | None = None,
-                 device: torch.device | None = None) -> None:
+                 device: torch.device | None = None,
+                 upgrade: Callable[[dict[str, Any]], dict[str, Any]] = lambda state: state
+                 ) -> None:
         self.out, self.model, self.opt, self.cfg, self.meta = out, model, opt, cfg, meta
         self.writes, self.kind = writes, kind
         self.step, elapsed = 0, 0.0
@@ -41,6 +45,7 @@ class Run:
             if kind is not None and self.state.get("method") != kind:
                 raise CheckpointError(f"{out} holds {article(self.state.get('method'))} run, "
                                       f"not {kind}; choose another --out")
+            self.state = upgrade(self.state)
             load_weights(model, self.state["model"], str(path))
             opt.load_state_dict(self.state["optimizer"])
             self.step, elapsed = self.state["step"], self.state["elapsed_s"]

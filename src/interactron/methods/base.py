@@ -22,7 +22,7 @@ from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames
 from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
-from interactron.models.supervisor import Supervisor
+from interactron.models.supervisor import HEADS, Supervisor
 
 Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
@@ -154,6 +154,14 @@ class Method(nn.Module):
         :class:`Reduction`) and fill ``.grad``; returns numbers to log, for the whole batch."""
         raise NotImplementedError(f"{self.name} is not trained")
 
+    def own_weights(self, weights: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The entries of a checkpoint's ``weights`` this method holds (all, here)."""
+        return weights
+
+    def upgrade_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """A training state (``state.pt``) of an older layout made to fit (as it is, here)."""
+        return state
+
     def param_groups(self) -> list[dict[str, Any]]:
         """Optimiser groups: θ at the detector rate (β₁)."""
         return [{"name": "detector", "lr": self.cfg.train.lr_detector,
@@ -238,13 +246,54 @@ class SupervisorMethod(Method):
 
     uses_supervisor = True
     moves = True
+    heads: tuple[str, ...] = ()  # the supervisor's heads the method uses (supervisor.HEADS)
 
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
                  frames: int, train_tasks: int = 0) -> None:
         super().__init__(cfg, detector, criterion)
         self.supervisor = Supervisor(cfg.supervisor, frames, detector.cfg.d_model,
                                      detector.head.class_embed.out_features,
-                                     detector.cfg.num_queries, detector.grid, self.n_actions)
+                                     detector.cfg.num_queries, detector.grid, self.n_actions,
+                                     self.heads)
+
+    def own_weights(self, weights: dict[str, Tensor]) -> dict[str, Tensor]:
+        """``weights`` without the supervisor heads this method does not hold: checkpoints
+        written when every method's supervisor held every head load as they are."""
+        absent = tuple(f"supervisor.{name}." for h in HEADS if h not in self.heads
+                       for name in HEADS[h])
+        return {k: v for k, v in weights.items() if not (k + ".").startswith(absent)}
+
+    def upgrade_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """A training state (``state.pt``) written when the supervisor held every head, made
+        to fit this method: the unused heads' weights dropped (also from the weight average),
+        the optimiser's entries (by position in its groups θ, supervisor, policy) renumbered;
+        a state of today's layout is returned as it is."""
+        model = state["model"]
+        own = self.own_weights(model)
+        if own.keys() == model.keys():
+            return state
+        opt = state["optimizer"]
+        policy = ("supervisor.policy_tokens", "supervisor.policy_head.")
+        named = [k for k in model if k.startswith("supervisor.")]  # parameters, in order
+        old = [[k for k in named if not k.startswith(policy)],
+               [k for k in named if k.startswith(policy)]]
+        theta = opt["param_groups"][0]
+        states = {i: opt["state"][i] for i in theta["params"] if i in opt["state"]}
+        groups, position = [theta], len(theta["params"])
+        for names, group in zip(old, opt["param_groups"][1:], strict=True):
+            kept = [i for i, n in zip(group["params"], names, strict=True) if n in own]
+            if not kept and group["name"] == "policy":
+                continue  # a method without a policy has no policy group
+            ids = list(range(position, position + len(kept)))
+            states.update({j: opt["state"][i] for j, i in zip(ids, kept, strict=True)
+                           if i in opt["state"]})
+            groups.append({**group, "params": ids})
+            position += len(kept)
+        average = state.get("average")  # the running weight average, where one was begun
+        if average and average["mean"]:
+            average = {**average, "mean": self.own_weights(average["mean"])}
+        return {**state, "model": own, "optimizer": {"state": states, "param_groups": groups},
+                "average": average}
 
     @property
     def max_frames(self) -> int | None:
@@ -262,7 +311,8 @@ class SupervisorMethod(Method):
         groups = [*super().param_groups(),
                   {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]
         pol = [p for n, p in self.supervisor.named_parameters() if n in policy]
-        groups.append({"name": "policy", "lr": t.lr_policy, "params": pol})
+        if pol:
+            groups.append({"name": "policy", "lr": t.lr_policy, "params": pol})
         return groups
 
     def image_tokens(self, frames: TaskFrames) -> Tensor:

@@ -38,6 +38,7 @@ EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
 class Interactron(SupervisorMethod):
     name = "interactron"
     learned_policy = True
+    heads = ("loss", "policy")
 
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
                  frames: int, train_tasks: int = 0) -> None:

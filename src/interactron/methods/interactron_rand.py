@@ -9,3 +9,4 @@ from interactron.methods.interactron import Interactron
 class InteractronRand(Interactron):
     name = "interactron-rand"
     learned_policy = False
+    heads = ("loss",)

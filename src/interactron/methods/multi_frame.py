@@ -15,6 +15,7 @@ from interactron.models.detr.box_ops import inverse_sigmoid
 
 class MultiFrame(SupervisorMethod):
     name = "multi-frame"
+    heads = ("fuse",)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
         return self.predict_with(self.theta(), frames, per_task=False)

@@ -6,6 +6,7 @@ embedding ‖ class logits ‖ box, projected). Every slot has a learned positio
 Heads read the outputs: ``loss_head`` gives one vector per detection token (the learned loss
 is the L2 norm of all of them), ``fuse_*`` decode frame 0's detection tokens into class and box
 corrections (the multi-frame baseline), and ``policy_head`` maps policy tokens to action logits.
+A supervisor holds only the heads its method uses (:data:`HEADS`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
+
+HEADS = {  # a head -> the supervisor's modules and parameters it consists of
+    "loss": ("loss_head",),
+    "fuse": ("fuse_class", "fuse_box"),
+    "policy": ("policy_tokens", "policy_head"),
+}
 
 
 class Block(nn.Module):
@@ -57,34 +64,43 @@ class Supervisor(nn.Module):
     """Learned loss (and fusion / policy heads) over ``frames`` frames of a task.
 
     Sizes come from the config and the detector: ``d_model`` (memory and query width),
-    ``class_dim`` (logit width), ``num_queries`` and the encoder's ``grid`` side.
+    ``class_dim`` (logit width), ``num_queries`` and the encoder's ``grid`` side. ``heads``:
+    the heads of :data:`HEADS` the method uses; only those are held (trained and saved).
     """
 
     def __init__(self, cfg: SupervisorConfig, frames: int, d_model: int, class_dim: int,
-                 num_queries: int, grid: int, n_actions: int = 4) -> None:
+                 num_queries: int, grid: int, n_actions: int = 4,
+                 heads: tuple[str, ...] = tuple(HEADS)) -> None:
         super().__init__()
-        self.cfg, self.frames, self.grid = cfg, frames, grid
-        self.pool = min(cfg.image_pool, grid) if cfg.image_pool else grid
+        self.cfg, self.frames, self.grid, self.heads = cfg, frames, grid, heads
+        self.pool = cfg.image_pool or grid  # validated: image_pool <= grid
         self.image_tokens, self.det_tokens = self.pool ** 2, num_queries
         self.frame_tokens = self.image_tokens + self.det_tokens
         w = cfg.width
         self.image_embed = nn.Linear(d_model, w)
         self.det_embed = nn.Linear(d_model + class_dim + 4, w)
         self.pos = nn.Parameter(torch.zeros(frames * self.frame_tokens, w))
-        self.policy_tokens = nn.Parameter(torch.zeros(max(frames - 1, 1), w))
+        tokens = nn.Parameter(torch.zeros(max(frames - 1, 1), w))  # one after each decision
         nn.init.normal_(self.pos, std=0.02)
-        nn.init.normal_(self.policy_tokens, std=0.02)
+        nn.init.normal_(tokens, std=0.02)
+        if "policy" in heads:
+            self.policy_tokens = tokens
         self.drop = nn.Dropout(cfg.dropout)
         self.blocks = nn.ModuleList(Block(w, cfg.n_heads, cfg.mlp_ratio, cfg.dropout)
                                     for _ in range(cfg.layers))
         self.ln_f = nn.LayerNorm(w)
-        self.loss_head = head(w, cfg.loss_dim, cfg.head_layers)
-        self.fuse_class = head(w, class_dim, cfg.head_layers)
-        self.fuse_box = head(w, 4, cfg.head_layers)
-        self.policy_head = head(w, n_actions, cfg.head_layers)
-        for h in (self.fuse_class, self.fuse_box):  # fusion starts as the identity correction
-            nn.init.zeros_(h[-1].weight)
-            nn.init.zeros_(h[-1].bias)
+        # every head is initialised, always in this order, so that the random initialisation
+        # of each part does not depend on which heads a method keeps; the unused are dropped
+        made = {"loss_head": head(w, cfg.loss_dim, cfg.head_layers),
+                "fuse_class": head(w, class_dim, cfg.head_layers),
+                "fuse_box": head(w, 4, cfg.head_layers),
+                "policy_head": head(w, n_actions, cfg.head_layers)}
+        for name in ("fuse_class", "fuse_box"):  # fusion starts as the identity correction
+            nn.init.zeros_(made[name][-1].weight)
+            nn.init.zeros_(made[name][-1].bias)
+        for name, module in made.items():
+            if any(name in HEADS[h] for h in heads):
+                setattr(self, name, module)
 
     def pooled(self, memory: Tensor) -> Tensor:
         """(..., grid², d) encoder memory -> (..., pool², d) average-pooled image tokens."""
