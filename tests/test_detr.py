@@ -319,3 +319,22 @@ def test_metrics_agree_with_pycocotools(smoke_store: Path) -> None:
             assert ours[k] == pytest.approx(float(v), abs=1e-4), k
     assert np.isfinite(coco_metrics(gt_path, to_coco_results(noisy_dets, ids),
                                     st.image_size)["AP50"])
+
+
+def test_box_conversions_are_inverse_and_targets_use_them() -> None:
+    import numpy as np
+
+    from interactron.data.datasets import target_from_frame
+    from interactron.data.store import Frame
+    from interactron.models.detr.box_ops import cxcywh_to_xyxy, xyxy_to_cxcywh
+
+    xyxy = torch.tensor([[10.0, 20.0, 30.0, 60.0], [0.0, 0.0, 64.0, 64.0]])
+    cxcywh = xyxy_to_cxcywh(xyxy)
+    assert torch.equal(cxcywh, torch.tensor([[20.0, 40.0, 20.0, 40.0], [32.0, 32.0, 64, 64]]))
+    assert torch.equal(cxcywh_to_xyxy(cxcywh), xyxy)
+    frame = Frame(np.zeros((64, 64, 3), np.uint8), xyxy.numpy(), np.array([1, 2]),
+                  np.array([7, 8]), np.array([800, 4096]))
+    assert torch.equal(target_from_frame(frame, 64)["boxes"], cxcywh / 64)
+    empty = Frame(frame.rgb, np.zeros((0, 4), np.float32), np.zeros(0, np.int64),
+                  np.zeros(0, np.int64), np.zeros(0, np.int64))
+    assert target_from_frame(empty, 64)["boxes"].shape == (0, 4)

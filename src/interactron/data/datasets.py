@@ -7,14 +7,14 @@ import torch
 from torch import Tensor
 
 from interactron.data.store import Frame, Store
+from interactron.models.detr.box_ops import cxcywh_to_xyxy, xyxy_to_cxcywh
 
 
 def target_from_frame(frame: Frame, image_size: int) -> dict[str, Tensor]:
     """DETR targets: labels (N,) and boxes (N, 4) as normalised (cx, cy, w, h)."""
-    b = torch.as_tensor(frame.boxes, dtype=torch.float32) / image_size
-    boxes = torch.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2,
-                         b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]], -1) if len(b) else b.reshape(0, 4)
-    return {"labels": torch.as_tensor(frame.categories, dtype=torch.int64), "boxes": boxes}
+    b = torch.as_tensor(frame.boxes, dtype=torch.float32).reshape(-1, 4) / image_size
+    return {"labels": torch.as_tensor(frame.categories, dtype=torch.int64),
+            "boxes": xyxy_to_cxcywh(b)}
 
 
 class PretrainFrames(torch.utils.data.Dataset):
@@ -91,13 +91,13 @@ def augment(images: Tensor, targets: list[dict[str, Tensor]], gen: torch.Generat
             x0 = int(torch.randint(0, w - cw + 1, (), generator=gen))
             img = torch.nn.functional.interpolate(img[None, :, y0:y0 + ch, x0:x0 + cw], (h, w),
                                                   mode="bilinear", align_corners=False)[0]
-            xy = torch.cat([boxes[:, :2] - boxes[:, 2:] / 2, boxes[:, :2] + boxes[:, 2:] / 2], -1)
-            xy = xy * torch.tensor([w, h, w, h]) - torch.tensor([x0, y0, x0, y0])
+            xy = cxcywh_to_xyxy(boxes) * torch.tensor([w, h, w, h])
+            xy = xy - torch.tensor([x0, y0, x0, y0])
             xy = xy.clamp(min=0) / torch.tensor([cw, ch, cw, ch])
             xy = xy.clamp(max=1)
             keep = ((xy[:, 2] - xy[:, 0]) * w > 1) & ((xy[:, 3] - xy[:, 1]) * h > 1)
             xy, labels = xy[keep], labels[keep]
-            boxes = torch.cat([(xy[:, :2] + xy[:, 2:]) / 2, xy[:, 2:] - xy[:, :2]], -1)
+            boxes = xyxy_to_cxcywh(xy)
         if colour_jitter > 0:
             f = 1 + colour_jitter * (2 * torch.rand(3, generator=gen) - 1)
             img = img * f[0]  # brightness

@@ -41,12 +41,13 @@ class Block(nn.Module):
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         b, t, w = x.shape
         h = self.n_heads
+        # (B, T, 3·w) -> q, k, v each (B, heads, T, w / heads)
         q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
         att = (q @ k.transpose(-2, -1)) * (w // h) ** -0.5  # written out: twice differentiable
         if mask is not None:  # True = may attend
             att = att.masked_fill(~mask, float("-inf"))
         att = F.dropout(att.softmax(-1), self.dropout, self.training)
-        x = x + self.drop(self.proj((att @ v).transpose(1, 2).reshape(b, t, w)))
+        x = x + self.drop(self.proj((att @ v).transpose(1, 2).reshape(b, t, w)))  # heads joined
         return x + self.drop(self.mlp(self.ln2(x)))
 
 
@@ -107,8 +108,8 @@ class Supervisor(nn.Module):
         if self.pool == self.grid:
             return memory
         lead, d = memory.shape[:-2], memory.shape[-1]
-        m = memory.reshape(-1, self.grid, self.grid, d).permute(0, 3, 1, 2)
-        m = F.adaptive_avg_pool2d(m, self.pool).flatten(2).transpose(1, 2)
+        m = memory.reshape(-1, self.grid, self.grid, d).permute(0, 3, 1, 2)  # (N, d, g, g)
+        m = F.adaptive_avg_pool2d(m, self.pool).flatten(2).transpose(1, 2)  # (N, pool², d)
         return m.reshape(*lead, self.image_tokens, d)
 
     def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
@@ -117,9 +118,9 @@ class Supervisor(nn.Module):
         ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·).
         """
         b, f = images.shape[:2]
-        img = self.image_embed(images)
-        det = self.det_embed(torch.cat([embed, logits, boxes], -1))
-        x = torch.cat([img, det], 2).reshape(b, f * self.frame_tokens, -1)
+        img = self.image_embed(images)  # (B, F, P, width)
+        det = self.det_embed(torch.cat([embed, logits, boxes], -1))  # (B, F, Q, width)
+        x = torch.cat([img, det], 2).reshape(b, f * self.frame_tokens, -1)  # frame-major
         return self.drop(x + self.pos[: x.shape[1]])
 
     def encode(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -130,14 +131,14 @@ class Supervisor(nn.Module):
     def forward(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """Bidirectional pass over all frames: output tokens (B, F, P+Q, width)."""
         b, f = images.shape[:2]
-        out = self.encode(self.tokens(images, embed, logits, boxes))
+        out = self.encode(self.tokens(images, embed, logits, boxes))  # (B, F·(P+Q), width)
         return out.reshape(b, f, self.frame_tokens, -1)
 
     def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
                      ) -> Tensor:
         """L_ada per task (B,): the L2 norm of the loss head over every detection token."""
-        out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
-        return self.loss_head(out).flatten(1).norm(dim=1)
+        out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]  # (B,F,Q,w)
+        return self.loss_head(out).flatten(1).norm(dim=1)  # (B, F·Q·loss_dim) -> (B,)
 
     def policy_mask(self, frames: int) -> Tensor:
         """Block-causal mask (True = may attend) of the policy sequence of ``frames`` frames.
@@ -159,13 +160,13 @@ class Supervisor(nn.Module):
         if f > len(self.policy_tokens):
             raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got {f} "
                              "frames to decide after")
-        x = self.tokens(images, embed, logits, boxes)
-        x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)
+        x = self.tokens(images, embed, logits, boxes)  # (B, F·(P+Q), width)
+        x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)  # + F tokens
         out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
-        return self.policy_head(out)
+        return self.policy_head(out)  # (B, F, width) -> (B, F, A)
 
     def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
              ) -> tuple[Tensor, Tensor]:
         """Multi-frame fusion: (logit, box-in-logit-space) corrections for frame 0's queries."""
-        out = self.forward(images, embed, logits, boxes)[:, 0, self.image_tokens:]
-        return self.fuse_class(out), self.fuse_box(out)
+        out = self.forward(images, embed, logits, boxes)[:, 0, self.image_tokens:]  # (B, Q, w)
+        return self.fuse_class(out), self.fuse_box(out)  # (B, Q, C), (B, Q, 4)

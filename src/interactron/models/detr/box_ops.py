@@ -7,16 +7,19 @@ from torch import Tensor
 
 
 def cxcywh_to_xyxy(b: Tensor) -> Tensor:
+    """(..., 4) centre, width, height -> corners (x0, y0, x1, y1)."""
     cx, cy, w, h = b.unbind(-1)
     return torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], -1)
 
 
 def xyxy_to_cxcywh(b: Tensor) -> Tensor:
+    """(..., 4) corners (x0, y0, x1, y1) -> centre, width, height."""
     x0, y0, x1, y1 = b.unbind(-1)
     return torch.stack([(x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0], -1)
 
 
 def box_area(b: Tensor) -> Tensor:
+    """Area of (..., 4) xyxy boxes (0 for inverted ones)."""
     return (b[..., 2] - b[..., 0]).clamp(min=0) * (b[..., 3] - b[..., 1]).clamp(min=0)
 
 
@@ -39,5 +42,6 @@ def generalized_iou(a: Tensor, b: Tensor) -> Tensor:
 
 
 def inverse_sigmoid(x: Tensor, eps: float = 1e-5) -> Tensor:
+    """logit(x), with x clamped to [eps, 1 - eps]."""
     x = x.clamp(eps, 1 - eps)
     return torch.log(x / (1 - x))

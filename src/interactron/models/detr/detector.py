@@ -169,7 +169,21 @@ class Detector(nn.Module):
 
     def decode(self, memory: dict[str, Tensor], params: dict[str, Tensor] | None = None
                ) -> dict[str, Any]:
-        """Decoder + heads; with ``params`` they replace the module's own (functional call)."""
+        """Decoder + heads on ``encode``'s output; ``params`` (θ, names as in
+        :meth:`adapted_parameters`) replace the module's own through a functional call.
+
+        ``memory`` holds ``memory`` (B, L, d) and ``pos`` (B, L, d), and with two-stage query
+        selection ``ref`` (B, Q, 4). It returns a dict with:
+
+        - ``logits``: (B, Q, C) class logits (C = classes for sigmoid focal, classes + 1 with
+          the no-object class last for softmax);
+        - ``boxes``: (B, Q, 4) normalised (cx, cy, w, h) in [0, 1];
+        - ``embed``: (B, Q, d) the last decoder layer's (normed) query embeddings;
+        - ``aux`` (with ``aux_loss``): a list, one dict of the same three keys per earlier
+          decoder layer.
+
+        B images, L = grid² encoder tokens of width d = ``d_model``, Q = ``num_queries``.
+        """
         if params is None:
             return self.head(memory)
         return functional_call(self.head, params, (memory,))
