@@ -28,8 +28,7 @@ def stages_line(output: str) -> dict[str, str]:
 
 
 def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> None:
-    args = ["reproduce", "--preset", "smoke", "--out", str(tmp_path / "out"),
-            "--set", f"store={tmp_path / 'store'}"]
+    args = ["reproduce", "--preset", "smoke", "--out", str(tmp_path / "out")]
     # 1. a run killed with SIGKILL once a training stage has been recorded
     proc = subprocess.Popen([sys.executable, "-m", "interactron", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -55,6 +54,9 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
 
     report = tmp_path / "out" / "report"
     text = (report / "report.md").read_text()
+    assert "This is the smoke preset" in text and "An AP of -1 means" in text
+    for store in ("smoke", "smoke-alt", "smoke-frames4"):  # everything under --out
+        assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     for title in ("Main table", "No train at test", "Repeated first frame",
                   "Hand-designed test-time", "Number of frames", "Transfer", "Budget"):
         assert title in text, title

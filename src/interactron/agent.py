@@ -8,6 +8,9 @@ read from the store: this is how the model would run on a robot.
     from interactron.agent import run_episode
     from interactron.methods import load_method
     episode = run_episode(load_method("runs/cpu/interactron/seed0"), scene=100, seed=0)
+
+A blocked move (the agent walks into a wall or furniture) leaves the agent where it was; the
+episode records which moves were blocked, and its lines and pictures say so.
 """
 
 from __future__ import annotations
@@ -18,18 +21,28 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from PIL import Image
 from torch import Tensor
 
+from interactron.config import SimConfig
 from interactron.data.collect import find_view
 from interactron.data.features import TaskFrames
 from interactron.methods.base import Method
 from interactron.models.detr.detector import Detector
-from interactron.sim import ACTION_NAMES, Action, Observation, Simulator, make_simulator
+from interactron.sim import (
+    ACTION_NAMES,
+    Action,
+    Observation,
+    Simulator,
+    make_simulator,
+    scene_ids,
+)
 
 
 @dataclass
 class Episode:
-    """What happened: frames (frame 0 first), actions, frame 0's truth and detections."""
+    """What happened: frames (frame 0 first), actions (and which were blocked), frame 0's
+    truth, the method's detections and the frozen detector's (if asked for)."""
 
     scene: int
     frames: list[np.ndarray]
@@ -38,6 +51,28 @@ class Episode:
     adapted: dict[str, Tensor]
     frozen: dict[str, Tensor] | None
     seconds: dict[str, float] = field(default_factory=dict)
+    blocked: list[bool] = field(default_factory=list)
+
+    def moves(self) -> list[str]:
+        """Each action's name, '(blocked)' after those that left the agent in place."""
+        return [ACTION_NAMES[Action(a)] + (" (blocked)" if b else "")
+                for a, b in zip(self.actions, self.blocked, strict=True)]
+
+
+def test_scenes(cfg: SimConfig, first: int | None, episodes: int) -> list[int]:
+    """The scenes of ``episodes`` episodes from ``first`` (default: the first test scene),
+    one a scene, all test scenes; a ValueError names the valid ones otherwise."""
+    scenes = scene_ids(cfg, "test")
+    span = f"the test scenes are {scenes[0]}..{scenes[-1]}"
+    first = scenes[0] if first is None else first
+    if first not in scenes:
+        kind = "a training scene" if first in scene_ids(cfg, "train") else "no scene"
+        raise ValueError(f"scene {first} is {kind}; {span}")
+    chosen = scenes[scenes.index(first): scenes.index(first) + episodes]
+    if len(chosen) < episodes:
+        raise ValueError(f"{episodes} episodes from scene {first} run past the last test "
+                         f"scene; {span}")
+    return chosen
 
 
 @torch.no_grad()
@@ -48,13 +83,14 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
     own = sim is None
     sim = sim or make_simulator(cfg.sim)
     det = method.detector
-    timing = {"render": 0.0, "policy": 0.0, "adapt_detect": 0.0}
+    detect = "adapt_detect" if method.adapts else "detect"
+    timing = {"render": 0.0, "policy": 0.0, detect: 0.0}
     try:
         rng = np.random.default_rng([seed, scene])
         t0 = time.perf_counter()
         _, _, first = find_view(sim, scene, rng, cfg)
         timing["render"] += time.perf_counter() - t0
-        frames, actions = [first.rgb], []
+        frames, actions, blocked = [first.rgb], [], []
         encoded: list[TaskFrames] = []  # each frame is encoded once, as it arrives
 
         def encode(rgb: np.ndarray) -> None:
@@ -73,7 +109,7 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
             action = method.next_action(seen(), rng)
             timing["policy"] += time.perf_counter() - t0
             t0 = time.perf_counter()
-            sim.step(Action(action))
+            blocked.append(not sim.step(Action(action)))
             rgb = sim.observe().rgb
             timing["render"] += time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -83,34 +119,59 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
             actions.append(action)
         t0 = time.perf_counter()
         adapted = det.detections(method.predict(seen()))[0]
-        timing["adapt_detect"] = time.perf_counter() - t0
+        timing[detect] = time.perf_counter() - t0
         base = None
         if frozen is not None:
             x = frozen.preprocess(torch.from_numpy(np.ascontiguousarray(first.rgb))[None])
             base = frozen.detections(frozen(x))[0]
         timing["total"] = sum(timing.values())
-        return Episode(scene, frames, actions, first, adapted, base, timing)
+        return Episode(scene, frames, actions, first, adapted, base, timing, blocked)
     finally:
         if own:
             sim.close()
 
 
-def episode_strip(episode: Episode, categories: list[str], threshold: float, path: str | Path,
-                  title: str) -> Path:
-    """A PNG like the paper's Fig. 4: frozen vs adapted detections on frame 0, the truth, and
-    the frames the agent saw after each action."""
-    from interactron.viz import contact_sheet, draw_boxes, draw_detections, draw_truth, save_png
+def episode_lines(episode: Episode, method: Method, threshold: float) -> list[str]:
+    """What an episode did and found, as printed lines: the moves (blocked ones marked) and
+    times, the frozen detector's and the method's detections, the truth."""
+    from interactron.viz import detection_labels
 
+    cats = method.categories
+    lines = [f"scene {episode.scene}: actions {', '.join(episode.moves()) or 'none'}; "
+             + ", ".join(f"{n} {1000 * v:.0f} ms" for n, v in episode.seconds.items())]
+    for title, det in (("frozen detector", episode.frozen), (method.name, episode.adapted)):
+        if det is not None:
+            found = detection_labels(det, cats, threshold)[1]
+            lines.append(f"  {title}: {', '.join(found) or 'nothing'} (>= {threshold})")
+    lines.append(f"  ground truth: {', '.join(sorted(cats[c] for c in episode.truth.categories))}")
+    return lines
+
+
+def episode_tiles(episode: Episode, method: Method, threshold: float) -> list[Image.Image]:
+    """One row of a picture like the paper's Fig. 4: frame 0 with the frozen detector's
+    detections, then the method's (labelled by what it does), the truth, and the frame seen
+    after each action (blocked moves marked)."""
+    from interactron.viz import draw_boxes, draw_detections, draw_truth
+
+    cats, first = method.categories, episode.frames[0]
     tiles = []
     if episode.frozen is not None:
-        tiles.append(draw_detections(episode.frames[0], episode.frozen, categories, threshold,
-                                     "frozen detector"))
-    tiles.append(draw_detections(episode.frames[0], episode.adapted, categories, threshold,
-                                 "adapted (ours)"))
+        tiles.append(draw_detections(first, episode.frozen, cats, threshold,
+                                     f"scene {episode.scene}: frozen detector"))
+    tiles.append(draw_detections(first, episode.adapted, cats, threshold,
+                                 f"{method.name}: {method.does}"))
     truth = episode.truth
-    tiles.append(draw_truth(truth.rgb, truth.boxes, truth.categories, categories,
-                            "ground truth"))
-    for k, (rgb, a) in enumerate(zip(episode.frames[1:], episode.actions, strict=True)):
+    tiles.append(draw_truth(truth.rgb, truth.boxes, truth.categories, cats, "ground truth"))
+    for k, (rgb, move) in enumerate(zip(episode.frames[1:], episode.moves(), strict=True)):
         tiles.append(draw_boxes(rgb, np.zeros((0, 4)), [], np.zeros(0, int),
-                                caption=f"step {k + 1}: {ACTION_NAMES[Action(a)]}"))
-    return save_png(contact_sheet(tiles, len(tiles), title), path)
+                                caption=f"step {k + 1}: {move}"))
+    return tiles
+
+
+def episodes_sheet(episodes: list[Episode], method: Method, threshold: float,
+                   path: str | Path, title: str) -> Path:
+    """A PNG with one row (:func:`episode_tiles`) per episode."""
+    from interactron.viz import contact_sheet, save_png
+
+    rows = [episode_tiles(ep, method, threshold) for ep in episodes]
+    return save_png(contact_sheet([t for row in rows for t in row], len(rows[0]), title), path)

@@ -12,12 +12,20 @@ from interactron.config import ConfigError, load_config
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
     help="Embodied adaptive object detection (Interactron) on an embedded simulator.")
 
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", "-c", help="YAML config (see configs/); defaults to the built-in CPU preset.")]
-SetOpt = Annotated[list[str] | None, typer.Option(
-    "--set", help="Override one config value, e.g. --set collect.depth=2 (repeatable).")]
+def _set(example: str) -> typer.models.OptionInfo:
+    return typer.Option("--set", help=f"Override one config value, e.g. --set {example} "
+                        "(repeatable; any section.key of the config).")
+
+
+CollectSet = Annotated[list[str] | None, _set("collect.n_test_tasks=20")]
+PretrainSet = Annotated[list[str] | None, _set("pretrain.iterations=1000")]
+TrainSet = Annotated[list[str] | None, _set("train.epochs=2")]
+StudySet = Annotated[list[str] | None, _set("train.epochs=2")]
 
 
 def _fail(message: str) -> None:
@@ -57,7 +65,7 @@ def collect(
     shard: Annotated[str | None, typer.Option(
         help="I/N: render only the units with index % N == I into --out; merge the N shard "
              "directories with `interactron merge-stores`.")] = None,
-    overrides: SetOpt = None,
+    overrides: CollectSet = None,
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
 
@@ -97,8 +105,11 @@ def merge_stores(
     shards: Annotated[list[Path], typer.Argument(
         help="Every shard directory of one collection (`collect --shard I/N --out DIR`).")],
 ) -> None:
-    """Merge the N complete shards of a collection into one store, the same as collecting it
-    in one go; shards of different configs are refused."""
+    """Merge the N complete shards of a collection into one store.
+
+    The store is the one a single collection would have written; shards of different configs
+    (or a missing shard) are refused.
+    """
     from interactron.data.shards import merge_stores as run_merge
     from interactron.data.store import StoreError
 
@@ -123,7 +134,8 @@ def show(
              "states of the tree in breadth-first order.")] = None,
     max_frames: Annotated[int, typer.Option(help="At most this many frames on the sheet.")] = 20,
     columns: Annotated[int, typer.Option(help="Frames per row.")] = 5,
-    out: Annotated[Path | None, typer.Option(help="PNG to write.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png).")] = None,
 ) -> None:
     """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
     from interactron.data.store import Store, StoreError
@@ -171,7 +183,7 @@ def show(
                                         f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
             title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
                      f"{task.num_states} states)")
-        path = out or Path(f"{split}_{index}.png")
+        path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
         save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
     except StoreError as exc:
         _fail(str(exc))
@@ -186,7 +198,7 @@ def pretrain(
         help="Run directory (default: pretrain.out); an existing run is resumed.")] = None,
     max_minutes: Annotated[float | None, typer.Option(
         help="Stop (with a checkpoint) after this many minutes of training.")] = None,
-    overrides: SetOpt = None,
+    overrides: PretrainSet = None,
 ) -> None:
     """Train the DETR detector on the store's pretraining frames (resumes a killed run)."""
     from interactron.checkpoint import CheckpointError
@@ -249,14 +261,14 @@ def train(
         help="Stop (with a checkpoint) after this many minutes; rerun to continue.")] = None,
     device: Annotated[str, typer.Option(
         help="cpu or cuda (under torchrun: each process its LOCAL_RANK's GPU).")] = "cpu",
-    overrides: SetOpt = None,
+    overrides: TrainSet = None,
 ) -> None:
     """Train a method on the stored training tasks (meta-training for Interactron).
 
     The first run caches the pretrained detector's encoder outputs for every stored frame
-    (train.detector/features/); later runs reuse them. Under `torchrun --nproc_per_node N -m
-    interactron train ...` the N processes split each batch (train.batch_size is the whole
-    batch) and apply the same updates; rank 0 writes the run.
+    (in features/ beside train.detector); later runs reuse them. Under `torchrun
+    --nproc_per_node N -m interactron train ...` the N processes split each batch
+    (train.batch_size is the whole batch) and apply the same updates; rank 0 writes the run.
     """
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
@@ -337,56 +349,50 @@ def evaluate(
 def run_agent(
     checkpoint: Annotated[Path, typer.Option(help="A trained method's run directory.")],
     scene: Annotated[int | None, typer.Option(
-        help="Scene id (default: the first test scene).")] = None,
-    episodes: Annotated[int, typer.Option(help="Episodes to run (scene, scene+1, ...).")] = 1,
+        help="Test scene of the first episode (default: the first test scene).")] = None,
+    episodes: Annotated[int, typer.Option(
+        help="Episodes to run, one a test scene: scene, scene+1, ...", min=1)] = 1,
     seed: Annotated[int, typer.Option(help="Seed of the start views (and random policies).")
                     ] = 0,
-    out: Annotated[Path, typer.Option(help="PNG strip of the first episode.")] = Path(
-        "agent.png"),
+    out: Annotated[Path | None, typer.Option(
+        help="PNG with one row per episode (default: runs/agent/METHOD.png).")] = None,
     threshold: Annotated[float, typer.Option(help="Score threshold to print and draw.")] = 0.5,
 ) -> None:
-    """Put a trained model in a running simulator: it moves by its policy, renders live,
-    adapts on the episode and detects the first frame's objects (frozen vs adapted)."""
+    """Run a trained model live in the simulator and detect the first frame's objects.
+
+    It moves by its policy, renders each frame as it arrives, adapts on the episode where the
+    method adapts, then detects the objects of frame 0, next to the frozen detector alone.
+    """
     import torch
 
-    from interactron.agent import episode_strip, run_episode
-    from interactron.checkpoint import CheckpointError
+    from interactron.agent import episode_lines, episodes_sheet, run_episode, test_scenes
+    from interactron.checkpoint import CheckpointError, detector_of
     from interactron.methods import load_method
     from interactron.models.detr.detector import load_detector
-    from interactron.sim import ACTION_NAMES, make_simulator, scene_ids
-    from interactron.viz import detection_labels
+    from interactron.sim import make_simulator
 
     torch.set_num_threads(1)
     try:
         model = load_method(checkpoint)
         frozen = None
-        det_dir = Path(model.cfg.train.detector)
+        det_dir = detector_of(checkpoint)
         if model.name != "single-frame" and (det_dir / "model.safetensors").is_file():
             frozen = load_detector(det_dir)[0]
-    except CheckpointError as exc:
+        scenes = test_scenes(model.cfg.sim, scene, episodes)
+    except (CheckpointError, ValueError) as exc:
         _fail(str(exc))
-    cats = model.categories
-    first = scene if scene is not None else scene_ids(model.cfg.sim, "test")[0]
     sim = make_simulator(model.cfg.sim)
+    done = []
     try:
-        for k in range(episodes):
-            ep = run_episode(model, first + k, seed, sim, frozen)
-            moves = ", ".join(ACTION_NAMES[a] for a in ep.actions) or "none"
-            typer.echo(f"scene {ep.scene}: actions {moves}; "
-                       + ", ".join(f"{n} {1000 * v:.0f} ms" for n, v in ep.seconds.items()))
-            for title, det in (("frozen detector", ep.frozen), (model.name, ep.adapted)):
-                if det is None:
-                    continue
-                found = detection_labels(det, cats, threshold)[1]
-                typer.echo(f"  {title}: {', '.join(found) or 'nothing'} (>= {threshold})")
-            truth = sorted(cats[c] for c in ep.truth.categories)
-            typer.echo(f"  ground truth: {', '.join(truth)}")
-            if k == 0:
-                path = episode_strip(ep, cats, threshold, out,
-                                     f"{model.name}, scene {ep.scene}: frame 0 detections")
-                typer.echo(f"wrote {path}")
+        for s in scenes:
+            done.append(run_episode(model, s, seed, sim, frozen))
+            for line in episode_lines(done[-1], model, threshold):
+                typer.echo(line)
     finally:
         sim.close()
+    path = episodes_sheet(done, model, threshold, out or Path("runs/agent") / f"{model.name}.png",
+                          f"{model.name}: frame 0 detections >= {threshold}")
+    typer.echo(f"wrote {path}")
 
 
 @app.command()
@@ -401,10 +407,13 @@ def report(
     """The results table (mean ± std over seeds, next to the paper) and learning curves."""
     import torch
 
-    from interactron.report import write_report
+    from interactron.report import ReportError, write_report
 
     torch.set_num_threads(1)
-    path = write_report(runs, out, detector or runs / "detector")
+    try:
+        path = write_report(runs, out, detector or runs / "detector")
+    except ReportError as exc:
+        _fail(str(exc))
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
 
@@ -440,14 +449,18 @@ def reproduce(
              "smoke (every stage on a tiny configuration, about 30 s).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).")] = 1,
     out: Annotated[Path | None, typer.Option(
-        help="Where runs, evaluations and the report go (default: runs/PRESET).")] = None,
+        help="Where everything goes: runs, evaluations, the report and, unless --data says "
+             "otherwise, the stores (default: runs/PRESET).")] = None,
+    data: Annotated[Path | None, typer.Option(
+        help="Where the stores go (default: OUT/data); e.g. --data data to use data/cpu, "
+             "the store `interactron collect` writes.")] = None,
     ablations: Annotated[str | None, typer.Option(
         help="Comma list of no-train-at-test, tent, pseudo-label, repeated-first-frame, "
              "transfer, frames; 'all' or 'none' (default: none for cpu, all for smoke).")
                          ] = None,
     shipped: Annotated[bool, typer.Option(
         help="Start from the shipped pretrained detector when its config matches.")] = True,
-    overrides: SetOpt = None,
+    overrides: StudySet = None,
 ) -> None:
     """Run the whole study: collect, pretrain, train every method, evaluate, ablate, report.
 
@@ -468,7 +481,7 @@ def reproduce(
              else tuple(x.strip() for x in chosen.split(",") if x.strip()))
     try:
         study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
-                      shipped=shipped, echo=typer.echo)
+                      shipped=shipped, echo=typer.echo, data=data)
         path = study.run()
     except (ConfigError, ReproduceError, StoreError, CollectionError, CheckpointError,
             TrainingError) as exc:

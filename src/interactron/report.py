@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from interactron.metrics import METRICS
+from interactron.methods import TRAINABLE
+from interactron.metrics import METRICS, MINUS_ONE
 
 PAPER = {  # Table 1 and Table 3 of the paper (AI2-THOR, 5 frames)
     "single-frame": {"AP": 0.256, "AP50": 0.448, "AP75": 0.207, "APs": 0.112, "APm": 0.368,
@@ -27,8 +28,12 @@ PAPER = {  # Table 1 and Table 3 of the paper (AI2-THOR, 5 frames)
                     "APl": 0.733},
     "interactron (no train at test)": {"AP50": 0.28},
 }
-ORDER = ("single-frame", "multi-frame", "interactron-rand", "interactron",
-         "interactron (no train at test)")
+ORDER = ("single-frame", *TRAINABLE, "interactron (no train at test)")
+COLOURS = dict(zip(TRAINABLE, ("tab:orange", "tab:green", "tab:red"), strict=True))
+
+
+class ReportError(RuntimeError):
+    """Nothing to report (no finished runs where the report looks)."""
 
 
 def seed_runs(runs: Path, method: str) -> list[Path]:
@@ -36,11 +41,19 @@ def seed_runs(runs: Path, method: str) -> list[Path]:
 
 
 def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dict[str, Any]]]:
-    """Per method, the test metrics of each seed (evaluating what is not stored)."""
+    """Per method, the test metrics of each seed (evaluating what is not stored); a
+    :class:`ReportError` where ``runs`` holds no finished run."""
     from interactron.metrics import evaluate_checkpoint
 
+    if not runs.is_dir():
+        raise ReportError(f"--runs {runs} does not exist; pass the train.out of your runs "
+                          "(e.g. runs/cpu), or train one first with `interactron train`")
+    if not any(seed_runs(runs, m) for m in TRAINABLE):
+        raise ReportError(f"no finished run in {runs} (looked for {{{','.join(TRAINABLE)}}}"
+                          "/seed*/test_metrics.json); train one with `interactron train` or "
+                          "pass the --runs that holds them")
     rows: dict[str, list[dict[str, Any]]] = {}
-    for method in ("multi-frame", "interactron-rand", "interactron"):
+    for method in TRAINABLE:
         for run in seed_runs(runs, method):
             rows.setdefault(method, []).append(json.loads((run / "test_metrics.json")
                                                           .read_text()))
@@ -73,6 +86,8 @@ def metric_table(rows: list[tuple[str, dict[str, Any], float | None]], label: st
                  for k in METRICS]
         lines.append(f"| {name} | {s['seeds']} | " + " | ".join(cells)
                      + f" | {'–' if paper is None else paper} |")
+    if any(s[k] == -1 for _, s, _ in rows for k in METRICS):
+        lines += ["", f"AP of {MINUS_ONE}."]
     return "\n".join(lines)
 
 
@@ -91,9 +106,7 @@ def plot_curves(runs: Path, png: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax, gx) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=110)
-    colours = {"multi-frame": "tab:orange", "interactron-rand": "tab:green",
-               "interactron": "tab:red"}
-    for method, colour in colours.items():
+    for method, colour in COLOURS.items():
         for k, run in enumerate(sorted((runs / method).glob("seed*"))):
             log = run / "log.jsonl"
             if not log.is_file():
@@ -198,6 +211,10 @@ def table_markdown(table: str, summary: dict[str, dict[str, Any]],
 
 
 TIE = 0.002  # AP50 differences this small (or within a seed std) are called ties
+TOY = {"smoke": "**This is the smoke preset:** a detector pretrained for 12 steps and methods "
+                "trained for seconds on 3 tasks of 64 px frames. It checks that every stage "
+                "runs; metrics at or near zero are expected, and so are orderings that do not "
+                "hold. An AP of -1 means the 2 test tasks hold no object of that size."}
 
 
 def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
@@ -261,10 +278,18 @@ def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
            alpha=0.6, label="paper")
     gx.axhline(0, color="black", lw=0.8)
     gx.set_ylabel("AP50 gain over single-frame (points)")
-    for a in (ax, gx):
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    here = [Patch(color="tab:blue", label="main table, here (mean ± std over seeds)"),
+            Patch(color="tab:grey", label="ablations and peers, here")]
+    for a, paper_mark in ((ax, Line2D([], [], color="r", marker="_", ms=12, mew=2, ls="",
+                                      label="paper (AI2-THOR)")),
+                          (gx, Patch(color="tab:red", alpha=0.6, label="paper (AI2-THOR)"))):
         a.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
         a.grid(axis="y", alpha=0.3)
-        a.legend(fontsize=8)
+        a.legend(handles=[*here, paper_mark], fontsize=8, loc="lower left",
+                 bbox_to_anchor=(0, 1.01), ncol=2, frameon=False)  # above the bars
     fig.tight_layout()
     fig.savefig(png)
     plt.close(fig)
@@ -336,6 +361,8 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
              "seeds where there are several). Paper numbers are AI2-THOR's (DETR-R50, 300 px); "
              "this benchmark is a much smaller detector in an embedded simulator, so compare "
              "orderings and gaps, not values.", ""]
+    if study.preset in TOY:
+        lines += [TOY[study.preset], ""]
     for table in TABLES:
         if table in s:
             lines += [table_markdown(table, s[table], main if table != "main" else {}), ""]
@@ -344,6 +371,9 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "
               f"{len(verdicts)} hold and {ties} are ties (a difference within the larger "
               f"seed std, or under {TIE}):", "", *verdicts, ""]
+    if study.preset in TOY:
+        lines[-1:] = ["", "(The smoke preset's metrics mean nothing: that these orderings do "
+                      "not hold there is expected.)", ""]
     lines += ["## Figures", "", *[f"![{f}]({f})" for f in figures], ""]
     lines += ["## Budget", "", "| stage | this run | minutes | made |", "|---|---|---|---|"]
     for b in budget:

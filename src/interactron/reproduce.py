@@ -23,10 +23,10 @@ from interactron import atomic
 from interactron.checkpoint import SHIPPED
 from interactron.config import Config, load_config
 from interactron.data.store import Store, StoreError, sha256, store_identity
+from interactron.methods import TRAINABLE
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
-METHODS = ("multi-frame", "interactron-rand", "interactron")
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
              "frames")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
@@ -151,7 +151,10 @@ class Study:
 
     def __init__(self, preset: str, out: Path, seeds: int, ablations: tuple[str, ...],
                  overrides: list[str] | None = None, shipped: bool = True,
-                 progress: bool = True, echo: Callable[[str], None] = print) -> None:
+                 progress: bool = True, echo: Callable[[str], None] = print,
+                 data: Path | None = None) -> None:
+        """``data``: where the stores go (default: ``out``/data), as the preset's store name
+        (``--set store=...`` overrides that)."""
         if preset not in PRESETS:
             raise ReproduceError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
         bad = sorted(set(ablations) - set(ABLATIONS))
@@ -160,7 +163,9 @@ class Study:
         self.preset, self.out, self.seeds = preset, Path(out), list(range(seeds))
         self.ablations, self.shipped, self.progress, self.echo = ablations, shipped, progress, echo
         det = self.out / "detector"
-        self.cfg = load_config(PRESETS[preset], [f"train.out={self.out}",
+        store = Path(data if data is not None else self.out / "data") / Path(
+            load_config(PRESETS[preset]).store).name
+        self.cfg = load_config(PRESETS[preset], [f"store={store}", f"train.out={self.out}",
                                                  f"train.detector={det}",
                                                  f"pretrain.out={det}", *(overrides or [])])
         self.budget = Budget(self.out)
@@ -308,7 +313,7 @@ class Study:
         runs: dict[tuple[str, int], Path] = {}
         for seed in self.seeds:
             cs = variant(cfg, seed=seed)
-            for method in METHODS:
+            for method in TRAINABLE:
                 run = out / method / f"seed{seed}"
                 self.add("main", method, self.train(cs, method, run,
                                                     f"train {method} seed{seed}", digest))
@@ -399,9 +404,9 @@ class Study:
                 lambda run=run, seed=seed: self.evaluate(run, store, seed)))
 
     def rollouts(self, out: Path, episodes: int = 2) -> list[Path]:
-        """Fig. 4-style strips of live episodes of seed 0's Interactron on the first test
-        scenes, next to the study's detector alone."""
-        from interactron.agent import episode_strip, run_episode
+        """Fig. 4-style pictures of live episodes (one a file) of seed 0's Interactron on the
+        first test scenes, next to the study's detector alone."""
+        from interactron.agent import episodes_sheet, run_episode
         from interactron.methods import load_method
         from interactron.models.detr.detector import load_detector
         from interactron.sim import make_simulator, scene_ids
@@ -413,9 +418,9 @@ class Study:
         try:
             for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
                 ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
-                paths.append(episode_strip(ep, model.categories, 0.5, out / f"rollout_{k}.png",
-                                           f"{model.name}, test scene {scene}: detections >= "
-                                           "0.5"))
+                paths.append(episodes_sheet([ep], model, 0.5, out / f"rollout_{k}.png",
+                                            f"{model.name}, test scene {scene}: detections "
+                                            ">= 0.5"))
         finally:
             sim.close()
         return paths

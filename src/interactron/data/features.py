@@ -129,14 +129,15 @@ def cache_dir(root: str | Path, store: Store, split: str) -> Path:
 
 
 def find_cache(detector_dir: str | Path, store: Store, split: str, dtype: str) -> Path:
-    """The folder of a detector's cache of ``split``: where it is or will be built; a cache
-    made under the store's folder name alone (before caches were keyed by content) is used
-    where it holds the same content."""
+    """The folder of a detector's cache of ``split``: where it is or will be built. A cache
+    made before caches were keyed by content (under the store's folder name alone, beside the
+    detector, shipped ones included) is used, never written, where it holds the same content."""
     root, identity = cache_root(detector_dir), cache_identity(Path(detector_dir), store, dtype)
     directory = cache_dir(root, store, split)
-    legacy = root / store.root.resolve().name / split
-    if not cache_is_fresh(directory, identity) and cache_is_fresh(legacy, identity):
-        return legacy
+    name = store.root.resolve().name
+    for legacy in (root / name / split, Path(detector_dir) / "features" / name / split):
+        if not cache_is_fresh(directory, identity) and cache_is_fresh(legacy, identity):
+            return legacy
     return directory
 
 

@@ -47,7 +47,9 @@ class Method(nn.Module):
     """Base class: the single-frame detector's behaviour, overridden piece by piece."""
 
     name = "base"
+    does = "the detector on frame 0 alone"  # what its detections are, for pictures
     uses_supervisor = False
+    adapts = False  # whether it adapts the detector on each episode before detecting
 
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion) -> None:
         super().__init__()

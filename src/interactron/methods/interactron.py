@@ -40,6 +40,16 @@ class Interactron(SupervisorMethod):
     learned_policy = True
     heads = ("loss", "policy")
 
+    @property
+    def adapts(self) -> bool:  # type: ignore[override]
+        """False in the paper's "no train at test" ablation (``adapt.at_test``)."""
+        return self.cfg.adapt.at_test
+
+    @property
+    def does(self) -> str:  # type: ignore[override]
+        return ("adapted by the learned loss" if self.adapts
+                else "not adapted (no train at test)")
+
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion,
                  frames: int, train_tasks: int = 0) -> None:
         super().__init__(cfg, detector, criterion, frames, train_tasks)

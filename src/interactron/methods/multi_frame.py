@@ -15,6 +15,7 @@ from interactron.models.detr.box_ops import inverse_sigmoid
 
 class MultiFrame(SupervisorMethod):
     name = "multi-frame"
+    does = "frame 0 fused with the episode's frames"
     heads = ("fuse",)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:

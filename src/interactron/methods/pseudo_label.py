@@ -19,6 +19,8 @@ from interactron.methods.multi_frame import MultiFrame
 
 class PseudoLabel(MultiFrame):
     name = "multi-frame-pseudo-label"
+    does = "fused, adapted to its own pseudo-labels"
+    adapts = True
 
     def task_logits(self, theta: Params, memory: Tensor, ref: Tensor | None) -> Tensor:
         """Multi-frame's fused frame-0 class logits (Q, C) of one task."""

@@ -7,3 +7,4 @@ from interactron.methods.base import Method
 
 class SingleFrame(Method):
     name = "single-frame"
+    does = "the detector on frame 0 alone"

@@ -22,6 +22,8 @@ def query_entropy(logits: Tensor) -> Tensor:
 
 class Tent(Method):
     name = "tent"
+    does = "adapted by TENT (one entropy step)"
+    adapts = True
     moves = True  # P_rand: the same uniform trajectories Interactron-Rand sees
 
     def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
