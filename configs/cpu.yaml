@@ -1,6 +1,6 @@
 # CPU preset: the embedded pybullet simulator at 128 px, sized for a 2-core laptop.
 # A full collection (10k pretraining frames, 1000 + 100 tasks with depth-4 trees) takes
-# about half an hour on 2 cores; see README for measured figures.
+# about 15 minutes on 2 cores; docs/results.md has the measured figures.
 seed: 0
 store: data/cpu
 sim:

@@ -445,8 +445,9 @@ def export(
 @app.command()
 def reproduce(
     preset: Annotated[str, typer.Option(
-        help="cpu (the study: about 76 min a seed from the shipped detector, one thread) or "
-             "smoke (every stage on a tiny configuration, about 30 s).")] = "cpu",
+        help="cpu (the study: about 76 min a seed from the shipped detector on one thread, "
+             "plus about 15 min to collect the store where there is none yet) or smoke (every "
+             "stage on a tiny configuration, about 30 s).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).")] = 1,
     out: Annotated[Path | None, typer.Option(
         help="Where everything goes: runs, evaluations, the report and, unless --data says "
