@@ -37,6 +37,7 @@ class ReportError(RuntimeError):
 
 
 def seed_runs(runs: Path, method: str) -> list[Path]:
+    """The finished runs (with ``test_metrics.json``) of ``method`` under ``runs``."""
     return sorted(p for p in (runs / method).glob("seed*") if (p / "test_metrics.json").is_file())
 
 
@@ -92,6 +93,7 @@ def metric_table(rows: list[tuple[str, dict[str, Any], float | None]], label: st
 
 
 def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
+    """The main table (``interactron report``), in the paper's row order."""
     return metric_table([(m, summary[m], PAPER.get(m, {}).get("AP50")) for m in ORDER
                          if m in summary], label="method")
 
@@ -197,6 +199,7 @@ TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
 
 
 def paper_ap50(table: str, row: str) -> float | None:
+    """The paper's AP50 of a row of a table (None where the paper has none)."""
     if table == "transfer":
         return PAPER_TRANSFER.get(row, {}).get("AP50")
     return PAPER.get(row, {}).get("AP50", PAPER_AP50.get(row))

@@ -56,20 +56,24 @@ def identity(cfg: Config) -> dict[str, Any]:
 
 
 def stage_key(*parts: Any) -> str:
+    """A short hash of ``parts`` (JSON, keys sorted)."""
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def store_key(cfg: Config) -> str:
+    """The key of the store ``cfg`` collects: its content-deciding part."""
     return stage_key(store_identity(cfg.to_dict()))
 
 
 def detector_key(cfg: Config, init: str | None = None, extra: str | None = None) -> str:
+    """The key of a pretrained detector: seed, detector and pretrain sections, store, inputs."""
     ident = identity(cfg)
     return stage_key("detector", ident["seed"], ident["detector"], ident["pretrain"],
                      store_key(cfg), init, extra)
 
 
 def train_key(cfg: Config, method: str, detector_digest: str) -> str:
+    """The key of a training run: the method, the config's identity, the detector weights."""
     return stage_key("train", method, identity(cfg), detector_digest)
 
 
@@ -294,10 +298,12 @@ class Study:
                                    self.cfg.train.feature_dtype, self.progress)
 
     def eval_key(self, *parts: Any) -> str:
+        """The key of an evaluation: what it evaluates and the preset's test-time knobs."""
         return stage_key("eval", *parts, {k: getattr(self.cfg.adapt, k) for k in TEST_ONLY})
 
     # --- the study -------------------------------------------------------------------------
     def run(self) -> Path:
+        """Every stage, in order, skipping the finished ones; returns the report's folder."""
         cfg, out = self.cfg, self.out
         out.mkdir(parents=True, exist_ok=True)
         self.echo(f"reproduce --preset {self.preset}: {len(self.seeds)} seed(s), ablations: "

@@ -45,6 +45,7 @@ class TrainingError(RuntimeError):
 
 
 def run_dir(cfg: Config, method: str) -> Path:
+    """Where a run goes by default: {train.out}/{method}/seed{seed}."""
     return Path(cfg.train.out) / method / f"seed{cfg.seed}"
 
 
@@ -68,6 +69,7 @@ class WeightAverage:
         self.mean: dict[str, torch.Tensor] = {} if state is None else state["mean"]
 
     def add(self, weights: dict[str, torch.Tensor]) -> None:
+        """One more sample (float64 running mean)."""
         self.count += 1
         if self.count == 1:
             self.mean = {k: v.detach().clone().double() for k, v in weights.items()}
@@ -76,9 +78,11 @@ class WeightAverage:
                 self.mean[k] += (v.double() - self.mean[k]) / self.count
 
     def weights(self) -> dict[str, torch.Tensor]:
+        """The mean, as float32 weights."""
         return {k: v.float() for k, v in self.mean.items()}
 
     def state(self) -> dict[str, Any]:
+        """What ``state.pt`` keeps to resume the average."""
         return {"count": self.count, "mean": self.mean}
 
 

@@ -61,6 +61,7 @@ class Run:
         return time.perf_counter() - self.start
 
     def minutes(self) -> float:
+        """Training time so far, in minutes (what the log records)."""
         return self.seconds() / 60
 
     def out_of_time(self, max_minutes: float | None) -> bool:

@@ -78,6 +78,7 @@ def contact_sheet(tiles: list[Image.Image], columns: int, title: str | None = No
 
 
 def save_png(image: Image.Image, path: str | Path) -> Path:
+    """Write ``image`` to ``path`` (folders made as needed); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     image.save(path)

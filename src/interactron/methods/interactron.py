@@ -36,6 +36,8 @@ EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
 
 
 class Interactron(SupervisorMethod):
+    """The learned loss adapts θ at test time; the learned policy picks the trajectory."""
+
     name = "interactron"
     learned_policy = True
     heads = ("loss", "policy")
@@ -47,6 +49,7 @@ class Interactron(SupervisorMethod):
 
     @property
     def does(self) -> str:  # type: ignore[override]
+        """What its detections are, for pictures."""
         return ("adapted by the learned loss" if self.adapts
                 else "not adapted (no train at test)")
 
@@ -86,6 +89,7 @@ class Interactron(SupervisorMethod):
         return out
 
     def adapt(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
+        """The inner step of every task: θᵢ (leading dim B), differentiable if asked."""
         return self.inner_step(theta, self.inner_gradients(theta, frames, create_graph))
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:

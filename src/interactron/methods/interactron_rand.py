@@ -7,6 +7,8 @@ from interactron.methods.interactron import Interactron
 
 
 class InteractronRand(Interactron):
+    """Interactron's learned loss with the random policy P_rand."""
+
     name = "interactron-rand"
     learned_policy = False
     heads = ("loss",)

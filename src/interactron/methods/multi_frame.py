@@ -14,6 +14,8 @@ from interactron.models.detr.box_ops import inverse_sigmoid
 
 
 class MultiFrame(SupervisorMethod):
+    """The supervisor fuses every frame's detections into corrections of frame 0's."""
+
     name = "multi-frame"
     does = "frame 0 fused with the episode's frames"
     heads = ("fuse",)

@@ -18,6 +18,8 @@ from interactron.methods.multi_frame import MultiFrame
 
 
 class PseudoLabel(MultiFrame):
+    """Multi-frame, then one SGD step of θ towards its own confident frame-0 detections."""
+
     name = "multi-frame-pseudo-label"
     does = "fused, adapted to its own pseudo-labels"
     adapts = True

@@ -6,5 +6,7 @@ from interactron.methods.base import Method
 
 
 class SingleFrame(Method):
+    """The pretrained detector on frame 0."""
+
     name = "single-frame"
     does = "the detector on frame 0 alone"

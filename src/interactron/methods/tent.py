@@ -21,6 +21,8 @@ def query_entropy(logits: Tensor) -> Tensor:
 
 
 class Tent(Method):
+    """One entropy step on the decoder's LayerNorms over a random trajectory's frames."""
+
     name = "tent"
     does = "adapted by TENT (one entropy step)"
     adapts = True
