@@ -40,3 +40,19 @@ def test_shipped_files_are_small() -> None:
     total = sum(f.stat().st_size for f in Path(CPU).rglob("*") if f.is_file()
                 and "features" not in f.parts)
     assert total < 50e6
+
+
+def test_stage_keys_do_not_move_with_the_config_layout() -> None:
+    """Keys as the code before the `adapt:` section computed them (the values are that code's),
+    so a study made then keeps its finished stages."""
+    from interactron.reproduce import train_key
+
+    old_run = load_config(CPU / "interactron" / "config.yaml")  # train.alpha, no adapt:
+    assert train_key(old_run, "interactron", "digest") == "0832aac9dddf4442"
+    assert train_key(load_config(PRESETS["cpu"]), "interactron", "digest") == "0832aac9dddf4442"
+    smoke = PRESETS["smoke"]
+    key = train_key(load_config(smoke), "multi-frame", "x")
+    assert train_key(load_config(smoke, ["adapt.alpha=0.1"]), "multi-frame", "x") == \
+        "776e8de5ebd0be1b" != key
+    test_only = ["adapt.tent_lr=0.5", "adapt.pseudo_lr=0.5", "adapt.at_test=false"]
+    assert train_key(load_config(smoke, test_only), "multi-frame", "x") == key

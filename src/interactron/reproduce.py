@@ -21,7 +21,7 @@ from typing import Any
 
 from interactron import atomic
 from interactron.checkpoint import SHIPPED
-from interactron.config import Config, load_config
+from interactron.config import MOVED, Config, load_config
 from interactron.data.store import Store, StoreError, sha256, store_identity
 from interactron.methods import TRAINABLE
 
@@ -30,13 +30,13 @@ PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "sm
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
              "frames")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
-TEST_ONLY = ("at_test", "pseudo_threshold", "pseudo_lr", "tent_lr")  # adapt knobs training
-# never reads: evaluations use the preset's, whatever the checkpoint says
+BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr")  # the test-time baselines' knobs:
+# training never reads them, evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = {"store", "train.out", "train.detector", "pretrain.out", "collect.workers",
             "pretrain.threads", "train.threads", "pretrain.log_every", "train.log_every",
             "pretrain.checkpoint_every", "train.checkpoint_every", "pretrain.eval_every",
-            "train.eval_every", *(f"adapt.{k}" for k in TEST_ONLY)}
+            "train.eval_every", "test_time"}  # test_time: the baselines' steps (BASELINE_STEPS)
 
 
 class ReproduceError(RuntimeError):
@@ -44,8 +44,17 @@ class ReproduceError(RuntimeError):
 
 
 def identity(cfg: Config) -> dict[str, Any]:
-    """The config without its volatile parts (paths, cadence, threads)."""
+    """The config without its volatile parts (paths, cadence, threads), hashed in the layout
+    it had before keys moved (:data:`~interactron.config.MOVED`, put back): a study made
+    before a move keeps its keys, so its finished stages stay finished."""
     out = cfg.to_dict()
+    for old, new in MOVED.items():
+        (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
+        out.setdefault(old_section, {})[old_key] = out[new_section].pop(new_key)
+    adapt = out.pop("adapt")
+    del adapt["at_test"]  # read at test time only
+    if adapt:  # keys added to the section since: part of the identity
+        out["adapt"] = adapt
     for dotted in VOLATILE:
         *parents, leaf = dotted.split(".")
         d = out
@@ -292,14 +301,14 @@ class Study:
         test-time settings."""
         from interactron.metrics import evaluate_checkpoint
 
-        knobs = {k: getattr(self.cfg.adapt, k) for k in TEST_ONLY if k != "at_test"}
+        knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
         return evaluate_checkpoint(checkpoint, store, seed, as_method,
-                                   {**knobs, **({} if adapt else {"at_test": False})},
+                                   {**knobs, "at_test": adapt},
                                    self.cfg.train.feature_dtype, self.progress)
 
     def eval_key(self, *parts: Any) -> str:
         """The key of an evaluation: what it evaluates and the preset's test-time knobs."""
-        return stage_key("eval", *parts, {k: getattr(self.cfg.adapt, k) for k in TEST_ONLY})
+        return stage_key("eval", *parts, {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS})
 
     # --- the study -------------------------------------------------------------------------
     def run(self) -> Path:
