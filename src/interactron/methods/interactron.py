@@ -27,6 +27,7 @@ from interactron.methods.base import (
     frame,
     task_slice,
 )
+from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 
@@ -57,10 +58,31 @@ class Interactron(SupervisorMethod):
 
     def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
         """∇θ L_ada^φ(θ, Fᵢ) of every task (leading dim B); differentiable if ``create_graph``."""
-        ref_dim = 0 if frames.ref is not None else None
-        grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
-                     randomness="different")(theta, frames.memory, frames.ref)
+        if attention.fast_enabled():
+            grads = self.batched_inner_gradients(theta, frames, create_graph)
+        else:  # today's reference: per-task gradients by torch.func
+            ref_dim = 0 if frames.ref is not None else None
+            grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
+                         randomness="different")(theta, frames.memory, frames.ref)
         return grads if create_graph else {k: g.detach() for k, g in grads.items()}
+
+    def batched_inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool
+                                ) -> Params:
+        """The same gradients by plain autograd: θ expanded to one (stride-0) copy a task, the
+        supervisor run once on the whole batch, and ∇ of Σᵢ L_ada(θ⁽ⁱ⁾, Fᵢ) taken w.r.t. the
+        copies (task i's loss depends on its copy only). Plain autograd is what lets the
+        supervisor use the fused, twice-differentiable attention (models/attention.py)."""
+        b = frames.memory.shape[0]
+        with torch.enable_grad():
+            if not create_graph:  # a first-order step: a graph from fresh leaves only
+                theta = {k: v.detach().requires_grad_() for k, v in theta.items()}
+            copies = {k: v.expand(b, *v.shape) for k, v in theta.items()}
+            out = self.decode(copies, frames, per_task=True)
+            loss = self.supervisor.learned_loss(self.supervisor.pooled(frames.memory),
+                                                out["embed"], out["logits"], out["boxes"])
+            grads = torch.autograd.grad(loss.sum(), list(copies.values()),
+                                        create_graph=create_graph)
+        return dict(zip(copies, grads, strict=True))
 
     def inner_step(self, theta: Params, grads: Params) -> Params:
         """θᵢ = θ − α gᵢ (each element of α gᵢ clipped to ±inner_clip where that is set)."""

@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
+from interactron.models.attention import attention
 
 
 class Block(nn.Module):
@@ -35,11 +36,8 @@ class Block(nn.Module):
         b, t, w = x.shape
         h = self.n_heads
         q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
-        att = (q @ k.transpose(-2, -1)) * (w // h) ** -0.5  # written out: twice differentiable
-        if mask is not None:  # True = may attend
-            att = att.masked_fill(~mask, float("-inf"))
-        att = F.dropout(att.softmax(-1), self.dropout, self.training)
-        x = x + self.drop(self.proj((att @ v).transpose(1, 2).reshape(b, t, w)))
+        att = attention(q, k, v, mask, self.dropout, self.training)  # twice differentiable
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
         return x + self.drop(self.mlp(self.ln2(x)))
 
 

@@ -1,0 +1,214 @@
+"""Scaled dot-product attention whose backward pass is itself differentiable, in few passes.
+
+Second-order MAML differentiates the supervisor's attention twice: once for the inner step
+(θᵢ = θ − α ∇θ L_ada, graph kept) and once more for the outer gradients. Written out as
+``softmax(q kᵀ/√d) v``, autograd records every element-wise step of the first backward and
+replays a generic derivative of each in the second, many passes over (heads × T × T) tensors
+and many fresh allocations of that size. Here the first backward is one
+:class:`torch.autograd.Function` (:class:`_AttentionBackward`) whose own backward is written
+out by hand: the same matrix products autograd does, but a handful of in-place element-wise
+passes instead of dozens, and only P (the probabilities), X = dP − rowsum(P ⊙ dP) and the
+dropout mask kept between the passes.
+
+The forward is the written-out attention, op for op (same values, same random draws); the
+first derivatives are autograd's, op for op (so a first-order step, e.g. at test time, gives
+the same numbers); only the second derivatives are computed differently, equal to round-off.
+
+``reference()`` switches back to today's written-out implementation (benchmarks compare the
+two in one process). Under ``torch.func`` transforms (vmap, grad) the written-out version is
+used as well: these kernels are for plain autograd.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+_fast = True
+
+
+def fast_enabled() -> bool:
+    """Whether the fused kernels (and the un-vmapped inner step that uses them) are on."""
+    return _fast
+
+
+@contextlib.contextmanager
+def reference() -> Iterator[None]:
+    """Run the written-out (pre-fusion) implementation inside the block: for benchmarks and
+    equality tests against today's numbers."""
+    global _fast
+    old, _fast = _fast, False
+    try:
+        yield
+    finally:
+        _fast = old
+
+
+def _under_functorch(x: Tensor) -> bool:
+    return torch._C._functorch.is_functorch_wrapped_tensor(x)
+
+
+def written_out(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, dropout: float,
+                training: bool) -> Tensor:
+    """softmax(q kᵀ/√d) v as plain tensor ops (autograd differentiates it any number of times)."""
+    att = (q @ k.transpose(-2, -1)) * q.shape[-1] ** -0.5
+    if mask is not None:  # True = may attend
+        att = att.masked_fill(~mask, float("-inf"))
+    return F.dropout(att.softmax(-1), dropout, training) @ v
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None,
+              dropout: float = 0.0, training: bool = False) -> Tensor:
+    """Multi-head attention ``softmax(q kᵀ/√d + mask) v`` with dropout on the probabilities.
+
+    ``q`` (..., T, d), ``k``/``v`` (..., S, d); ``mask`` (T, S) bool, True = may attend.
+    Values, random draws and first derivatives are those of :func:`written_out`.
+    """
+    if not _fast or _under_functorch(q):
+        return written_out(q, k, v, mask, dropout, training)
+    p = dropout if training else 0.0
+    blocked = None if mask is None else ~mask
+    if not (torch.is_grad_enabled() and (q.requires_grad or k.requires_grad
+                                         or v.requires_grad)):
+        with torch.no_grad():
+            return _forward(q, k, v, blocked, p)[0]
+    return _Attention.apply(q, k, v, blocked, p)[0]
+
+
+def _forward(q: Tensor, k: Tensor, v: Tensor, blocked: Tensor | None, p: float
+             ) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Output, probabilities P and the dropout noise (0 or 1/(1-p); None without dropout),
+    in place where the written-out version allocates (its values, bit for bit)."""
+    att = q @ k.transpose(-2, -1)
+    att.mul_(q.shape[-1] ** -0.5)
+    if blocked is not None:
+        att.masked_fill_(blocked, float("-inf"))
+    torch.ops.aten._softmax.out(att, -1, False, out=att)
+    if p > 0:  # F.dropout's draw: noise = bernoulli(1 - p) / (1 - p), out = P * noise
+        noise = torch.empty_like(att).bernoulli_(1 - p).div_(1 - p)
+        y = (att * noise) @ v
+    else:
+        noise, y = None, att @ v
+    return y, att, noise
+
+
+def _dropped(prob: Tensor, noise: Tensor | None) -> Tensor:
+    """P ⊙ noise (the dropout's 0 or 1/(1-p)), the forward's values."""
+    return prob if noise is None else prob * noise
+
+
+def _undrop_(grad: Tensor, noise: Tensor | None) -> Tensor:
+    """grad ⊙ noise in place (autograd's derivative of the dropout)."""
+    return grad if noise is None else grad.mul_(noise)
+
+
+def _t(x: Tensor) -> Tensor:
+    return x.transpose(-2, -1)
+
+
+class _Attention(torch.autograd.Function):
+    """(q, k, v) -> (y, P). P is an output only so that the second-order pass can send P's
+    cotangent back here, where it joins y's before the softmax and QKᵀ are differentiated."""
+
+    @staticmethod
+    def forward(ctx, q, k, v, blocked, p):
+        y, prob, noise = _forward(q, k, v, blocked, p)
+        ctx.save_for_backward(q, k, v, prob, y, noise)
+        ctx.set_materialize_grads(False)
+        return y, prob
+
+    @staticmethod
+    def backward(ctx, gy, gprob):
+        q, k, v, prob, y, noise = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph: a backward that is itself differentiable
+            if gprob is not None:
+                raise RuntimeError("attention: third derivatives are not implemented")
+            if gy is None:
+                return None, None, None, None, None
+            dq, dk, dv = _AttentionBackward.apply(q, k, v, prob, y, gy, noise)
+            return dq, dk, dv, None, None
+        dq, dk, dv, _ = _first_backward(q, k, v, prob, gy, noise, gprob)
+        return dq, dk, dv, None, None
+
+
+def _first_backward(q: Tensor, k: Tensor, v: Tensor, prob: Tensor, gy: Tensor | None,
+                    noise: Tensor | None, gprob: Tensor | None
+                    ) -> tuple[Tensor | None, Tensor | None, Tensor | None, Tensor]:
+    """Autograd's derivative of the written-out attention (its ops, its order), with an extra
+    cotangent ``gprob`` on P; also returns dP (the softmax input's cotangent before the
+    softmax backward), which the differentiable version keeps."""
+    dv = None
+    if gy is not None:
+        dv = _t(_dropped(prob, noise)) @ gy
+        dprob = _undrop_(gy @ _t(v), noise)
+        if gprob is not None:
+            dprob.add_(gprob)
+    elif gprob is not None:
+        dprob = gprob.clone()
+    else:
+        return None, None, None, prob.new_zeros(())
+    ds = torch._softmax_backward_data(dprob, prob, -1, prob.dtype)
+    ds.mul_(q.shape[-1] ** -0.5)
+    return ds @ k, _t(_t(q) @ ds), dv, dprob
+
+
+class _AttentionBackward(torch.autograd.Function):
+    """(q, k, v, P, gy) -> (dq, dk, dv): the first backward, differentiable by hand.
+
+    With s = 1/√d, noise the dropout's, dP = (gy vᵀ) ⊙ noise, D = rowsum(P ⊙ dP) (= rowsum(gy ⊙
+    y)), X = dP − D, dS = s P ⊙ X: dq = dS k, dk = dSᵀ q, dv = (P ⊙ noise)ᵀ gy.
+    """
+
+    @staticmethod
+    def forward(ctx, q, k, v, prob, y, gy, noise):
+        dq, dk, dv, dprob = _first_backward(q, k, v, prob, gy, noise, None)
+        d = (gy * y).sum(-1, keepdim=True)
+        x = dprob.sub_(d)  # X = dP − D, in place: dP is not needed any more
+        ctx.save_for_backward(q, k, v, prob, gy, noise, x, d)
+        ctx.set_materialize_grads(False)
+        return dq, dk, dv
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gdq, gdk, gdv):
+        q, k, v, prob, gy, noise, x, d = ctx.saved_tensors
+        s = q.shape[-1] ** -0.5
+        none = (None, None)
+        # through dq = dS k and dk = dSᵀ q: the cotangent of dS (G) and the k / q terms
+        g = None
+        gq = gk = None
+        if gdq is not None or gdk is not None:
+            ds = prob.mul(x).mul_(s)
+            if gdq is not None:
+                g = (gdq * s) @ _t(k)
+                gk = _t(ds) @ gdq
+            if gdk is not None:
+                gqk = (q * s) @ _t(gdk)
+                g = gqk if g is None else g.add_(gqk)
+                del gqk
+                gq = ds @ gdk
+            del ds
+        gprob = gdprob = None
+        if g is not None:
+            # dS = s P ⊙ (dP − rowsum(P ⊙ dP)): with G = s · cot(dS) (already scaled),
+            # cot(dP) = P ⊙ (G − E), cot(P) = (G − E) ⊙ X − E ⊙ D, E = rowsum(G ⊙ P)
+            e = (g * prob).sum(-1, keepdim=True)
+            gdprob = torch._softmax_backward_data(g, prob, -1, prob.dtype)
+            gprob = g.sub_(e).mul_(x).sub_(e * d)
+            _undrop_(gdprob, noise)  # dP = (gy vᵀ) ⊙ noise
+        ggy = gv = None
+        if gdprob is not None:  # through gy vᵀ
+            ggy = gdprob @ v
+            gv = _t(gdprob) @ gy
+        if gdv is not None:  # through dv = (P ⊙ noise)ᵀ gy
+            pd = _dropped(prob, noise)
+            ggy = pd @ gdv if ggy is None else ggy.add_(pd @ gdv)
+            del pd
+            gpd = _undrop_(gy @ _t(gdv), noise)
+            gprob = gpd if gprob is None else gprob.add_(gpd)
+        return (gq, gk, gv, gprob, None, ggy, *none)
