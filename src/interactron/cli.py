@@ -258,6 +258,9 @@ def train(
     interactron train ...` the N processes split each batch (train.batch_size is the whole
     batch) and apply the same updates; rank 0 writes the run.
     """
+    from interactron.allocator import keep_freed_memory
+
+    keep_freed_memory()  # big tensors reuse freed memory: no kernel zeroing (allocator.py)
     from interactron.checkpoint import CheckpointError
     from interactron.data.store import StoreError
     from interactron.distributed import DeviceError

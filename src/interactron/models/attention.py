@@ -137,7 +137,7 @@ class _Attention(torch.autograd.Function):
 
 
 def _first_backward(q: Tensor, k: Tensor, v: Tensor, prob: Tensor, gy: Tensor | None,
-                    noise: Tensor | None, gprob: Tensor | None
+                    noise: Tensor | None, gprob: Tensor | None, keep_dprob: bool = False
                     ) -> tuple[Tensor | None, Tensor | None, Tensor | None, Tensor]:
     """Autograd's derivative of the written-out attention (its ops, its order), with an extra
     cotangent ``gprob`` on P; also returns dP (the softmax input's cotangent before the
@@ -152,7 +152,11 @@ def _first_backward(q: Tensor, k: Tensor, v: Tensor, prob: Tensor, gy: Tensor | 
         dprob = gprob.clone()
     else:
         return None, None, None, prob.new_zeros(())
-    ds = torch._softmax_backward_data(dprob, prob, -1, prob.dtype)
+    if keep_dprob:
+        ds = torch._softmax_backward_data(dprob, prob, -1, prob.dtype)
+    else:  # the same kernel, written over dP (each row is read before it is written)
+        ds = torch.ops.aten._softmax_backward_data.out(dprob, prob, -1, prob.dtype,
+                                                       grad_input=dprob)
     ds.mul_(q.shape[-1] ** -0.5)
     return ds @ k, _t(_t(q) @ ds), dv, dprob
 
@@ -166,7 +170,7 @@ class _AttentionBackward(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, q, k, v, prob, y, gy, noise):
-        dq, dk, dv, dprob = _first_backward(q, k, v, prob, gy, noise, None)
+        dq, dk, dv, dprob = _first_backward(q, k, v, prob, gy, noise, None, True)
         d = (gy * y).sum(-1, keepdim=True)
         x = dprob.sub_(d)  # X = dP − D, in place: dP is not needed any more
         ctx.save_for_backward(q, k, v, prob, gy, noise, x, d)
@@ -180,17 +184,18 @@ class _AttentionBackward(torch.autograd.Function):
         s = q.shape[-1] ** -0.5
         none = (None, None)
         # through dq = dS k and dk = dSᵀ q: the cotangent of dS (G) and the k / q terms
-        g = None
-        gq = gk = None
+        g = gq = gk = None
         if gdq is not None or gdk is not None:
             ds = prob.mul(x).mul_(s)
-            if gdq is not None:
+            if gdq is not None and gdk is not None:  # gdq kᵀ + q gdkᵀ as one product
+                g = torch.cat([gdq, q], -1).mul_(s) @ _t(torch.cat([k, gdk], -1))
+            elif gdq is not None:
                 g = (gdq * s) @ _t(k)
+            else:
+                g = (q * s) @ _t(gdk)
+            if gdq is not None:
                 gk = _t(ds) @ gdq
             if gdk is not None:
-                gqk = (q * s) @ _t(gdk)
-                g = gqk if g is None else g.add_(gqk)
-                del gqk
                 gq = ds @ gdk
             del ds
         gprob = gdprob = None
@@ -209,6 +214,11 @@ class _AttentionBackward(torch.autograd.Function):
             pd = _dropped(prob, noise)
             ggy = pd @ gdv if ggy is None else ggy.add_(pd @ gdv)
             del pd
-            gpd = _undrop_(gy @ _t(gdv), noise)
-            gprob = gpd if gprob is None else gprob.add_(gpd)
+            if gprob is not None and noise is None:  # accumulate gy gdvᵀ in place
+                t, n, dh = gprob.shape[-2], gprob.shape[-1], gy.shape[-1]
+                gprob.view(-1, t, n).baddbmm_(gy.reshape(-1, t, dh),
+                                              gdv.reshape(-1, n, dh).transpose(1, 2))
+            else:
+                gpd = _undrop_(gy @ _t(gdv), noise)
+                gprob = gpd if gprob is None else gprob.add_(gpd)
         return (gq, gk, gv, gprob, None, ggy, *none)
