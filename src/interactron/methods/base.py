@@ -20,6 +20,7 @@ from torch.func import functional_call, grad, vmap
 from interactron import distributed
 from interactron.config import Config
 from interactron.data.features import TaskFrames
+from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import Supervisor
@@ -93,6 +94,10 @@ class Method(nn.Module):
 
     def decode(self, params: Params, frames: TaskFrames, per_task: bool) -> dict[str, Any]:
         """Outputs (B, F, Q, ·) for every frame; ``per_task``: params carry a leading B dim."""
+        if frames.memory.shape[0] == 1 and attention.fast_enabled():  # one task: no vmap
+            one = {k: v[0] for k, v in params.items()} if per_task else params
+            return _lead(self.decode_task(one, frames.memory[0], None if frames.ref is None
+                                          else frames.ref[0]))
         ref_dim = 0 if frames.ref is not None else None
         return vmap(self.decode_task, in_dims=(0 if per_task else None, 0, ref_dim),
                     randomness="different")(params, frames.memory, frames.ref)
@@ -181,6 +186,14 @@ def sgd_step(loss: Callable[[Params, Tensor, Tensor | None], Tensor], params: Pa
     with torch.enable_grad():
         grads = vmap(grad(loss), in_dims=(None, 0, ref_dim))(params, frames.memory, frames.ref)
     return {k: v - lr * grads[k].detach() for k, v in params.items()}
+
+
+def _lead(out: dict[str, Any]) -> dict[str, Any]:
+    """One task's outputs with the leading task dim (of size 1) that vmap would add."""
+    res: dict[str, Any] = {key: out[key][None] for key in ("logits", "boxes", "embed")}
+    if "aux" in out:
+        res["aux"] = [_lead(a) for a in out["aux"]]
+    return res
 
 
 def frame(out: dict[str, Any], k: int) -> dict[str, Any]:

@@ -262,7 +262,34 @@ class Interactron(SupervisorMethod):
     def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
         if not self.learned_policy:
             return super().next_action(frames, rng)
-        return int(self.policy_logits(frames.to(self.device))[0, -1].argmax())
+        frames = frames.to(self.device)
+        if attention.fast_enabled() and not self.training and frames.memory.shape[0] == 1:
+            return int(self.episode_policy_logits(frames).argmax())
+        return int(self.policy_logits(frames)[0, -1].argmax())
+
+    @torch.no_grad()
+    def episode_policy_logits(self, frames: TaskFrames) -> Tensor:
+        """``policy_logits(frames)[0, -1]`` of one episode seen one frame more than at the
+        last call: the earlier frames' decoder outputs and supervisor keys / values are kept
+        (the policy is block-causal, they do not change), so only the new frame is decoded and
+        run. Recomputed from frame 0 whenever the earlier frames or any weight changed."""
+        n, ref = frames.memory.shape[1], frames.ref
+        weights = [*self.theta().values(), *self.supervisor.parameters()]
+        key = [(w.data_ptr(), w._version) for w in weights]
+        c, start, past = getattr(self, "_episode", None), 0, None
+        if (c is not None and c["key"] == key and c["frames"] == n - 1
+                and torch.equal(c["memory"], frames.memory[:, :n - 1])
+                and (ref is None or torch.equal(c["ref"], ref[:, :n - 1]))):
+            start, past = n - 1, c["past"]
+        for f in range(start, n):
+            one = TaskFrames(frames.memory[:, f:f + 1], None if ref is None else ref[:, f:f + 1],
+                             [])
+            out = self.decode(self.theta(), one, per_task=False)
+            logits, past = self.supervisor.policy_step(past, f, self.image_tokens(one),
+                                                       out["embed"], out["logits"], out["boxes"])
+        self._episode = {"key": key, "frames": n, "memory": frames.memory.clone(),
+                         "ref": None if ref is None else ref.clone(), "past": past}
+        return logits[0]
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
                          ) -> list[list[int]] | None:

@@ -40,6 +40,19 @@ class Block(nn.Module):
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
         return x + self.drop(self.mlp(self.ln2(x)))
 
+    def step(self, x: Tensor, past: tuple[Tensor, Tensor] | None
+             ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        """``forward`` for one more block of tokens that sees the earlier blocks' keys and
+        values ``past`` (and itself), as under a block-causal mask; returns them extended."""
+        b, t, w = x.shape
+        h = self.n_heads
+        q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
+        if past is not None:
+            k, v = torch.cat([past[0], k], 2), torch.cat([past[1], v], 2)
+        att = attention(q, k, v, None, self.dropout, self.training)
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
+        return x + self.drop(self.mlp(self.ln2(x))), (k, v)
+
 
 def head(width: int, out: int, layers: int) -> nn.Sequential:
     """``layers`` linear layers of hidden size ``width`` separated by GELU."""
@@ -93,16 +106,19 @@ class Supervisor(nn.Module):
         m = F.adaptive_avg_pool2d(m, self.pool).flatten(2).transpose(1, 2)
         return m.reshape(*lead, self.image_tokens, d)
 
-    def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+    def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
+               first: int = 0) -> Tensor:
         """Frame-major input sequence (B, F·(P+Q), width) with positions added.
 
-        ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·).
+        ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·);
+        ``first``: the index of the first of these frames in the task.
         """
         b, f = images.shape[:2]
         img = self.image_embed(images)
         det = self.det_embed(torch.cat([embed, logits, boxes], -1))
         x = torch.cat([img, det], 2).reshape(b, f * self.frame_tokens, -1)
-        return self.drop(x + self.pos[: x.shape[1]])
+        start = first * self.frame_tokens
+        return self.drop(x + self.pos[start:start + x.shape[1]])
 
     def encode(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         for block in self.blocks:
@@ -145,6 +161,27 @@ class Supervisor(nn.Module):
         x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)
         out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
         return self.policy_head(out)
+
+    def policy_step(self, past: list[tuple[Tensor, Tensor]] | None, frame: int, images: Tensor,
+                    embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> tuple[Tensor, list[tuple[Tensor, Tensor]]]:
+        """:meth:`policy`'s logits (B, A) after frame ``frame`` from that frame alone (inputs
+        (B, 1, ·, ·)) and ``past``, every block's keys and values of the frames before it (None
+        for frame 0); returns them with this frame's added. Frame f's tokens and policy token f
+        form one block that sees the blocks before it and itself: exactly the block-causal mask
+        of :meth:`policy_mask`, so the earlier frames need not be run again (equal to round-off:
+        the sums run over the same terms in another order)."""
+        b = images.shape[0]
+        if frame >= len(self.policy_tokens):
+            raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got frame "
+                             f"{frame}")
+        x = self.tokens(images, embed, logits, boxes, first=frame)
+        x = torch.cat([x, self.policy_tokens[frame:frame + 1][None].expand(b, -1, -1)], 1)
+        kv = []
+        for i, block in enumerate(self.blocks):
+            x, new = block.step(x, None if past is None else past[i])
+            kv.append(new)
+        return self.policy_head(self.ln_f(x[:, -1])), kv
 
     def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
              ) -> tuple[Tensor, Tensor]:
