@@ -67,24 +67,30 @@ def ours_looped(method, cache, tasks, states) -> list[torch.Tensor]:
     return total
 
 
-def authors_way(method, store, tasks, states, n: int, m: int) -> list[torch.Tensor]:
-    """``n``, ``m``: the batch's frame-0 and total box counts (the loss normalisers)."""
+def authors_way(method, store, tasks, states, n: int, m: int, images=None, targets=None
+                ) -> list[torch.Tensor]:
+    """``n``, ``m``: the batch's frame-0 and total box counts (the loss normalisers).
+    ``images``/``targets`` (one (F, H, W, 3) uint8 array and F targets a task): synthetic
+    frames instead of the store's (benchmarks/speed.py, at the paper size)."""
     from interactron.data.datasets import target_from_frame
 
     total = None
-    for t, s in zip(tasks, states, strict=True):
-        task = store.task("train", t)
-        fr = [task.frame(k) for k in s]  # decoded from the store each step
-        images = np.stack([f.rgb for f in fr])
-        targets = [target_from_frame(f, store.image_size) for f in fr]
-        theta_i = method.adapt(method.theta(), method.encode_frames(images),  # pass 1
+    for i, t in enumerate(tasks):
+        if images is not None:
+            frames, goals = images[i], targets[i]
+        else:
+            task = store.task("train", t)
+            fr = [task.frame(k) for k in states[i]]  # decoded from the store each step
+            frames = np.stack([f.rgb for f in fr])
+            goals = [target_from_frame(f, store.image_size) for f in fr]
+        theta_i = method.adapt(method.theta(), method.encode_frames(frames),  # pass 1
                                 create_graph=True)
-        first = method.encode_frames(images[:1])  # pass 2: frame 0 again
+        first = method.encode_frames(frames[:1])  # pass 2: frame 0 again
         out0 = method.decode(theta_i, first, per_task=True)
-        loss_theta = method.detection_loss(frame(out0, 0), targets[:1])
-        out = method.decode(theta_i, method.encode_frames(images), per_task=True)  # pass 3
-        loss_phi = method.detection_loss(flat(out), targets)
-        g = grads_of(method, loss_theta, loss_phi, *box_weights(targets, n, m))
+        loss_theta = method.detection_loss(frame(out0, 0), goals[:1])
+        out = method.decode(theta_i, method.encode_frames(frames), per_task=True)  # pass 3
+        loss_phi = method.detection_loss(flat(out), goals)
+        g = grads_of(method, loss_theta, loss_phi, *box_weights(goals, n, m))
         total = g if total is None else [a + b for a, b in zip(total, g, strict=True)]
     return total
 
