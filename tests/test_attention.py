@@ -154,3 +154,15 @@ def test_keep_freed_memory() -> None:
     from interactron.allocator import keep_freed_memory
 
     assert keep_freed_memory() is keep_freed_memory()
+
+
+def test_gelu_gradcheck_gradgradcheck_and_values() -> None:
+    x = torch.randn(3, 7, dtype=torch.float64, requires_grad=True) * 3
+    x = x.detach().requires_grad_()
+    assert gradcheck(attention.gelu, (x,))
+    assert gradgradcheck(attention.gelu, (x,))
+    y = torch.randn(4, 9, requires_grad=True)
+    gy = torch.randn(4, 9)
+    assert torch.equal(attention.gelu(y), torch.nn.functional.gelu(y))
+    assert torch.equal(torch.autograd.grad(attention.gelu(y), y, gy)[0],
+                       torch.autograd.grad(torch.nn.functional.gelu(y), y, gy)[0])

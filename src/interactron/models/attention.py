@@ -222,3 +222,55 @@ class _AttentionBackward(torch.autograd.Function):
                 gpd = _undrop_(gy @ _t(gdv), noise)
                 gprob = gpd if gprob is None else gprob.add_(gpd)
         return (gq, gk, gv, gprob, None, ggy, *none)
+
+
+# --- GELU ---------------------------------------------------------------------------------
+_INV_SQRT_2PI = (2 * torch.pi) ** -0.5
+
+
+def gelu(x: Tensor) -> Tensor:
+    """Exact (erf) GELU, ``F.gelu``'s values and first derivative, with a hand-written second
+    derivative (gelu''(x) = φ(x)(2 − x²)) in a few in-place passes instead of autograd's."""
+    if not _fast or _under_functorch(x) or not (torch.is_grad_enabled() and x.requires_grad):
+        return F.gelu(x)
+    return _Gelu.apply(x)
+
+
+class GELU(torch.nn.Module):
+    """``nn.GELU()`` (no parameters: the same state-dict keys) using :func:`gelu`."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return gelu(x)
+
+
+class _Gelu(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x):
+        ctx.save_for_backward(x)
+        return F.gelu(x)
+
+    @staticmethod
+    def backward(ctx, gy):
+        (x,) = ctx.saved_tensors
+        if torch.is_grad_enabled():
+            return _GeluBackward.apply(x, gy)
+        return torch.ops.aten.gelu_backward(gy, x)
+
+
+class _GeluBackward(torch.autograd.Function):
+    """(x, gy) -> gy · gelu'(x), autograd's kernel; differentiable once more by hand."""
+
+    @staticmethod
+    def forward(ctx, x, gy):
+        ctx.save_for_backward(x, gy)
+        return torch.ops.aten.gelu_backward(gy, x)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, ggx):
+        x, gy = ctx.saved_tensors
+        ggy = torch.ops.aten.gelu_backward(ggx, x)  # ggx · gelu'(x)
+        sq = x * x
+        gx = sq.mul(-0.5).exp_().mul_(_INV_SQRT_2PI)  # φ(x)
+        gx.mul_(sq.neg_().add_(2)).mul_(gy).mul_(ggx)  # φ(x)(2 − x²) · gy · ggx
+        return gx, ggy

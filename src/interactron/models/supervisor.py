@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
-from interactron.models.attention import attention
+from interactron.models.attention import GELU, attention
 
 
 class Block(nn.Module):
@@ -28,7 +28,7 @@ class Block(nn.Module):
         self.n_heads, self.dropout = n_heads, dropout
         self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.qkv, self.proj = nn.Linear(width, 3 * width), nn.Linear(width, width)
-        self.mlp = nn.Sequential(nn.Linear(width, mlp_ratio * width), nn.GELU(),
+        self.mlp = nn.Sequential(nn.Linear(width, mlp_ratio * width), GELU(),
                                  nn.Linear(mlp_ratio * width, width))
         self.drop = nn.Dropout(dropout)
 
@@ -60,7 +60,7 @@ def head(width: int, out: int, layers: int) -> nn.Sequential:
     for i in range(layers):
         mods.append(nn.Linear(width, out if i == layers - 1 else width))
         if i < layers - 1:
-            mods.append(nn.GELU())
+            mods.append(GELU())
     return nn.Sequential(*mods)
 
 
