@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
-from interactron.models.attention import GELU, attention
+from interactron.models.attention import GELU, attention, fast_enabled
 
 
 class Block(nn.Module):
@@ -38,6 +38,20 @@ class Block(nn.Module):
         q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
         att = attention(q, k, v, mask, self.dropout, self.training)  # twice differentiable
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
+        return x + self.drop(self.mlp(self.ln2(x)))
+
+    def rows_forward(self, x: Tensor, rows: Tensor) -> Tensor:
+        """``forward(x)[:, rows]`` (no mask) computing only those rows: every token is still a
+        key and a value, but only the rows' queries, projection and MLP are run."""
+        b, t, w = x.shape
+        h, n = self.n_heads, len(rows)
+        hx = self.ln1(x)
+        q = F.linear(hx[:, rows], self.qkv.weight[:w], self.qkv.bias[:w])
+        k, v = F.linear(hx, self.qkv.weight[w:], self.qkv.bias[w:]).reshape(
+            b, t, 2, h, w // h).permute(2, 0, 3, 1, 4)
+        att = attention(q.reshape(b, n, h, w // h).transpose(1, 2), k, v, None, self.dropout,
+                        self.training)
+        x = x[:, rows] + self.drop(self.proj(att.transpose(1, 2).reshape(b, n, w)))
         return x + self.drop(self.mlp(self.ln2(x)))
 
     def step(self, x: Tensor, past: tuple[Tensor, Tensor] | None
@@ -134,7 +148,17 @@ class Supervisor(nn.Module):
     def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
                      ) -> Tensor:
         """L_ada per task (B,): the L2 norm of the loss head over every detection token."""
-        out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
+        if not fast_enabled():  # today's: every token through every block
+            out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
+            return self.loss_head(out).flatten(1).norm(dim=1)
+        # the last block's image-token outputs are never read: run it for detection tokens only
+        b, f = images.shape[:2]
+        x = self.tokens(images, embed, logits, boxes)
+        for block in self.blocks[:-1]:
+            x = block(x)
+        det = (torch.arange(f, device=x.device)[:, None] * self.frame_tokens + self.image_tokens
+               + torch.arange(self.det_tokens, device=x.device)).flatten()
+        out = self.ln_f(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
         return self.loss_head(out).flatten(1).norm(dim=1)
 
     def policy_mask(self, frames: int) -> Tensor:
