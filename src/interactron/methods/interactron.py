@@ -29,6 +29,7 @@ from interactron.methods.base import (
     frame,
     task_slice,
 )
+from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 
@@ -72,10 +73,31 @@ class Interactron(SupervisorMethod):
 
     def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
         """∇θ L_ada^φ(θ, Fᵢ) of every task (leading dim B); differentiable if ``create_graph``."""
-        ref_dim = 0 if frames.ref is not None else None
-        grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
-                     randomness="different")(theta, frames.memory, frames.ref)
+        if attention.fast_enabled():
+            grads = self.batched_inner_gradients(theta, frames, create_graph)
+        else:  # today's reference: per-task gradients by torch.func
+            ref_dim = 0 if frames.ref is not None else None
+            grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
+                         randomness="different")(theta, frames.memory, frames.ref)
         return grads if create_graph else {k: g.detach() for k, g in grads.items()}
+
+    def batched_inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool
+                                ) -> Params:
+        """The same gradients by plain autograd: θ expanded to one (stride-0) copy a task, the
+        supervisor run once on the whole batch, and ∇ of Σᵢ L_ada(θ⁽ⁱ⁾, Fᵢ) taken w.r.t. the
+        copies (task i's loss depends on its copy only). Plain autograd is what lets the
+        supervisor use the fused, twice-differentiable attention (models/attention.py)."""
+        b = frames.memory.shape[0]
+        with torch.enable_grad():
+            if not create_graph:  # a first-order step: a graph from fresh leaves only
+                theta = {k: v.detach().requires_grad_() for k, v in theta.items()}
+            copies = {k: v.expand(b, *v.shape) for k, v in theta.items()}
+            out = self.decode(copies, frames, per_task=True)
+            loss = self.supervisor.learned_loss(self.supervisor.pooled(frames.memory),
+                                                out["embed"], out["logits"], out["boxes"])
+            grads = torch.autograd.grad(loss.sum(), list(copies.values()),
+                                        create_graph=create_graph)
+        return dict(zip(copies, grads, strict=True))
 
     def inner_step(self, theta: Params, grads: Params) -> Params:
         """θᵢ = θ − α gᵢ (each element of α gᵢ clipped to ±inner_clip where that is set)."""
@@ -267,7 +289,34 @@ class Interactron(SupervisorMethod):
     def next_action(self, frames: TaskFrames | None, rng: np.random.Generator) -> int:
         if not self.learned_policy:
             return super().next_action(frames, rng)
-        return int(self.policy_logits(frames.to(self.device))[0, -1].argmax())
+        frames = frames.to(self.device)
+        if attention.fast_enabled() and not self.training and frames.memory.shape[0] == 1:
+            return int(self.episode_policy_logits(frames).argmax())
+        return int(self.policy_logits(frames)[0, -1].argmax())
+
+    @torch.no_grad()
+    def episode_policy_logits(self, frames: TaskFrames) -> Tensor:
+        """``policy_logits(frames)[0, -1]`` of one episode seen one frame more than at the
+        last call: the earlier frames' decoder outputs and supervisor keys / values are kept
+        (the policy is block-causal, they do not change), so only the new frame is decoded and
+        run. Recomputed from frame 0 whenever the earlier frames or any weight changed."""
+        n, ref = frames.memory.shape[1], frames.ref
+        weights = [*self.theta().values(), *self.supervisor.parameters()]
+        key = [(w.data_ptr(), w._version) for w in weights]
+        c, start, past = getattr(self, "_episode", None), 0, None
+        if (c is not None and c["key"] == key and c["frames"] == n - 1
+                and torch.equal(c["memory"], frames.memory[:, :n - 1])
+                and (ref is None or torch.equal(c["ref"], ref[:, :n - 1]))):
+            start, past = n - 1, c["past"]
+        for f in range(start, n):
+            one = TaskFrames(frames.memory[:, f:f + 1], None if ref is None else ref[:, f:f + 1],
+                             [])
+            out = self.decode(self.theta(), one, per_task=False)
+            logits, past = self.supervisor.policy_step(past, f, self.image_tokens(one),
+                                                       out["embed"], out["logits"], out["boxes"])
+        self._episode = {"key": key, "frames": n, "memory": frames.memory.clone(),
+                         "ref": None if ref is None else ref.clone(), "past": past}
+        return logits[0]
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
                          ) -> list[list[int]] | None:
