@@ -176,6 +176,11 @@ class AdaptConfig:
     # step sizes: the best of a grid on 200 training tasks (benchmarks/test_time_step.py)
     pseudo_lr: float = 0.001  # the pseudo-label step (adapted parameters)
     tent_lr: float = 0.1  # the TENT step (the decoder's LayerNorm affines)
+    view_threshold: float = 0.5  # view teacher: detections this confident vouch for a class
+    view_floor: float = 0.1  # ... mapped to frame 0's best query for it if it scores this
+    view_background: float = 0.0  # weight of the push of every other query towards background
+    view_lr: float = 0.003  # the view teacher's step: the best of a grid on the validation
+    # scenes (configs/cpu_val.yaml; benchmarks/test_time_step.py)
 
 
 @dataclass

@@ -30,7 +30,8 @@ PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "sm
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
              "frames")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
-BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr")  # the test-time baselines' knobs:
+BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
+                  "view_background", "view_lr")  # the test-time baselines' knobs:
 # training never reads them, evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = {"store", "train.out", "train.detector", "pretrain.out", "collect.workers",
@@ -52,7 +53,8 @@ def identity(cfg: Config) -> dict[str, Any]:
         (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
         out.setdefault(old_section, {})[old_key] = out[new_section].pop(new_key)
     adapt = out.pop("adapt")
-    del adapt["at_test"]  # read at test time only
+    for key in ("at_test", *BASELINE_STEPS):  # read at test time only
+        adapt.pop(key, None)
     if adapt:  # keys added to the section since: part of the identity
         out["adapt"] = adapt
     for dotted in VOLATILE:

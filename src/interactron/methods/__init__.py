@@ -15,6 +15,7 @@ from interactron.methods.multi_frame import MultiFrame
 from interactron.methods.pseudo_label import PseudoLabel
 from interactron.methods.single_frame import SingleFrame
 from interactron.methods.tent import Tent
+from interactron.methods.view_teacher import ViewTeacher
 from interactron.models.detr.criterion import SetCriterion, build_criterion
 from interactron.models.detr.detector import Detector
 
@@ -23,7 +24,8 @@ METHODS: dict[str, type[Method]] = {m.name: m for m in (SingleFrame, MultiFrame,
 TRAINABLE = tuple(name for name, m in METHODS.items() if m.uses_supervisor)
 # test-time baselines: built around a trained checkpoint (``of``), nothing of their own to train
 TEST_TIME: dict[str, tuple[type[Method], str]] = {
-    Tent.name: (Tent, "single-frame"), PseudoLabel.name: (PseudoLabel, "multi-frame")}
+    Tent.name: (Tent, "single-frame"), PseudoLabel.name: (PseudoLabel, "multi-frame"),
+    ViewTeacher.name: (ViewTeacher, "single-frame")}
 
 
 def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCriterion,
