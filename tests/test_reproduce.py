@@ -16,6 +16,7 @@ import matplotlib.image as mpimg
 from typer.testing import CliRunner
 
 from interactron.cli import app
+from interactron.report import LADDER
 from interactron.reproduce import ABLATIONS
 
 KILL_AFTER = "train multi-frame seed0"  # the stage after which the first run is killed
@@ -73,7 +74,16 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         image = mpimg.imread(report / png)
         assert image.ndim == 3 and min(image.shape[:2]) > 50, png
         assert f"({png})" in text
-    assert len(ABLATIONS) == 6
+    assert len(ABLATIONS) == 7
+    for store in ("smoke_val", "smoke_holdout"):  # the scenes outside the test split
+        assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
+    assert "Gains with their uncertainty" in text and "Table 1's ladder" in text
+    for split in ("test", "val", "holdout"):
+        rows = results["scenes"][split]
+        assert set(LADDER) <= set(rows), split
+        for row in LADDER[1:]:
+            gain = rows[row]["gain"]["AP50"]
+            assert gain["lo"] <= gain["gain"] <= gain["hi"], (split, row)
 
     # 3. a rerun redoes nothing and rewrites no weights
     weights = sorted((tmp_path / "out").rglob("model.safetensors"))

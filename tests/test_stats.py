@@ -86,5 +86,7 @@ def test_paired_interval():
     assert res["AP50"]["lo"] > 0  # the better method (more, tighter detections) wins clearly
     same = paired_bootstrap(a, a, n_resamples=50)
     assert all(r["lo"] == r["hi"] == r["gain"] == 0 for r in same.values())
+    two = paired_bootstrap([a, b], b, n_resamples=100, seed=0)  # two "seeds": the mean's gain
+    assert two["AP50"]["gain"] == pytest.approx(res["AP50"]["gain"] / 2)
     with pytest.raises(ValueError, match="same tasks"):
         paired_bootstrap(a, Matches(gt, dets[1], image_ids=[1, 2, 3]))

@@ -313,6 +313,10 @@ def evaluate(
                            "(the paper's 'no train at test' ablation).")] = False,
     store: Annotated[Path | None, typer.Option(
         help="Store to evaluate on (default: the checkpoint config's).")] = None,
+    other_scenes: Annotated[bool, typer.Option(
+        "--other-scenes", help="--store holds tasks of other scenes than the checkpoint's "
+                               "config (e.g. data/cpu_val from configs/cpu_val.yaml), collected "
+                               "with the same settings.")] = False,
     split: Annotated[str, typer.Option(help="train or test (frame 0 of every task).")] = "test",
     seed: Annotated[int | None, typer.Option(
         help="Seed of the random policy's episodes (default: the config's).")] = None,
@@ -339,7 +343,8 @@ def evaluate(
     torch.set_num_threads(1)
     try:
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
-                                              seed, out, pictures, threshold)
+                                              seed, out, pictures, threshold,
+                                              other_scenes=other_scenes)
     except (StoreError, CheckpointError) as exc:
         _fail(str(exc))
     _print_metrics(f"{name} ({split}, frame 0)", metrics)

@@ -17,15 +17,17 @@ PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
 def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = True,
              store: str | Path | None = None, split: str = "test", seed: int | None = None,
              out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
-             progress: bool = True) -> tuple[str, dict[str, Any], list[Path]]:
+             progress: bool = True, other_scenes: bool = False
+             ) -> tuple[str, dict[str, Any], list[Path]]:
     """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
     test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
-    step). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
+    step; ``other_scenes``: ``store`` may hold other scenes' tasks, e.g. the validation
+    scenes). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
     predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
     Returns the row's name, the metrics and the files written."""
     model, st, cache = open_checkpoint(checkpoint, store, split, method,
                                        None if adapt else {"at_test": False},
-                                       progress=progress)
+                                       progress=progress, other_scenes=other_scenes)
     name = model.name if adapt else f"{model.name} (no train at test)"
     seed = model.cfg.seed if seed is None else seed
     metrics = evaluate_method(model, cache, st, split, seed, progress=progress)

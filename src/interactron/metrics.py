@@ -100,10 +100,11 @@ def trajectory_rng(seed: int, task: int, stream: int = EVAL_STREAM) -> np.random
 
 
 def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: str, seed: int,
-                    batch_size: int = 16, progress: bool = False, limit: int | None = None
-                    ) -> dict[str, Any]:
+                    batch_size: int = 16, progress: bool = False, limit: int | None = None,
+                    with_results: bool = False) -> dict[str, Any]:
     """COCO metrics of ``method`` on frame 0 of every task of ``split`` (the first ``limit``
-    tasks if given), frames from ``cache``.
+    tasks if given), frames from ``cache``; ``with_results``: also the detections themselves
+    (COCO result records, under ``results``), for paired comparisons over tasks.
 
     Each task's trajectory follows the method's policy in the stored action tree (random
     policies draw from :func:`trajectory_rng`, so a seed gives the same episodes every time).
@@ -123,18 +124,22 @@ def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: st
             dets = method.detector.detections(method.predict(frames))
         results += to_coco_results(dets, [t + 1 for t in tasks])
     method.train(was_training)
-    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
-                        None if limit is None else list(range(1, n + 1)))
+    metrics = coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
+                           None if limit is None else list(range(1, n + 1)))
+    return {**metrics, "results": results} if with_results else metrics
 
 
 def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                     split: str = "test", as_method: str | None = None,
                     adapt: dict[str, Any] | None = None, dtype: str | None = None,
-                    progress: bool = False) -> tuple[Method, Store, FeatureCache]:
+                    progress: bool = False, other_scenes: bool = False
+                    ) -> tuple[Method, Store, FeatureCache]:
     """A checkpoint's method (or the test-time baseline ``as_method`` around it; ``adapt``:
     values of the ``adapt`` section instead of the checkpoint's), the store to evaluate it on
     (default: its config's; its test tasks must be the config's) and the feature cache of
-    ``split`` (built if missing, where :func:`~interactron.data.features.cache_root` says)."""
+    ``split`` (built if missing, where :func:`~interactron.data.features.cache_root` says);
+    ``other_scenes``: the store's tasks may be others (validation or held-out scenes) as long
+    as its frames, trees and categories are what the checkpoint was trained on."""
     model = load_method(checkpoint, as_method, adapt)
     if not model.cfg.adapt.at_test and not isinstance(model, Interactron):
         raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
@@ -144,7 +149,10 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
         raise StoreError(f"store {st.root} has {st.image_size} px frames but the checkpoint "
                          f"was trained at {model.detector.image_size} px; evaluate on a "
                          "matching store")
-    st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
+    if other_scenes:
+        st.check_compatible(model.cfg.to_dict(), "the checkpoint's")
+    else:
+        st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
     cache = build_cache(model.detector, detector_of(checkpoint), st, split,
                         dtype or model.cfg.train.feature_dtype, progress=progress)
     return model, st, cache
@@ -153,10 +161,12 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
 def evaluate_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                         seed: int | None = None, as_method: str | None = None,
                         adapt: dict[str, Any] | None = None, dtype: str | None = None,
-                        progress: bool = False) -> dict[str, Any]:
-    """Test metrics of a checkpoint (see :func:`open_checkpoint`); the seed of the random
-    policies' episodes defaults to the checkpoint's."""
+                        progress: bool = False, other_scenes: bool = False,
+                        with_results: bool = False) -> dict[str, Any]:
+    """Test metrics of a checkpoint (see :func:`open_checkpoint` and
+    :func:`evaluate_method`); the seed of the random policies' episodes defaults to the
+    checkpoint's."""
     model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, adapt, dtype,
-                                       progress)
+                                       progress, other_scenes)
     return evaluate_method(model, cache, st, "test", model.cfg.seed if seed is None else seed,
-                           progress=progress)
+                           progress=progress, with_results=with_results)

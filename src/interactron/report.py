@@ -8,6 +8,7 @@ ablation on the spot from the feature cache (seconds).
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -325,6 +326,54 @@ def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
     return png
 
 
+SCENES = {"test": "the test split (scenes of the test split, as in the tables above)",
+          "val": "the validation scenes (used to choose hyper-parameters and checkpoints)",
+          "holdout": "the held-out scenes (used by nothing but this report)"}
+LADDER = ("single-frame", "multi-frame", "interactron-rand", "interactron")  # Table 1's order
+
+
+def scene_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
+    """Per split of ``study.scenes``: every row's AP50 (mean ± std over seeds) and its gains
+    over single-frame with paired-bootstrap 95 % intervals over tasks, then Table 1's ladder
+    step by step; markdown lines and the numbers."""
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    lines, numbers = [], {}
+    for split, rows in study.scenes.items():
+        gt = json.loads(study.scene_stores[split].coco_path("test_frame0").read_text())
+        matches = {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
+                   rows.items()}
+        base = matches["single-frame"]
+        n_tasks = len(base[0].image_ids)
+        lines += [f"### On {SCENES.get(split, split)}: {n_tasks} tasks", "",
+                  "| row | seeds | AP50 | AP50 gain | AP gain | AP75 gain |", "|---" * 6 + "|"]
+        numbers[split] = {}
+        for row, seeds in rows.items():
+            ap50 = np.array([r["AP50"] for r in seeds])
+            ci = paired_bootstrap(matches[row], base, resamples) if row != "single-frame" \
+                else None
+            numbers[split][row] = {"seeds": len(seeds), "AP50": float(ap50.mean()),
+                                   "AP50_std": float(ap50.std()), "gain": ci}
+            cells = ["–"] * 3 if ci is None else [interval_text(ci[k]) for k in
+                                                  ("AP50", "AP", "AP75")]
+            lines.append(f"| {row} | {len(seeds)} | {ap50.mean():.3f} ± {ap50.std():.3f} | "
+                         + " | ".join(cells) + " |")
+        lines += ["", "Table 1's ladder, one step at a time (AP50 points, paired-bootstrap 95 % "
+                  "interval over tasks; a step holds when its interval excludes 0 and it "
+                  "exceeds the larger seed std):", ""]
+        ladder = [r for r in LADDER if r in matches]
+        for lo_row, hi_row in itertools.pairwise(ladder):
+            ci = paired_bootstrap(matches[hi_row], matches[lo_row], resamples)["AP50"]
+            noise = max(numbers[split][hi_row]["AP50_std"], numbers[split][lo_row]["AP50_std"])
+            verdict = ("holds" if ci["lo"] > 0 and ci["gain"] > noise else
+                       "does NOT hold" if ci["hi"] < 0 and -ci["gain"] > noise else "tie")
+            numbers[split][f"{hi_row} > {lo_row}"] = {**ci, "verdict": verdict}
+            lines.append(f"- {hi_row} > {lo_row}: {interval_text(ci)} (seed std "
+                         f"{100 * noise:.1f}): **{verdict}**")
+        lines.append("")
+    return lines, numbers
+
+
 def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     """report.md, results.json and the figures of a ``reproduce`` study under ``out``, with
     ``strips``: pictures of live episodes (in ``out``) to show."""
@@ -369,6 +418,16 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     for table in TABLES:
         if table in s:
             lines += [table_markdown(table, s[table], main if table != "main" else {}), ""]
+    if getattr(study, "scenes", None):
+        scene_lines, scene_numbers = scene_tables(study)
+        data = json.loads((out / "results.json").read_text())
+        (out / "results.json").write_text(json.dumps({**data, "scenes": scene_numbers},
+                                                     indent=1))
+        lines += ["## Gains with their uncertainty, on scenes nobody tuned on", "",
+                  "Each gain is over the single-frame detector on the same tasks, the mean "
+                  "over seeds, with its paired-bootstrap 95 % interval over tasks (1000 task "
+                  "resamples; every seed scored on the same resample). The seed std is beside "
+                  "the AP50. A gain whose interval holds 0 is a tie.", "", *scene_lines]
     lines += ["## Where this benchmark agrees with the paper", "",
               f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "

@@ -27,8 +27,11 @@ from interactron.methods import TRAINABLE
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
-ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "repeated-first-frame", "transfer",
-             "frames")
+ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
+             "transfer", "frames")
+# scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
+# checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
+OTHER_SCENES = ("val", "holdout")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
@@ -153,6 +156,21 @@ def variant(cfg: Config, **sections: dict[str, Any]) -> Config:
     return dataclasses.replace(cfg, **changes)
 
 
+def scenes_variant(cfg: Config, name: str) -> Config:
+    """The store of ``name`` (:data:`OTHER_SCENES`): twice the test split's tasks, in the next
+    block of as many scenes after the test scenes (val: the first such block), nothing else."""
+    k = OTHER_SCENES.index(name) + 1
+    return variant(cfg, store=f"{cfg.store}_{name}",
+                   sim={"n_train_scenes": cfg.sim.n_train_scenes + k * cfg.sim.n_test_scenes},
+                   collect={"n_pretrain_frames": 0, "n_train_tasks": 0,
+                            "n_test_tasks": 2 * cfg.collect.n_test_tasks})
+
+
+def slug(row: str) -> str:
+    """A file name for a table row."""
+    return "".join(c if c.isalnum() else "-" for c in row).strip("-")
+
+
 def write_json(path: Path, data: Any) -> None:
     atomic.write_bytes(path, json.dumps(data, indent=1).encode())
 
@@ -185,6 +203,9 @@ class Study:
                                                  f"pretrain.out={det}", *(overrides or [])])
         self.budget = Budget(self.out)
         self.rows: dict[str, dict[str, list[dict[str, Any]]]] = {}  # table -> row -> seeds
+        # split (test, val, holdout) -> row -> seeds' metrics with their detections
+        self.scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
+        self.scene_stores: dict[str, Store] = {}
 
     # --- helpers ---------------------------------------------------------------------------
     def stage(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
@@ -298,15 +319,40 @@ class Study:
         return json.loads(path.read_text())["metrics"]
 
     def evaluate(self, checkpoint: Path, store: Store, seed: int, as_method: str | None = None,
-                 adapt: bool = True) -> dict[str, Any]:
+                 adapt: bool = True, other_scenes: bool = False, with_results: bool = False
+                 ) -> dict[str, Any]:
         """Test metrics (from the cache of the checkpoint's detector) with the preset's
-        test-time settings."""
+        test-time settings (see :func:`~interactron.metrics.evaluate_checkpoint`)."""
         from interactron.metrics import evaluate_checkpoint
 
         knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
         return evaluate_checkpoint(checkpoint, store, seed, as_method,
                                    {**knobs, "at_test": adapt},
-                                   self.cfg.train.feature_dtype, self.progress)
+                                   self.cfg.train.feature_dtype, self.progress,
+                                   other_scenes, with_results)
+
+    def other_scenes(self, store: Store) -> None:
+        """The stores the rows are also scored on: the test split and :data:`OTHER_SCENES`,
+        each collected (if missing) with its feature cache."""
+        self.scene_stores = {"test": store}
+        for name in OTHER_SCENES:
+            sc = scenes_variant(self.cfg, name)
+            self.scene_stores[name] = self.collect(sc, f"collect {name} scenes")
+            self.features(self.scene_stores[name], f"feature caches, {name} scenes",
+                          splits=("test",))
+
+    def score(self, row: str, checkpoint: Path, ident: Any, seed: int,
+              as_method: str | None = None, adapt: bool = True) -> None:
+        """``row`` of seed ``seed`` scored on every split of :meth:`other_scenes`, keeping its
+        detections for the paired-bootstrap intervals of the report."""
+        for split, st in self.scene_stores.items():
+            path = self.out / "evals" / "scenes" / split / slug(row) / f"seed{seed}.json"
+            key = self.eval_key("scenes", row, ident, seed, stage_key(st.manifest["identity"]))
+            self.scenes.setdefault(split, {}).setdefault(row, []).append(self.evaluation(
+                f"score {row} seed{seed}, {split} scenes", path, key,
+                lambda st=st, split=split: self.evaluate(checkpoint, st, seed, as_method, adapt,
+                                                         other_scenes=split != "test",
+                                                         with_results=True)))
 
     def eval_key(self, *parts: Any) -> str:
         """The key of an evaluation: what it evaluates and the preset's test-time knobs."""
@@ -323,10 +369,12 @@ class Study:
         det_dir = Path(cfg.train.detector)
         digest = self.detector(cfg, det_dir, "pretrain detector")
         self.features(store, "feature caches")
+        self.other_scenes(store)
         det_eval = lambda seed, **kw: self.evaluate(det_dir, store, seed, **kw)  # noqa: E731
         self.add("main", "single-frame", self.evaluation(
             "evaluate single-frame", out / "evals" / "single-frame.json",
             self.eval_key("single-frame", digest, store_key(cfg)), lambda: det_eval(cfg.seed)))
+        self.score("single-frame", det_dir, digest, cfg.seed)
         runs: dict[tuple[str, int], Path] = {}
         for seed in self.seeds:
             cs = variant(cfg, seed=seed)
@@ -335,6 +383,7 @@ class Study:
                 self.add("main", method, self.train(cs, method, run,
                                                     f"train {method} seed{seed}", digest))
                 runs[method, seed] = run
+                self.score(method, run, run_key(run, method), seed)
         for seed in self.seeds:
             self.ablation_evals(store, runs, seed, digest)
         if "repeated-first-frame" in self.ablations:
@@ -362,7 +411,9 @@ class Study:
              run_key(inter, "interactron"), None, False),
             ("tent", "peers", "tent (single-frame + TENT)", det_dir, digest, "tent", True),
             ("pseudo-label", "peers", "multi-frame + pseudo-labels", mf,
-             run_key(mf, "multi-frame"), "multi-frame-pseudo-label", True)]
+             run_key(mf, "multi-frame"), "multi-frame-pseudo-label", True),
+            ("view-teacher", "peers", "view teacher (single-frame + later views)", det_dir,
+             digest, "view-teacher", True)]
         for ablation, table, row, checkpoint, ident, as_method, adapt in plans:
             if ablation not in self.ablations:
                 continue
@@ -371,6 +422,7 @@ class Study:
                 self.out / "evals" / ablation / f"seed{seed}.json",
                 self.eval_key(ablation, ident, seed),
                 lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
+            self.score(row, checkpoint, (ablation, ident), seed, as_method, adapt)
 
     def frames_ablation(self, digest: str) -> None:
         """Paper Table 4: longer trajectories need deeper trees: a store of its own."""

@@ -138,17 +138,28 @@ def resample_weights(n_images: int, n_resamples: int, seed: int) -> np.ndarray:
     return np.stack([np.bincount(d, minlength=n_images) for d in draws]).astype(np.float64)
 
 
-def paired_bootstrap(a: Matches, b: Matches, n_resamples: int = 1000, seed: int = 0,
-                     chunk: int = 100) -> dict[str, dict[str, float]]:
+def paired_bootstrap(a: Matches | list[Matches], b: Matches | list[Matches],
+                     n_resamples: int = 1000, seed: int = 0, chunk: int = 100
+                     ) -> dict[str, dict[str, float]]:
     """Per metric: the gain of ``a`` over ``b`` on all tasks, and its 95 % percentile interval
-    over paired task resamples (both methods scored on the same resampled tasks)."""
-    if a.image_ids != b.image_ids:
+    over paired task resamples (both scored on the same resampled tasks). Either may be
+    several runs (seeds) of one method: its AP is then their mean."""
+    runs_a = a if isinstance(a, list) else [a]
+    runs_b = b if isinstance(b, list) else [b]
+    ids = runs_b[0].image_ids
+    if any(r.image_ids != ids for r in [*runs_a, *runs_b]):
         raise ValueError("paired bootstrap needs both methods scored on the same tasks")
-    w = resample_weights(len(a.image_ids), n_resamples, seed)
-    full_a, full_b = a.ap(), b.ap()
+    w = resample_weights(len(ids), n_resamples, seed)
+
+    def mean_ap(runs: list[Matches], weights: np.ndarray | None) -> dict[str, np.ndarray]:
+        aps = [r.ap(weights) for r in runs]
+        return {k: np.mean([p[k] for p in aps], axis=0) for k in METRIC_IOUS}
+
+    full_a, full_b = mean_ap(runs_a, None), mean_ap(runs_b, None)
     diffs: dict[str, list[np.ndarray]] = {k: [] for k in METRIC_IOUS}
     for start in range(0, n_resamples, chunk):
-        pa, pb = a.ap(w[start:start + chunk]), b.ap(w[start:start + chunk])
+        part = w[start:start + chunk]
+        pa, pb = mean_ap(runs_a, part), mean_ap(runs_b, part)
         for k in METRIC_IOUS:
             diffs[k].append(pa[k] - pb[k])
     out = {}
@@ -157,3 +168,8 @@ def paired_bootstrap(a: Matches, b: Matches, n_resamples: int = 1000, seed: int 
         lo, hi = np.percentile(d, [2.5, 97.5])
         out[k] = {"gain": float(full_a[k][0] - full_b[k][0]), "lo": float(lo), "hi": float(hi)}
     return out
+
+
+def interval_text(r: dict[str, float], scale: float = 100.0) -> str:
+    """'+1.2 [+0.3, +2.0]': a gain and its interval, in points."""
+    return f"{scale * r['gain']:+.1f} [{scale * r['lo']:+.1f}, {scale * r['hi']:+.1f}]"

@@ -186,6 +186,13 @@ def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
             "collect": {k: v for k, v in cfg_dict["collect"].items() if k not in HOW_NOT_WHAT}}
 
 
+COMPATIBLE = {  # what a store of other scenes must share with a checkpoint's own store
+    "sim": ("backend", "image_size", "fov_deg", "camera_height", "camera_pitch_deg",
+            "move_step", "rotate_step_deg", "min_box_area", "domain", "world_seed"),
+    "collect": ("depth", "min_objects"),
+}
+
+
 def test_task_identity(identity: dict[str, Any]) -> dict[str, Any]:
     """The part of a store identity (:func:`store_identity`) that decides its test tasks."""
     return {section: ({k: v for k, v in value.items() if k not in NOT_TEST_TASKS[section]}
@@ -240,7 +247,19 @@ class Store:
         if diff:
             raise StoreError(f"store {self.root} holds other test tasks than {whose} config: "
                              f"{diff}; use a store collected with that config (only sim.domain "
-                             "may differ)")
+                             "may differ; `evaluate --other-scenes` takes a store of other scenes)")
+
+    def check_compatible(self, cfg_dict: dict[str, Any], whose: str) -> None:
+        """Refuse a store whose frames, action trees or categories are not what ``cfg_dict``
+        (``whose`` config) trains on; its scenes and tasks may be others."""
+        mine, theirs = self.manifest["identity"], store_identity(cfg_dict)
+        for section, keys in COMPATIBLE.items():
+            for key in keys:
+                a, b = mine[section].get(key), theirs[section].get(key)
+                if a != b:
+                    raise StoreError(f"store {self.root} has {section}.{key} = {a!r} where "
+                                     f"{whose} config has {b!r}; use a store collected with "
+                                     "the same settings (only its scenes and tasks may differ)")
 
     def file(self, split: str, index: int) -> FramesFile:
         key = (split, index)
