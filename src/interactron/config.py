@@ -126,6 +126,11 @@ class SupervisorConfig:
     image_pool: int = 2  # image tokens a frame = image_pool²; 0 = every encoder token
     head_layers: int = 3  # linear layers of each head (loss, fusion, policy)
     loss_dim: int = 256  # outputs a detection token gives the learned loss's L2 norm
+    loss_form: Literal["norm", "target"] = "norm"  # L_ada: the L2 norm of the loss head's
+    # outputs (paper), or "target": the supervisor proposes a correction of each detection
+    # (class logits, box in logit space) and L_ada is half the squared distance to it
+    target_frames: Literal["all", "first"] = "all"  # loss_form target: corrections of every
+    # frame's detections, or of frame 0's only
 
 
 @dataclass
@@ -168,6 +173,9 @@ class AdaptConfig:
     # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
     alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
     inner_clip: float = 0.0  # clip each element of alpha * grad to +-this; 0 = off (paper)
+    learned_alpha: bool = False  # Meta-SGD: one step size per θ tensor, started at alpha and
+    # meta-trained with φ (paper: one fixed alpha)
+    steps: int = 1  # SGD steps of the inner loop (paper: 1)
     at_test: bool = True  # false: Interactron follows its policy but skips the inner step
     # (the paper's "no train at test" ablation, Table 3)
     repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
@@ -440,6 +448,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          "must be >= 1"),
         # adapt
         (a.alpha >= 0 and a.inner_clip >= 0, "adapt.alpha and adapt.inner_clip must be >= 0"),
+        (1 <= a.steps <= 10, "adapt.steps must lie in 1..10"),
+        (not a.learned_alpha or a.alpha > 0, "adapt.learned_alpha needs adapt.alpha > 0 (its "
+                                             "start)"),
         (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),
         (a.pseudo_lr >= 0 and a.tent_lr >= 0, "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
     ]

@@ -29,6 +29,10 @@ ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
              "transfer", "frames")
+# options added after studies were made: at these (the paper's) values they leave a config's
+# identity as it was, so the stages of a study made before them stay finished
+ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
+         "adapt.learned_alpha": False, "adapt.steps": 1}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
@@ -58,6 +62,11 @@ def identity(cfg: Config) -> dict[str, Any]:
     adapt = out.pop("adapt")
     for key in ("at_test", *BASELINE_STEPS):  # read at test time only
         adapt.pop(key, None)
+    for dotted, default in ADDED.items():  # an option added since, at its paper default
+        section, key = dotted.split(".")
+        where = adapt if section == "adapt" else out[section]
+        if where.get(key) == default:
+            del where[key]
     if adapt:  # keys added to the section since: part of the identity
         out["adapt"] = adapt
     for dotted in VOLATILE:

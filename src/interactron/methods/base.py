@@ -323,6 +323,7 @@ class SupervisorMethod(Method):
         policy = {n for n, _ in self.supervisor.named_parameters()
                   if n.startswith(("policy_tokens", "policy_head"))}
         own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
+        own += [p for n, p in self.named_parameters(recurse=False)]  # e.g. learned step sizes
         groups = [*super().param_groups(),
                   {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]
         pol = [p for n, p in self.supervisor.named_parameters() if n in policy]

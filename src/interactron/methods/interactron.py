@@ -8,12 +8,13 @@ random order, one per epoch, and a table keeps the latest cost of each (task, tr
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import Tensor
+from torch import Tensor, nn
 from torch.func import grad, vmap
 
 from interactron.config import Config
@@ -41,7 +42,12 @@ class Interactron(SupervisorMethod):
 
     name = "interactron"
     learned_policy = True
-    heads = ("loss", "policy")
+
+    @property
+    def heads(self) -> tuple[str, ...]:  # type: ignore[override]
+        """The learned loss's head (``supervisor.loss_form``) and, if learned, the policy's."""
+        loss = "target" if self.cfg.supervisor.loss_form == "target" else "loss"
+        return (loss, "policy") if self.learned_policy else (loss,)
 
     @property
     def adapts(self) -> bool:  # type: ignore[override]
@@ -59,6 +65,10 @@ class Interactron(SupervisorMethod):
         super().__init__(cfg, detector, criterion, frames, train_tasks)
         self.depth = frames - 1
         self.looks = self.learned_policy
+        if cfg.adapt.learned_alpha:  # Meta-SGD: log step size of each θ tensor, part of φ
+            self.alpha_of = {k: i for i, k in enumerate(sorted(self.theta()))}
+            self.log_alpha = nn.Parameter(torch.full((len(self.alpha_of),),
+                                                     math.log(cfg.adapt.alpha)))
         if self.learned_policy:  # latest trajectory cost per (task, trajectory); NaN = unseen
             self.register_buffer("cost_table", torch.full(
                 (train_tasks, self.n_actions ** self.depth), float("nan"), dtype=torch.float64))
@@ -71,18 +81,20 @@ class Interactron(SupervisorMethod):
         return self.supervisor.learned_loss(images, out["embed"][None], out["logits"][None],
                                             out["boxes"][None])[0]
 
-    def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
-        """∇θ L_ada^φ(θ, Fᵢ) of every task (leading dim B); differentiable if ``create_graph``."""
+    def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool,
+                        per_task: bool = False) -> Params:
+        """∇θ L_ada^φ(θ, Fᵢ) of every task (leading dim B); differentiable if ``create_graph``;
+        ``per_task``: θ already has a leading B dim (a later step of the inner loop)."""
         if attention.fast_enabled():
-            grads = self.batched_inner_gradients(theta, frames, create_graph)
+            grads = self.batched_inner_gradients(theta, frames, create_graph, per_task)
         else:  # today's reference: per-task gradients by torch.func
             ref_dim = 0 if frames.ref is not None else None
-            grads = vmap(grad(self.learned_loss), in_dims=(None, 0, ref_dim),
+            grads = vmap(grad(self.learned_loss), in_dims=(0 if per_task else None, 0, ref_dim),
                          randomness="different")(theta, frames.memory, frames.ref)
         return grads if create_graph else {k: g.detach() for k, g in grads.items()}
 
-    def batched_inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool
-                                ) -> Params:
+    def batched_inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool,
+                                per_task: bool = False) -> Params:
         """The same gradients by plain autograd: θ expanded to one (stride-0) copy a task, the
         supervisor run once on the whole batch, and ∇ of Σᵢ L_ada(θ⁽ⁱ⁾, Fᵢ) taken w.r.t. the
         copies (task i's loss depends on its copy only). Plain autograd is what lets the
@@ -91,7 +103,7 @@ class Interactron(SupervisorMethod):
         with torch.enable_grad():
             if not create_graph:  # a first-order step: a graph from fresh leaves only
                 theta = {k: v.detach().requires_grad_() for k, v in theta.items()}
-            copies = {k: v.expand(b, *v.shape) for k, v in theta.items()}
+            copies = theta if per_task else {k: v.expand(b, *v.shape) for k, v in theta.items()}
             out = self.decode(copies, frames, per_task=True)
             loss = self.supervisor.learned_loss(self.supervisor.pooled(frames.memory),
                                                 out["embed"], out["logits"], out["boxes"])
@@ -99,20 +111,33 @@ class Interactron(SupervisorMethod):
                                         create_graph=create_graph)
         return dict(zip(copies, grads, strict=True))
 
+    def phi(self) -> list[nn.Parameter]:
+        """φ: the supervisor's parameters, and the learned step sizes where there are some."""
+        own = [self.log_alpha] if self.cfg.adapt.learned_alpha else []
+        return [*self.supervisor.parameters(), *own]
+
     def inner_step(self, theta: Params, grads: Params) -> Params:
         """θᵢ = θ − α gᵢ (each element of α gᵢ clipped to ±inner_clip where that is set)."""
         a = self.cfg.adapt
         out = {}
         for k, g in grads.items():
-            step = a.alpha * g
+            step = (self.log_alpha[self.alpha_of[k]].exp() if a.learned_alpha else a.alpha) * g
             if a.inner_clip > 0:
                 step = step.clamp(-a.inner_clip, a.inner_clip)
             out[k] = theta[k] - step
         return out
 
-    def adapt(self, theta: Params, frames: TaskFrames, create_graph: bool) -> Params:
-        """The inner step of every task: θᵢ (leading dim B), differentiable if asked."""
-        return self.inner_step(theta, self.inner_gradients(theta, frames, create_graph))
+    def adapt(self, theta: Params, frames: TaskFrames, create_graph: bool,
+              first: Params | None = None) -> Params:
+        """The inner step(s) of every task: θᵢ (leading dim B), differentiable if asked;
+        ``first``: the first step's gradients, where they are already computed."""
+        if first is None:
+            first = self.inner_gradients(theta, frames, create_graph)
+        theta_i = self.inner_step(theta, first)
+        for _ in range(self.cfg.adapt.steps - 1):  # MAML's multi-step inner loop
+            theta_i = self.inner_step(theta_i, self.inner_gradients(theta_i, frames,
+                                                                    create_graph, True))
+        return theta_i
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
         if not self.cfg.adapt.at_test:  # the paper's "no train at test" ablation
@@ -139,10 +164,10 @@ class Interactron(SupervisorMethod):
         """One meta-step of Algorithm 1 on a batch whose trajectories Fᵢ were taken (lines
         3–11): fill the gradients of θ, φ and ρ (lines 12–16); returns numbers to log."""
         second_order, total = self.cfg.train.second_order, reduction.total
-        theta, phi = self.theta(), list(self.supervisor.parameters())
+        theta, phi = self.theta(), self.phi()
         # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), all tasks at once, graph kept (second order)
         g_ada = self.inner_gradients(theta, frames, create_graph=second_order)
-        theta_i = self.inner_step(theta, g_ada)
+        theta_i = self.adapt(theta, frames, second_order, g_ada)  # (adapt.steps > 1: more)
         # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame of Fᵢ)
         # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
         loss_theta, loss_phi = self.outer_losses(theta_i, frames, rng, total)

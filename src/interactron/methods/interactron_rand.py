@@ -11,4 +11,3 @@ class InteractronRand(Interactron):
 
     name = "interactron-rand"
     learned_policy = False
-    heads = ("loss",)

@@ -21,6 +21,7 @@ from interactron.models.attention import GELU, attention, fast_enabled
 HEADS = {  # a head -> the supervisor's modules and parameters it consists of
     "loss": ("loss_head",),
     "fuse": ("fuse_class", "fuse_box"),
+    "target": ("target_class", "target_box"),  # loss_form target: proposed corrections
     "policy": ("policy_tokens", "policy_head"),
 }
 
@@ -121,8 +122,10 @@ class Supervisor(nn.Module):
                 "fuse_class": head(w, class_dim, cfg.head_layers),
                 "fuse_box": head(w, 4, cfg.head_layers),
                 "policy_head": head(w, n_actions, cfg.head_layers)}
-        for name in ("fuse_class", "fuse_box"):  # fusion starts as the identity correction
-            nn.init.zeros_(made[name][-1].weight)
+        made |= {"target_class": head(w, class_dim, cfg.head_layers),  # after the others:
+                 "target_box": head(w, 4, cfg.head_layers)}  # their initialisation is as it was
+        for name in ("fuse_class", "fuse_box", "target_class", "target_box"):  # they start as
+            nn.init.zeros_(made[name][-1].weight)  # the identity correction: no step
             nn.init.zeros_(made[name][-1].bias)
         for name, module in made.items():
             if any(name in HEADS[h] for h in heads):
@@ -164,7 +167,10 @@ class Supervisor(nn.Module):
 
     def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
                      ) -> Tensor:
-        """L_ada per task (B,): the L2 norm of the loss head over every detection token."""
+        """L_ada per task (B,): the L2 norm of the loss head over every detection token
+        (``loss_form: target``: :meth:`target_loss`)."""
+        if self.cfg.loss_form == "target":
+            return self.target_loss(images, embed, logits, boxes)
         if not fast_enabled():  # today's: every token through every block
             out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
             return self.loss_head(out).flatten(1).norm(dim=1)
@@ -177,6 +183,29 @@ class Supervisor(nn.Module):
                + torch.arange(self.det_tokens, device=x.device)).flatten()
         out = self.ln_f(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
         return self.loss_head(out).flatten(1).norm(dim=1)  # (B, F·Q·loss_dim) -> (B,)
+
+    def corrections(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> tuple[Tensor, Tensor]:
+        """The corrections the supervisor proposes for every detection, from the detections
+        themselves (detached): class logits (B, F, Q, C) and boxes in logit space (B, F, Q, 4)."""
+        out = self.forward(images.detach(), embed.detach(), logits.detach(), boxes.detach())
+        det = out[:, :, self.image_tokens:]  # (B, F, Q, width)
+        return self.target_class(det), self.target_box(det)
+
+    def target_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> Tensor:
+        """``loss_form: target`` per task (B,): half the squared distance of the detections
+        to their corrected selves, so that ∇ L_ada w.r.t. a detection is minus its proposed
+        correction and the inner step moves each detection along it. The supervisor reads
+        the detections without a gradient: no second derivative runs through it."""
+        d_logits, d_boxes = self.corrections(images, embed, logits, boxes)
+        box_logits = torch.logit(boxes.clamp(1e-4, 1 - 1e-4))
+        if self.cfg.target_frames == "first":
+            logits, box_logits = logits[:, :1], box_logits[:, :1]
+            d_logits, d_boxes = d_logits[:, :1], d_boxes[:, :1]
+        loss = (logits - (logits.detach() + d_logits)).pow(2).sum((1, 2, 3)) + (
+            box_logits - (box_logits.detach() + d_boxes)).pow(2).sum((1, 2, 3))
+        return 0.5 * loss
 
     def policy_mask(self, frames: int) -> Tensor:
         """Block-causal mask (True = may attend) of the policy sequence of ``frames`` frames.

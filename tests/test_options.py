@@ -1,0 +1,87 @@
+"""The named departures from the paper an Interactron can take: each does what it says."""
+
+import numpy as np
+import torch
+
+from interactron.methods.base import first_frame, frame
+from interactron.reproduce import identity
+
+from .conftest import smoke_config
+from .test_methods import tiny_method
+
+torch.set_num_threads(1)
+
+
+def test_learned_alpha_starts_at_alpha_sets_the_step_and_gets_a_meta_gradient() -> None:
+    method, frames = tiny_method("interactron-rand", "adapt.learned_alpha=true",
+                                 "adapt.alpha=0.01")
+    assert torch.allclose(method.log_alpha.exp(), torch.tensor(0.01))
+    assert any(p is method.log_alpha for g in method.param_groups() for p in g["params"]
+               if g["name"] == "supervisor")
+    method.backward(frames, np.random.default_rng(0))
+    assert method.log_alpha.grad is not None and method.log_alpha.grad.abs().sum() > 0
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    g = method.inner_gradients(theta, frames, create_graph=False)
+    k = sorted(theta)[0]
+    with torch.no_grad():
+        method.log_alpha[method.alpha_of[k]] = np.log(0.5)
+    assert torch.allclose(method.inner_step(theta, g)[k], theta[k] - 0.5 * g[k])
+
+
+def test_target_loss_moves_each_detection_along_its_proposed_correction() -> None:
+    method, frames = tiny_method("interactron-rand", "supervisor.loss_form=target")
+    assert hasattr(method.supervisor, "target_class")
+    assert not hasattr(method.supervisor, "loss_head")
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    g = method.inner_gradients(theta, frames, create_graph=False)
+    assert all(v.abs().max() == 0 for v in g.values()), "zero corrections: no step at start"
+    sup = method.supervisor
+    torch.nn.init.normal_(sup.target_class[-1].weight, std=0.1)
+    memory = frames.memory[0]
+    out = method.decode_task(theta, memory, frames.ref[0])
+    logits = out["logits"].detach().requires_grad_()
+    args = (sup.pooled(memory)[None], out["embed"][None], logits[None], out["boxes"][None])
+    (d_logits,) = torch.autograd.grad(sup.target_loss(*args)[0], logits)
+    assert torch.allclose(d_logits, -sup.corrections(*args)[0][0], atol=1e-6)
+    # a small step raises the logits it was told to raise
+    before = frame(method.decode(theta, first_frame(frames), per_task=False), 0)["logits"]
+    adapted = method.adapt(theta, frames, create_graph=False)
+    after = frame(method.decode(adapted, first_frame(frames), per_task=True), 0)["logits"]
+    with torch.no_grad():
+        wanted = sup.corrections(sup.pooled(frames.memory), *[
+            method.decode(theta, frames, per_task=False)[k] for k in ("embed", "logits",
+                                                                       "boxes")])[0][:, 0]
+    agree = ((after - before) * wanted).sum() / (wanted.norm() * (after - before).norm())
+    assert agree > 0.2, f"cosine {agree:.3f}"
+
+
+def test_first_frame_targets_ignore_later_frames_corrections() -> None:
+    method, frames = tiny_method("interactron-rand", "supervisor.loss_form=target",
+                                 "supervisor.target_frames=first")
+    torch.nn.init.normal_(method.supervisor.target_class[-1].weight, std=0.1)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    memory = frames.memory[0]
+    out = method.decode_task(theta, memory, frames.ref[0])
+    logits = out["logits"].detach().requires_grad_()
+    loss = method.supervisor.target_loss(method.supervisor.pooled(memory)[None],
+                                         out["embed"][None], logits[None], out["boxes"][None])
+    (d_logits,) = torch.autograd.grad(loss[0], logits)
+    assert d_logits[0].abs().sum() > 0 and d_logits[1:].abs().sum() == 0
+
+
+def test_two_inner_steps_take_the_second_from_where_the_first_ended() -> None:
+    one, frames = tiny_method("interactron-rand", "adapt.alpha=0.05")
+    two, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", "adapt.steps=2")
+    theta = {k: v.detach() for k, v in one.theta().items()}
+    a, b = one.adapt(theta, frames, False), two.adapt(theta, frames, False)
+    g2 = one.inner_gradients(a, frames, False, per_task=True)
+    k = next(iter(a))
+    assert torch.allclose(b[k], a[k] - 0.05 * g2[k], atol=1e-6)
+    two.backward(frames, np.random.default_rng(0))  # the meta-step runs through both
+
+
+def test_options_at_paper_values_leave_a_study_identity_as_it_was() -> None:
+    plain = identity(smoke_config())
+    assert "loss_form" not in plain["supervisor"] and "adapt" not in plain
+    changed = identity(smoke_config("supervisor.loss_form=target", "adapt.steps=2"))
+    assert changed["supervisor"]["loss_form"] == "target" and changed["adapt"]["steps"] == 2
