@@ -143,10 +143,15 @@ def finetune(method: Method, train_cache: FeatureCache, cache: FeatureCache, tab
                           time.perf_counter() - t0)
 
 
-def policy_ceiling(run: str, cache: FeatureCache, table: Table) -> None:
-    """(c) ``run`` on its own policy's trajectories, and on each task's best and worst."""
+def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: int,
+                   seed: int = 0) -> None:
+    """(c) ``run`` on its own policy's trajectories, and on the best and worst of each task's
+    4ⁿ trajectories (of ``trajectories`` of them drawn at random per task, when fewer)."""
     model = load_method(run)
     every = [list(a) for a in itertools.product(range(model.n_actions), repeat=cache.depth)]
+    if trajectories < len(every):
+        rng = np.random.default_rng(seed)
+        every = [every[i] for i in sorted(rng.choice(len(every), trajectories, replace=False))]
     picks: dict[str, list[dict[str, Any]]] = {"own policy": [], "best trajectory": [],
                                               "worst trajectory": []}
     t0 = time.perf_counter()
@@ -170,7 +175,9 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table) -> None:
             out = task_slice(outs[k // 64], k % 64)
             picks[name] += to_coco_results(model.detector.detections(out), [task + 1])
     for name, results in picks.items():
-        table.add(f"policy: {Path(run).name}", f"{model.name}, {name}", results,
+        table.add(f"policy: {Path(run).name}", f"{model.name}, {name} ({len(every)} "
+                  "trajectories a task)" if name != "own policy" else f"{model.name}, {name}",
+                  results,
                   time.perf_counter() - t0)
 
 
@@ -183,6 +190,8 @@ def main() -> None:
     ap.add_argument("--parts", default="oracle,finetune", help="oracle, finetune, policy")
     ap.add_argument("--runs", nargs="*", default=[], help="trained runs for --parts policy")
     ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
+    ap.add_argument("--trajectories", type=int, default=256,
+                    help="policy: trajectories a task to choose the best of (random subset)")
     ap.add_argument("--resamples", type=int, default=1000)
     ap.add_argument("--out", default=None, help="JSON of every row")
     args = ap.parse_args()
@@ -219,7 +228,7 @@ def main() -> None:
             fixed = {k: v.detach() for k, v in det.theta().items()}
             table = Table(gt, detections(det, cache, lambda f: (fixed, False)), args.resamples)
         for run in args.runs:
-            policy_ceiling(run, cache, table)
+            policy_ceiling(run, cache, table, args.trajectories)
     if args.out and table is not None:
         Path(args.out).write_text(json.dumps(table.rows, indent=1))
 

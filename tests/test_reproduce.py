@@ -74,7 +74,7 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         image = mpimg.imread(report / png)
         assert image.ndim == 3 and min(image.shape[:2]) > 50, png
         assert f"({png})" in text
-    assert len(ABLATIONS) == 7
+    assert len(ABLATIONS) == 8
     for store in ("smoke_val", "smoke_holdout"):  # the scenes outside the test split
         assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     assert "Gains with their uncertainty" in text and "Table 1's ladder" in text

@@ -28,7 +28,12 @@ from interactron.methods import TRAINABLE
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
-             "transfer", "frames")
+             "levers", "transfer", "frames")
+LEVERS = {  # the named options of the learned loss, each alone on the preset
+    "learned step sizes (Meta-SGD)": {"adapt": {"learned_alpha": True}},
+    "target loss (corrections of frame 0)": {"supervisor": {"loss_form": "target",
+                                                             "target_frames": "first"}},
+}
 # options added after studies were made: at these (the paper's) values they leave a config's
 # identity as it was, so the stages of a study made before them stay finished
 ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
@@ -401,6 +406,8 @@ class Study:
             self.add("repeated", "interactron-rand (repeated first frame)",
                      self.train(cs, "interactron-rand", run,
                                 "train interactron-rand, repeated first frame", digest))
+        if "levers" in self.ablations:
+            self.levers(digest)
         if "frames" in self.ablations:
             self.frames_ablation(digest)
         if "transfer" in self.ablations:
@@ -432,6 +439,18 @@ class Study:
                 self.eval_key(ablation, ident, seed),
                 lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
             self.score(row, checkpoint, (ablation, ident), seed, as_method, adapt)
+
+    def levers(self, digest: str) -> None:
+        """Interactron-Rand with one named departure from the paper at a time (seed 0 of the
+        study's first seed), each scored like the main rows: what each option buys."""
+        seed = self.seeds[0]
+        for name, sections in LEVERS.items():
+            cs = variant(self.cfg, seed=seed, **sections)
+            run = self.out / "ablations" / "levers" / slug(name) / f"seed{seed}"
+            row = f"interactron-rand, {name}"
+            self.add("levers", row, self.train(cs, "interactron-rand", run, f"train {row}",
+                                               digest))
+            self.score(row, run, run_key(run, "interactron-rand"), seed)
 
     def frames_ablation(self, digest: str) -> None:
         """Paper Table 4: longer trajectories need deeper trees: a store of its own."""
