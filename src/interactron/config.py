@@ -338,6 +338,28 @@ def parse_override(text: str) -> dict[str, Any]:
     return out
 
 
+def first_difference(a: Any, b: Any, prefix: str = "", names: tuple[str, str] = (
+        "the store", "the config"), ignore: tuple[str, ...] = ()) -> str | None:
+    """The first key (dotted, in sorted order) where nested dicts ``a`` and ``b`` differ, as
+    'KEY is A in NAMES[0] but B in NAMES[1]'; None if they agree outside ``ignore``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            if f"{prefix}{key}" in ignore:
+                continue
+            diff = first_difference(a.get(key), b.get(key), f"{prefix}{key}.", names, ignore)
+            if diff:
+                return diff
+        return None
+    return None if a == b else f"{prefix[:-1]} is {a!r} in {names[0]} but {b!r} in {names[1]}"
+
+
+# where things go, how often to log and check, threads: nothing a result depends on
+WHERE_AND_HOW_OFTEN = ("store", "train.out", "train.detector", "pretrain.out", "collect.workers",
+                       "pretrain.threads", "train.threads", "pretrain.log_every",
+                       "train.log_every", "pretrain.checkpoint_every", "train.checkpoint_every",
+                       "pretrain.eval_every", "train.eval_every")
+
+
 def feature_grid(cfg: Config) -> int:
     """Side of the detector's token grid: the image size halved (rounding up) once per
     stride-2 layer of the backbone (the small one: one per stage, ``2 ** len(channels)``;

@@ -6,12 +6,14 @@ never changes: it is computed once per (detector, store) and kept on disk as mem
 reads a task's frames without decoding a single image. A cache lives beside its detector
 (``features/{store}-{store digest}/{split}``, one folder per store content), or, for a shipped
 detector, which stays as shipped, under the user cache (:func:`cache_root`).
-``meta.json`` is written last: a cache without it is incomplete and is rebuilt.
+``meta.json`` is written last: a cache without it is incomplete and is rebuilt. It is sealed
+and lists every array file's SHA-256, checked when the cache is opened, so a damaged cache is
+named, never read as features. One process builds a cache at a time; another one that needs
+it waits, then reads it.
 """
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass
@@ -26,7 +28,9 @@ from tqdm import tqdm
 from interactron import atomic, cache_home
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
-from interactron.data.store import Store, sha256
+from interactron.data.store import Store, StoreError, sha256
+from interactron.integrity import DamagedFile, read_json, sealed_json
+from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
 
 CACHE_VERSION = 1
@@ -66,14 +70,37 @@ class FeatureCache:
 
     def __init__(self, directory: Path) -> None:
         self.dir = directory
-        self.meta = json.loads((directory / "meta.json").read_text())
-        load = lambda name: np.load(directory / f"{name}.npy", mmap_mode="r")  # noqa: E731
+        fix = f"delete {directory} and rerun: the cache is built again"
+        try:
+            self.meta = read_json(directory / "meta.json", fix)
+        except DamagedFile as exc:
+            raise StoreError(str(exc)) from None
+        for name, digest in self.meta.get("files", {}).items():  # caches made before: none
+            path = directory / name
+            if not path.is_file() or sha256(path) != digest:
+                raise StoreError(f"feature cache file {path} is missing or damaged (its SHA-256 "
+                                 f"differs from meta.json's); {fix}")
+
+        def load(name: str) -> np.ndarray:
+            try:
+                return np.load(directory / f"{name}.npy", mmap_mode="r")
+            except (OSError, ValueError) as exc:
+                raise StoreError(f"feature cache file {directory / name}.npy is damaged "
+                                 f"({str(exc).splitlines()[0]}); {fix}") from None
+
         self.memory = load("memory")
         self.ref = load("ref") if (directory / "ref.npy").is_file() else None
         self.state_offsets, self.box_offsets = load("state_offsets"), load("box_offsets")
         self.boxes, self.labels = load("boxes"), load("labels")
         self.transitions = load("transitions")  # (S, 4) next state (task-local) per action
-        self.depth: int = self.meta["depth"]
+        self.depth: int = self.meta.get("depth", -1)
+        states = self.meta.get("states")
+        if (not isinstance(self.depth, int) or self.depth < 1 or len(self.memory) != states
+                or len(self.state_offsets) < 1 or int(self.state_offsets[-1]) != states
+                or len(self.transitions) != states or (self.ref is not None
+                                                      and len(self.ref) != states)):
+            raise StoreError(f"feature cache {directory} is damaged (its arrays do not fit "
+                             f"its meta.json); {fix}")
 
     @property
     def num_tasks(self) -> int:
@@ -142,20 +169,35 @@ def find_cache(detector_dir: str | Path, store: Store, split: str, dtype: str) -
 
 
 def cache_is_fresh(directory: Path, identity: dict[str, Any]) -> bool:
-    """Whether ``directory`` holds a complete cache made with ``identity``."""
+    """Whether ``directory`` holds a complete cache made with ``identity`` (a damaged
+    ``meta.json`` is said so when the cache is opened)."""
     meta = directory / "meta.json"
-    return meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
+    if not meta.is_file():
+        return False
+    try:
+        return read_json(meta, "").get("identity") == identity
+    except DamagedFile:
+        return True  # FeatureCache names it
 
 
-@torch.no_grad()
 def build_cache(detector: Detector, detector_dir: str | Path, store: Store, split: str,
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
                 ) -> FeatureCache:
-    """Open the split's cache, computing it first if it is missing or stale."""
+    """Open the split's cache, computing it first if it is missing or stale (one process at
+    a time: another that builds it is waited for)."""
     directory = find_cache(detector_dir, store, split, dtype)
     identity = cache_identity(Path(detector_dir), store, dtype)
     if cache_is_fresh(directory, identity):
         return FeatureCache(directory)
+    with exclusive(directory.parent, "the feature cache", wait=True):
+        if cache_is_fresh(directory, identity):  # built by the process waited for
+            return FeatureCache(directory)
+        return _build(detector, directory, identity, store, split, dtype, batch_size, progress)
+
+
+@torch.no_grad()
+def _build(detector: Detector, directory: Path, identity: dict[str, Any], store: Store,
+           split: str, dtype: str, batch_size: int, progress: bool) -> FeatureCache:
     if directory.exists():
         shutil.rmtree(directory)
     tmp = directory.with_name(directory.name + ".partial")
@@ -217,9 +259,10 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     np.save(tmp / "labels.npy", np.concatenate(labels).astype(np.int64))
     np.save(tmp / "transitions.npy", np.concatenate(transitions).reshape(total, -1))
     depth = int(store.manifest["identity"]["collect"]["depth"])
-    atomic.write_bytes(tmp / "meta.json", json.dumps(
-        {"identity": identity, "split": split, "states": total, "depth": depth,
-         "seconds": time.perf_counter() - started}, indent=1).encode())
+    files = {p.name: sha256(p) for p in sorted(tmp.glob("*.npy"))}
+    atomic.write_bytes(tmp / "meta.json", sealed_json(
+        {"identity": identity, "split": split, "states": total, "depth": depth, "files": files,
+         "seconds": time.perf_counter() - started}))
     tmp.rename(directory)
     detector.train(was_training)
     return FeatureCache(directory)

@@ -6,22 +6,31 @@ COCO ground truth, manifest) is the one a single collection would have written.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
 from typing import Any
 
 from interactron import atomic
-from interactron.config import Config, build
-from interactron.data.collect import SHARD_RECORD, Shard, _check_progress, finalize, plan_units
+from interactron.config import Config, ConfigError, build
+from interactron.data.collect import (
+    SHARD_RECORD,
+    Shard,
+    _check_progress,
+    _recorded,
+    damaged_files,
+    finalize,
+    plan_units,
+)
 from interactron.data.store import (
     FORMAT_VERSION,
+    MANIFEST_FIX,
     StoreError,
     first_difference,
     sha256,
     unit_path,
 )
+from interactron.locks import exclusive
 
 
 def parse_shard(text: str) -> Shard:
@@ -44,7 +53,11 @@ def read_shard(directory: Path) -> dict[str, Any]:
                              "collect --shard I/N` to finish it")
         raise StoreError(f"{directory} is not a collection shard (no {SHARD_RECORD}); make it "
                          f"with `interactron collect --shard I/N --out {directory}`")
-    record = json.loads(path.read_text())
+    record = _recorded(path, f"collect the shard again (`interactron collect --shard I/N --out "
+                             f"{directory}` after deleting {SHARD_RECORD})")
+    if not isinstance(record.get("shard"), list) or not isinstance(record.get("checksums"), dict):
+        raise StoreError(f"{path} is damaged (no shard or checksums entry); collect the shard "
+                         "again")
     if record.get("format_version") != FORMAT_VERSION:
         raise StoreError(f"shard {directory} has format {record.get('format_version')}, this "
                          f"interactron writes {FORMAT_VERSION}; collect it again")
@@ -77,19 +90,30 @@ def merge_stores(out: str | Path, shard_dirs: list[Path]) -> dict[str, Any]:
     if missing:
         raise StoreError(f"shards {', '.join(f'{i}/{n}' for i in missing)} are missing; "
                          "collect them with `interactron collect --shard I/N` first")
-    cfg = build(Config, first["config"], str(first_dir / SHARD_RECORD))
-    _check_progress(cfg, out)
-    if (out / "manifest.json").is_file():
-        return json.loads((out / "manifest.json").read_text())
-    for d, rec in records:
-        for rel, digest in rec["checksums"].items():
-            _copy_checked(d / rel, out / rel, digest)
-    units = plan_units(cfg)
-    absent = [u for u in units if not unit_path(out, u.split, u.index).is_file()]
-    if absent:
-        raise StoreError(f"the shards lack {absent[0].split} unit {absent[0].index} "
-                         f"({len(absent)} units in all); collect the shards again")
-    return finalize(cfg, out, units, time.perf_counter() - t0)
+    try:
+        cfg = build(Config, first["config"], str(first_dir / SHARD_RECORD))
+    except ConfigError as exc:
+        raise StoreError(f"{exc}; the shard record is damaged: collect that shard again") from None
+    with exclusive(out, "store"):
+        _check_progress(cfg, out)
+        previous = None
+        if (out / "manifest.json").is_file():  # merged before: done, unless a file is damaged
+            previous = (_recorded(out / "manifest.json", MANIFEST_FIX),
+                        (out / "manifest.json").read_bytes())
+            if not damaged_files(out, previous[0]):
+                return previous[0]
+            (out / "manifest.json").unlink()
+        logged: dict[str, str] = {}
+        for d, rec in records:
+            for rel, digest in rec["checksums"].items():
+                _copy_checked(d / rel, out / rel, digest)
+                logged[rel] = digest
+        units = plan_units(cfg)
+        absent = [u for u in units if not unit_path(out, u.split, u.index).is_file()]
+        if absent:
+            raise StoreError(f"the shards lack {absent[0].split} unit {absent[0].index} "
+                             f"({len(absent)} units in all); collect the shards again")
+        return finalize(cfg, out, units, time.perf_counter() - t0, logged, previous)
 
 
 def _copy_checked(src: Path, dst: Path, digest: str) -> None:

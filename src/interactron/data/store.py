@@ -10,7 +10,9 @@ Layout of a store directory::
     manifest.json              written last: config, code version, counts, checksums
 
 Every file is written to a temporary name and renamed, so a killed collection never leaves a
-file that reads as complete; a store without ``manifest.json`` is incomplete.
+file that reads as complete; a store without ``manifest.json`` is incomplete. The manifest is
+sealed (:mod:`interactron.integrity`) and lists the SHA-256 of every unit and COCO file, which
+is checked when the file is first opened, so a damaged file is named, never read as data.
 Images are stored encoded (JPEG by default) in variable-length byte datasets, so reading one
 state decodes one image; files are opened lazily per process, so DataLoader workers can read
 at random.
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,9 @@ import numpy as np
 from PIL import Image
 
 from interactron import __version__, atomic
+from interactron.config import first_difference
 from interactron.data.tree import follow
+from interactron.integrity import DamagedFile, read_json, sealed_json, sha256
 from interactron.sim.base import Observation
 
 FORMAT_VERSION = 1
@@ -39,7 +42,13 @@ SPLITS = ("pretrain", "train", "test")
 
 
 class StoreError(RuntimeError):
-    """A store that is missing, incomplete, of another version or of another config."""
+    """A store that is missing, incomplete, damaged, of another version or of another config."""
+
+
+REPAIR = ("rerun the `interactron collect` that made the store (its config and --out): it "
+          "renders damaged and missing unit files again")
+MANIFEST_FIX = ("delete manifest.json and rerun the `interactron collect` that made the store "
+                "(its config and --out): it checks every unit file and writes the manifest again")
 
 
 def encode_image(rgb: np.ndarray, fmt: str, quality: int) -> np.ndarray:
@@ -59,19 +68,20 @@ def decode_image(data: np.ndarray) -> np.ndarray:
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic.write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
+    """Write ``obj`` as sealed JSON (its own SHA-256 inside), atomically."""
+    atomic.write_bytes(path, sealed_json(obj))
 
 
-def write_frames_file(path: Path, observations: list[Observation], meta: dict[str, Any],
-                      arrays: dict[str, np.ndarray], fmt: str, quality: int) -> None:
-    """Write frames + ground truth (+ extra ``arrays``) to an HDF5 file, atomically."""
-    tmp = atomic.temp_path(path)
+def frames_file_bytes(observations: list[Observation], meta: dict[str, Any],
+                      arrays: dict[str, np.ndarray], fmt: str, quality: int) -> bytes:
+    """Frames + ground truth (+ extra ``arrays``) as the bytes of an HDF5 file, made in memory
+    (the bytes the file would have on disk), so that writing it can fail only in Python."""
     counts = [o.num_objects for o in observations]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     cat = lambda name, shape, dt: (  # noqa: E731
         np.concatenate([getattr(o, name) for o in observations]).astype(dt)
         if offsets[-1] else np.zeros(shape, dt))
-    with h5py.File(tmp, "w") as h5:
+    with h5py.File(f"unit-{os.getpid()}.h5", "w", driver="core", backing_store=False) as h5:
         images = h5.create_dataset("images", (len(observations),),
                                    dtype=h5py.vlen_dtype(np.uint8))
         for i, o in enumerate(observations):
@@ -86,7 +96,17 @@ def write_frames_file(path: Path, observations: list[Observation], meta: dict[st
         for key, value in meta.items():
             h5.attrs[key] = value
         h5.attrs["image_size"] = observations[0].rgb.shape[0] if observations else 0
-    atomic.commit(tmp, path)
+        h5.flush()
+        return h5.id.get_file_image()
+
+
+def write_frames_file(path: Path, observations: list[Observation], meta: dict[str, Any],
+                      arrays: dict[str, np.ndarray], fmt: str, quality: int) -> str:
+    """Write frames + ground truth (+ extra ``arrays``) to an HDF5 file, atomically; returns
+    the file's SHA-256."""
+    data = frames_file_bytes(observations, meta, arrays, fmt, quality)
+    atomic.write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
 
 
 @dataclass
@@ -108,38 +128,53 @@ class FramesFile:
         self._h5: h5py.File | None = None
         self._pid = -1
 
+    def damaged(self, exc: BaseException) -> StoreError:
+        """The one-line error for this file, whatever reading it raised."""
+        text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        return StoreError(f"{self.path} is damaged ({text}); {REPAIR}")
+
     @property
     def h5(self) -> h5py.File:
         if self._h5 is None or self._pid != os.getpid():  # reopen after a fork
             try:
                 self._h5 = h5py.File(self.path, "r")
             except OSError as exc:
-                text = (str(exc).strip().splitlines() or [""])[0]
-                raise StoreError(f"{self.path} is damaged ({text}); delete it and the store's "
-                                 "manifest.json, then rerun the same `interactron collect` to "
-                                 "render it again") from exc
+                raise self.damaged(exc) from None
             self._pid = os.getpid()
         return self._h5
 
+    def _read(self, fn: Any) -> Any:
+        """``fn(h5)``, a damaged file's error (missing dataset, bad data) said in one line."""
+        try:
+            return fn(self.h5)
+        except StoreError:
+            raise
+        except (KeyError, OSError, ValueError, TypeError, IndexError) as exc:
+            raise self.damaged(exc) from None
+
     def __len__(self) -> int:
-        return len(self.h5["images"])
+        return self._read(lambda h5: len(h5["images"]))
 
     @property
     def attrs(self) -> dict[str, Any]:
-        return dict(self.h5.attrs)
+        return self._read(lambda h5: dict(h5.attrs))
 
     def array(self, name: str) -> np.ndarray:
-        return self.h5[name][()]
+        return self._read(lambda h5: h5[name][()])
 
     def frame(self, i: int) -> Frame:
-        return Frame(decode_image(self.h5["images"][i]), *self.truth(i))
+        try:
+            return Frame(decode_image(self._read(lambda h5: h5["images"][i])), *self.truth(i))
+        except (OSError, ValueError, SyntaxError) as exc:  # an image that does not decode
+            raise self.damaged(exc) from None
 
     def truth(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ground truth of frame ``i`` without decoding its image: boxes, cats, ids, areas."""
-        h5 = self.h5
-        lo, hi = h5["box_offsets"][i : i + 2]
-        return (h5["boxes"][lo:hi], h5["categories"][lo:hi], h5["instance_ids"][lo:hi],
-                h5["areas"][lo:hi])
+        def read(h5: h5py.File) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            lo, hi = h5["box_offsets"][i : i + 2]
+            return (h5["boxes"][lo:hi], h5["categories"][lo:hi], h5["instance_ids"][lo:hi],
+                    h5["areas"][lo:hi])
+        return self._read(read)
 
     def close(self) -> None:
         if self._h5 is not None:
@@ -153,24 +188,7 @@ def unit_path(root: Path, split: str, index: int) -> Path:
     return root / split / f"{name}_{index:05d}.h5"
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for key in sorted(set(a) | set(b)):
-            diff = first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
-            if diff:
-                return diff
-        return None
-    return None if a == b else f"{prefix[:-1]} is {a!r} in the store but {b!r} in the config"
-
-
+PRETRAIN_ONLY = ("collect.n_pretrain_frames", "collect.pretrain_shard_frames")  # not tasks
 HOW_NOT_WHAT = ("workers", "max_retries")  # collect settings that do not change the content
 # what decides the test tasks (their scenes, start poses, trees and truth) besides the seed: the
 # other settings change only how they look (sim.domain: the transfer domain shows the same
@@ -196,7 +214,10 @@ def test_task_identity(identity: dict[str, Any]) -> dict[str, Any]:
 class Store:
     """Read access to a complete store; raises :class:`StoreError` with the fix otherwise."""
 
-    def __init__(self, root: str | Path, expect: dict[str, Any] | None = None) -> None:
+    def __init__(self, root: str | Path, expect: dict[str, Any] | None = None,
+                 ignore: tuple[str, ...] = ()) -> None:
+        """Open the store at ``root``; ``expect``: a config (as a dict) it must have been
+        collected with, except for the dotted keys of ``ignore``."""
         self.root = Path(root)
         manifest = self.root / "manifest.json"
         if not manifest.is_file():
@@ -208,17 +229,10 @@ class Store:
                                  "interrupted); rerun the same `interactron collect` to finish it")
             raise StoreError(f"no store at {self.root}; create one with "
                              f"`interactron collect --out {self.root}`")
-        try:
-            self.manifest = json.loads(manifest.read_text())
-        except json.JSONDecodeError as exc:
-            raise StoreError(f"store {self.root}: manifest.json is corrupt ({exc}); "
-                             "delete the store and collect it again") from exc
-        version = self.manifest.get("format_version")
-        if version != FORMAT_VERSION:
-            raise StoreError(f"store {self.root} has format version {version}, this interactron "
-                             f"reads {FORMAT_VERSION}; collect it again")
+        self.manifest = read_manifest(manifest)
         if expect is not None:
-            diff = first_difference(self.manifest["identity"], store_identity(expect))
+            diff = first_difference(self.manifest["identity"], store_identity(expect),
+                                    ignore=ignore)
             if diff:
                 raise StoreError(f"store {self.root} was collected with another config: {diff}; "
                                  "collect a new store or point to the matching one")
@@ -226,6 +240,27 @@ class Store:
         self.counts: dict[str, int] = self.manifest["counts"]
         self.image_size: int = self.manifest["identity"]["sim"]["image_size"]
         self._files: dict[tuple[str, int], FramesFile] = {}
+        self._checked: set[str] = set()  # files whose checksum this process has verified
+
+    def verify(self, rel: str) -> Path:
+        """``root/rel``, its SHA-256 checked against the manifest (once per process); a
+        missing or damaged file raises the :class:`StoreError` that says how to repair it."""
+        path = self.root / rel
+        if rel in self._checked:
+            return path
+        listed = {**self.manifest["checksums"], **self.manifest.get("coco_checksums", {})}
+        if not path.is_file():
+            raise StoreError(f"store {self.root} lacks {rel}; it is damaged: {REPAIR}")
+        if rel not in listed:
+            if rel.startswith("coco/") and "coco_checksums" not in self.manifest:
+                return path  # a store made before COCO files were listed
+            raise StoreError(f"{self.root / 'manifest.json'} does not list {rel}; it is damaged:"
+                             f" {MANIFEST_FIX}")
+        if sha256(path) != listed[rel]:
+            raise StoreError(f"{path} is damaged (its SHA-256 differs from the manifest's); "
+                             f"{REPAIR}")
+        self._checked.add(rel)
+        return path
 
     @property
     def digest(self) -> str:
@@ -246,10 +281,7 @@ class Store:
         key = (split, index)
         if key not in self._files:
             path = unit_path(self.root, split, index)
-            if not path.is_file():
-                raise StoreError(f"store {self.root} lacks {path.name}; it is damaged: "
-                                 "collect it again")
-            self._files[key] = FramesFile(path)
+            self._files[key] = FramesFile(self.verify(str(path.relative_to(self.root))))
         return self._files[key]
 
     def num_tasks(self, split: str) -> int:
@@ -265,12 +297,34 @@ class Store:
         return [(s, r) for s, n in enumerate(self.manifest["pretrain_shards"]) for r in range(n)]
 
     def coco_path(self, name: str) -> Path:
-        """COCO ground truth: 'pretrain', 'train_frame0' or 'test_frame0'."""
-        return self.root / "coco" / f"{name}.json"
+        """COCO ground truth: 'pretrain', 'train_frame0' or 'test_frame0' (checked)."""
+        return self.verify(f"coco/{name}.json")
 
     def close(self) -> None:
         for f in self._files.values():
             f.close()
+
+
+MANIFEST_KEYS = {"format_version": int, "identity": dict, "categories": list, "counts": dict,
+                 "pretrain_shards": list, "checksums": dict}
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """A store's manifest, checked (its seal, version and the entries readers use)."""
+    try:
+        manifest = read_json(path, MANIFEST_FIX)
+    except DamagedFile as exc:
+        raise StoreError(str(exc)) from None
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise StoreError(f"store {path.parent} has format version {version}, this interactron "
+                         f"reads {FORMAT_VERSION}; collect it again")
+    bad = [k for k, tp in MANIFEST_KEYS.items() if not isinstance(manifest.get(k), tp)]
+    sim = manifest.get("identity", {}).get("sim")
+    if bad or not isinstance(sim, dict) or not isinstance(sim.get("image_size"), int):
+        raise StoreError(f"{path} is damaged (entry {(bad or ['identity'])[0]} is missing or "
+                         f"malformed); {MANIFEST_FIX}")
+    return manifest
 
 
 @dataclass
