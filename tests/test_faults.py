@@ -8,9 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch
 from typer.testing import CliRunner
 
+from interactron.checkpoint import read_state
 from interactron.cli import app
 
 from .conftest import ROOT, SMOKE, smoke_config, train_overrides
@@ -55,11 +55,11 @@ def test_a_full_disk_stops_training_in_one_line_and_keeps_the_checkpoint(
     assert not [p.name for p in run.iterdir() if p.name.endswith(".tmp")], "no temp left"
     after = {name: (run / name).read_bytes() for name in before}
     assert after == before, "the last whole checkpoint is untouched"
-    state = torch.load(run / "state.pt", weights_only=False)
+    state = read_state(run / "state.pt")
     assert state["step"] == 2 and json.loads((run / "meta.json").read_text())["step"] == 2
     assert load_method(run).cost_table.isnan().sum() < load_method(run).cost_table.numel()
     train(smoke_config(*over), "interactron", run, max_steps=3, progress=False)  # resumes
-    assert torch.load(run / "state.pt", weights_only=False)["step"] == 3
+    assert read_state(run / "state.pt")["step"] == 3
 
 
 def test_an_output_under_a_regular_file_is_one_line(smoke_store: Path, smoke_detector: Path,

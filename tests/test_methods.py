@@ -381,6 +381,7 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
 
     from interactron.data.features import build_cache
     from interactron.data.store import Store
+    from interactron.integrity import read_json, sealed_json, sha256
     from interactron.models.detr.detector import load_detector
     from interactron.train import TrainingError, train
 
@@ -389,9 +390,12 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
     det, _, _ = load_detector(detector)
     cache = build_cache(det, detector, Store(smoke_store), "train", "float16", progress=False)
     memory = np.load(cache.dir / "memory.npy", mmap_mode="r+")
-    memory[:] = np.nan  # fault injection: every training frame is broken
-    memory.flush()
+    memory[:] = np.nan  # fault injection: every training frame is broken (by the detector,
+    memory.flush()  # so the cache vouches for what it holds)
     del memory
+    meta = read_json(cache.dir / "meta.json", "")
+    meta["files"]["memory.npy"] = sha256(cache.dir / "memory.npy")
+    (cache.dir / "meta.json").write_bytes(sealed_json(meta))
     over = [*train_overrides(smoke_store, detector, tmp_path), "train.max_bad_steps=3",
             "train.eval_every=0"]
     with pytest.raises(TrainingError, match="3 steps in a row"):
@@ -427,6 +431,7 @@ def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke
     carried the loss, fusion and policy heads) resumes and ends as a run of today's layout."""
     from safetensors.torch import load_file
 
+    from interactron.checkpoint import read_state
     from interactron.methods.interactron_rand import InteractronRand
     from interactron.models.supervisor import HEADS
     from interactron.train import train
@@ -437,8 +442,7 @@ def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke
     with monkeypatch.context() as m:
         m.setattr(InteractronRand, "heads", tuple(HEADS))
         train(cfg, "interactron-rand", old, max_steps=2, progress=False)
-    assert any("fuse_class" in k for k in torch.load(old / "state.pt",
-                                                     weights_only=False)["model"])
+    assert any("fuse_class" in k for k in read_state(old / "state.pt")["model"])
     train(cfg, "interactron-rand", old, progress=False)
     train(cfg, "interactron-rand", tmp_path / "straight", progress=False)
     a = load_file(str(old / "model.safetensors"))

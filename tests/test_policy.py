@@ -71,6 +71,7 @@ def test_exploration_visits_every_trajectory() -> None:
 
 def test_policy_training_fills_the_table_and_it_survives_resume(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    from interactron.checkpoint import read_state
     from interactron.methods import load_method
     from interactron.train import train
 
@@ -79,7 +80,7 @@ def test_policy_training_fills_the_table_and_it_survives_resume(
     cfg = smoke_config(*over)
     out = tmp_path / "run"
     train(cfg, "interactron", out, max_steps=10, progress=False)
-    state = torch.load(out / "state.pt", weights_only=False)
+    state = read_state(out / "state.pt")
     table = state["model"]["cost_table"]
     assert 0 < int((~torch.isnan(table)).sum()) <= 10 * cfg.train.batch_size * 2
     train(cfg, "interactron", out, progress=False)

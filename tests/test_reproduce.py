@@ -16,6 +16,7 @@ import matplotlib.image as mpimg
 from typer.testing import CliRunner
 
 from interactron.cli import app
+from interactron.integrity import read_json
 from interactron.reproduce import ABLATIONS
 
 KILL_AFTER = "train multi-frame seed0"  # the stage after which the first run is killed
@@ -42,7 +43,7 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         time.sleep(0.05)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the smoke study ended before it could be killed"
-    before = json.loads(stages.read_text())
+    before = read_json(stages, "")  # without its seal
     assert KILL_AFTER in before and "collect" in before
 
     # 2. the same command finishes the study, redoing nothing that was recorded

@@ -19,6 +19,7 @@ from interactron.data.store import (
     write_frames_file,
 )
 from interactron.data.tree import build_tree
+from interactron.integrity import sealed_json
 from interactron.sim.base import Observation, Pose, apply_action
 
 from .conftest import ROOT, SMOKE, smoke_config
@@ -112,12 +113,12 @@ def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
     bad = tmp_path / "old"
     bad.mkdir()
     manifest = json.loads((smoke_store / "manifest.json").read_text())
-    (bad / "manifest.json").write_text(json.dumps({**manifest, "format_version": 0}))
+    (bad / "manifest.json").write_bytes(sealed_json({**manifest, "format_version": 0}))
     with pytest.raises(StoreError, match=f"format version 0, this interactron reads "
                                          f"{FORMAT_VERSION}"):
         Store(bad)
     (bad / "manifest.json").write_text("{not json")
-    with pytest.raises(StoreError, match="corrupt"):
+    with pytest.raises(StoreError, match=r"manifest.json is damaged \(not JSON"):
         Store(bad)
     # Collecting another config into an existing store is refused and changes nothing.
     before = sorted(p.name for p in smoke_store.rglob("*"))
@@ -128,7 +129,7 @@ def test_store_errors_name_the_fix(smoke_store: Path, tmp_path: Path) -> None:
     damaged = tmp_path / "damaged"
     collect(smoke_config(), damaged, workers=0, progress=False)
     unit_path(damaged, "test", 1).unlink()
-    with pytest.raises(StoreError, match=r"lacks task_00001.h5"):
+    with pytest.raises(StoreError, match=r"lacks test/task_00001.h5; it is damaged: rerun"):
         Store(damaged).task("test", 1)
 
 

@@ -5,23 +5,42 @@ trained with) and ``meta.json`` (class names, image size, step); trainers add ``
 (weights, optimiser and progress in one file) for resuming. Files are serialised in memory and
 written by Python, so a full disk surfaces as an OSError naming the file (torch's own writer
 reports it as an opaque RuntimeError), and the previous file stays whole.
+
+Each file is sealed (:mod:`interactron.integrity`): the weights carry the SHA-256 of their
+tensors in the safetensors metadata, ``meta.json`` its own and ``config.yaml``'s, ``state.pt``
+its own; a missing or damaged file is named in one line. Checkpoints written before seals
+(those shipped in ``checkpoints/``, kept in git) carry none and are read as before.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
-import json
+import math
+import os
 from pathlib import Path
 from typing import Any
 
 import torch
 import yaml
-from safetensors.torch import load_file, save
+from safetensors import safe_open
+from safetensors.torch import save
 
 from interactron import atomic
-from interactron.config import Config, build, migrate
+from interactron.config import Config, ConfigError, build, migrate
 from interactron.data.store import sha256
+from interactron.integrity import (
+    DamagedFile,
+    read_json,
+    seal_bytes,
+    sealed_json,
+    sha256_bytes,
+    unseal_bytes,
+)
+
+WEIGHTS_SEAL = "interactron_sha256"  # safetensors metadata: the digest of the tensors
+TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt as written before seals)
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"  # {preset}/{detector, method}
 
@@ -35,39 +54,135 @@ def article(word: str | None) -> str:
     return f"{'an' if str(word)[:1].lower() in 'aeiou' else 'a'} {word}"
 
 
+DAMAGED_FIX = ("restore it, or train it again (a stopped run: rerun its training command, which "
+               "rewrites it from state.pt)")
+STATE_FIX = "delete it to train the run from its start, or train into another --out"
+
+
 def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
                     meta: dict[str, Any], state: dict[str, Any] | None = None) -> Path:
-    """Write weights, config, meta (and optional trainer state), each atomically."""
+    """Write weights, config, meta (and optional trainer state), each atomically and sealed;
+    the state also holds the config, so that a resume can check it."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     if state is not None:  # first: resuming reads this file alone, so it is self-consistent
         buf = io.BytesIO()
-        torch.save(state, buf)
-        atomic.write_bytes(d / "state.pt", buf.getvalue())
+        torch.save({**state, "config": cfg.to_dict()}, buf)
+        atomic.write_bytes(d / "state.pt", seal_bytes(buf.getvalue()))
     write_weights_config_meta(d, tensors, cfg, meta)
     return d
 
 
+def weights_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 of tensors: every name, dtype, shape and byte, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}\n".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def write_weights_config_meta(d: Path, tensors: dict[str, torch.Tensor], cfg: Config,
                               meta: dict[str, Any]) -> None:
-    """The three files every checkpoint directory holds, each written atomically."""
-    atomic.write_bytes(d / "model.safetensors", save(tensors))
-    for name, text in (("config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False)),
-                       ("meta.json", json.dumps(meta, indent=1))):
-        atomic.write_bytes(d / name, text.encode())
+    """The three files every checkpoint directory holds, each written atomically and sealed:
+    the weights with their digest, ``meta.json`` with its own and the config's."""
+    atomic.write_bytes(d / "model.safetensors",
+                       save(tensors, metadata={WEIGHTS_SEAL: weights_digest(tensors)}))
+    config = yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode()
+    atomic.write_bytes(d / "config.yaml", config)
+    atomic.write_bytes(d / "meta.json", sealed_json({**meta,
+                                                     "config_sha256": sha256_bytes(config)}))
+
+
+def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file, checked against their digest where it carries one;
+    a missing, unreadable or damaged file raises :class:`CheckpointError` naming it."""
+    path = Path(path)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - not a dict
+    except FileNotFoundError:
+        raise CheckpointError(f"{path} is missing; {DAMAGED_FIX}") from None
+    except Exception as exc:  # safetensors raises its own error types for a bad file
+        text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(f"{path} is damaged ({text}); {DAMAGED_FIX}") from None
+    if metadata and metadata.get(WEIGHTS_SEAL) != weights_digest(tensors):
+        raise CheckpointError(f"{path} is damaged (its tensors differ from their SHA-256); "
+                              f"{DAMAGED_FIX}")
+    return tensors
+
+
+def read_state(path: Path, device: torch.device | str | None = None) -> dict[str, Any]:
+    """A trainer's ``state.pt``, checked; a damaged one raises :class:`CheckpointError`."""
+    try:
+        body = unseal_bytes(path.read_bytes(), str(path), STATE_FIX, legacy=TORCH_ZIP)
+        state = torch.load(io.BytesIO(body), weights_only=False, map_location=device)
+    except DamagedFile as exc:
+        raise CheckpointError(str(exc)) from None
+    except Exception as exc:  # torch / pickle raise many types for a bad file
+        text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(f"{path} is damaged ({text}); {STATE_FIX}") from None
+    if not isinstance(state, dict) or not {"model", "optimizer", "step"} <= set(state):
+        raise CheckpointError(f"{path} is damaged (not a training state); {STATE_FIX}")
+    return state
+
+
+def read_meta(directory: str | Path) -> dict[str, Any]:
+    """A checkpoint's ``meta.json``, checked (its seal, and class names and image size where
+    it has them)."""
+    d = Path(directory)
+    if not (d / "meta.json").is_file() and not (d / "model.safetensors").is_file():
+        raise CheckpointError(f"no checkpoint in {d}; train one first (or pass its directory)")
+    try:
+        meta = read_json(d / "meta.json", DAMAGED_FIX)
+    except DamagedFile as exc:
+        raise CheckpointError(str(exc)) from None
+    if not isinstance(meta.get("categories", []), list) or not isinstance(
+            meta.get("image_size", 0), int):
+        raise CheckpointError(f"{d / 'meta.json'} is damaged (malformed categories or "
+                              f"image_size); {DAMAGED_FIX}")
+    return meta
+
+
+def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Config:
+    """A checkpoint's ``config.yaml``, checked against ``meta``'s digest where it has one;
+    written by any version: moved keys are read at their new place."""
+    path = Path(directory) / "config.yaml"
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"{path} is missing; {DAMAGED_FIX}") from None
+    if meta is not None and "config_sha256" in meta and sha256_bytes(data) != meta[
+            "config_sha256"]:
+        raise CheckpointError(f"{path} is damaged (it differs from the SHA-256 in meta.json); "
+                              f"{DAMAGED_FIX}")
+    try:
+        raw = yaml.safe_load(data.decode("utf-8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CheckpointError(f"{path} is damaged (not YAML: {str(exc).splitlines()[0]}); "
+                              f"{DAMAGED_FIX}") from None
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
+    try:
+        return build(Config, migrate(raw, str(path)), str(path))
+    except ConfigError as exc:
+        raise CheckpointError(f"{exc} (a damaged file, or one of another version); "
+                              f"{DAMAGED_FIX}") from None
 
 
 def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Config, dict]:
-    """(weights, config, meta) of a checkpoint directory; an exported one is completed from
-    the detector it names (``meta['base']``) and cast back to float32."""
+    """(weights, config, meta) of a checkpoint directory, each file checked; an exported one
+    is completed from the detector it names (``meta['base']``) and cast back to float32."""
     d = Path(directory)
     if not (d / "model.safetensors").is_file():
-        raise CheckpointError(f"no checkpoint in {d}; train one first (or pass its directory)")
-    source = str(d / "config.yaml")  # written by any version: moved keys are read anew
-    cfg = build(Config, migrate(yaml.safe_load((d / "config.yaml").read_text()), source), source)
-    meta = json.loads((d / "meta.json").read_text())
-    weights = load_file(str(d / "model.safetensors"))
+        what = "no checkpoint" if not (d / "meta.json").is_file() else "no model.safetensors"
+        raise CheckpointError(f"{what} in {d}; train one first (or pass its directory)")
+    meta = read_meta(d)
+    cfg = read_config(d, meta)
+    weights = read_weights(d / "model.safetensors")
     if meta.get("half"):
         weights = {k: v.float() if v.dtype == torch.float16 else v for k, v in weights.items()}
     if "base" in meta:
@@ -75,12 +190,54 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
         if not (base / "model.safetensors").is_file():
             raise CheckpointError(f"{d} is exported against the detector {base}, which is "
                                   "missing; keep the two directories side by side")
-        if sha256(base / "model.safetensors") != meta["base_sha256"]:
+        if sha256(base / "model.safetensors") != meta.get("base_sha256"):
             raise CheckpointError(f"{d} was exported against another detector than {base}; "
                                   "export it again")
-        full = {f"detector.{k}": v for k, v in load_file(str(base / "model.safetensors")).items()}
+        full = {f"detector.{k}": v for k, v in read_weights(base / "model.safetensors").items()}
         weights = {**full, **weights}
     return weights, cfg, meta
+
+
+def total_steps(meta: dict[str, Any], cfg: Config) -> int:
+    """The steps a run's training takes in all (recorded since v0.1, else from its config)."""
+    if "total_steps" in meta:
+        return int(meta["total_steps"])
+    if "method" in meta:
+        t = cfg.train
+        return math.ceil(t.epochs * meta.get("train_tasks", 0) / t.batch_size)
+    return cfg.pretrain.iterations
+
+
+def is_finished(directory: str | Path, meta: dict[str, Any] | None = None,
+                cfg: Config | None = None) -> bool:
+    """Whether a checkpoint is its run's final one (weights averaged, for a method): as its
+    meta says, else (written before that was recorded) as its files say."""
+    d = Path(directory)
+    meta = read_meta(d) if meta is None else meta
+    if "finished" in meta:
+        return bool(meta["finished"])
+    if not (d / "state.pt").is_file():  # an exported copy (or a shipped one)
+        return True
+    if "method" in meta:
+        return (d / "test_metrics.json").is_file()
+    return meta.get("step") == total_steps(meta, read_config(d, meta) if cfg is None else cfg)
+
+
+def require_finished(directory: str | Path, allow_unfinished: bool = False,
+                     what: str = "evaluate") -> None:
+    """Refuse a checkpoint of a run that has not finished, in one line saying how far it got,
+    unless ``allow_unfinished``."""
+    d = Path(directory)
+    meta = read_meta(d)
+    cfg = read_config(d, meta)
+    if allow_unfinished or is_finished(d, meta, cfg):
+        return
+    kind = "training" if "method" in meta else "pretraining"
+    averaged = ", its weights not yet averaged" if "method" in meta else ""
+    raise CheckpointError(f"{d} is an unfinished run (step {meta.get('step', 0)} of "
+                          f"{total_steps(meta, cfg)}{averaged}); finish it by rerunning its "
+                          f"{kind} command, or pass --allow-unfinished to {what} its last "
+                          "checkpoint as it is")
 
 
 def is_shipped(directory: str | Path) -> bool:
@@ -91,14 +248,34 @@ def is_shipped(directory: str | Path) -> bool:
 def detector_of(directory: str | Path) -> Path:
     """The pretrained detector a checkpoint builds on (its frozen backbone + encoder): the
     checkpoint itself for a detector, the detector an exported copy names beside it, else the
-    ``train.detector`` of its config."""
+    one it was trained on: where the run recorded it relative to itself, where its config
+    names it (from here, or from where the run was trained: an ancestor of the run), the one
+    whose weights are the recorded ones."""
     d = Path(directory)
-    meta = json.loads((d / "meta.json").read_text())
+    meta = read_meta(d)
     if "method" not in meta:
         return d
     if "base" in meta:
         return d / meta["base"]
-    return Path(yaml.safe_load((d / "config.yaml").read_text())["train"]["detector"])
+    given = Path(meta.get("detector") or read_config(d, meta).train.detector)
+    candidates = [d / meta["detector_relative"]] if "detector_relative" in meta else []
+    candidates.append(given)
+    if not given.is_absolute():
+        candidates += [ancestor / given for ancestor in d.resolve().parents]
+    digest = meta.get("detector_sha256")
+    for c in candidates:
+        weights = c / "model.safetensors"
+        if weights.is_file() and (digest is None or sha256(weights) == digest):
+            return c
+    which = "with the recorded weights " if digest else ""
+    raise CheckpointError(f"{d} was trained on the detector {given}, and no detector {which}is "
+                          f"there (from {Path.cwd()}) or beside the run; run from the directory "
+                          "it was trained in, or put the detector back")
+
+
+def relative_detector(run: Path, detector: str | Path) -> str:
+    """Where ``detector`` lies seen from ``run`` (what :func:`detector_of` tries first)."""
+    return os.path.relpath(Path(detector).resolve(), Path(run).resolve())
 
 
 NOT_SHIPPED = ("cost_table",)  # training state only (the exploration table), not for inference
@@ -108,19 +285,20 @@ def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None 
                       half: bool = True) -> Path:
     """A compact copy of a checkpoint for shipping: without the training state, the detector
     weights it shares with ``base`` (an exported detector) left out, floats in float16."""
-    import os
-
     weights, cfg, meta = read_checkpoint(src)
-    out, meta = Path(dst), {k: v for k, v in meta.items() if k != "detector_sha256"}
+    out = Path(dst)
+    meta = {k: v for k, v in meta.items() if k not in ("detector_sha256", "detector_relative",
+                                                       "config_sha256")}
     keep = {k: v for k, v in weights.items() if k.split(".")[-1] not in NOT_SHIPPED}
     if base is not None:
-        shared = {f"detector.{k}": v for k, v in load_file(
-            str(Path(base) / "model.safetensors")).items()}
+        shared = {f"detector.{k}": v for k, v in read_weights(
+            Path(base) / "model.safetensors").items()}
         keep = {k: v for k, v in keep.items() if k not in shared or not torch.equal(v, shared[k])}
         meta.update(base=os.path.relpath(base, out), base_sha256=sha256(
             Path(base) / "model.safetensors"), detector=str(base))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, detector=str(base)))
     meta["not_shipped"] = sorted(k for k in weights if k.split(".")[-1] in NOT_SHIPPED)
+    meta["finished"] = is_finished(src, meta, cfg)  # a copy has no files that would say so
     if half:
         keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
         meta["half"] = True

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from interactron.checkpoint import is_finished
 from interactron.metrics import evaluate_method, open_checkpoint, trajectory_rng
 
 PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
@@ -17,15 +18,17 @@ PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
 def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = True,
              store: str | Path | None = None, split: str = "test", seed: int | None = None,
              out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
-             progress: bool = True) -> tuple[str, dict[str, Any], list[Path]]:
+             progress: bool = True, allow_unfinished: bool = False
+             ) -> tuple[str, dict[str, Any], list[Path]]:
     """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
     test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
     step). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
     predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
-    Returns the row's name, the metrics and the files written."""
+    Returns the row's name, the metrics and the files written. The checkpoint of an
+    unfinished run is refused unless ``allow_unfinished`` (the metrics then say so)."""
     model, st, cache = open_checkpoint(checkpoint, store, split, method,
                                        None if adapt else {"at_test": False},
-                                       progress=progress)
+                                       progress=progress, allow_unfinished=allow_unfinished)
     name = model.name if adapt else f"{model.name} (no train at test)"
     seed = model.cfg.seed if seed is None else seed
     metrics = evaluate_method(model, cache, st, split, seed, progress=progress)
@@ -33,8 +36,10 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
+        unfinished = {} if is_finished(checkpoint) else {"unfinished": True}
         out.write_text(json.dumps({"method": name, "split": split, "seed": seed,
-                                   "checkpoint": str(checkpoint), **metrics}, indent=1))
+                                   "checkpoint": str(checkpoint), **unfinished, **metrics},
+                                  indent=1))
         written.append(out)
     if pictures:
         from interactron.viz import contact_sheet, draw_detections, draw_truth, save_png

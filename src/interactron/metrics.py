@@ -17,7 +17,13 @@ import numpy as np
 import torch
 from faster_coco_eval import COCO, COCOeval_faster
 
-from interactron.checkpoint import CheckpointError, article, detector_of
+from interactron.checkpoint import (
+    CheckpointError,
+    article,
+    detector_of,
+    read_meta,
+    require_finished,
+)
 from interactron.data.datasets import FirstFrames, collate
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store, StoreError
@@ -130,11 +136,15 @@ def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: st
 def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                     split: str = "test", as_method: str | None = None,
                     adapt: dict[str, Any] | None = None, dtype: str | None = None,
-                    progress: bool = False) -> tuple[Method, Store, FeatureCache]:
+                    progress: bool = False, allow_unfinished: bool = False
+                    ) -> tuple[Method, Store, FeatureCache]:
     """A checkpoint's method (or the test-time baseline ``as_method`` around it; ``adapt``:
     values of the ``adapt`` section instead of the checkpoint's), the store to evaluate it on
-    (default: its config's; its test tasks must be the config's) and the feature cache of
-    ``split`` (built if missing, where :func:`~interactron.data.features.cache_root` says)."""
+    (default: its config's; its test tasks and tree depth must be the checkpoint's) and the
+    feature cache of ``split`` (built if missing, where
+    :func:`~interactron.data.features.cache_root` says). The checkpoint of an unfinished run
+    is refused unless ``allow_unfinished``."""
+    require_finished(checkpoint, allow_unfinished)
     model = load_method(checkpoint, as_method, adapt)
     if not model.cfg.adapt.at_test and not isinstance(model, Interactron):
         raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
@@ -147,6 +157,12 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
     st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
     cache = build_cache(model.detector, detector_of(checkpoint), st, split,
                         dtype or model.cfg.train.feature_dtype, progress=progress)
+    meta = read_meta(checkpoint)
+    frames = meta.get("frames", 1)  # a trained method's: its supervisor's frame count
+    if "method" in meta and model.moves and frames != cache.depth + 1:
+        raise StoreError(f"store {st.root} holds trees of depth {cache.depth} ({cache.depth + 1}"
+                         f" frames a task) but {checkpoint} takes {frames} frames; evaluate on "
+                         f"a store collected with collect.depth={frames - 1}")
     return model, st, cache
 
 

@@ -1,7 +1,9 @@
 """`interactron pretrain`: supervised DETR training on the store's pretraining frames.
 
 Resumable: the batch order and augmentation of step i are functions of (seed, i), and the
-last checkpoint holds the optimiser, so a killed run continues exactly where it stopped.
+last checkpoint holds the optimiser, so a killed run continues exactly where it stopped. One
+process at a time trains into a run directory; a run of another config is refused unless the
+caller asks to go on with it (``proceed``); a finished run is left as it is.
 """
 
 from __future__ import annotations
@@ -13,14 +15,16 @@ from typing import Any
 
 import torch
 
+from interactron import atomic
 from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import Store, StoreError
+from interactron.integrity import sealed_json
 from interactron.metrics import evaluate_single_frame
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.trainer import Run, set_lr
+from interactron.trainer import Run, check_run, owned, set_lr
 
 
 def lr_factor(step: int, cfg: Config) -> float:
@@ -34,16 +38,27 @@ def lr_factor(step: int, cfg: Config) -> float:
 
 def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path | None = None,
              max_minutes: float | None = None, progress: bool = True,
-             extra_store: str | Path | None = None, init: str | Path | None = None
-             ) -> dict[str, Any]:
-    """Train (or resume training) the detector; returns the last evaluation (on the store's
-    test tasks). ``extra_store`` adds another store's pretraining frames (e.g. another domain);
-    ``init`` starts from that detector checkpoint instead of from scratch."""
-    p = cfg.pretrain
-    torch.set_num_threads(p.threads)
-    out = Path(out or p.out)
+             extra_store: str | Path | None = None, init: str | Path | None = None,
+             proceed: bool = False) -> dict[str, Any]:
+    """Train (or resume training) the detector; returns its final evaluation (on the store's
+    test tasks), or ``{'stopped_at_step': N}`` when ``max_minutes`` stopped it first.
+    ``extra_store`` adds another store's pretraining frames (e.g. another domain); ``init``
+    starts from that detector checkpoint instead of from scratch."""
+    out = Path(out or cfg.pretrain.out)
     if store_root is not None:  # the checkpoint's config names the store it was trained on
         cfg = dataclasses.replace(cfg, store=str(store_root))
+    with owned(out):
+        return _pretrain(cfg, out, max_minutes, progress, extra_store, init, proceed)
+
+
+def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
+              extra_store: str | Path | None, init: str | Path | None, proceed: bool
+              ) -> dict[str, Any]:
+    p = cfg.pretrain
+    torch.set_num_threads(p.threads)
+    _, final = check_run(out, cfg, "detector", proceed)
+    if final is not None:  # finished before, with this config: nothing to do
+        return final
     store = Store(cfg.store, expect=cfg.to_dict())
     torch.manual_seed(cfg.seed)
     model = Detector(cfg.detector, len(store.categories), store.image_size)
@@ -65,8 +80,9 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
         if extra.categories != store.categories or extra.image_size != store.image_size:
             raise StoreError(f"{extra_store} has other categories or image size than {store.root}")
         data = torch.utils.data.ConcatDataset([data, PretrainFrames(extra)])
-    meta = {"categories": store.categories, "image_size": store.image_size}
-    run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress)
+    meta = {"categories": store.categories, "image_size": store.image_size,
+            "total_steps": p.iterations}
+    run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress, proceed=proceed)
     last_eval: dict[str, Any] = {}
     model.train()
     while run.step < p.iterations and not run.out_of_time(max_minutes):
@@ -88,11 +104,16 @@ def pretrain(cfg: Config, store_root: str | Path | None = None, out: str | Path 
                         "grad_norm": float(gnorm), "lr": opt.param_groups[1]["lr"],
                         **{f"loss_{k}": float(v) for k, v in parts.items() if "_" not in k}})
         if step % p.checkpoint_every == 0:
-            run.checkpoint()
+            run.checkpoint({"finished": False})
         if step % p.eval_every == 0 or step == p.iterations:
             last_eval = evaluate_single_frame(model, store, "test")
             run.record({"step": step, "minutes": run.minutes(),
                         **{f"test_{k}": v for k, v in last_eval.items() if k != "per_class"}})
-    run.checkpoint()
+    finished = run.step == p.iterations
+    if finished and not last_eval:  # resumed after the last step's checkpoint
+        last_eval = evaluate_single_frame(model, store, "test")
+    run.checkpoint({"finished": finished})
+    if finished:
+        atomic.write_bytes(out / "test_metrics.json", sealed_json(last_eval))
     run.close()
-    return last_eval
+    return last_eval if finished else {"stopped_at_step": run.step}

@@ -14,8 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from interactron.integrity import read_json
 from interactron.methods import TRAINABLE
 from interactron.metrics import METRICS, MINUS_ONE
+from interactron.runlog import read_log
+
+METRICS_FIX = ("delete it and rerun the run's `interactron train` command: its final "
+               "evaluation is made again")
 
 PAPER = {  # Table 1 and Table 3 of the paper (AI2-THOR, 5 frames)
     "single-frame": {"AP": 0.256, "AP50": 0.448, "AP75": 0.207, "APs": 0.112, "APm": 0.368,
@@ -56,8 +61,7 @@ def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dic
     rows: dict[str, list[dict[str, Any]]] = {}
     for method in TRAINABLE:
         for run in seed_runs(runs, method):
-            rows.setdefault(method, []).append(json.loads((run / "test_metrics.json")
-                                                          .read_text()))
+            rows.setdefault(method, []).append(read_json(run / "test_metrics.json", METRICS_FIX))
             if method == "interactron":  # the ablation: policy rollout, no inner step
                 rows.setdefault("interactron (no train at test)", []).append(
                     evaluate_checkpoint(run, adapt={"at_test": False}))
@@ -113,7 +117,7 @@ def plot_curves(runs: Path, png: Path) -> Path:
             log = run / "log.jsonl"
             if not log.is_file():
                 continue
-            entries = [json.loads(x) for x in log.read_text().splitlines() if x]
+            entries = read_log(log)
             pts = [(e["epoch"], e["test_AP50"]) for e in entries if "test_AP50" in e]
             label = f"{method} ({run.name})"
             if pts:

@@ -20,10 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from interactron import atomic
-from interactron.checkpoint import SHIPPED
-from interactron.config import MOVED, Config, load_config
+from interactron.checkpoint import SHIPPED, read_config, read_meta
+from interactron.config import MOVED, WHERE_AND_HOW_OFTEN, Config, load_config
 from interactron.data.store import Store, StoreError, sha256, store_identity
+from interactron.integrity import read_json, sealed_json
+from interactron.locks import exclusive
 from interactron.methods import TRAINABLE
+from interactron.runlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
@@ -33,14 +36,17 @@ FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Tabl
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr")  # the test-time baselines' knobs:
 # training never reads them, evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
-VOLATILE = {"store", "train.out", "train.detector", "pretrain.out", "collect.workers",
-            "pretrain.threads", "train.threads", "pretrain.log_every", "train.log_every",
-            "pretrain.checkpoint_every", "train.checkpoint_every", "pretrain.eval_every",
-            "train.eval_every", "test_time"}  # test_time: the baselines' steps (BASELINE_STEPS)
+VOLATILE = {*WHERE_AND_HOW_OFTEN, "test_time"}  # test_time: the baselines' steps (BASELINE_STEPS)
 
 
 class ReproduceError(RuntimeError):
     """A stage cannot run (e.g. an output directory holds a run of another config)."""
+
+
+STAGES_FIX = "delete it and rerun: finished stages are found again (their times are lost)"
+EVAL_FIX = "delete it and rerun: that evaluation is made again"
+METRICS_FIX = "delete it and rerun: the run's final evaluation is made again"
+CACHE_FIX = "delete the cache's folder and rerun: it is built again"
 
 
 def identity(cfg: Config) -> dict[str, Any]:
@@ -91,9 +97,8 @@ def run_key(run: Path, method: str, finished: bool = True) -> str | None:
     checkpoint yet."""
     if not (run / ("test_metrics.json" if finished else "config.yaml")).is_file():
         return None
-    cfg = load_config(run / "config.yaml")
-    meta = (json.loads((run / "meta.json").read_text()) if (run / "meta.json").is_file()
-            else {})
+    meta = read_meta(run) if (run / "meta.json").is_file() else {}
+    cfg = read_config(run, meta)
     digest = meta.get("detector_sha256")
     if digest is None:  # runs made before the digest was recorded: the detector they name
         weights = Path(meta.get("detector", cfg.train.detector)) / "model.safetensors"
@@ -106,7 +111,7 @@ class Budget:
 
     def __init__(self, out: Path) -> None:
         self.path = out / "stages.json"
-        self.stages: dict[str, dict[str, Any]] = (json.loads(self.path.read_text())
+        self.stages: dict[str, dict[str, Any]] = (read_json(self.path, STAGES_FIX)
                                                   if self.path.is_file() else {})
         self.now: dict[str, str] = {}  # stage -> "ran" | "cached", this invocation
 
@@ -138,7 +143,7 @@ def log_seconds(run: Path) -> float | None:
     log = run / "log.jsonl"
     if not log.is_file():
         return None
-    lines = [json.loads(x) for x in log.read_text().splitlines() if x]
+    lines = read_log(log)
     return 60 * lines[-1]["minutes"] if lines and "minutes" in lines[-1] else None
 
 
@@ -152,11 +157,12 @@ def variant(cfg: Config, **sections: dict[str, Any]) -> Config:
 
 
 def write_json(path: Path, data: Any) -> None:
-    atomic.write_bytes(path, json.dumps(data, indent=1).encode())
+    """``data`` as sealed JSON, atomically."""
+    atomic.write_bytes(path, sealed_json(data))
 
 
 def keyed_json(path: Path, key: str) -> bool:
-    return path.is_file() and json.loads(path.read_text()).get("key") == key
+    return path.is_file() and read_json(path, EVAL_FIX).get("key") == key
 
 
 class Study:
@@ -220,9 +226,9 @@ class Study:
         def finished(d: Path) -> bool:
             if not (d / "model.safetensors").is_file():
                 return False
-            meta = json.loads((d / "meta.json").read_text())
+            meta = read_meta(d)
             return (meta.get("step") == cfg.pretrain.iterations
-                    and detector_key(load_config(d / "config.yaml"), *inputs) == key)
+                    and detector_key(read_config(d, meta), *inputs) == key)
 
         def work() -> None:
             shipped = SHIPPED / self.preset / "detector"
@@ -270,7 +276,7 @@ class Study:
 
         def past() -> float | None:  # what building the caches took (recorded since v0.1)
             metas = [find_cache(det_dir, store, split, dtype) / "meta.json" for split in splits]
-            times = [json.loads(m.read_text()).get("seconds") for m in metas]
+            times = [read_json(m, CACHE_FIX).get("seconds") for m in metas]
             return None if None in times else sum(times)
 
         self.stage(name, stage_key("features", ident, splits), done, work, past)
@@ -287,13 +293,13 @@ class Study:
         self.stage(name, key, lambda: run_key(run, method) == key,
                    lambda: train(cfg, method, run, progress=self.progress),
                    lambda: log_seconds(run))
-        return json.loads((run / "test_metrics.json").read_text())
+        return read_json(run / "test_metrics.json", METRICS_FIX)
 
     def evaluation(self, name: str, path: Path, key: str, fn: Callable[[], dict[str, Any]]
                    ) -> dict[str, Any]:
         self.stage(name, key, lambda: keyed_json(path, key),
                    lambda: write_json(path, {"key": key, "metrics": fn()}))
-        return json.loads(path.read_text())["metrics"]
+        return read_json(path, EVAL_FIX)["metrics"]
 
     def evaluate(self, checkpoint: Path, store: Store, seed: int, as_method: str | None = None,
                  adapt: bool = True) -> dict[str, Any]:
@@ -313,8 +319,11 @@ class Study:
     # --- the study -------------------------------------------------------------------------
     def run(self) -> Path:
         """Every stage, in order, skipping the finished ones; returns the report's folder."""
+        with exclusive(self.out, "study"):
+            return self._run()
+
+    def _run(self) -> Path:
         cfg, out = self.cfg, self.out
-        out.mkdir(parents=True, exist_ok=True)
         self.echo(f"reproduce --preset {self.preset}: {len(self.seeds)} seed(s), ablations: "
                   f"{', '.join(self.ablations) or 'none'} -> {out}")
         store = self.collect(cfg, "collect")

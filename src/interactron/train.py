@@ -12,7 +12,6 @@ summed over processes before clipping, so every process applies the update one p
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -20,19 +19,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from interactron import distributed
-from interactron.checkpoint import CheckpointError
+from interactron import atomic, distributed
+from interactron.checkpoint import CheckpointError, relative_detector
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
-from interactron.data.store import Store, StoreError, sha256
+from interactron.data.store import PRETRAIN_ONLY, Store, StoreError, sha256
 from interactron.data.tree import follow
+from interactron.integrity import sealed_json
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import load_detector
-from interactron.trainer import Run, set_lr
+from interactron.trainer import Run, check_run, owned, set_lr
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
 # what a method's slice of the batch needs of the others: totals over the processes, and the
@@ -94,7 +94,7 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if det_cfg.detector != cfg.detector:
         raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
                               "its config (or point train.detector to a matching checkpoint)")
-    store = Store(cfg.store)
+    store = Store(cfg.store, expect=cfg.to_dict(), ignore=PRETRAIN_ONLY)
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
@@ -136,30 +136,43 @@ def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: 
 
 def train(cfg: Config, name: str, out: str | Path | None = None,
           max_minutes: float | None = None, max_steps: int | None = None,
-          progress: bool = True, device: str = "cpu") -> dict[str, Any]:
+          progress: bool = True, device: str = "cpu", proceed: bool = False) -> dict[str, Any]:
     """Train (or resume) ``name`` on ``device`` (cpu or cuda); returns the final test metrics
-    of the averaged weights (on rank 0; other torchrun ranks return {})."""
+    of the averaged weights (on rank 0; other torchrun ranks return {}). A finished run
+    returns its metrics untouched; a run of another config is refused unless ``proceed``
+    (``--continue``: an unfinished run goes on under the new config, the change logged). One
+    process at a time trains into a run directory."""
     if name not in TRAINABLE:
         raise ValueError(f"method '{name}' has nothing to train; trainable: "
                          f"{', '.join(TRAINABLE)}")
     created = distributed.init(device)
     try:
-        return _train(cfg, name, out, max_minutes, max_steps, progress, device)
+        out = Path(out) if out is not None else run_dir(cfg, name)
+        with owned(out, distributed.layout().main):  # only rank 0 writes
+            return _train(cfg, name, out, max_minutes, max_steps, progress, device, proceed)
     finally:
         distributed.close(created)
 
 
-def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | None,
-           max_steps: int | None, progress: bool, device: str) -> dict[str, Any]:
+def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
+           max_steps: int | None, progress: bool, device: str, proceed: bool
+           ) -> dict[str, Any]:
     t, lay = cfg.train, distributed.layout()
     torch.set_num_threads(t.threads)
     if t.batch_size < lay.world:
         raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
                             "processes; raise it or start fewer processes")
     dev = distributed.device_for(device, lay)
-    out = Path(out) if out is not None else run_dir(cfg, name)
-    if lay.main:  # only rank 0 writes; an unusable directory fails before any work
-        out.mkdir(parents=True, exist_ok=True)
+    held, final = check_run(out, cfg, name, proceed)
+    weights = Path(t.detector) / "model.safetensors"
+    if held is not None and weights.is_file() and held.get("detector_sha256") not in (
+            None, sha256(weights)):
+        raise CheckpointError(f"{out} was trained on another detector than {t.detector} (its "
+                              "weights differ); point train.detector to that one, or train "
+                              "into another --out")
+    if final is not None:  # finished before, with this config: nothing to do
+        Store(cfg.store, cfg.to_dict(), PRETRAIN_ONLY)  # a store that does not fit says so
+        return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
@@ -170,10 +183,10 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
     total = math.ceil(t.epochs * n / b)
     meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n,
             "categories": store.categories, "image_size": store.image_size,
-            "detector": t.detector, "detector_sha256": sha256(Path(t.detector) /
-                                                              "model.safetensors")}
+            "detector": t.detector, "detector_relative": relative_detector(out, t.detector),
+            "detector_sha256": sha256(weights), "total_steps": total}
     run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev,
-              method.upgrade_state)
+              method.upgrade_state, proceed)
     skipped, in_row = run.state.get("skipped", 0), 0
     average = WeightAverage(run.state.get("average"))  # of the weights after the last epochs
     average_from = max(0, t.epochs - t.average_last)
@@ -182,7 +195,7 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
         return min(t.epochs, step * b // n)
 
     def checkpoint(final: bool = False) -> None:
-        run.checkpoint({"averaged_epochs": average.count if final else 0},
+        run.checkpoint({"averaged_epochs": average.count if final else 0, "finished": final},
                        {"skipped": skipped, "average": average.state()})
 
     def test_metrics(**extra: Any) -> dict[str, Any]:
@@ -257,7 +270,7 @@ def _train(cfg: Config, name: str, out: str | Path | None, max_minutes: float | 
         return {}
     metrics = test_metrics(averaged_epochs=average.count)
     checkpoint(final=True)
-    (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
+    atomic.write_bytes(out / "test_metrics.json", sealed_json(metrics))
     run.close()
     distributed.barrier()
     return metrics

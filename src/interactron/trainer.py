@@ -6,6 +6,8 @@ training step reads top to bottom in the stage's file (nanoGPT-style).
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,10 +16,75 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from interactron.checkpoint import CheckpointError, article, load_weights, save_checkpoint
-from interactron.config import Config
+from interactron.checkpoint import (
+    CheckpointError,
+    article,
+    is_finished,
+    load_weights,
+    read_config,
+    read_meta,
+    read_state,
+    save_checkpoint,
+)
+from interactron.config import WHERE_AND_HOW_OFTEN, Config, first_difference
+from interactron.integrity import DamagedFile, read_json
+from interactron.locks import exclusive
 from interactron.runlog import RunLog
 from interactron.viz import plot_training_curve
+
+CONTINUE = "--continue"  # how a user says: go on with a run under a changed config
+
+
+def owned(out: Path, writes: bool = True) -> contextlib.AbstractContextManager[None]:
+    """The run directory's lock, held while a process trains into it (where it ``writes``:
+    under torchrun, rank 0 alone)."""
+    return exclusive(out, "run directory") if writes else contextlib.nullcontext()
+
+
+def config_change(saved: dict[str, Any], cfg: Config) -> str | None:
+    """How ``cfg`` differs from a run's ``saved`` config, where a result depends on it."""
+    return first_difference(saved, cfg.to_dict(), names=("the run", "the config"),
+                            ignore=WHERE_AND_HOW_OFTEN)
+
+
+def refuse_change(out: Path, diff: str | None, finished: bool, proceed: bool) -> str | None:
+    """``diff`` when a run may go on under the changed config (``proceed``, unfinished);
+    otherwise a :class:`CheckpointError` saying what to do. None: nothing changed."""
+    if diff is None:
+        return None
+    if finished:
+        raise CheckpointError(f"{out} holds a finished run of another config ({diff}); train "
+                              f"into another --out ({CONTINUE} goes on with unfinished runs "
+                              "only)")
+    if not proceed:
+        raise CheckpointError(f"{out} holds a run of another config ({diff}); rerun it with its "
+                              f"own config, train into another --out, or pass {CONTINUE} to go "
+                              "on with this config")
+    return diff
+
+
+def check_run(out: Path, cfg: Config, kind: str, proceed: bool = False
+              ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """What ``out`` holds before a stage trains ``kind`` (a method, or 'detector') into it:
+    (its meta, its final test metrics if it is finished), both None for a new run. A run of
+    another kind, or of another config (unless ``proceed``, and unfinished), is refused."""
+    if not (out / "meta.json").is_file():
+        return None, None  # nothing yet, or only state.pt: the Run checks its config
+    meta = read_meta(out)
+    saved = read_config(out, meta)
+    held = meta.get("method", "detector")
+    if held != kind:
+        raise CheckpointError(f"{out} holds {article(held)} run, not {kind}; choose another "
+                              "--out")
+    finished = is_finished(out, meta, saved)
+    refuse_change(out, config_change(saved.to_dict(), cfg), finished, proceed)
+    if finished and (out / "test_metrics.json").is_file():
+        try:
+            return meta, read_json(out / "test_metrics.json", "delete it and rerun the same "
+                                   "command: the run's final evaluation is made again")
+        except DamagedFile as exc:
+            raise CheckpointError(str(exc)) from None
+    return meta, None
 
 
 class Run:
@@ -25,7 +92,8 @@ class Run:
     optimiser, step, time and whatever else the stage saved, in :attr:`state`).
 
     ``writes``: whether this process writes the run (under torchrun, rank 0 only); ``kind``,
-    if given, is saved with the state and a run of another kind is refused on resume;
+    if given, is saved with the state and a run of another kind is refused on resume, as is a
+    state of another config unless ``proceed`` (the change is then logged);
     ``upgrade`` makes a state of an older layout fit the model.
     """
 
@@ -33,18 +101,22 @@ class Run:
                  cfg: Config, meta: dict[str, Any], total: int, desc: str,
                  progress: bool = True, writes: bool = True, kind: str | None = None,
                  device: torch.device | None = None,
-                 upgrade: Callable[[dict[str, Any]], dict[str, Any]] = lambda state: state
-                 ) -> None:
+                 upgrade: Callable[[dict[str, Any]], dict[str, Any]] = lambda state: state,
+                 proceed: bool = False) -> None:
         self.out, self.model, self.opt, self.cfg, self.meta = out, model, opt, cfg, meta
         self.writes, self.kind = writes, kind
         self.step, elapsed = 0, 0.0
         self.state: dict[str, Any] = {}
+        changed = None
         path = out / "state.pt"
         if path.is_file():  # resume from the one self-consistent file
-            self.state = torch.load(path, weights_only=False, map_location=device)
+            self.state = read_state(path, device)
             if kind is not None and self.state.get("method") != kind:
                 raise CheckpointError(f"{out} holds {article(self.state.get('method'))} run, "
                                       f"not {kind}; choose another --out")
+            if "config" in self.state:  # states written before held no config
+                changed = refuse_change(out, config_change(self.state.pop("config"), cfg),
+                                        False, proceed)
             self.state = upgrade(self.state)
             load_weights(model, self.state["model"], str(path))
             opt.load_state_dict(self.state["optimizer"])
@@ -52,6 +124,8 @@ class Run:
         if writes:
             out.mkdir(parents=True, exist_ok=True)
         self.log = RunLog(out) if writes else None
+        if changed is not None:
+            self.record({"step": self.step, "continued_with_another_config": changed})
         self.bar = tqdm(total=total, initial=self.step, desc=desc,
                         disable=not (progress and writes), dynamic_ncols=True)
         self.start = time.perf_counter() - elapsed
@@ -99,7 +173,10 @@ class Run:
         if self.log is not None:
             self.log.close()
             if curve:
-                plot_training_curve(self.out / "log.jsonl", self.out / "curve.png")
+                try:
+                    plot_training_curve(self.out / "log.jsonl", self.out / "curve.png")
+                except DamagedFile as exc:  # the run is whole; only its picture is not drawn
+                    print(f"warning: no curve.png: {exc}", file=sys.stderr)
 
 
 def set_lr(opt: torch.optim.Optimizer, base_lrs: list[float], factor: float) -> None:

@@ -86,15 +86,15 @@ def save_png(image: Image.Image, path: str | Path) -> Path:
 
 
 def plot_training_curve(log_path: str | Path, png: str | Path) -> Path:
-    """Loss and test AP50 against minutes, from a run's ``log.jsonl``."""
-    import json
-
+    """Loss and test AP50 against minutes, from a run's ``log.jsonl`` (each line checked)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    entries = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
+    from interactron.runlog import read_log
+
+    entries = read_log(Path(log_path))
     train = [e for e in entries if "loss" in e]
     evals = [e for e in entries if "test_AP50" in e]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
