@@ -310,12 +310,18 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if path.resolve() in seen:
         raise ConfigError(f"{path}: 'extends' forms a cycle")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_bytes().decode("utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
     parent = data.pop("extends", None)
+    if parent is not None and not isinstance(parent, str):
+        raise ConfigError(f"{path}: 'extends' must name a YAML file, got {parent!r}")
     data = migrate(data, str(path))
     if parent is not None:
         base = _read_yaml(path.parent / parent, (*seen, path.resolve()))
@@ -328,7 +334,14 @@ def parse_override(text: str) -> dict[str, Any]:
     if "=" not in text:
         raise ConfigError(f"--set {text} must look like section.key=value")
     key, raw = text.split("=", 1)
-    value = yaml.safe_load(raw) if raw else None
+    try:
+        value = yaml.safe_load(raw) if raw else None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text}: the value is not valid YAML "
+                          f"({str(exc).splitlines()[0]}); fix it, or quote a text value"
+                          ) from None
+    if not key.strip() or any(not part for part in key.strip().split(".")):
+        raise ConfigError(f"--set {text} must look like section.key=value")
     out: dict[str, Any] = {}
     node = out
     parts = key.strip().split(".")
@@ -385,6 +398,14 @@ def _non_finite(node: Any, prefix: str = "") -> str | None:
     return None
 
 
+# sanity bounds: far above any preset, below what would exhaust memory instead of failing
+MAX_SEED = 2**31 - 1
+MAX_IMAGE = 2048  # pixels a side (the paper: 300)
+MAX_WIDTH = 8192  # channels, model widths
+MAX_LAYERS = 64
+MAX_THREADS = 1024  # threads, worker processes
+
+
 def _checks(cfg: Config) -> list[tuple[bool, str]]:
     """(holds, what to do otherwise) for every range and cross-field rule of every section."""
     s, c, d, p, u, t, a = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain, cfg.supervisor,
@@ -392,8 +413,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
     grid = feature_grid(cfg) if d.backbone_channels else 0
     return [
         (bool(cfg.store), "store must name a directory"),
+        (0 <= cfg.seed <= MAX_SEED, f"seed must lie in 0..{MAX_SEED}"),
         # sim
-        (s.image_size >= 16, "sim.image_size must be at least 16"),
+        (16 <= s.image_size <= MAX_IMAGE, f"sim.image_size must lie in 16..{MAX_IMAGE} (pixels)"),
+        (0 <= s.world_seed <= MAX_SEED, f"sim.world_seed must lie in 0..{MAX_SEED}"),
         (0 < s.fov_deg < 170, "sim.fov_deg must lie in (0, 170)"),
         (-90 < s.camera_pitch_deg < 90, "sim.camera_pitch_deg must lie in (-90, 90)"),
         (s.camera_height > 0 and s.move_step > 0 and s.agent_radius > 0,
@@ -401,11 +424,12 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (0 < s.rotate_step_deg < 360, "sim.rotate_step_deg must lie in (0, 360)"),
         (s.n_train_scenes >= 1 and s.n_test_scenes >= 1, "need >= 1 scene a split"),
         (s.min_box_area >= 1, "sim.min_box_area must be >= 1"),
-        (s.clutter > 0 and s.object_scale > 0, "clutter/object_scale must be > 0"),
+        (0 < s.clutter <= 20 and 0 < s.object_scale <= 10,
+         "sim.clutter must lie in (0, 20] and sim.object_scale in (0, 10]"),
         # collect
         (1 <= c.depth <= 10, "collect.depth must lie in 1..10"),
         (c.min_objects >= 0, "collect.min_objects must be >= 0"),
-        (c.workers >= 0, "collect.workers must be >= 0"),
+        (0 <= c.workers <= MAX_THREADS, f"collect.workers must lie in 0..{MAX_THREADS}"),
         (c.max_pose_tries >= 1, "collect.max_pose_tries must be >= 1"),
         (c.max_retries >= 0, "collect.max_retries must be >= 0"),
         (c.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
@@ -413,17 +437,22 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (min(c.n_pretrain_frames, c.n_train_tasks, c.n_test_tasks) >= 0,
          "collect counts must be >= 0"),
         # detector
-        (len(d.backbone_channels) >= 1 and min(d.backbone_channels, default=0) >= 1,
-         "detector.backbone_channels must list >= 1 positive channel counts"),
+        (1 <= len(d.backbone_channels) <= 8 and min(d.backbone_channels, default=0) >= 1
+         and max(d.backbone_channels, default=0) <= MAX_WIDTH,
+         f"detector.backbone_channels must list 1..8 channel counts in 1..{MAX_WIDTH}"),
         (d.n_heads >= 1 and d.d_model % 4 == 0 and d.d_model % d.n_heads == 0,
          f"detector.d_model ({d.d_model}) must be a multiple of 4 (sine positions) and of "
          f"detector.n_heads ({d.n_heads})"),
-        (d.enc_layers >= 0 and d.dec_layers >= 1, "detector.enc_layers must be >= 0 and "
-         "detector.dec_layers >= 1"),
-        (d.ffn_dim >= 1 and d.num_queries >= 1 and d.max_detections >= 1,
-         "detector.ffn_dim, num_queries and max_detections must be >= 1"),
+        (d.d_model <= MAX_WIDTH and d.ffn_dim <= 16 * MAX_WIDTH,
+         f"detector.d_model must be <= {MAX_WIDTH} and detector.ffn_dim <= {16 * MAX_WIDTH}"),
+        (0 <= d.enc_layers <= MAX_LAYERS and 1 <= d.dec_layers <= MAX_LAYERS,
+         f"detector.enc_layers must lie in 0..{MAX_LAYERS} and detector.dec_layers in "
+         f"1..{MAX_LAYERS}"),
+        (d.ffn_dim >= 1 and 1 <= d.num_queries <= 10000 and 1 <= d.max_detections <= 10000,
+         "detector.ffn_dim must be >= 1, num_queries and max_detections in 1..10000"),
         (0 <= d.dropout < 1, "detector.dropout must lie in [0, 1)"),
-        (d.num_classes >= 0, "detector.num_classes must be >= 0 (0: the store's categories)"),
+        (0 <= d.num_classes <= 100000,
+         "detector.num_classes must lie in 0..100000 (0: the store's categories)"),
         (min(d.cost_class, d.cost_bbox, d.cost_giou) >= 0 and 0 < d.eos_coef <= 1,
          "detector costs must be >= 0 and detector.eos_coef in (0, 1]"),
         # pretrain
@@ -436,12 +465,18 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          "pretrain.hflip and colour_jitter must lie in [0, 1], scale_jitter in [0, 1)"),
         (min(p.threads, p.log_every, p.eval_every, p.checkpoint_every) >= 1,
          "pretrain.threads, log_every, eval_every and checkpoint_every must be >= 1"),
+        (p.threads <= MAX_THREADS and t.threads <= MAX_THREADS,
+         f"pretrain.threads and train.threads must be <= {MAX_THREADS}"),
         # supervisor
         (u.layers >= 1 and u.n_heads >= 1 and u.width % u.n_heads == 0,
          f"supervisor.width ({u.width}) must be a multiple of supervisor.n_heads "
          f"({u.n_heads}), with >= 1 layer"),
-        (u.mlp_ratio >= 1 and u.head_layers >= 1 and u.loss_dim >= 1,
-         "supervisor.mlp_ratio, head_layers and loss_dim must be >= 1"),
+        (u.layers <= MAX_LAYERS and u.width <= MAX_WIDTH and u.loss_dim <= 16 * MAX_WIDTH,
+         f"supervisor.layers must be <= {MAX_LAYERS}, width <= {MAX_WIDTH} and loss_dim <= "
+         f"{16 * MAX_WIDTH}"),
+        (1 <= u.mlp_ratio <= 16 and 1 <= u.head_layers <= MAX_LAYERS and u.loss_dim >= 1,
+         f"supervisor.mlp_ratio must lie in 1..16, head_layers in 1..{MAX_LAYERS} and "
+         "loss_dim >= 1"),
         (0 <= u.dropout < 1, "supervisor.dropout must lie in [0, 1)"),
         (0 <= u.image_pool <= grid, f"supervisor.image_pool must lie in 0..{grid} (the "
          f"detector's {grid}x{grid} token grid at {s.image_size} px; 0 = every token)"),
@@ -488,7 +523,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     except ConfigError:
         if not overrides or _fails(base):
             raise
-    return validate(cfg, "--set " + " ".join(overrides))  # the overrides broke a rule
+    data = _read_yaml(Path(path)) if path is not None else {}
+    for text in overrides:  # blame the first --set after which a rule breaks
+        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
+        if _fails(build(Config, data, f"--set {text}")):
+            break
+    return validate(cfg, f"--set {text}")
 
 
 def _fails(cfg: Config) -> bool:
