@@ -285,8 +285,9 @@ def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None 
                       half: bool = True) -> Path:
     """A compact copy of a checkpoint for shipping: without the training state, the detector
     weights it shares with ``base`` (an exported detector) left out, floats in float16."""
-    weights, cfg, meta = read_checkpoint(src)
     out = Path(dst)
+    out.mkdir(parents=True, exist_ok=True)  # an unusable one fails before any work
+    weights, cfg, meta = read_checkpoint(src)
     meta = {k: v for k, v in meta.items() if k not in ("detector_sha256", "detector_relative",
                                                        "config_sha256")}
     keep = {k: v for k, v in weights.items() if k.split(".")[-1] not in NOT_SHIPPED}

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from interactron.config import ConfigError, load_config
+from interactron.config import load_config
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -29,8 +31,44 @@ StudySet = Annotated[list[str] | None, _set("train.epochs=2")]
 
 
 def _fail(message: str) -> None:
+    if "tqdm" in sys.modules:  # a progress bar an error cut short ends its line first
+        for bar in list(getattr(sys.modules["tqdm"].tqdm, "_instances", ())):
+            bar.close()
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(2)
+
+
+# the errors that mean bad input or a damaged file: each is one line that names the fix
+USER_ERRORS = {
+    "interactron.config": ("ConfigError",), "interactron.integrity": ("DamagedFile",),
+    "interactron.locks": ("LockError",), "interactron.data.store": ("StoreError",),
+    "interactron.data.collect": ("CollectionError",), "interactron.sim.base": (
+        "SimulatorUnavailable",), "interactron.checkpoint": ("CheckpointError",),
+    "interactron.distributed": ("DeviceError",), "interactron.train": ("TrainingError",),
+    "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",)}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The classes of :data:`USER_ERRORS` of the modules loaded so far (an error of a module
+    never imported cannot have been raised), without importing anything."""
+    return tuple(getattr(sys.modules[m], name) for m, names in USER_ERRORS.items()
+                 if m in sys.modules for name in names)
+
+
+@contextlib.contextmanager
+def _errors(where: Path | None = None) -> Iterator[None]:
+    """Bad input, a damaged file and a failed write or read (under ``where``) end the command
+    with one line and exit code 2, never a traceback."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except OSError as exc:
+        _fail(_os_message(exc, where or Path(exc.filename or ".")))
+    except Exception as exc:
+        if isinstance(exc, _user_errors()):
+            _fail(str(exc))
+        raise
 
 
 def _os_message(exc: OSError, where: Path) -> str:
@@ -49,10 +87,8 @@ def _os_message(exc: OSError, where: Path) -> str:
 
 
 def _load(config: Path | None, overrides: list[str] | None):
-    try:
+    with _errors():
         return load_config(config, overrides)
-    except ConfigError as exc:
-        _fail(str(exc))
 
 
 @app.command()
@@ -61,7 +97,8 @@ def collect(
     out: Annotated[Path | None, typer.Option(
         help="Store directory (default: the config's `store`).")] = None,
     workers: Annotated[int | None, typer.Option(
-        help="Worker processes (default: collect.workers; 0 = in this process).")] = None,
+        help="Worker processes (default: collect.workers; 0 = in this process).", min=0,
+        max=1024)] = None,
     shard: Annotated[str | None, typer.Option(
         help="I/N: render only the units with index % N == I into --out; merge the N shard "
              "directories with `interactron merge-stores`.")] = None,
@@ -70,24 +107,21 @@ def collect(
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
 
     Resumable: rerun the same command after an interruption and it continues where it stopped.
+    A unit file that is damaged or missing (also in a complete store) is rendered again.
 
-    A store of another config is refused, never overwritten.
+    A store of another config is refused, never overwritten; so is a second collection into a
+    store that one is writing.
     """
-    from interactron.data.collect import CollectionError
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
-    from interactron.data.store import StoreError
-    from interactron.sim.base import SimulatorUnavailable
 
     cfg = _load(config, overrides)
     root = out or Path(cfg.store)
-    try:
+    with _errors(root):
         part = parse_shard(shard) if shard is not None else None
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
         manifest = run_collect(cfg, out, workers, shard=part)
-    except (StoreError, CollectionError, SimulatorUnavailable, OSError) as exc:
-        _fail(_os_message(exc, root) if isinstance(exc, OSError) else str(exc))
     if part is not None:
         typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
                    "all shards with `interactron merge-stores OUT SHARD_DIR...`")
@@ -111,12 +145,9 @@ def merge_stores(
     (or a missing shard) are refused.
     """
     from interactron.data.shards import merge_stores as run_merge
-    from interactron.data.store import StoreError
 
-    try:
+    with _errors(out):
         manifest = run_merge(out, shards)
-    except (StoreError, OSError) as exc:
-        _fail(_os_message(exc, out) if isinstance(exc, OSError) else str(exc))
     c = manifest["counts"]
     typer.echo(f"store {out}: {c['pretrain_frames']} pretraining frames, {c['train_tasks']} "
                f"train / {c['test_tasks']} test tasks from {len(shards)} shards")
@@ -132,23 +163,22 @@ def show(
         help="Actions to follow from the start, e.g. 0,2,2,1 "
              "(0 MoveAhead, 1 MoveBack, 2 RotateLeft, 3 RotateRight); default: the first "
              "states of the tree in breadth-first order.")] = None,
-    max_frames: Annotated[int, typer.Option(help="At most this many frames on the sheet.")] = 20,
-    columns: Annotated[int, typer.Option(help="Frames per row.")] = 5,
+    max_frames: Annotated[int, typer.Option(help="At most this many frames on the sheet.",
+                                            min=1)] = 20,
+    columns: Annotated[int, typer.Option(help="Frames per row.", min=1)] = 5,
     out: Annotated[Path | None, typer.Option(
         help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png).")] = None,
 ) -> None:
     """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
-    from interactron.data.store import Store, StoreError
+    from interactron.data.store import Store
     from interactron.sim.base import ACTION_NAMES
     from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
-    try:
+    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
+    with _errors(path):  # a damaged unit file says so in one line
         st = Store(store)
-    except StoreError as exc:
-        _fail(str(exc))
-    try:  # a damaged unit file says so in one line
         tiles = []
         if split == "pretrain":
             frames = st.pretrain_index()
@@ -183,10 +213,7 @@ def show(
                                         f"s{s} {name} ({x:.2f},{y:.2f},{yaw:.0f})"))
             title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
                      f"{task.num_states} states)")
-        path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
         save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
-    except StoreError as exc:
-        _fail(str(exc))
     typer.echo(f"wrote {path}")
 
 
@@ -197,22 +224,26 @@ def pretrain(
     out: Annotated[Path | None, typer.Option(
         help="Run directory (default: pretrain.out); an existing run is resumed.")] = None,
     max_minutes: Annotated[float | None, typer.Option(
-        help="Stop (with a checkpoint) after this many minutes of training.")] = None,
+        help="Stop (with a checkpoint) after this many minutes of training.", min=0)] = None,
+    proceed: Annotated[bool, typer.Option(
+        "--continue", help="Go on with an unfinished run under a changed config (refused "
+                           "otherwise); the change is logged.")] = False,
     overrides: PretrainSet = None,
 ) -> None:
-    """Train the DETR detector on the store's pretraining frames (resumes a killed run)."""
-    from interactron.checkpoint import CheckpointError
-    from interactron.data.store import StoreError
+    """Train the DETR detector on the store's pretraining frames (resumes a killed run).
+
+    A finished run is left as it is (its metrics are printed); one process at a time trains
+    into a directory.
+    """
     from interactron.pretrain import pretrain as run_pretrain
 
     cfg = _load(config, overrides)
-    try:
-        metrics = run_pretrain(cfg, store, out, max_minutes)
-    except (StoreError, CheckpointError) as exc:
-        _fail(str(exc))
-    except OSError as exc:
-        _fail(_os_message(exc, out or Path(cfg.pretrain.out)))
-    if metrics:
+    with _errors(out or Path(cfg.pretrain.out)):
+        metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
+    if "stopped_at_step" in metrics:
+        typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
+                   "to continue")
+    elif metrics:
         _print_metrics("single-frame (test, frame 0)", metrics)
 
 
@@ -258,9 +289,13 @@ def train(
         help="Run directory (default: {train.out}/{method}/seed{seed}); an existing run is "
              "resumed.")] = None,
     max_minutes: Annotated[float | None, typer.Option(
-        help="Stop (with a checkpoint) after this many minutes; rerun to continue.")] = None,
+        help="Stop (with a checkpoint) after this many minutes; rerun to continue.", min=0)
+                           ] = None,
     device: Annotated[str, typer.Option(
         help="cpu or cuda (under torchrun: each process its LOCAL_RANK's GPU).")] = "cpu",
+    proceed: Annotated[bool, typer.Option(
+        "--continue", help="Go on with an unfinished run under a changed config (refused "
+                           "otherwise); the change is logged.")] = False,
     overrides: TrainSet = None,
 ) -> None:
     """Train a method on the stored training tasks (meta-training for Interactron).
@@ -269,12 +304,13 @@ def train(
     (in features/ beside train.detector); later runs reuse them. Under `torchrun
     --nproc_per_node N -m interactron train ...` the N processes split each batch
     (train.batch_size is the whole batch) and apply the same updates; rank 0 writes the run.
+
+    Rerunning a finished run prints its metrics and changes nothing; a run of another config
+    is refused (unless --continue, for an unfinished one); one process at a time trains into
+    a directory.
     """
-    from interactron.checkpoint import CheckpointError
-    from interactron.data.store import StoreError
-    from interactron.distributed import DeviceError
     from interactron.methods import TRAINABLE
-    from interactron.train import TrainingError, run_dir
+    from interactron.train import run_dir
     from interactron.train import train as run_train
 
     if method not in TRAINABLE:
@@ -282,12 +318,8 @@ def train(
     if device not in ("cpu", "cuda"):
         _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
-    try:
-        metrics = run_train(cfg, method, out, max_minutes, device=device)
-    except (StoreError, CheckpointError, TrainingError, DeviceError) as exc:
-        _fail(str(exc))
-    except OSError as exc:
-        _fail(_os_message(exc, out or run_dir(cfg, method)))
+    with _errors(out or run_dir(cfg, method)):
+        metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
     if "AP50" in metrics:
@@ -312,12 +344,16 @@ def evaluate(
         help="Store to evaluate on (default: the checkpoint config's).")] = None,
     split: Annotated[str, typer.Option(help="train or test (frame 0 of every task).")] = "test",
     seed: Annotated[int | None, typer.Option(
-        help="Seed of the random policy's episodes (default: the config's).")] = None,
+        help="Seed of the random policy's episodes (default: the config's).", min=0,
+        max=2**31 - 1)] = None,
     out: Annotated[Path | None, typer.Option(help="Write metrics (+ per class) as JSON.")] = None,
     pictures: Annotated[int, typer.Option(
         help="Also draw predictions vs ground truth of this many tasks (a PNG beside --out, "
-             "else in runs/evaluate/).")] = 0,
+             "else in runs/evaluate/).", min=0)] = 0,
     threshold: Annotated[float, typer.Option(help="Score threshold for pictures.")] = 0.5,
+    allow_unfinished: Annotated[bool, typer.Option(
+        "--allow-unfinished", help="Evaluate the last checkpoint of a run that has not "
+                                   "finished (refused otherwise).")] = False,
 ) -> None:
     """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
 
@@ -327,18 +363,22 @@ def evaluate(
     """
     import torch
 
-    from interactron.checkpoint import CheckpointError
-    from interactron.data.store import StoreError
+    from interactron.checkpoint import is_finished
     from interactron.evaluate import evaluate as run_evaluate
+    from interactron.methods import METHODS, TEST_TIME
 
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
+    if method is not None and method not in (*METHODS, *TEST_TIME):
+        _fail(f"--method {method} is no method; choose one of "
+              f"{', '.join([*METHODS, *TEST_TIME])}")
     torch.set_num_threads(1)
-    try:
+    with _errors(out or Path("runs") / "evaluate"):
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
-                                              seed, out, pictures, threshold)
-    except (StoreError, CheckpointError) as exc:
-        _fail(str(exc))
+                                              seed, out, pictures, threshold,
+                                              allow_unfinished=allow_unfinished)
+        if not is_finished(checkpoint):
+            name += ", unfinished run"
     _print_metrics(f"{name} ({split}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
     for path in written:
@@ -352,11 +392,14 @@ def run_agent(
         help="Test scene of the first episode (default: the first test scene).")] = None,
     episodes: Annotated[int, typer.Option(
         help="Episodes to run, one a test scene: scene, scene+1, ...", min=1)] = 1,
-    seed: Annotated[int, typer.Option(help="Seed of the start views (and random policies).")
-                    ] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the start views (and random policies).",
+                                      min=0, max=2**31 - 1)] = 0,
     out: Annotated[Path | None, typer.Option(
         help="PNG with one row per episode (default: runs/agent/METHOD.png).")] = None,
     threshold: Annotated[float, typer.Option(help="Score threshold to print and draw.")] = 0.5,
+    allow_unfinished: Annotated[bool, typer.Option(
+        "--allow-unfinished", help="Run the last checkpoint of a run that has not finished "
+                                   "(refused otherwise).")] = False,
 ) -> None:
     """Run a trained model live in the simulator and detect the first frame's objects.
 
@@ -366,32 +409,39 @@ def run_agent(
     import torch
 
     from interactron.agent import episode_lines, episodes_sheet, run_episode, test_scenes
-    from interactron.checkpoint import CheckpointError, detector_of
+    from interactron.checkpoint import CheckpointError, detector_of, require_finished
     from interactron.methods import load_method
     from interactron.models.detr.detector import load_detector
     from interactron.sim import make_simulator
 
     torch.set_num_threads(1)
-    try:
+    with _errors(out or Path("runs/agent")):
+        (out or Path("runs/agent") / "x").parent.mkdir(parents=True, exist_ok=True)
+        require_finished(checkpoint, allow_unfinished, "run")
         model = load_method(checkpoint)
         frozen = None
-        det_dir = detector_of(checkpoint)
-        if model.name != "single-frame" and (det_dir / "model.safetensors").is_file():
-            frozen = load_detector(det_dir)[0]
-        scenes = test_scenes(model.cfg.sim, scene, episodes)
-    except (CheckpointError, ValueError) as exc:
-        _fail(str(exc))
-    sim = make_simulator(model.cfg.sim)
-    done = []
-    try:
-        for s in scenes:
-            done.append(run_episode(model, s, seed, sim, frozen))
-            for line in episode_lines(done[-1], model, threshold):
-                typer.echo(line)
-    finally:
-        sim.close()
-    path = episodes_sheet(done, model, threshold, out or Path("runs/agent") / f"{model.name}.png",
-                          f"{model.name}: frame 0 detections >= {threshold}")
+        if model.name != "single-frame":  # the frozen detector beside it, where it is found
+            try:
+                det_dir = detector_of(checkpoint)
+            except CheckpointError:
+                det_dir = None
+            frozen = None if det_dir is None else load_detector(det_dir)[0]
+        try:
+            scenes = test_scenes(model.cfg.sim, scene, episodes)
+        except ValueError as exc:
+            _fail(str(exc))
+        sim = make_simulator(model.cfg.sim)
+        done = []
+        try:
+            for s in scenes:
+                done.append(run_episode(model, s, seed, sim, frozen))
+                for line in episode_lines(done[-1], model, threshold):
+                    typer.echo(line)
+        finally:
+            sim.close()
+        path = episodes_sheet(done, model, threshold,
+                              out or Path("runs/agent") / f"{model.name}.png",
+                              f"{model.name}: frame 0 detections >= {threshold}")
     typer.echo(f"wrote {path}")
 
 
@@ -407,13 +457,11 @@ def report(
     """The results table (mean ± std over seeds, next to the paper) and learning curves."""
     import torch
 
-    from interactron.report import ReportError, write_report
+    from interactron.report import write_report
 
     torch.set_num_threads(1)
-    try:
+    with _errors(out):
         path = write_report(runs, out, detector or runs / "detector")
-    except ReportError as exc:
-        _fail(str(exc))
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
 
@@ -432,14 +480,29 @@ def export(
     Leaves out the training state, and with --base the detector weights that did not change;
     `evaluate`, `run-agent` and `load_method` read the copy like the original.
     """
-    from interactron.checkpoint import CheckpointError, export_checkpoint
+    from interactron.checkpoint import export_checkpoint
 
-    try:
+    with _errors(out):
         path = export_checkpoint(checkpoint, out, base, half)
-    except CheckpointError as exc:
-        _fail(str(exc))
     size = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
     typer.echo(f"wrote {path} ({size / 1e6:.1f} MB)")
+
+
+@app.command()
+def verify(
+    paths: Annotated[list[Path], typer.Argument(
+        help="Stores, run directories (with their feature caches) or feature caches.")],
+) -> None:
+    """Check every file of a store or run against the SHA-256 recorded when it was written.
+
+    Reading does the same file by file (a damaged file is named, never used); this checks
+    everything at once, e.g. after copying a store or a run.
+    """
+    from interactron.verify import verify as run_verify
+
+    for path in paths:
+        with _errors(path):
+            typer.echo(run_verify(path))
 
 
 @app.command()
@@ -448,7 +511,8 @@ def reproduce(
         help="cpu (the study: about 76 min a seed from the shipped detector on one thread, "
              "plus about 15 min to collect the store where there is none yet) or smoke (every "
              "stage on a tiny configuration, about 30 s).")] = "cpu",
-    seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).")] = 1,
+    seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).", min=1,
+                                       max=1000)] = 1,
     out: Annotated[Path | None, typer.Option(
         help="Where everything goes: runs, evaluations, the report and, unless --data says "
              "otherwise, the stores (default: runs/PRESET).")] = None,
@@ -470,23 +534,16 @@ def reproduce(
     """
     import os
 
-    from interactron.checkpoint import CheckpointError
-    from interactron.data.collect import CollectionError
-    from interactron.data.store import StoreError
-    from interactron.reproduce import ABLATIONS, ReproduceError, Study
-    from interactron.train import TrainingError
+    from interactron.reproduce import ABLATIONS, Study
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     chosen = ablations if ablations is not None else ("all" if preset == "smoke" else "none")
     names = (ABLATIONS if chosen == "all" else () if chosen == "none"
              else tuple(x.strip() for x in chosen.split(",") if x.strip()))
-    try:
+    with _errors(out or Path("runs") / preset):
         study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
                       shipped=shipped, echo=typer.echo, data=data)
         path = study.run()
-    except (ConfigError, ReproduceError, StoreError, CollectionError, CheckpointError,
-            TrainingError) as exc:
-        _fail(str(exc))
     typer.echo((path / "report.md").read_text())
     typer.echo(f"wrote {path}")
 

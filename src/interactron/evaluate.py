@@ -26,6 +26,9 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
     Returns the row's name, the metrics and the files written. The checkpoint of an
     unfinished run is refused unless ``allow_unfinished`` (the metrics then say so)."""
+    for target in ([Path(out)] if out is not None else []) + ([PICTURES] if pictures and out
+                                                              is None else []):
+        target.parent.mkdir(parents=True, exist_ok=True)  # an unusable one fails before work
     model, st, cache = open_checkpoint(checkpoint, store, split, method,
                                        None if adapt else {"at_test": False},
                                        progress=progress, allow_unfinished=allow_unfinished)
