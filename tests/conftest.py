@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import re
 from pathlib import Path
 
 import pytest
@@ -49,3 +50,44 @@ def smoke_detector(smoke_store: Path, tmp_path_factory: pytest.TempPathFactory) 
 def train_overrides(store: Path, detector: Path, out: Path) -> list[str]:
     """--set lines pointing a smoke training run at fixture paths."""
     return [f"store={store}", f"train.detector={detector}", f"train.out={out}"]
+
+
+@pytest.fixture(scope="session")
+def finished_run(smoke_store: Path, smoke_detector: Path,
+                 tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished multi-frame smoke run (through the Python API)."""
+    from interactron.train import train
+
+    out = tmp_path_factory.mktemp("runs")
+    run = out / "multi-frame" / "seed0"
+    train(smoke_config(*train_overrides(smoke_store, smoke_detector, out)), "multi-frame", run,
+          progress=False)
+    return run
+
+
+def stopped_run(store: Path, detector: Path, out: Path) -> Path:
+    """A multi-frame run stopped after 2 of its steps, as a kill leaves it."""
+    from interactron.train import train
+
+    train(smoke_config(*train_overrides(store, detector, out)), "multi-frame", out / "run",
+          max_steps=2, progress=False)
+    return out / "run"
+
+
+BAR = re.compile(r"\d+%\|")  # a tqdm progress line
+
+
+def error_line(code: int, stderr: str, output: str = "") -> str:
+    """The one line of a command that must fail: exit 2, one 'error:' line on stderr besides
+    progress bars, no traceback anywhere."""
+    lines = [ln for ln in stderr.replace("\r", "\n").splitlines()
+             if ln.strip() and not BAR.search(ln)]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (code, stderr)
+    assert "Traceback" not in stderr + output, stderr + output
+    return lines[0]
+
+
+def files_of(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` and its bytes, but the lock file (a writer's pid)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != ".lock"}

@@ -11,8 +11,9 @@ from typer.testing import CliRunner
 from interactron.cli import app
 from interactron.data.collect import collect
 from interactron.data.store import unit_path
+from interactron.integrity import sealed_json, sha256_bytes
 
-from .conftest import SMOKE, smoke_config, train_overrides
+from .conftest import SMOKE, error_line, files_of, smoke_config, stopped_run, train_overrides
 from .test_methods import tiny_method
 
 runner = CliRunner()
@@ -34,8 +35,8 @@ def test_a_store_that_does_not_fit_the_run(smoke_store: Path, smoke_detector: Pa
                          "collect.n_pretrain_frames=4", "collect.n_test_tasks=1"), other,
             workers=0, progress=False)
     sets = [x for o in train_overrides(other, smoke_detector, tmp_path) for x in ("--set", o)]
-    assert "has no training tasks; collect one with collect.n_train_tasks > 0" in \
-        _one_error_line(["train", "--method", "multi-frame", "-c", SMOKE, *sets])
+    assert "was collected with another config: collect.n_test_tasks is 1 in the store but 2 " \
+        "in the config" in _one_error_line(["train", "--method", "multi-frame", "-c", SMOKE, *sets])
     assert "has 48 px frames but the checkpoint was trained at 64 px" in _one_error_line(
         ["evaluate", "--checkpoint", smoke_detector, "--store", other])
     assert "was collected with another config: collect.n_pretrain_frames is 4 in the store " \
@@ -46,18 +47,17 @@ def test_a_store_that_does_not_fit_the_run(smoke_store: Path, smoke_detector: Pa
 def test_a_damaged_store(smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     damaged = tmp_path / "damaged"
     shutil.copytree(smoke_store, damaged)
+    manifest = (damaged / "manifest.json").read_bytes()
     unit = unit_path(damaged, "test", 1)
     unit.write_bytes(unit.read_bytes()[: unit.stat().st_size // 2])  # truncated
     line = _one_error_line(["show", damaged, "--index", "1", "--out", tmp_path / "x.png"])
-    assert "task_00001.h5 is damaged" in line and "rerun the same `interactron collect`" in line
-    (damaged / "manifest.json").unlink()
-    again = ["collect", "-c", SMOKE, "--out", damaged, "--workers", "0"]
-    assert "task_00001.h5 is damaged" in _one_error_line(again), "no manifest over a bad unit"
-    unit.unlink()  # as the message says: then the rerun renders it again
-    res = runner.invoke(app, [str(a) for a in again])
+    assert "task_00001.h5 is damaged" in line and \
+        "rerun the `interactron collect` that made the store" in line
+    res = runner.invoke(app, ["collect", "-c", str(SMOKE), "--out", str(damaged), "--workers",
+                              "0"])  # as the message says: the rerun renders it again
     assert res.exit_code == 0, res.output
-    assert json.loads((damaged / "manifest.json").read_text())["checksums"] == json.loads(
-        (smoke_store / "manifest.json").read_text())["checksums"]
+    assert (damaged / "manifest.json").read_bytes() == manifest
+    assert unit.read_bytes() == unit_path(smoke_store, "test", 1).read_bytes()
 
 
 def test_a_checkpoint_of_another_architecture_or_class_count(
@@ -70,13 +70,15 @@ def test_a_checkpoint_of_another_architecture_or_class_count(
     fewer = tmp_path / "fewer"  # a copy whose meta claims fewer classes than its weights
     shutil.copytree(smoke_detector, fewer, ignore=shutil.ignore_patterns("features"))
     meta = json.loads((fewer / "meta.json").read_text())
-    (fewer / "meta.json").write_text(json.dumps({**meta, "categories": meta["categories"][:5]}))
+    (fewer / "meta.json").write_bytes(sealed_json({**meta, "categories": meta["categories"][:5]}))
     line = _one_error_line(["evaluate", "--checkpoint", fewer, "--store", smoke_store])
     assert "another class count or size" in line
     bigger = tmp_path / "bigger"  # ... and one whose config names another architecture
     shutil.copytree(smoke_detector, bigger, ignore=shutil.ignore_patterns("features"))
-    cfg = (bigger / "config.yaml").read_text()
-    (bigger / "config.yaml").write_text(cfg.replace("dec_layers: 2", "dec_layers: 3"))
+    cfg = (bigger / "config.yaml").read_text().replace("dec_layers: 2", "dec_layers: 3")
+    (bigger / "config.yaml").write_text(cfg)  # and its meta vouching for it
+    (bigger / "meta.json").write_bytes(sealed_json({**meta, "config_sha256": sha256_bytes(
+        cfg.encode())}))
     line = _one_error_line(["evaluate", "--checkpoint", bigger, "--store", smoke_store])
     assert "does not fit this architecture" in line and "use the config it was trained" in line
 
@@ -109,3 +111,185 @@ def test_detect_names_the_frames_it_needs(frames: object, message: str) -> None:
         method.detect(frames)
     assert "\n" not in str(info.value)
     assert len(method.detect([np.zeros((64, 64, 3), np.uint8)] * 3)["scores"]) > 0
+
+
+# --- the traceback cases of issue 13: each is exit 2 and one line naming the fix ------------
+def _copy(src: Path, dst: Path, features: bool = False) -> Path:
+    shutil.copytree(src, dst, ignore=None if features else shutil.ignore_patterns("features"))
+    return dst
+
+
+def _drop_dataset(store: Path) -> Path:
+    import h5py
+
+    with h5py.File(unit_path(store, "test", 0), "a") as h5:
+        del h5["transitions"]
+    return unit_path(store, "test", 0)
+
+
+def _reseal(path: Path, **changes: object) -> None:
+    data = json.loads(path.read_text())
+    for dotted, value in changes.items():
+        node = data
+        *parents, leaf = dotted.split("__")
+        for p in parents:
+            node = node[p]
+        node[leaf] = value
+    path.write_bytes(sealed_json(data))
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _unfinished(store: Path) -> Path:
+    (store / "manifest.json").unlink()
+    return store / "progress.json"
+
+
+def _cache(detector: Path, store: Path) -> Path:
+    from interactron.data.features import find_cache
+    from interactron.data.store import Store
+
+    folder = find_cache(detector, Store(store), "test", "float16")
+    if not (folder / "meta.json").is_file():  # built by a clean evaluation first
+        assert runner.invoke(app, ["evaluate", "--checkpoint", str(detector), "--store",
+                                   str(store)]).exit_code == 0
+    return folder
+
+
+class Kit:
+    """Fresh copies of the fixtures for one case, and the arguments that point at them."""
+
+    def __init__(self, store: Path, detector: Path, run: Path, tmp: Path) -> None:
+        self.tmp, self.fixture_store, self.fixture_detector = tmp, store, detector
+        self.store = _copy(store, tmp / "store")
+        self.det = _copy(detector, tmp / "det", features=True)
+        self.run = _copy(run, tmp / "run")
+        self.blocker = _write(tmp / "a_file", b"not a directory")
+
+    def train(self, *more: object, detector: Path | None = None, out: str = "r") -> list:
+        sets = train_overrides(self.store, detector or self.fixture_detector, self.tmp)
+        return ["train", "--method", "multi-frame", "-c", SMOKE,
+                *[x for o in sets for x in ("--set", o)], "--out", self.tmp / out, *more]
+
+    def collect(self, *more: object) -> list:
+        return ["collect", "-c", SMOKE, "--out", self.store, "--workers", 0, *more]
+
+    def evaluate(self, checkpoint: Path, *more: object) -> list:
+        return ["evaluate", "--checkpoint", checkpoint, "--store", self.store, *more]
+
+
+TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; what the line says)
+    "unit metadata gone (evaluate)": (
+        lambda k: (_drop_dataset(k.store), k.evaluate(_copy(k.det, k.tmp / "d2")))[1],
+        "test/task_00000.h5 is damaged (its SHA-256 differs from the manifest's)"),
+    "truncated unit (show)": (
+        lambda k: (_write(unit_path(k.store, "test", 1), unit_path(k.store, "test", 1)
+                          .read_bytes()[:999]), ["show", k.store, "--index", 1, "--out",
+                                                 k.tmp / "s.png"])[1],
+        "task_00001.h5 is damaged"),
+    "truncated manifest.json (collect)": (
+        lambda k: (_write(k.store / "manifest.json", (k.store / "manifest.json").read_bytes()
+                          [:99]), k.collect())[1], "manifest.json is damaged (not JSON"),
+    "empty manifest.json (collect)": (
+        lambda k: (_write(k.store / "manifest.json", b""), k.collect())[1],
+        "manifest.json is damaged (empty); delete manifest.json and rerun"),
+    "odd manifest.json (collect)": (
+        lambda k: (_write(k.store / "manifest.json", b"[1, 2]"), k.collect())[1],
+        "manifest.json is damaged (not a JSON object)"),
+    "truncated progress.json (collect)": (
+        lambda k: (_write(_unfinished(k.store), b'{"format_ver'), k.collect())[1],
+        "progress.json is damaged (not JSON"),
+    "empty progress.json (collect)": (
+        lambda k: (_write(_unfinished(k.store), b""), k.collect())[1],
+        "progress.json is damaged (empty); delete progress.json and rerun the same command"),
+    "odd progress.json (collect)": (
+        lambda k: (_write(_unfinished(k.store), b'"x"'), k.collect())[1],
+        "progress.json is damaged (not a JSON object)"),
+    "random model.safetensors (evaluate)": (
+        lambda k: (_write(k.det / "model.safetensors", bytes(range(256)) * 20),
+                   k.evaluate(k.det))[1], "model.safetensors is damaged (Error while"),
+    "truncated model.safetensors (run-agent)": (
+        lambda k: (_write(k.run / "model.safetensors", (k.run / "model.safetensors")
+                          .read_bytes()[:5000]),
+                   ["run-agent", "--checkpoint", k.run, "--out", k.tmp / "a.png"])[1],
+        "model.safetensors is damaged"),
+    "empty model.safetensors (export)": (
+        lambda k: (_write(k.run / "model.safetensors", b""),
+                   ["export", "--checkpoint", k.run, "--out", k.tmp / "e"])[1],
+        "model.safetensors is damaged (Error while deserializing header"),
+    "random detector weights (train)": (
+        lambda k: (_write(k.det / "model.safetensors", b"\x08" + bytes(999)),
+                   k.train(detector=k.det))[1], "det/model.safetensors is damaged"),
+    "corrupt state.pt (resume)": (
+        lambda k: (_write(stopped_run(k.store, k.fixture_detector, k.tmp / "s") / "state.pt",
+                          b"garbage"), k.train(out="s/run"))[1],
+        "run/state.pt is damaged (unknown header); delete it to train the run from its start"),
+    "run without config.yaml (evaluate)": (
+        lambda k: ((k.run / "config.yaml").unlink(), k.evaluate(k.run))[1],
+        "run/config.yaml is missing"),
+    "run without meta.json (evaluate)": (
+        lambda k: ((k.run / "meta.json").unlink(), k.evaluate(k.run))[1],
+        "run/meta.json is missing"),
+    "non-UTF-8 YAML": (
+        lambda k: ["collect", "-c", _write(k.tmp / "bad.yaml", b"seed: 0 # \xff\xfe\n"),
+                   "--out", k.tmp / "x"], "bad.yaml: not UTF-8 text (byte 10); save it as UTF-8"),
+    "malformed --set YAML": (
+        lambda k: k.collect("--set", "collect.depth=[1"),
+        "--set collect.depth=[1: the value is not valid YAML"),
+    "alpha .nan": (lambda k: k.train("--set", "adapt.alpha=.nan"),
+                   "--set adapt.alpha=.nan: adapt.alpha is nan; it must be a finite number"),
+    "alpha .inf": (lambda k: k.train("--set", "adapt.alpha=.inf"), "adapt.alpha is inf"),
+    "checkpoint_every 0": (lambda k: k.train("--set", "train.checkpoint_every=0"),
+                           "--set train.checkpoint_every=0: train.explore_per_step"),
+    "log_every 0": (lambda k: k.train("--set", "train.log_every=0"),
+                    "--set train.log_every=0: "),
+    "threads 0": (lambda k: k.train("--set", "train.threads=0"), "--set train.threads=0: "),
+    "seed -1": (lambda k: k.train("--set", "seed=-1"),
+                "--set seed=-1: seed must lie in 0..2147483647"),
+    "d_model not divisible by heads": (
+        lambda k: k.train("--set", "detector.d_model=36", "--set", "detector.n_heads=8"),
+        "--set detector.n_heads=8: detector.d_model (36) must be a multiple of 4"),
+    "image_size 100000 (collect)": (
+        lambda k: k.collect("--set", "sim.image_size=100000"),
+        "--set sim.image_size=100000: sim.image_size must lie in 16..2048"),
+    "evaluate --out under a file": (
+        lambda k: k.evaluate(k.det, "--out", k.blocker / "m.json"),
+        "cannot write to"),
+    "run-agent --out under a file": (
+        lambda k: ["run-agent", "--checkpoint", k.run, "--out", k.blocker / "a.png"],
+        "cannot write to"),
+    "export --out under a file": (
+        lambda k: ["export", "--checkpoint", k.run, "--out", k.blocker / "e"],
+        "cannot write to"),
+    "store of another depth (train)": (
+        lambda k: (_reseal(k.store / "manifest.json", identity__collect__depth=3),
+                   k.train())[1],
+        "was collected with another config: collect.depth is 3 in the store but 2"),
+    "truncated memory.npy (evaluate)": (
+        lambda k: (_write(_cache(k.det, k.fixture_store) / "memory.npy", b"\x93NUMPY"),
+                   ["evaluate", "--checkpoint", k.det, "--store", k.fixture_store])[1],
+        "memory.npy is missing or damaged (its SHA-256 differs from meta.json's); delete"),
+    "--method bogus (evaluate)": (
+        lambda k: k.evaluate(k.run, "--method", "bogus"),
+        "--method bogus is no method; choose one of single-frame"),
+    "unknown --set key (train)": (
+        lambda k: k.train("--set", "train.bogus=1"), "--set train.bogus=1: unknown key"),
+}
+
+
+@pytest.mark.parametrize("case", list(TRACEBACK_CASES))
+def test_no_traceback_for_bad_input(case: str, smoke_store: Path, smoke_detector: Path,
+                                    finished_run: Path, tmp_path: Path) -> None:
+    setup, message = TRACEBACK_CASES[case]
+    kit = Kit(smoke_store, smoke_detector, finished_run, tmp_path)
+    args = setup(kit)
+    written = {name: files_of(d) for name, d in (("store", kit.store), ("det", kit.det),
+                                                  ("run", kit.run))}
+    res = runner.invoke(app, [str(a) for a in args])
+    line = error_line(res.exit_code, res.stderr, res.output)
+    assert message in line, line
+    for name, d in (("store", kit.store), ("det", kit.det), ("run", kit.run)):
+        assert files_of(d) == written[name], f"{case}: {name} changed"

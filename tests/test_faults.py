@@ -75,3 +75,29 @@ def test_an_output_under_a_regular_file_is_one_line(smoke_store: Path, smoke_det
         assert res.exit_code == 2, (args, res.output)
         line = _one_error_line(res.output)
         assert f"cannot write to {blocker / 'out'}" in line and "choose an output" in line, line
+
+
+def test_a_full_disk_stops_collect_in_one_line_and_the_rerun_finishes_it(
+        smoke_store: Path, tmp_path: Path) -> None:
+    """Under a file-size limit below a unit's size, with and without worker processes."""
+    clean = json.loads((smoke_store / "manifest.json").read_text())["checksums"]
+    limit = min(p.stat().st_size for p in smoke_store.rglob("*.h5")) - 1
+    for workers in (0, 2):
+        root = tmp_path / f"store{workers}"
+        cmd = [sys.executable, "-m", "interactron", "collect", "-c", str(SMOKE), "--out",
+               str(root), "--workers", str(workers)]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "src")}
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300,
+                             preexec_fn=lambda: _limit(limit))
+        assert res.returncode == 2, res.stderr[-2000:]
+        line = _one_error_line(res.stderr)
+        assert "File too large" in line and "free disk space" in line, line
+        assert not (root / "manifest.json").exists() and not list(root.rglob("*.tmp"))
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert json.loads((root / "manifest.json").read_text())["checksums"] == clean
+
+
+def _limit(size: int) -> None:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
