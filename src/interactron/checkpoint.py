@@ -258,7 +258,8 @@ def detector_of(directory: str | Path) -> Path:
     if "base" in meta:
         return d / meta["base"]
     given = Path(meta.get("detector") or read_config(d, meta).train.detector)
-    candidates = [d / meta["detector_relative"]] if "detector_relative" in meta else []
+    candidates = ([Path(os.path.normpath(d / meta["detector_relative"]))]
+                  if "detector_relative" in meta else [])
     candidates.append(given)
     if not given.is_absolute():
         candidates += [ancestor / given for ancestor in d.resolve().parents]

@@ -70,8 +70,13 @@ def check_run(out: Path, cfg: Config, kind: str, proceed: bool = False
     another kind, or of another config (unless ``proceed``, and unfinished), is refused."""
     if not (out / "meta.json").is_file():
         return None, None  # nothing yet, or only state.pt: the Run checks its config
-    meta = read_meta(out)
-    saved = read_config(out, meta)
+    try:
+        meta = read_meta(out)
+        saved = read_config(out, meta)
+    except CheckpointError:
+        if not (out / "state.pt").is_file():
+            raise
+        return None, None  # the Run checks the state's config; its checkpoint rewrites both
     held = meta.get("method", "detector")
     if held != kind:
         raise CheckpointError(f"{out} holds {article(held)} run, not {kind}; choose another "
