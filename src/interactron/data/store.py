@@ -3,11 +3,14 @@
 Layout of a store directory::
 
     progress.json              written when a collection starts (its config)
+    units.sha256               each unit file's SHA-256 as written (for resuming, repairing)
+    .lock                      held by the one process that writes the store
     pretrain/shard_00000.h5    pretraining frames
     train/task_00000.h5        a task: every distinct state of its action tree
     test/task_00000.h5
     coco/{pretrain,train_frame0,test_frame0}.json   COCO ground truth
-    manifest.json              written last: config, code version, counts, checksums
+    manifest.json              written last: config, code version, counts, every file's
+                               SHA-256; sealed (its own SHA-256 inside)
 
 Every file is written to a temporary name and renamed, so a killed collection never leaves a
 file that reads as complete; a store without ``manifest.json`` is incomplete. The manifest is
