@@ -309,6 +309,9 @@ def train(
     is refused (unless --continue, for an unfinished one); one process at a time trains into
     a directory.
     """
+    from interactron.allocator import keep_freed_memory
+
+    keep_freed_memory()  # big tensors reuse freed memory: no kernel zeroing (allocator.py)
     from interactron.methods import TRAINABLE
     from interactron.train import run_dir
     from interactron.train import train as run_train
@@ -342,6 +345,10 @@ def evaluate(
                            "(the paper's 'no train at test' ablation).")] = False,
     store: Annotated[Path | None, typer.Option(
         help="Store to evaluate on (default: the checkpoint config's).")] = None,
+    other_scenes: Annotated[bool, typer.Option(
+        "--other-scenes", help="--store holds tasks of other scenes than the checkpoint's "
+                               "config (e.g. data/cpu_val from configs/cpu_val.yaml), collected "
+                               "with the same settings.")] = False,
     split: Annotated[str, typer.Option(help="train or test (frame 0 of every task).")] = "test",
     seed: Annotated[int | None, typer.Option(
         help="Seed of the random policy's episodes (default: the config's).", min=0,
@@ -376,6 +383,7 @@ def evaluate(
     with _errors(out or Path("runs") / "evaluate"):
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
+                                              other_scenes=other_scenes,
                                               allow_unfinished=allow_unfinished)
         if not is_finished(checkpoint):
             name += ", unfinished run"

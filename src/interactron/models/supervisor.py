@@ -16,10 +16,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
+from interactron.models.attention import GELU, attention, fast_enabled
 
 HEADS = {  # a head -> the supervisor's modules and parameters it consists of
     "loss": ("loss_head",),
     "fuse": ("fuse_class", "fuse_box"),
+    "target": ("target_class", "target_box"),  # loss_form target: proposed corrections
     "policy": ("policy_tokens", "policy_head"),
 }
 
@@ -34,7 +36,7 @@ class Block(nn.Module):
         self.n_heads, self.dropout = n_heads, dropout
         self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.qkv, self.proj = nn.Linear(width, 3 * width), nn.Linear(width, width)
-        self.mlp = nn.Sequential(nn.Linear(width, mlp_ratio * width), nn.GELU(),
+        self.mlp = nn.Sequential(nn.Linear(width, mlp_ratio * width), GELU(),
                                  nn.Linear(mlp_ratio * width, width))
         self.drop = nn.Dropout(dropout)
 
@@ -43,12 +45,36 @@ class Block(nn.Module):
         h = self.n_heads
         # (B, T, 3·w) -> q, k, v each (B, heads, T, w / heads)
         q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
-        att = (q @ k.transpose(-2, -1)) * (w // h) ** -0.5  # written out: twice differentiable
-        if mask is not None:  # True = may attend
-            att = att.masked_fill(~mask, float("-inf"))
-        att = F.dropout(att.softmax(-1), self.dropout, self.training)
-        x = x + self.drop(self.proj((att @ v).transpose(1, 2).reshape(b, t, w)))  # heads joined
+        att = attention(q, k, v, mask, self.dropout, self.training)  # twice differentiable
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))  # heads joined
         return x + self.drop(self.mlp(self.ln2(x)))
+
+    def rows_forward(self, x: Tensor, rows: Tensor) -> Tensor:
+        """``forward(x)[:, rows]`` (no mask) computing only those rows: every token is still a
+        key and a value, but only the rows' queries, projection and MLP are run."""
+        b, t, w = x.shape
+        h, n = self.n_heads, len(rows)
+        hx = self.ln1(x)
+        q = F.linear(hx[:, rows], self.qkv.weight[:w], self.qkv.bias[:w])
+        k, v = F.linear(hx, self.qkv.weight[w:], self.qkv.bias[w:]).reshape(
+            b, t, 2, h, w // h).permute(2, 0, 3, 1, 4)
+        att = attention(q.reshape(b, n, h, w // h).transpose(1, 2), k, v, None, self.dropout,
+                        self.training)
+        x = x[:, rows] + self.drop(self.proj(att.transpose(1, 2).reshape(b, n, w)))
+        return x + self.drop(self.mlp(self.ln2(x)))
+
+    def step(self, x: Tensor, past: tuple[Tensor, Tensor] | None
+             ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        """``forward`` for one more block of tokens that sees the earlier blocks' keys and
+        values ``past`` (and itself), as under a block-causal mask; returns them extended."""
+        b, t, w = x.shape
+        h = self.n_heads
+        q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
+        if past is not None:
+            k, v = torch.cat([past[0], k], 2), torch.cat([past[1], v], 2)
+        att = attention(q, k, v, None, self.dropout, self.training)
+        x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
+        return x + self.drop(self.mlp(self.ln2(x))), (k, v)
 
 
 def head(width: int, out: int, layers: int) -> nn.Sequential:
@@ -57,7 +83,7 @@ def head(width: int, out: int, layers: int) -> nn.Sequential:
     for i in range(layers):
         mods.append(nn.Linear(width, out if i == layers - 1 else width))
         if i < layers - 1:
-            mods.append(nn.GELU())
+            mods.append(GELU())
     return nn.Sequential(*mods)
 
 
@@ -96,8 +122,10 @@ class Supervisor(nn.Module):
                 "fuse_class": head(w, class_dim, cfg.head_layers),
                 "fuse_box": head(w, 4, cfg.head_layers),
                 "policy_head": head(w, n_actions, cfg.head_layers)}
-        for name in ("fuse_class", "fuse_box"):  # fusion starts as the identity correction
-            nn.init.zeros_(made[name][-1].weight)
+        made |= {"target_class": head(w, class_dim, cfg.head_layers),  # after the others:
+                 "target_box": head(w, 4, cfg.head_layers)}  # their initialisation is as it was
+        for name in ("fuse_class", "fuse_box", "target_class", "target_box"):  # they start as
+            nn.init.zeros_(made[name][-1].weight)  # the identity correction: no step
             nn.init.zeros_(made[name][-1].bias)
         for name, module in made.items():
             if any(name in HEADS[h] for h in heads):
@@ -112,16 +140,19 @@ class Supervisor(nn.Module):
         m = F.adaptive_avg_pool2d(m, self.pool).flatten(2).transpose(1, 2)  # (N, pool², d)
         return m.reshape(*lead, self.image_tokens, d)
 
-    def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+    def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
+               first: int = 0) -> Tensor:
         """Frame-major input sequence (B, F·(P+Q), width) with positions added.
 
-        ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·).
+        ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·);
+        ``first``: the index of the first of these frames in the task.
         """
         b, f = images.shape[:2]
         img = self.image_embed(images)  # (B, F, P, width)
         det = self.det_embed(torch.cat([embed, logits, boxes], -1))  # (B, F, Q, width)
         x = torch.cat([img, det], 2).reshape(b, f * self.frame_tokens, -1)  # frame-major
-        return self.drop(x + self.pos[: x.shape[1]])
+        start = first * self.frame_tokens
+        return self.drop(x + self.pos[start:start + x.shape[1]])
 
     def encode(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         for block in self.blocks:
@@ -136,9 +167,45 @@ class Supervisor(nn.Module):
 
     def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
                      ) -> Tensor:
-        """L_ada per task (B,): the L2 norm of the loss head over every detection token."""
-        out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]  # (B,F,Q,w)
+        """L_ada per task (B,): the L2 norm of the loss head over every detection token
+        (``loss_form: target``: :meth:`target_loss`)."""
+        if self.cfg.loss_form == "target":
+            return self.target_loss(images, embed, logits, boxes)
+        if not fast_enabled():  # today's: every token through every block
+            out = self.forward(images, embed, logits, boxes)[:, :, self.image_tokens:]
+            return self.loss_head(out).flatten(1).norm(dim=1)
+        # the last block's image-token outputs are never read: run it for detection tokens only
+        b, f = images.shape[:2]
+        x = self.tokens(images, embed, logits, boxes)
+        for block in self.blocks[:-1]:
+            x = block(x)
+        det = (torch.arange(f, device=x.device)[:, None] * self.frame_tokens + self.image_tokens
+               + torch.arange(self.det_tokens, device=x.device)).flatten()
+        out = self.ln_f(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
         return self.loss_head(out).flatten(1).norm(dim=1)  # (B, F·Q·loss_dim) -> (B,)
+
+    def corrections(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> tuple[Tensor, Tensor]:
+        """The corrections the supervisor proposes for every detection, from the detections
+        themselves (detached): class logits (B, F, Q, C) and boxes in logit space (B, F, Q, 4)."""
+        out = self.forward(images.detach(), embed.detach(), logits.detach(), boxes.detach())
+        det = out[:, :, self.image_tokens:]  # (B, F, Q, width)
+        return self.target_class(det), self.target_box(det)
+
+    def target_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> Tensor:
+        """``loss_form: target`` per task (B,): half the squared distance of the detections
+        to their corrected selves, so that ∇ L_ada w.r.t. a detection is minus its proposed
+        correction and the inner step moves each detection along it. The supervisor reads
+        the detections without a gradient: no second derivative runs through it."""
+        d_logits, d_boxes = self.corrections(images, embed, logits, boxes)
+        box_logits = torch.logit(boxes.clamp(1e-4, 1 - 1e-4))
+        if self.cfg.target_frames == "first":
+            logits, box_logits = logits[:, :1], box_logits[:, :1]
+            d_logits, d_boxes = d_logits[:, :1], d_boxes[:, :1]
+        loss = (logits - (logits.detach() + d_logits)).pow(2).sum((1, 2, 3)) + (
+            box_logits - (box_logits.detach() + d_boxes)).pow(2).sum((1, 2, 3))
+        return 0.5 * loss
 
     def policy_mask(self, frames: int) -> Tensor:
         """Block-causal mask (True = may attend) of the policy sequence of ``frames`` frames.
@@ -164,6 +231,27 @@ class Supervisor(nn.Module):
         x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)  # + F tokens
         out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
         return self.policy_head(out)  # (B, F, width) -> (B, F, A)
+
+    def policy_step(self, past: list[tuple[Tensor, Tensor]] | None, frame: int, images: Tensor,
+                    embed: Tensor, logits: Tensor, boxes: Tensor
+                    ) -> tuple[Tensor, list[tuple[Tensor, Tensor]]]:
+        """:meth:`policy`'s logits (B, A) after frame ``frame`` from that frame alone (inputs
+        (B, 1, ·, ·)) and ``past``, every block's keys and values of the frames before it (None
+        for frame 0); returns them with this frame's added. Frame f's tokens and policy token f
+        form one block that sees the blocks before it and itself: exactly the block-causal mask
+        of :meth:`policy_mask`, so the earlier frames need not be run again (equal to round-off:
+        the sums run over the same terms in another order)."""
+        b = images.shape[0]
+        if frame >= len(self.policy_tokens):
+            raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got frame "
+                             f"{frame}")
+        x = self.tokens(images, embed, logits, boxes, first=frame)
+        x = torch.cat([x, self.policy_tokens[frame:frame + 1][None].expand(b, -1, -1)], 1)
+        kv = []
+        for i, block in enumerate(self.blocks):
+            x, new = block.step(x, None if past is None else past[i])
+            kv.append(new)
+        return self.policy_head(self.ln_f(x[:, -1])), kv
 
     def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
              ) -> tuple[Tensor, Tensor]:
