@@ -352,7 +352,9 @@ def test_6_every_numeric_field_is_checked() -> None:
             with pytest.raises(ConfigError, match=rf"^--set {key}={value}: "):
                 load_config(SMOKE, [f"{key}={value}"])
     for key in ("sim.image_size=100000", "detector.d_model=1000000", "collect.workers=100000",
-                "train.threads=100000", "supervisor.width=1000000", "sim.clutter=1000"):
+                "train.threads=100000", "supervisor.width=1000000", "sim.clutter=1000",
+                "train.batch_size=1000000000", "sim.n_train_scenes=1000000000",
+                "collect.n_train_tasks=1000000000", "train.explore_per_step=17"):
         with pytest.raises(ConfigError, match=r"must (lie in|be <=)"):
             load_config(SMOKE, [key])
     assert math.isfinite(load_config(SMOKE).adapt.alpha)

@@ -38,6 +38,7 @@ from interactron.integrity import (
     sha256_bytes,
     unseal_bytes,
 )
+from interactron.locks import exclusive
 
 WEIGHTS_SEAL = "interactron_sha256"  # safetensors metadata: the digest of the tensors
 TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt as written before seals)
@@ -287,7 +288,11 @@ def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None 
     """A compact copy of a checkpoint for shipping: without the training state, the detector
     weights it shares with ``base`` (an exported detector) left out, floats in float16."""
     out = Path(dst)
-    out.mkdir(parents=True, exist_ok=True)  # an unusable one fails before any work
+    with exclusive(out, "checkpoint directory"):  # an unusable one fails before any work
+        return _export(src, out, base, half)
+
+
+def _export(src: str | Path, out: Path, base: str | Path | None, half: bool) -> Path:
     weights, cfg, meta = read_checkpoint(src)
     meta = {k: v for k, v in meta.items() if k not in ("detector_sha256", "detector_relative",
                                                        "config_sha256")}

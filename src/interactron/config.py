@@ -417,6 +417,7 @@ MAX_IMAGE = 2048  # pixels a side (the paper: 300)
 MAX_WIDTH = 8192  # channels, model widths
 MAX_LAYERS = 64
 MAX_THREADS = 1024  # threads, worker processes
+MAX_COUNT = 100_000  # scenes, batch sizes (collect counts: ten times this)
 
 
 def _checks(cfg: Config) -> list[tuple[bool, str]]:
@@ -435,7 +436,8 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (s.camera_height > 0 and s.move_step > 0 and s.agent_radius > 0,
          "sim.camera_height, sim.move_step and sim.agent_radius must be > 0"),
         (0 < s.rotate_step_deg < 360, "sim.rotate_step_deg must lie in (0, 360)"),
-        (s.n_train_scenes >= 1 and s.n_test_scenes >= 1, "need >= 1 scene a split"),
+        (1 <= s.n_train_scenes <= MAX_COUNT and 1 <= s.n_test_scenes <= MAX_COUNT,
+         f"sim.n_train_scenes and sim.n_test_scenes must lie in 1..{MAX_COUNT}"),
         (s.min_box_area >= 1, "sim.min_box_area must be >= 1"),
         (0 < s.clutter <= 20 and 0 < s.object_scale <= 10,
          "sim.clutter must lie in (0, 20] and sim.object_scale in (0, 10]"),
@@ -447,8 +449,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (c.max_retries >= 0, "collect.max_retries must be >= 0"),
         (c.pretrain_shard_frames >= 1, "collect.pretrain_shard_frames must be >= 1"),
         (1 <= c.image_quality <= 100, "collect.image_quality must lie in 1..100"),
-        (min(c.n_pretrain_frames, c.n_train_tasks, c.n_test_tasks) >= 0,
-         "collect counts must be >= 0"),
+        (min(c.n_pretrain_frames, c.n_train_tasks, c.n_test_tasks) >= 0
+         and max(c.n_pretrain_frames, c.n_train_tasks, c.n_test_tasks) <= 10 * MAX_COUNT,
+         f"collect.n_pretrain_frames, n_train_tasks and n_test_tasks must lie in "
+         f"0..{10 * MAX_COUNT}"),
         # detector
         (1 <= len(d.backbone_channels) <= 8 and min(d.backbone_channels, default=0) >= 1
          and max(d.backbone_channels, default=0) <= MAX_WIDTH,
@@ -469,8 +473,8 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (min(d.cost_class, d.cost_bbox, d.cost_giou) >= 0 and 0 < d.eos_coef <= 1,
          "detector costs must be >= 0 and detector.eos_coef in (0, 1]"),
         # pretrain
-        (p.iterations >= 1 and p.batch_size >= 1, "pretrain.iterations and "
-         "pretrain.batch_size must be >= 1"),
+        (p.iterations >= 1 and 1 <= p.batch_size <= MAX_COUNT, "pretrain.iterations must be "
+         f">= 1 and pretrain.batch_size in 1..{MAX_COUNT}"),
         (p.lr > 0 and p.lr_backbone >= 0 and p.weight_decay >= 0 and p.grad_clip > 0,
          "pretrain.lr and grad_clip must be > 0, lr_backbone and weight_decay >= 0"),
         (p.warmup >= 0, "pretrain.warmup must be >= 0"),
@@ -495,6 +499,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"detector's {grid}x{grid} token grid at {s.image_size} px; 0 = every token)"),
         # train
         (t.epochs >= 1 and t.batch_size >= 1, "train.epochs and train.batch_size must be >= 1"),
+        (t.batch_size <= MAX_COUNT and t.explore_per_step <= 4 ** c.depth,
+         f"train.batch_size must be <= {MAX_COUNT} and train.explore_per_step <= "
+         f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
         (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0,
@@ -510,6 +517,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
                                              "start)"),
         (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),
         (a.pseudo_lr >= 0 and a.tent_lr >= 0, "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
+        (0 <= a.view_threshold <= 1 and 0 <= a.view_floor <= 1,
+         "adapt.view_threshold and adapt.view_floor must lie in [0, 1]"),
+        (a.view_background >= 0 and a.view_lr >= 0,
+         "adapt.view_background and adapt.view_lr must be >= 0"),
     ]
 
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from interactron import atomic
 from interactron.checkpoint import is_finished
 from interactron.metrics import evaluate_method, open_checkpoint, trajectory_rng
 
@@ -42,9 +43,9 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         unfinished = {} if is_finished(checkpoint) else {"unfinished": True}
-        out.write_text(json.dumps({"method": name, "split": split, "seed": seed,
-                                   "checkpoint": str(checkpoint), **unfinished, **metrics},
-                                  indent=1))
+        atomic.write_bytes(out, json.dumps({"method": name, "split": split, "seed": seed,
+                                            "checkpoint": str(checkpoint), **unfinished,
+                                            **metrics}, indent=1).encode())
         written.append(out)
     if pictures:
         from interactron.viz import contact_sheet, draw_detections, draw_truth, save_png
