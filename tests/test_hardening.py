@@ -254,7 +254,10 @@ def test_4_a_second_writer_is_refused_naming_the_first(smoke_store: Path, smoke_
         for proc in (first, collecting):
             proc.send_signal(signal.SIGKILL)
             proc.wait()
-    steps = [e["step"] for e in read_log(run / "log.jsonl") if "loss" in e]
+    log = run / "log.jsonl"  # the kill may have cut its last line: the next run drops it
+    whole = log.read_bytes()[: log.read_bytes().rfind(b"\n") + 1]
+    log.write_bytes(whole)
+    steps = [e["step"] for e in read_log(log) if "loss" in e]
     assert steps and steps == sorted(set(steps)), "one writer: no step logged twice"
 
 
