@@ -332,7 +332,7 @@ def _collect(cfg: Config, root: Path, workers: int | None, progress: bool,
         write_unit_log(root, identity, {rel: d for rel, d in previous[0]["checksums"].items()
                                         if rel not in bad})
         done.unlink()
-    for tmp in root.glob("*/.*.tmp"):  # leftovers of a killed run
+    for tmp in [*root.glob(".*.tmp"), *root.glob("*/.*.tmp")]:  # leftovers of a killed run
         tmp.unlink()
     units = [u for u in plan_units(cfg) if shard is None or u.index % shard[1] == shard[0]]
     logged = read_unit_log(root, identity)
