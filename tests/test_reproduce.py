@@ -63,8 +63,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
                   "Hand-designed test-time", "Number of frames", "Transfer", "Budget"):
         assert title in text, title
     results = json.loads((report / "results.json").read_text())
-    assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "frames",
-                                       "transfer"}
+    assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "levers",
+                                       "frames", "transfer"}
     assert set(results["summary"]["main"]) == {"single-frame", "multi-frame",
                                                "interactron-rand", "interactron"}
     for table in results["summary"].values():

@@ -138,7 +138,8 @@ def plot_curves(runs: Path, png: Path) -> Path:
     gx.axhline(0, color="grey", lw=0.8)
     for a in (ax, gx):
         a.grid(alpha=0.3)
-        a.legend(fontsize=7)
+        if a.get_legend_handles_labels()[0]:  # a run with no logged points draws nothing
+            a.legend(fontsize=7)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png)
