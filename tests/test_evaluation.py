@@ -15,6 +15,7 @@ from interactron.cli import app
 from interactron.data.collect import collect
 from interactron.data.features import build_cache, cache_root, find_cache
 from interactron.data.store import Store, sha256
+from interactron.metrics import evaluate_checkpoint
 from interactron.models.detr.detector import load_detector
 
 from .conftest import ROOT, smoke_config
@@ -109,3 +110,27 @@ def test_the_stages_stand_side_by_side() -> None:
 def test_methods_hold_no_process_group(name: str) -> None:
     text = (SRC / "methods" / f"{name.replace('-', '_')}.py").read_text()
     assert "distributed" not in text and "all_gather" not in text
+
+
+def test_evaluate_against_reports_the_paired_gain(smoke_store: Path, smoke_detector: Path,
+                                                  finished_run: Path, tmp_path: Path) -> None:
+    """--against scores a second checkpoint on the same tasks: its gain is the difference of
+    the two APs, inside its own interval, and a checkpoint against itself gains exactly 0."""
+    out = tmp_path / "vs.json"
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(finished_run), "--store",
+                                   str(smoke_store), "--against", str(smoke_detector),
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "gain over single-frame" in res.output and "AP50" in res.output
+    ours = json.loads(out.read_text())
+    theirs = evaluate_checkpoint(smoke_detector, smoke_store)
+    for k in ("AP", "AP50", "AP75"):
+        g = ours["against"]["gain"][k]
+        assert g["gain"] == pytest.approx(ours[k] - theirs[k], abs=1e-9)
+        assert g["lo"] <= g["gain"] <= g["hi"]
+    res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
+                                   str(smoke_store), "--against", str(smoke_detector),
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    same = json.loads(out.read_text())["against"]["gain"]
+    assert all(same[k] == {"gain": 0.0, "lo": 0.0, "hi": 0.0} for k in same)

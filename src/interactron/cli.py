@@ -361,6 +361,9 @@ def evaluate(
     allow_unfinished: Annotated[bool, typer.Option(
         "--allow-unfinished", help="Evaluate the last checkpoint of a run that has not "
                                    "finished (refused otherwise).")] = False,
+    against: Annotated[Path | None, typer.Option(
+        help="Also score this checkpoint (e.g. the detector) on the same tasks and print the "
+             "gain over it, with its paired-bootstrap 95 % interval over tasks.")] = None,
 ) -> None:
     """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
 
@@ -384,11 +387,19 @@ def evaluate(
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
-                                              allow_unfinished=allow_unfinished)
+                                              allow_unfinished=allow_unfinished,
+                                              against=against)
         if not is_finished(checkpoint):
             name += ", unfinished run"
     _print_metrics(f"{name} ({split}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
+    if against is not None:
+        from interactron.stats import interval_text
+
+        vs = metrics["against"]
+        typer.echo(f"gain over {vs['method']} ({against}), points, paired-bootstrap 95 % "
+                   f"interval over tasks: " + "; ".join(
+                       f"{k} {interval_text(vs['gain'][k])}" for k in ("AP", "AP50", "AP75")))
     for path in written:
         typer.echo(f"wrote {path}")
 

@@ -19,7 +19,8 @@ PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
 def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = True,
              store: str | Path | None = None, split: str = "test", seed: int | None = None,
              out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
-             progress: bool = True, other_scenes: bool = False, allow_unfinished: bool = False
+             progress: bool = True, other_scenes: bool = False, allow_unfinished: bool = False,
+             against: str | Path | None = None, resamples: int = 1000
              ) -> tuple[str, dict[str, Any], list[Path]]:
     """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
     test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
@@ -27,7 +28,9 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     scenes). Writes ``out`` (JSON) and, with ``pictures``, a sheet of that many tasks'
     predictions at ``threshold`` vs the truth (beside ``out``, else in runs/evaluate/).
     Returns the row's name, the metrics and the files written. The checkpoint of an
-    unfinished run is refused unless ``allow_unfinished`` (the metrics then say so)."""
+    unfinished run is refused unless ``allow_unfinished`` (the metrics then say so).
+    ``against``: a second checkpoint scored on the same tasks; the metrics then hold, under
+    ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks."""
     for target in ([Path(out)] if out is not None else []) + ([PICTURES] if pictures and out
                                                               is None else []):
         target.parent.mkdir(parents=True, exist_ok=True)  # an unusable one fails before work
@@ -37,7 +40,11 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
                                        allow_unfinished=allow_unfinished)
     name = model.name if adapt else f"{model.name} (no train at test)"
     seed = model.cfg.seed if seed is None else seed
-    metrics = evaluate_method(model, cache, st, split, seed, progress=progress)
+    metrics = evaluate_method(model, cache, st, split, seed, progress=progress,
+                              with_results=against is not None)
+    if against is not None:
+        metrics["against"] = compare(metrics.pop("results"), against, st, split, seed,
+                                     progress, other_scenes, resamples)
     written = []
     if out is not None:
         out = Path(out)
@@ -67,3 +74,19 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
         written.append(save_png(contact_sheet(tiles, 2, f"{name}: predictions >= {threshold} "
                                               "vs truth"), path))
     return name, metrics, written
+
+
+def compare(results: list[dict[str, Any]], against: str | Path, store: Any, split: str,
+            seed: int, progress: bool, other_scenes: bool, resamples: int) -> dict[str, Any]:
+    """The gain of ``results`` over checkpoint ``against`` scored on the same tasks of
+    ``split`` (same policy seed), per metric with its paired-bootstrap 95 % interval."""
+    from interactron.stats import Matches, paired_bootstrap
+
+    base, _, cache = open_checkpoint(against, store, split, progress=progress,
+                                     other_scenes=other_scenes)
+    theirs = evaluate_method(base, cache, store, split, seed, progress=progress,
+                             with_results=True)["results"]
+    gt = json.loads(store.coco_path(f"{split}_frame0").read_text())
+    gains = paired_bootstrap(Matches(gt, results), Matches(gt, theirs), resamples)
+    return {"checkpoint": str(against), "method": base.name, "resamples": resamples,
+            "gain": gains}
