@@ -33,9 +33,11 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
-from interactron.methods import load_method
+from interactron.methods import build_method, load_method
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
 from interactron.metrics import to_coco_results, trajectory_rng
+from interactron.models.detr.criterion import build_criterion
+from interactron.models.detr.detector import load_detector
 from interactron.stats import Matches, interval_text, paired_bootstrap
 from interactron.train import prepare
 
@@ -56,6 +58,16 @@ def detections(method: Method, cache: FeatureCache,
             out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
         results += to_coco_results(method.detector.detections(out), [t + 1 for t in tasks])
     return results
+
+
+def bare_method(cfg: Any) -> Method:
+    """An untrained Interactron-Rand around the config's detector: its θ, decoder and
+    criterion are all the oracle needs, so no training store is read."""
+    detector, _, meta = load_detector(cfg.train.detector)
+    torch.manual_seed(cfg.seed)
+    return build_method("interactron-rand", cfg, detector,
+                        build_criterion(cfg.detector, len(meta["categories"])),
+                        cfg.collect.depth + 1, 1)
 
 
 def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
@@ -205,7 +217,10 @@ def main() -> None:
             break
         cfg = load_config(args.config, [f"train.detector={args.detector}",
                                         f"adapt.theta={theta}"])
-        method, _, train_cache, _ = prepare(cfg, "interactron-rand", progress=True)
+        if "finetune" in parts:  # the training tasks' cache is needed only to fine-tune
+            method, _, train_cache, _ = prepare(cfg, "interactron-rand", progress=True)
+        else:
+            method = bare_method(cfg)
         method.eval()
         cache = build_cache(method.detector, args.detector, store, "test", progress=True)
         if table is None:
