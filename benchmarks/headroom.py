@@ -150,7 +150,7 @@ def finetune(method: Method, train_cache: FeatureCache, cache: FeatureCache, tab
             opt.step()
             if (step + 1) % (n // batch) == 0:
                 fixed = {k: v.detach() for k, v in params.items()}
-                table.add(group, f"fine-tuned on {states}, epoch {(step + 1) * batch // n}",
+                table.add(group, f"fine-tuned on {states}, epoch {(step + 1) // (n // batch)}",
                           detections(method, cache, lambda f, p=fixed: (p, False)),
                           time.perf_counter() - t0)
 

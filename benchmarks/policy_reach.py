@@ -8,7 +8,9 @@ of it shows the object at least 1.5× larger (visible pixels) than frame 0 does,
 frozen detector detects it there (same rule). Printed per policy: the fraction of missed
 objects reached, and of all frame-0 objects seen 1.5× larger. Policies: uniform random (the
 exact mean over all 4ⁿ trajectories of each task), the best trajectory of each task (the
-ceiling), fixed action sequences, and trained runs (``--policy``: their own rollouts).
+ceiling), fixed action sequences, trained runs (``--policy``: their own rollouts) and, with
+``--ifga RUN``, each task's lowest-IFGA trajectory under RUN's learned loss (what P_exp would
+clone: chosen with frame 0's labels).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from interactron.data.features import build_cache
 from interactron.data.store import Store
@@ -84,11 +87,33 @@ def reach(table: dict, states: list[int]) -> tuple[np.ndarray, np.ndarray]:
     return table["reached"][later].any(0), table["larger"][later].any(0)
 
 
+def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64
+                ) -> list[tuple[int, ...]]:
+    """Each task's trajectory of lowest IFGA under ``run``'s learned loss (all of ``every``
+    scored; the frame-0 gradient is shared by a task's trajectories)."""
+    model = load_method(run)
+    theta = {k: v.detach() for k, v in model.theta().items()}
+    best = []
+    for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}"):
+        tree = cache.tree(task)
+        g_det = model.detection_gradients(cache.gather([task], [[0]]))
+        costs = []
+        for start in range(0, len(every), chunk):
+            acts = every[start:start + chunk]
+            frames = cache.gather([task] * len(acts), [follow(tree, list(a)) for a in acts])
+            g_ada = model.inner_gradients(theta, frames, create_graph=False)
+            costs.append(model.ifga(frames, g_ada, g_det))
+        best.append(every[int(torch.cat(costs).argmin())])
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", default="data/cpu_val")
     ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
     ap.add_argument("--policy", nargs="*", default=[], help="trained runs to roll out")
+    ap.add_argument("--ifga", nargs="*", default=[],
+                    help="Interactron runs: also the reach of each task's lowest-IFGA trajectory")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -134,6 +159,11 @@ def main() -> None:
             got_m += int(r_m[t["missed"]].sum())
             got_l += int(r_l.sum())
         line(f"{run}", got_m / n_missed, got_l / n_objects)
+    for run in args.ifga:
+        best = lowest_ifga(run, cache, every)
+        ks = [every.index(a) for a in best]
+        line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
+             / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))
 
