@@ -28,6 +28,26 @@ def test_learned_alpha_starts_at_alpha_sets_the_step_and_gets_a_meta_gradient() 
     assert torch.allclose(method.inner_step(theta, g)[k], theta[k] - 0.5 * g[k])
 
 
+def test_lr_alpha_gives_the_step_sizes_their_own_rate_and_moves_them_further() -> None:
+    """train.lr_alpha puts log α in a group of its own; one optimiser step at a larger rate
+    moves it further than the supervisor's rate does (Adam: about the rate per step)."""
+    moved = {}
+    for lr in (0.0, 0.05):
+        method, frames = tiny_method("interactron-rand", "adapt.learned_alpha=true",
+                                     f"train.lr_alpha={lr}", "train.lr_supervisor=0.001")
+        groups = {g["name"]: g for g in method.param_groups()}
+        mine = [g for g in groups.values() if any(p is method.log_alpha for p in g["params"])]
+        assert len(mine) == 1
+        assert mine[0]["name"] == ("step sizes" if lr else "supervisor")
+        assert mine[0]["lr"] == (lr or 0.001)
+        opt = torch.optim.Adam(method.param_groups())
+        before = method.log_alpha.detach().clone()
+        method.backward(frames, np.random.default_rng(0))
+        opt.step()
+        moved[lr] = (method.log_alpha.detach() - before).abs().max().item()
+    assert moved[0.05] > 10 * moved[0.0] > 0, moved
+
+
 def test_target_loss_moves_each_detection_along_its_proposed_correction() -> None:
     method, frames = tiny_method("interactron-rand", "supervisor.loss_form=target")
     assert hasattr(method.supervisor, "target_class")

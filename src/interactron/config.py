@@ -144,6 +144,8 @@ class TrainConfig:
     lr_detector: float = 1e-4  # beta_1 (Adam), for the adapted parameters theta (paper 1e-5)
     lr_supervisor: float = 3e-4  # beta_2 (Adam), for the supervisor phi (paper 1e-4)
     lr_policy: float = 1e-4  # beta_3 (Adam), for the policy tokens and head
+    lr_alpha: float = 0.0  # Adam on Meta-SGD's log step sizes (adapt.learned_alpha); 0 = with
+    # the supervisor at lr_supervisor, which moves them ~1 % in a 6-epoch run
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
     second_order: bool = True  # differentiate through the inner step (Algorithm 1)
@@ -502,7 +504,7 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (t.batch_size <= MAX_COUNT and t.explore_per_step <= 4 ** c.depth,
          f"train.batch_size must be <= {MAX_COUNT} and train.explore_per_step <= "
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
-        (min(t.lr_detector, t.lr_supervisor, t.lr_policy) >= 0 and t.grad_clip > 0,
+        (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
         (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0,
          "train.warmup, average_last and eval_every must be >= 0"),

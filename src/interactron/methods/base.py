@@ -318,17 +318,22 @@ class SupervisorMethod(Method):
         return int(rng.integers(0, self.n_actions))
 
     def param_groups(self) -> list[dict[str, Any]]:
-        """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃)."""
+        """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃; Meta-SGD's step
+        sizes at train.lr_alpha where that is set)."""
         t = self.cfg.train
         policy = {n for n, _ in self.supervisor.named_parameters()
                   if n.startswith(("policy_tokens", "policy_head"))}
         own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
-        own += [p for n, p in self.named_parameters(recurse=False)]  # e.g. learned step sizes
+        steps = [p for n, p in self.named_parameters(recurse=False)]  # learned step sizes
+        if t.lr_alpha == 0:
+            own, steps = own + steps, []
         groups = [*super().param_groups(),
                   {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]
         pol = [p for n, p in self.supervisor.named_parameters() if n in policy]
         if pol:
             groups.append({"name": "policy", "lr": t.lr_policy, "params": pol})
+        if steps:
+            groups.append({"name": "step sizes", "lr": t.lr_alpha, "params": steps})
         return groups
 
     def image_tokens(self, frames: TaskFrames) -> Tensor:
