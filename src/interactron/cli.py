@@ -364,6 +364,10 @@ def evaluate(
     against: Annotated[Path | None, typer.Option(
         help="Also score this checkpoint (e.g. the detector) on the same tasks and print the "
              "gain over it, with its paired-bootstrap 95 % interval over tasks.")] = None,
+    overrides: Annotated[list[str] | None, typer.Option(
+        "--set", help="Override a test-time value of the checkpoint's adapt section, e.g. "
+                      "--set adapt.alpha=0.01 or --set adapt.view_lr=0.001 (repeatable; "
+                      "--against's checkpoint keeps its own).")] = None,
 ) -> None:
     """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
 
@@ -382,13 +386,14 @@ def evaluate(
     if method is not None and method not in (*METHODS, *TEST_TIME):
         _fail(f"--method {method} is no method; choose one of "
               f"{', '.join([*METHODS, *TEST_TIME])}")
+    values = _adapt_values(overrides or [])
     torch.set_num_threads(1)
     with _errors(out or Path("runs") / "evaluate"):
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
                                               allow_unfinished=allow_unfinished,
-                                              against=against)
+                                              against=against, values=values)
         if not is_finished(checkpoint):
             name += ", unfinished run"
     _print_metrics(f"{name} ({split}, frame 0)", metrics)
@@ -402,6 +407,31 @@ def evaluate(
                        f"{k} {interval_text(vs['gain'][k])}" for k in ("AP", "AP50", "AP75")))
     for path in written:
         typer.echo(f"wrote {path}")
+
+
+def _adapt_values(overrides: list[str]) -> dict:
+    """``adapt.key=value`` lines as a dict of the adapt section's keys (one-line errors)."""
+    import dataclasses
+
+    from interactron.config import AdaptConfig, ConfigError, parse_override
+
+    keys = [f.name for f in dataclasses.fields(AdaptConfig)]
+    values = {}
+    for text in overrides:
+        try:
+            parsed = parse_override(text)
+        except ConfigError as exc:
+            _fail(str(exc))
+        section = next(iter(parsed))
+        inner = parsed[section]
+        if section != "adapt" or not isinstance(inner, dict) or len(inner) != 1:
+            _fail(f"--set {text}: evaluate changes only test-time values, adapt.KEY=VALUE "
+                  f"(training values belong to interactron train)")
+        key = next(iter(inner))
+        if key not in keys:
+            _fail(f"--set {text}: adapt has no key '{key}'; choose one of {', '.join(keys)}")
+        values[key] = inner[key]
+    return values
 
 
 @app.command("run-agent")

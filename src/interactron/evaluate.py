@@ -20,8 +20,8 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
              store: str | Path | None = None, split: str = "test", seed: int | None = None,
              out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
              progress: bool = True, other_scenes: bool = False, allow_unfinished: bool = False,
-             against: str | Path | None = None, resamples: int = 1000
-             ) -> tuple[str, dict[str, Any], list[Path]]:
+             against: str | Path | None = None, resamples: int = 1000,
+             values: dict[str, Any] | None = None) -> tuple[str, dict[str, Any], list[Path]]:
     """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
     test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
     step; ``other_scenes``: ``store`` may hold other scenes' tasks, e.g. the validation
@@ -30,12 +30,13 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     Returns the row's name, the metrics and the files written. The checkpoint of an
     unfinished run is refused unless ``allow_unfinished`` (the metrics then say so).
     ``against``: a second checkpoint scored on the same tasks; the metrics then hold, under
-    ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks."""
+    ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks.
+    ``values``: adapt-section values to use instead of the checkpoint's (e.g. ``alpha``)."""
     for target in ([Path(out)] if out is not None else []) + ([PICTURES] if pictures and out
                                                               is None else []):
         target.parent.mkdir(parents=True, exist_ok=True)  # an unusable one fails before work
-    model, st, cache = open_checkpoint(checkpoint, store, split, method,
-                                       None if adapt else {"at_test": False},
+    knobs = {**(values or {}), **({} if adapt else {"at_test": False})}
+    model, st, cache = open_checkpoint(checkpoint, store, split, method, knobs or None,
                                        progress=progress, other_scenes=other_scenes,
                                        allow_unfinished=allow_unfinished)
     name = model.name if adapt else f"{model.name} (no train at test)"
@@ -52,6 +53,7 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
         unfinished = {} if is_finished(checkpoint) else {"unfinished": True}
         atomic.write_bytes(out, json.dumps({"method": name, "split": split, "seed": seed,
                                             "checkpoint": str(checkpoint), **unfinished,
+                                            **({"adapt": values} if values else {}),
                                             **metrics}, indent=1).encode())
         written.append(out)
     if pictures:
