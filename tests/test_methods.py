@@ -448,3 +448,29 @@ def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke
     a = load_file(str(old / "model.safetensors"))
     b = load_file(str(tmp_path / "straight" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """The seeds of a study share the store their preset collected (with seed 0): a run of
+    seed 1 trains on it, differs from seed 0's, and evaluates on it."""
+    from typer.testing import CliRunner
+
+    from interactron.cli import app
+
+    sets = [x for o in train_overrides(smoke_store, smoke_detector, tmp_path)
+            for x in ("--set", o)]
+    runner = CliRunner()
+    weights = {}
+    for seed in (0, 1):
+        out = tmp_path / f"seed{seed}"
+        res = runner.invoke(app, ["train", "--method", "multi-frame", "-c", str(SMOKE), *sets,
+                                  "--set", f"seed={seed}", "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        res = runner.invoke(app, ["evaluate", "--checkpoint", str(out), "--store",
+                                  str(smoke_store), "--out", str(tmp_path / f"{seed}.json")])
+        assert res.exit_code == 0, res.output
+        assert json.loads((tmp_path / f"{seed}.json").read_text())["seed"] == seed
+        from safetensors.torch import load_file
+        weights[seed] = load_file(out / "model.safetensors")
+    assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])

@@ -19,7 +19,7 @@ from interactron import atomic
 from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
-from interactron.data.store import Store, StoreError
+from interactron.data.store import RUN_SEED, Store, StoreError
 from interactron.integrity import sealed_json
 from interactron.metrics import evaluate_single_frame
 from interactron.models.detr.criterion import build_criterion
@@ -59,7 +59,7 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
     _, final = check_run(out, cfg, "detector", proceed)
     if final is not None:  # finished before, with this config: nothing to do
         return final
-    store = Store(cfg.store, expect=cfg.to_dict())
+    store = Store(cfg.store, expect=cfg.to_dict(), ignore=RUN_SEED)
     torch.manual_seed(cfg.seed)
     model = Detector(cfg.detector, len(store.categories), store.image_size)
     criterion = build_criterion(cfg.detector, len(store.categories))

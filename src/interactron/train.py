@@ -24,7 +24,7 @@ from interactron.checkpoint import CheckpointError, relative_detector
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
-from interactron.data.store import PRETRAIN_ONLY, Store, StoreError, sha256
+from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError, sha256
 from interactron.data.tree import follow
 from interactron.integrity import sealed_json
 from interactron.methods import TRAINABLE, Method, build_method
@@ -94,7 +94,7 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if det_cfg.detector != cfg.detector:
         raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
                               "its config (or point train.detector to a matching checkpoint)")
-    store = Store(cfg.store, expect=cfg.to_dict(), ignore=PRETRAIN_ONLY)
+    store = Store(cfg.store, expect=cfg.to_dict(), ignore=(*PRETRAIN_ONLY, *RUN_SEED))
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
@@ -171,7 +171,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
                               "weights differ); point train.detector to that one, or train "
                               "into another --out")
     if final is not None:  # finished before, with this config: nothing to do
-        Store(cfg.store, cfg.to_dict(), PRETRAIN_ONLY)  # a store that does not fit says so
+        Store(cfg.store, cfg.to_dict(), (*PRETRAIN_ONLY, *RUN_SEED))  # a misfit says so
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     method.to(dev).train()

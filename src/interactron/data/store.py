@@ -192,6 +192,9 @@ def unit_path(root: Path, split: str, index: int) -> Path:
 
 
 PRETRAIN_ONLY = ("collect.n_pretrain_frames", "collect.pretrain_shard_frames")  # not tasks
+# a config's seed is also its run's: the seeds of a study all train and are scored on the one
+# store their preset collected (its own seed is in its manifest), so runs do not compare it
+RUN_SEED = ("seed",)
 HOW_NOT_WHAT = ("workers", "max_retries")  # collect settings that do not change the content
 # what decides the test tasks (their scenes, start poses, trees and truth) besides the seed: the
 # other settings change only how they look (sim.domain: the transfer domain shows the same
@@ -281,7 +284,7 @@ class Store:
         """Refuse a store whose test tasks are not the ones ``cfg_dict`` (``whose`` config)
         defines, naming the first difference."""
         diff = first_difference(test_task_identity(self.manifest["identity"]),
-                                test_task_identity(store_identity(cfg_dict)))
+                                test_task_identity(store_identity(cfg_dict)), ignore=RUN_SEED)
         if diff:
             raise StoreError(f"store {self.root} holds other test tasks than {whose} config: "
                              f"{diff}; use a store collected with that config (only sim.domain "
