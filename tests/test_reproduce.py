@@ -101,3 +101,15 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     assert "another config" in res.output and "--out" in res.output
     assert len(res.output.strip().splitlines()[-1]) < 300
     assert [w.stat().st_mtime_ns for w in weights] == stamps
+
+
+def test_reproduce_trains_and_scores_every_seed(tmp_path: Path) -> None:
+    """--seeds 2: every trained row of the main table holds two seeds, all trained and scored
+    on the one store the preset collected."""
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--seeds", "2",
+                                   "--ablations", "none", "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    main = json.loads((tmp_path / "out" / "report" / "results.json").read_text())["summary"][
+        "main"]
+    assert {row: main[row]["seeds"] for row in main} == {
+        "single-frame": 1, "multi-frame": 2, "interactron-rand": 2, "interactron": 2}
