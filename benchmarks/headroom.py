@@ -33,13 +33,12 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
-from interactron.methods import build_method, load_method
+from interactron.methods import load_method
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
 from interactron.metrics import to_coco_results, trajectory_rng
-from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import load_detector
 from interactron.stats import Matches, interval_text, paired_bootstrap
-from interactron.train import prepare
+from interactron.train import build_fresh, prepare
 
 ROOT = Path(__file__).parents[1]
 ALPHAS = (3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1)
@@ -64,10 +63,8 @@ def bare_method(cfg: Any) -> Method:
     """An untrained Interactron-Rand around the config's detector: its θ, decoder and
     criterion are all the oracle needs, so no training store is read."""
     detector, _, meta = load_detector(cfg.train.detector)
-    torch.manual_seed(cfg.seed)
-    return build_method("interactron-rand", cfg, detector,
-                        build_criterion(cfg.detector, len(meta["categories"])),
-                        cfg.collect.depth + 1, 1)
+    return build_fresh(cfg, "interactron-rand", detector, len(meta["categories"]),
+                       cfg.collect.depth + 1, 1)
 
 
 def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:

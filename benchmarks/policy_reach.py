@@ -87,10 +87,9 @@ def reach(table: dict, states: list[int]) -> tuple[np.ndarray, np.ndarray]:
     return table["reached"][later].any(0), table["larger"][later].any(0)
 
 
-def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64
-                ) -> list[tuple[int, ...]]:
-    """Each task's trajectory of lowest IFGA under ``run``'s learned loss (all of ``every``
-    scored; the frame-0 gradient is shared by a task's trajectories)."""
+def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
+    """Each task's index (into ``every``) of the trajectory of lowest IFGA under ``run``'s
+    learned loss (the frame-0 gradient is shared by a task's trajectories)."""
     model = load_method(run)
     theta = {k: v.detach() for k, v in model.theta().items()}
     best = []
@@ -103,7 +102,7 @@ def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64
             frames = cache.gather([task] * len(acts), [follow(tree, list(a)) for a in acts])
             g_ada = model.inner_gradients(theta, frames, create_graph=False)
             costs.append(model.ifga(frames, g_ada, g_det))
-        best.append(every[int(torch.cat(costs).argmin())])
+        best.append(int(torch.cat(costs).argmin()))
     return best
 
 
@@ -160,8 +159,7 @@ def main() -> None:
             got_l += int(r_l.sum())
         line(f"{run}", got_m / n_missed, got_l / n_objects)
     for run in args.ifga:
-        best = lowest_ifga(run, cache, every)
-        ks = [every.index(a) for a in best]
+        ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
              / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
     if args.out:

@@ -11,6 +11,7 @@ import torch
 
 from interactron import atomic
 from interactron.checkpoint import is_finished
+from interactron.data.store import Store
 from interactron.metrics import evaluate_method, open_checkpoint, trajectory_rng
 
 PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
@@ -78,7 +79,7 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     return name, metrics, written
 
 
-def compare(results: list[dict[str, Any]], against: str | Path, store: Any, split: str,
+def compare(results: list[dict[str, Any]], against: str | Path, store: Store, split: str,
             seed: int, progress: bool, other_scenes: bool, resamples: int) -> dict[str, Any]:
     """The gain of ``results`` over checkpoint ``against`` scored on the same tasks of
     ``split`` (same policy seed), per metric with its paired-bootstrap 95 % interval."""

@@ -31,7 +31,7 @@ from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
-from interactron.models.detr.detector import load_detector
+from interactron.models.detr.detector import Detector, load_detector
 from interactron.trainer import Run, check_run, owned, set_lr
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
@@ -86,6 +86,17 @@ class WeightAverage:
         return {"count": self.count, "mean": self.mean}
 
 
+NOT_COMPARED = (*PRETRAIN_ONLY, *RUN_SEED)  # config keys a training run's store may differ in
+
+
+def build_fresh(cfg: Config, name: str, detector: Detector, categories: int, frames: int,
+                train_tasks: int) -> Method:
+    """``name`` newly built around ``detector`` from the config's seed: where training starts."""
+    torch.manual_seed(cfg.seed)
+    return build_method(name, cfg, detector, build_criterion(cfg.detector, categories), frames,
+                        train_tasks)
+
+
 def prepare(cfg: Config, name: str, progress: bool = True
             ) -> tuple[Method, Store, FeatureCache, FeatureCache]:
     """The method around the pretrained detector, the store and both splits' feature caches."""
@@ -94,7 +105,7 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if det_cfg.detector != cfg.detector:
         raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
                               "its config (or point train.detector to a matching checkpoint)")
-    store = Store(cfg.store, expect=cfg.to_dict(), ignore=(*PRETRAIN_ONLY, *RUN_SEED))
+    store = Store(cfg.store, expect=cfg.to_dict(), ignore=NOT_COMPARED)
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
@@ -104,10 +115,8 @@ def prepare(cfg: Config, name: str, progress: bool = True
     with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
         caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
                               progress=progress) for split in ("train", "test")]
-    torch.manual_seed(cfg.seed)
-    method = build_method(name, cfg, detector, build_criterion(cfg.detector,
-                                                               len(meta["categories"])),
-                          caches[0].depth + 1, caches[0].num_tasks)
+    method = build_fresh(cfg, name, detector, len(meta["categories"]), caches[0].depth + 1,
+                         caches[0].num_tasks)
     return method, store, caches[0], caches[1]
 
 
@@ -171,7 +180,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
                               "weights differ); point train.detector to that one, or train "
                               "into another --out")
     if final is not None:  # finished before, with this config: nothing to do
-        Store(cfg.store, cfg.to_dict(), (*PRETRAIN_ONLY, *RUN_SEED))  # a misfit says so
+        Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     method.to(dev).train()

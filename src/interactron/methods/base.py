@@ -324,7 +324,7 @@ class SupervisorMethod(Method):
         policy = {n for n, _ in self.supervisor.named_parameters()
                   if n.startswith(("policy_tokens", "policy_head"))}
         own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
-        steps = [p for n, p in self.named_parameters(recurse=False)]  # learned step sizes
+        steps = list(self.parameters(recurse=False))  # learned step sizes
         if t.lr_alpha == 0:
             own, steps = own + steps, []
         groups = [*super().param_groups(),
