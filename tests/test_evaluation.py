@@ -57,6 +57,24 @@ def test_caches_of_two_stores_of_one_name_live_side_by_side(smoke_store: Path,
     assert find_cache(detector, mine, "test", "float16") != legacy  # other dtype: rebuilt
 
 
+def test_a_copy_of_a_detector_reads_the_user_cache_of_the_same_weights(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("INTERACTRON_CACHE", str(tmp_path / "home"))
+    store, det = Store(smoke_store), load_detector(smoke_detector)[0]
+    built = build_cache(det, smoke_detector, store, "test", "float32", progress=False)
+    shipped_like = cache_home() / "features" / sha256(smoke_detector / "model.safetensors")[:16]
+    shipped_like.mkdir(parents=True)
+    shutil.copytree(built.dir.parent, shipped_like / built.dir.parent.name)
+    copy = tmp_path / "study" / "detector"
+    shutil.copytree(smoke_detector, copy, ignore=shutil.ignore_patterns("features"))
+    found = find_cache(copy, store, "test", "float32")
+    assert found.is_relative_to(shipped_like), found
+    assert build_cache(det, copy, store, "test", "float32", progress=False).dir == found
+    assert not (copy / "features").exists(), "a copy must not rebuild what it can read"
+    assert find_cache(copy, store, "test", "float16").is_relative_to(copy)  # other dtype
+
+
 def test_a_shipped_detector_keeps_its_folder_as_shipped() -> None:
     shipped = SHIPPED / "cpu" / "detector"
     digest = sha256(shipped / "model.safetensors")

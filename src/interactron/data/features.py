@@ -156,15 +156,19 @@ def cache_dir(root: str | Path, store: Store, split: str) -> Path:
 
 
 def find_cache(detector_dir: str | Path, store: Store, split: str, dtype: str) -> Path:
-    """The folder of a detector's cache of ``split``: where it is or will be built. A cache
-    made before caches were keyed by content (under the store's folder name alone, beside the
-    detector, shipped ones included) is used, never written, where it holds the same content."""
+    """The folder of a detector's cache of ``split``: where it is or will be built. Used, never
+    written, where it holds the same content: a cache made before caches were keyed by content
+    (under the store's folder name alone, beside the detector, shipped ones included), and
+    the user cache of a detector with the same weights (a copy of a shipped one, as
+    ``reproduce`` makes)."""
     root, identity = cache_root(detector_dir), cache_identity(Path(detector_dir), store, dtype)
     directory = cache_dir(root, store, split)
     name = store.root.resolve().name
-    for legacy in (root / name / split, Path(detector_dir) / "features" / name / split):
-        if not cache_is_fresh(directory, identity) and cache_is_fresh(legacy, identity):
-            return legacy
+    same_weights = cache_home() / "features" / identity["detector"][:16]
+    for other in (root / name / split, Path(detector_dir) / "features" / name / split,
+                  cache_dir(same_weights, store, split)):
+        if not cache_is_fresh(directory, identity) and cache_is_fresh(other, identity):
+            return other
     return directory
 
 
