@@ -1,5 +1,7 @@
 """The named departures from the paper an Interactron can take: each does what it says."""
 
+import json
+
 import numpy as np
 import torch
 
@@ -105,3 +107,32 @@ def test_options_at_paper_values_leave_a_study_identity_as_it_was() -> None:
     assert "loss_form" not in plain["supervisor"] and "adapt" not in plain
     changed = identity(smoke_config("supervisor.loss_form=target", "adapt.steps=2"))
     assert changed["supervisor"]["loss_form"] == "target" and changed["adapt"]["steps"] == 2
+
+
+def test_train_scenes_draws_every_batch_from_the_first_scenes_tasks(
+        smoke_store, smoke_detector, tmp_path, monkeypatch) -> None:
+    """train.scenes = K: the run trains on the tasks of scenes < K only, its epochs counted
+    over those; 0 (the paper's) is every task, in the order it always had."""
+    from interactron import train as training
+    from interactron.data.store import Store
+
+    from .conftest import train_overrides
+
+    store = Store(smoke_store)
+    scenes = [int(store.task("train", i).attrs["scene"]) for i in range(3)]
+    k = min(scenes) + 1
+    mine = [i for i, s in enumerate(scenes) if s < k]
+    assert training.training_pool(store, 0) == [0, 1, 2]
+    assert training.training_pool(store, k) == mine and len(mine) < 3
+    drawn: list[int] = []
+    real = training.batch_frames
+    monkeypatch.setattr(training, "batch_frames", lambda m, c, tasks, *a: (
+        drawn.extend(tasks), real(m, c, tasks, *a))[1])
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
+                       f"train.scenes={k}", "train.eval_every=0")
+    training.train(cfg, "multi-frame", tmp_path / "run", progress=False)
+    assert set(drawn) == set(mine)
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert meta["tasks_trained_on"] == len(mine) and meta["train_tasks"] == 3
+    assert meta["total_steps"] == -(-cfg.train.epochs * len(mine) // cfg.train.batch_size)
+    assert identity(smoke_config("train.scenes=0")) == identity(smoke_config())

@@ -146,6 +146,8 @@ class TrainConfig:
     lr_policy: float = 1e-4  # beta_3 (Adam), for the policy tokens and head
     lr_alpha: float = 0.0  # Adam on Meta-SGD's log step sizes (adapt.learned_alpha); 0 = with
     # the supervisor at lr_supervisor, which moves them ~1 % in a 6-epoch run
+    scenes: int = 0  # train on the tasks of the first K training scenes only; 0 = all (a
+    # data-scaling study: how the gain on unseen scenes grows with the scenes trained on)
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
     second_order: bool = True  # differentiate through the inner step (Algorithm 1)
@@ -506,8 +508,8 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
-        (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0,
-         "train.warmup, average_last and eval_every must be >= 0"),
+        (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0 and t.scenes >= 0,
+         "train.warmup, average_last, eval_every and scenes must be >= 0"),
         (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "

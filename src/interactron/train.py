@@ -120,6 +120,19 @@ def prepare(cfg: Config, name: str, progress: bool = True
     return method, store, caches[0], caches[1]
 
 
+def training_pool(store: Store, scenes: int) -> list[int]:
+    """The training tasks a run draws its batches from: all, or (``train.scenes`` = K > 0)
+    those of the store's first K training scenes."""
+    n = store.num_tasks("train")
+    if scenes == 0:
+        return list(range(n))
+    pool = [i for i in range(n) if int(store.task("train", i).attrs["scene"]) < scenes]
+    if not pool:
+        raise StoreError(f"store {store.root} has no training task in its first {scenes} "
+                         "scenes; raise train.scenes (0 = every scene)")
+    return pool
+
+
 def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: list[int],
                  rngs: list[np.random.Generator]) -> TaskFrames:
     """The frames of a training batch: each task's trajectory (the method's exploration
@@ -187,10 +200,12 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     opt = torch.optim.Adam(method.param_groups())
     base_lrs = [g["lr"] for g in opt.param_groups]
     params = [p for g in opt.param_groups for p in g["params"]]
-    n, b = train_cache.num_tasks, t.batch_size
+    pool = training_pool(store, t.scenes)  # store indices of the tasks trained on
+    n, b = len(pool), t.batch_size
     steps_per_epoch = n / b  # batches run on across epoch boundaries
     total = math.ceil(t.epochs * n / b)
-    meta = {"method": name, "frames": train_cache.depth + 1, "train_tasks": n,
+    meta = {"method": name, "frames": train_cache.depth + 1,
+            "train_tasks": train_cache.num_tasks, "tasks_trained_on": n,
             "categories": store.categories, "image_size": store.image_size,
             "detector": t.detector, "detector_relative": relative_detector(out, t.detector),
             "detector_sha256": sha256(weights), "total_steps": total}
@@ -223,7 +238,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
                 stopped = True
                 break
             # the batch: tasks of (seed, step); this process's slice, each task's trajectory
-            tasks = batch_indices(step, b, n, cfg.seed)
+            tasks = [pool[j] for j in batch_indices(step, b, n, cfg.seed)]
             epochs = [(step * b + j) // n for j in range(b)]  # each task's own visit count
             rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
             mine = distributed.local_slice(range(b), lay)
