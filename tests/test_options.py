@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from interactron.methods.base import first_frame, frame
+from interactron.models import attention
 from interactron.reproduce import identity
 
 from .conftest import smoke_config
@@ -136,3 +137,36 @@ def test_train_scenes_draws_every_batch_from_the_first_scenes_tasks(
     assert meta["tasks_trained_on"] == len(mine) and meta["train_tasks"] == 3
     assert meta["total_steps"] == -(-cfg.train.epochs * len(mine) // cfg.train.batch_size)
     assert identity(smoke_config("train.scenes=0")) == identity(smoke_config())
+
+
+def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
+    """adapt.view_prior = w: ∇θ of the inner loss is the learned loss's plus w × the view
+    teacher's, for every task; φ still gets its meta-gradient; and the identity keeps the
+    view teacher's knobs only where training reads them."""
+    from interactron.methods.view_teacher import view_loss
+
+    knobs = ("adapt.view_threshold=0.0", "adapt.view_floor=0.0")  # every query a label
+    plain, frames = tiny_method("interactron-rand", *knobs)
+    prior, _ = tiny_method("interactron-rand", *knobs, "adapt.view_prior=0.5")
+    theta = {k: v.detach() for k, v in plain.theta().items()}
+    g0 = plain.inner_gradients(theta, frames, create_graph=False)
+    g1 = prior.inner_gradients(theta, frames, create_graph=False)
+    for i in range(frames.memory.shape[0]):
+        th = {k: v.clone().requires_grad_() for k, v in theta.items()}
+        logits = plain.decode_task(th, frames.memory[i], frames.ref[i])["logits"]
+        gv = torch.autograd.grad(view_loss(logits, plain.cfg.adapt), list(th.values()),
+                                 allow_unused=True)
+        for (k, v), g in zip(th.items(), gv, strict=True):
+            want = g0[k][i] + 0.5 * (torch.zeros_like(v) if g is None else g)
+            assert torch.allclose(g1[k][i], want, rtol=1e-4, atol=1e-6), k
+    assert sum((g1[k] - g0[k]).abs().sum() for k in g0) > 0, "the prior must move the step"
+    with attention.reference():  # the per-task (vmapped) path gives the same step
+        g_ref = prior.inner_gradients(theta, frames, create_graph=False)
+    assert all(torch.allclose(g_ref[k], g1[k], rtol=1e-4, atol=1e-6) for k in g1)
+    prior.backward(frames, np.random.default_rng(0))
+    assert all(p.grad is not None for p in prior.supervisor.parameters())
+    base = identity(smoke_config())
+    assert identity(smoke_config("adapt.view_prior=0.0")) == base
+    assert identity(smoke_config("adapt.view_threshold=0.3")) == base  # test time only
+    on = identity(smoke_config("adapt.view_prior=0.1"))
+    assert on != identity(smoke_config("adapt.view_prior=0.1", "adapt.view_threshold=0.3"))

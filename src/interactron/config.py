@@ -193,6 +193,9 @@ class AdaptConfig:
     view_background: float = 0.0  # weight of the push of every other query towards background
     view_lr: float = 0.003  # the view teacher's step: the best of a grid on the validation
     # scenes (configs/cpu_val.yaml; benchmarks/test_time_step.py)
+    view_prior: float = 0.0  # Interactron: weight of the view teacher's loss added to the
+    # learned loss of the inner step, in training and at test; 0 = the learned loss alone
+    # (paper). At view_lr / alpha the step holds the view teacher's own step
 
 
 @dataclass
@@ -525,6 +528,7 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          "adapt.view_threshold and adapt.view_floor must lie in [0, 1]"),
         (a.view_background >= 0 and a.view_lr >= 0,
          "adapt.view_background and adapt.view_lr must be >= 0"),
+        (a.view_prior >= 0, "adapt.view_prior must be >= 0"),
     ]
 
 

@@ -41,7 +41,7 @@ LEVERS = {  # the named options of the learned loss, each alone on the preset
 # identity as it was, so the stages of a study made before them stay finished
 ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
          "adapt.learned_alpha": False, "adapt.steps": 1, "train.lr_alpha": 0.0,
-         "train.scenes": 0}
+         "train.scenes": 0, "adapt.view_prior": 0.0}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
@@ -72,8 +72,11 @@ def identity(cfg: Config) -> dict[str, Any]:
         (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
         out.setdefault(old_section, {})[old_key] = out[new_section].pop(new_key)
     adapt = out.pop("adapt")
+    trained_on = {"view_threshold", "view_floor", "view_background"} if adapt.get(
+        "view_prior") else set()  # the view teacher's knobs, where training reads them
     for key in ("at_test", *BASELINE_STEPS):  # read at test time only
-        adapt.pop(key, None)
+        if key not in trained_on:
+            adapt.pop(key, None)
     for dotted, default in ADDED.items():  # an option added since, at its paper default
         section, key = dotted.split(".")
         where = adapt if section == "adapt" else out[section]

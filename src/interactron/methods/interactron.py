@@ -30,6 +30,7 @@ from interactron.methods.base import (
     frame,
     task_slice,
 )
+from interactron.methods.view_teacher import view_loss
 from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
@@ -77,9 +78,18 @@ class Interactron(SupervisorMethod):
     def learned_loss(self, theta: Params, memory: Tensor, ref: Tensor | None) -> Tensor:
         """L_ada^φ(θ, F) of one task: the supervisor over its frames and θ's detections."""
         out = self.decode_task(theta, memory, ref)
-        images = self.supervisor.pooled(memory)[None]
-        return self.supervisor.learned_loss(images, out["embed"][None], out["logits"][None],
-                                            out["boxes"][None])[0]
+        return self.inner_loss(self.supervisor.pooled(memory)[None],
+                               {k: out[k][None] for k in ("embed", "logits", "boxes")})[0]
+
+    def inner_loss(self, images: Tensor, out: dict[str, Tensor]) -> Tensor:
+        """The loss of the inner step per task (B,) from the tasks' pooled images and θ's
+        detections (B, F, ...): the learned loss, plus ``adapt.view_prior`` × the view
+        teacher's hand-made loss where that is set (a named option; the paper has none)."""
+        loss = self.supervisor.learned_loss(images, out["embed"], out["logits"], out["boxes"])
+        w = self.cfg.adapt.view_prior
+        if w > 0:
+            loss = loss + w * torch.stack([view_loss(x, self.cfg.adapt) for x in out["logits"]])
+        return loss
 
     def inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool,
                         per_task: bool = False) -> Params:
@@ -105,8 +115,7 @@ class Interactron(SupervisorMethod):
                 theta = {k: v.detach().requires_grad_() for k, v in theta.items()}
             copies = theta if per_task else {k: v.expand(b, *v.shape) for k, v in theta.items()}
             out = self.decode(copies, frames, per_task=True)
-            loss = self.supervisor.learned_loss(self.supervisor.pooled(frames.memory),
-                                                out["embed"], out["logits"], out["boxes"])
+            loss = self.inner_loss(self.supervisor.pooled(frames.memory), out)
             grads = torch.autograd.grad(loss.sum(), list(copies.values()),
                                         create_graph=create_graph)
         return dict(zip(copies, grads, strict=True))

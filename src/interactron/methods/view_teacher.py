@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from interactron.config import AdaptConfig
 from interactron.data.features import TaskFrames
 from interactron.methods.base import Method, Params, first_frame, frame, sgd_step
 
@@ -43,6 +44,14 @@ def view_targets(logits: Tensor, threshold: float, floor: float) -> tuple[Tensor
     return target, weight
 
 
+def view_loss(logits: Tensor, t: AdaptConfig) -> Tensor:
+    """The view teacher's loss of one task's logits (F, Q, C): the confidence-weighted class
+    loss of frame 0 towards :func:`view_targets`; a gradient reaches frame 0's logits only."""
+    target, weight = view_targets(logits, t.view_threshold, t.view_floor)
+    per_query = F.binary_cross_entropy_with_logits(logits[0], target, reduction="none")
+    return (per_query.sum(-1) * weight.clamp_min(t.view_background)).sum()
+
+
 class ViewTeacher(Method):
     name = "view-teacher"
     moves = True  # P_rand, the trajectories Interactron-Rand sees
@@ -51,11 +60,7 @@ class ViewTeacher(Method):
         return int(rng.integers(0, self.n_actions))
 
     def view_loss(self, theta: Params, memory: Tensor, ref: Tensor | None) -> Tensor:
-        t = self.cfg.adapt
-        logits = self.decode_task(theta, memory, ref)["logits"]  # (F, Q, C)
-        target, weight = view_targets(logits, t.view_threshold, t.view_floor)
-        per_query = F.binary_cross_entropy_with_logits(logits[0], target, reduction="none")
-        return (per_query.sum(-1) * weight.clamp_min(t.view_background)).sum()
+        return view_loss(self.decode_task(theta, memory, ref)["logits"], self.cfg.adapt)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
         adapted = sgd_step(self.view_loss, self.theta(), frames, self.cfg.adapt.view_lr)
