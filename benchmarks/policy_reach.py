@@ -88,22 +88,12 @@ def reach(table: dict, states: list[int]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
-    """Each task's index (into ``every``) of the trajectory of lowest IFGA under ``run``'s
-    learned loss (the frame-0 gradient is shared by a task's trajectories)."""
+    """Each task's index (into ``every``, base-A order) of the trajectory of lowest IFGA under
+    ``run``'s learned loss."""
     model = load_method(run)
-    theta = {k: v.detach() for k, v in model.theta().items()}
-    best = []
-    for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}"):
-        tree = cache.tree(task)
-        g_det = model.detection_gradients(cache.gather([task], [[0]]))
-        costs = []
-        for start in range(0, len(every), chunk):
-            acts = every[start:start + chunk]
-            frames = cache.gather([task] * len(acts), [follow(tree, list(a)) for a in acts])
-            g_ada = model.inner_gradients(theta, frames, create_graph=False)
-            costs.append(model.ifga(frames, g_ada, g_det))
-        best.append(int(torch.cat(costs).argmin()))
-    return best
+    assert len(every) == model.n_actions ** cache.depth
+    return [int(torch.cat([c for *_, c in model.every_trajectory(cache, task, chunk)]).argmin())
+            for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}")]
 
 
 def main() -> None:

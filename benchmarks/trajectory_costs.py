@@ -22,7 +22,6 @@ from tqdm import tqdm
 from interactron.checkpoint import detector_of
 from interactron.data.features import TaskFrames, build_cache
 from interactron.data.store import Store
-from interactron.data.tree import follow
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
 from interactron.metrics import coco_metrics, to_coco_results, trajectory_rng
@@ -48,14 +47,9 @@ def main() -> None:
     rhos, same = [], 0
     n = min(args.tasks, cache.num_tasks)
     for t in tqdm(range(n), desc="test tasks"):
-        tree = cache.tree(t)
         ifga, loss, dets = [], [], []
-        g_det = model.detection_gradients(cache.gather([t], [[0]]))  # f0: one per task
-        for start in range(0, len(every), args.chunk):
-            acts = every[start:start + args.chunk]
-            frames = cache.gather([t] * len(acts), [follow(tree, a) for a in acts])
-            g_ada = model.inner_gradients(theta, frames, create_graph=False)
-            ifga.append(model.ifga(frames, g_ada, g_det))
+        for acts, frames, g_ada, cost in model.every_trajectory(cache, t, args.chunk):
+            ifga.append(cost)
             with torch.no_grad():
                 adapted = model.inner_step(theta, g_ada)
                 out = frame(model.decode(adapted, first_frame(frames), per_task=True), 0)

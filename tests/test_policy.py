@@ -106,3 +106,31 @@ def test_live_agent_follows_the_learned_policy(smoke_store: Path, smoke_detector
     # the policy is deterministic (greedy): the same episode gives the same actions
     assert run_episode(model, scene=3, seed=0).actions == episode.actions
     assert {"render", "policy", "adapt_detect", "total"} <= set(episode.seconds)
+
+
+def test_every_trajectory_scores_each_of_a_tasks_trajectories_once_in_table_order(
+        smoke_store: Path, smoke_detector: Path) -> None:
+    """Interactron.every_trajectory: all 4ⁿ trajectories, chunked, in the cost table's order,
+    each with the IFGA that scoring it alone gives (frame 0's gradient shared by all)."""
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.data.tree import follow
+    from interactron.models.detr.detector import load_detector
+    from interactron.train import build_fresh
+
+    det, _, meta = load_detector(smoke_detector)
+    cache = build_cache(det, smoke_detector, Store(smoke_store), "test", "float32",
+                        progress=False)
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, Path("unused")))
+    model = build_fresh(cfg, "interactron", det, len(meta["categories"]), cache.depth + 1, 1)
+    chunks = list(model.every_trajectory(cache, 1, chunk=3))
+    acts = [a for c in chunks for a in c[0]]
+    ifga = torch.cat([c[3] for c in chunks])
+    assert len(acts) == len(ifga) == model.n_actions ** cache.depth
+    assert [model.trajectory_index(a) for a in acts] == list(range(len(acts)))
+    theta = {k: v.detach() for k, v in model.theta().items()}
+    for i in (0, len(acts) // 2, len(acts) - 1):
+        frames = cache.gather([1], [follow(cache.tree(1), acts[i])])
+        alone = model.ifga(frames, model.inner_gradients(theta, frames, create_graph=False))
+        torch.testing.assert_close(ifga[i:i + 1], alone, rtol=1e-4, atol=1e-5)
+    assert ifga.std() > 0, "trajectories see other frames: their IFGAs differ"

@@ -8,7 +8,9 @@ random order, one per epoch, and a table keeps the latest cost of each (task, tr
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -18,7 +20,8 @@ from torch import Tensor, nn
 from torch.func import grad, vmap
 
 from interactron.config import Config
-from interactron.data.features import TaskFrames
+from interactron.data.features import FeatureCache, TaskFrames
+from interactron.data.tree import follow
 from interactron.methods.base import (
     Params,
     Reduction,
@@ -229,6 +232,21 @@ class Interactron(SupervisorMethod):
         if g_det is None:
             g_det = self.detection_gradients(frames)
         return sum((g_ada[k].detach() - g_det[k]).abs().flatten(1).sum(1) for k in g_det)
+
+    def every_trajectory(self, cache: FeatureCache, task: int, chunk: int = 64
+                         ) -> Iterator[tuple[list[list[int]], TaskFrames, Params, Tensor]]:
+        """Every one of ``task``'s 4ⁿ trajectories of the cached tree, ``chunk`` at a time in
+        base-A order (:meth:`trajectory_index`): (actions, frames, ∇θ L_ada, IFGA) of each
+        chunk, frame 0's gradient computed once (it is the same for all; needs the labels)."""
+        theta = {k: v.detach() for k, v in self.theta().items()}
+        every = [list(a) for a in itertools.product(range(self.n_actions), repeat=cache.depth)]
+        tree = cache.tree(task)
+        g_det = self.detection_gradients(cache.gather([task], [[0]]))
+        for start in range(0, len(every), chunk):
+            acts = every[start:start + chunk]
+            frames = cache.gather([task] * len(acts), [follow(tree, a) for a in acts])
+            g_ada = self.inner_gradients(theta, frames, create_graph=False)
+            yield acts, frames, g_ada, self.ifga(frames, g_ada, g_det)
 
     def trajectory_costs(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None
                          ) -> Tensor:
