@@ -56,3 +56,18 @@ def test_stage_keys_do_not_move_with_the_config_layout() -> None:
         "776e8de5ebd0be1b" != key
     test_only = ["adapt.tent_lr=0.5", "adapt.pseudo_lr=0.5", "adapt.at_test=false"]
     assert train_key(load_config(smoke, test_only), "multi-frame", "x") == key
+
+
+def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactron() -> None:
+    """benchmarks/speed.py's goal 3 (one adaptive episode, today's and the fast kernels) runs
+    end to end and finds both take the same actions (its figures are for the report only)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, str(root / "benchmarks" / "speed.py"), "--goals", "3",
+                          "--episodes", "1"], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "same actions: True" in res.stdout, res.stdout
