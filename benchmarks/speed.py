@@ -183,8 +183,8 @@ def goal2(args: argparse.Namespace) -> None:
 
 def goal3(args: argparse.Namespace) -> None:
     from interactron.data.features import TaskFrames
-    from interactron.models import attention
     from interactron.methods import load_method
+    from interactron.models import attention
 
     torch.set_num_threads(1)
     model = load_method(ROOT / "checkpoints" / "cpu" / "interactron").eval()
