@@ -173,3 +173,27 @@ def test_evaluate_set_overrides_a_test_time_value_and_refuses_others(
                                        "--set", bad])
         assert res.exit_code == 2 and says in res.output, res.output
         assert len(res.output.strip().splitlines()) == 1, res.output
+
+
+def test_evaluate_against_method_scores_a_test_time_peer_around_the_checkpoint(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """--against-method: the view teacher against itself gains exactly 0, and against the
+    frozen detector its gain is the difference of the two APs; without --against it is one
+    error line."""
+    out = tmp_path / "vt.json"
+    base = ["evaluate", "--checkpoint", str(smoke_detector), "--store", str(smoke_store),
+            "--method", "view-teacher", "--out", str(out)]
+    res = CliRunner().invoke(app, [*base, "--against", str(smoke_detector),
+                                   "--against-method", "view-teacher"])
+    assert res.exit_code == 0, res.output
+    assert "gain over view-teacher" in res.output
+    same = json.loads(out.read_text())["against"]["gain"]
+    assert all(same[k] == {"gain": 0.0, "lo": 0.0, "hi": 0.0} for k in same)
+    res = CliRunner().invoke(app, [*base, "--against", str(smoke_detector)])
+    ours, frozen = json.loads(out.read_text()), evaluate_checkpoint(smoke_detector, smoke_store)
+    assert ours["against"]["method"] == "single-frame"
+    assert ours["against"]["gain"]["AP"]["gain"] == pytest.approx(ours["AP"] - frozen["AP"],
+                                                                  abs=1e-9)
+    res = CliRunner().invoke(app, [*base, "--against-method", "view-teacher"])
+    assert res.exit_code == 2 and "--against-method needs --against" in res.output
+    assert len(res.output.strip().splitlines()) == 1, res.output

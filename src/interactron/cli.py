@@ -364,6 +364,10 @@ def evaluate(
     against: Annotated[Path | None, typer.Option(
         help="Also score this checkpoint (e.g. the detector) on the same tasks and print the "
              "gain over it, with its paired-bootstrap 95 % interval over tasks.")] = None,
+    against_method: Annotated[str | None, typer.Option(
+        help="Score --against as this test-time baseline around it (tent, view-teacher, "
+             "multi-frame-pseudo-label), e.g. --against checkpoints/cpu/detector "
+             "--against-method view-teacher.")] = None,
     overrides: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a test-time value of the checkpoint's adapt section, e.g. "
                       "--set adapt.alpha=0.01 or --set adapt.view_lr=0.001 (repeatable; "
@@ -386,6 +390,8 @@ def evaluate(
     if method is not None and method not in (*METHODS, *TEST_TIME):
         _fail(f"--method {method} is no method; choose one of "
               f"{', '.join([*METHODS, *TEST_TIME])}")
+    if against_method is not None and (against is None or against_method not in TEST_TIME):
+        _fail("--against-method needs --against and one of " + ", ".join(TEST_TIME))
     values = _adapt_values(overrides or [])
     torch.set_num_threads(1)
     with _errors(out or Path("runs") / "evaluate"):
@@ -393,7 +399,8 @@ def evaluate(
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
                                               allow_unfinished=allow_unfinished,
-                                              against=against, values=values)
+                                              against=against, values=values,
+                                              against_method=against_method)
         if not is_finished(checkpoint):
             name += ", unfinished run"
     _print_metrics(f"{name} ({split}, frame 0)", metrics)

@@ -22,7 +22,8 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
              out: str | Path | None = None, pictures: int = 0, threshold: float = 0.5,
              progress: bool = True, other_scenes: bool = False, allow_unfinished: bool = False,
              against: str | Path | None = None, resamples: int = 1000,
-             values: dict[str, Any] | None = None) -> tuple[str, dict[str, Any], list[Path]]:
+             values: dict[str, Any] | None = None, against_method: str | None = None
+             ) -> tuple[str, dict[str, Any], list[Path]]:
     """Metrics of ``checkpoint`` on ``split`` (``method``: the method it must hold, or a
     test-time baseline to run around it; ``adapt=False``: Interactron without its test-time
     step; ``other_scenes``: ``store`` may hold other scenes' tasks, e.g. the validation
@@ -31,7 +32,8 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     Returns the row's name, the metrics and the files written. The checkpoint of an
     unfinished run is refused unless ``allow_unfinished`` (the metrics then say so).
     ``against``: a second checkpoint scored on the same tasks; the metrics then hold, under
-    ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks.
+    ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks
+    (``against_method``: a test-time baseline run around it, e.g. ``view-teacher``).
     ``values``: adapt-section values to use instead of the checkpoint's (e.g. ``alpha``)."""
     for target in ([Path(out)] if out is not None else []) + ([PICTURES] if pictures and out
                                                               is None else []):
@@ -46,7 +48,7 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
                               with_results=against is not None)
     if against is not None:
         metrics["against"] = compare(metrics.pop("results"), against, st, split, seed,
-                                     progress, other_scenes, resamples)
+                                     progress, other_scenes, resamples, against_method)
     written = []
     if out is not None:
         out = Path(out)
@@ -80,12 +82,14 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
 
 
 def compare(results: list[dict[str, Any]], against: str | Path, store: Store, split: str,
-            seed: int, progress: bool, other_scenes: bool, resamples: int) -> dict[str, Any]:
-    """The gain of ``results`` over checkpoint ``against`` scored on the same tasks of
-    ``split`` (same policy seed), per metric with its paired-bootstrap 95 % interval."""
+            seed: int, progress: bool, other_scenes: bool, resamples: int,
+            as_method: str | None = None) -> dict[str, Any]:
+    """The gain of ``results`` over checkpoint ``against`` (or the test-time baseline
+    ``as_method`` around it) scored on the same tasks of ``split`` (same policy seed), per
+    metric with its paired-bootstrap 95 % interval."""
     from interactron.stats import Matches, paired_bootstrap
 
-    base, _, cache = open_checkpoint(against, store, split, progress=progress,
+    base, _, cache = open_checkpoint(against, store, split, as_method, progress=progress,
                                      other_scenes=other_scenes)
     theirs = evaluate_method(base, cache, store, split, seed, progress=progress,
                              with_results=True)["results"]
