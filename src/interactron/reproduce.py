@@ -48,7 +48,8 @@ OTHER_SCENES = ("val", "holdout")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
-# training never reads them, evaluations use the preset's whatever the checkpoint says
+# training never reads them (but the view teacher's under adapt.view_prior, see identity),
+# evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = {*WHERE_AND_HOW_OFTEN, "test_time"}  # test_time: the baselines' steps (BASELINE_STEPS)
 
