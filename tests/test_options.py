@@ -170,3 +170,42 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     assert identity(smoke_config("adapt.view_threshold=0.3")) == base  # test time only
     on = identity(smoke_config("adapt.view_prior=0.1"))
     assert on != identity(smoke_config("adapt.view_prior=0.1", "adapt.view_threshold=0.3"))
+
+
+def test_supervisor_init_starts_the_trunk_from_a_trained_run_and_keeps_the_heads(
+        finished_run, smoke_store, smoke_detector, tmp_path) -> None:
+    """train.supervisor_init = RUN: φ's trunk starts as RUN's supervisor (here the fusion
+    model's), the learned-loss head as built; a run without a supervisor is refused."""
+    import pytest
+
+    from interactron import train as training
+    from interactron.checkpoint import CheckpointError, read_weights
+
+    from .conftest import train_overrides
+
+    theirs = read_weights(finished_run / "model.safetensors")
+    base = train_overrides(smoke_store, smoke_detector, tmp_path)
+    frozen = ("train.lr_supervisor=0.0", "train.eval_every=0")  # φ stays where it started
+    cfg = smoke_config(*base, *frozen, f"train.supervisor_init={finished_run}")
+    training.train(cfg, "interactron-rand", tmp_path / "warm", progress=False)
+    cold = smoke_config(*base, *frozen)
+    training.train(cold, "interactron-rand", tmp_path / "cold", progress=False)
+    warm, plain = (read_weights(tmp_path / r / "model.safetensors") for r in ("warm", "cold"))
+    trunk = [k for k in warm if k.startswith("supervisor.") and k.split(".")[1] in training.TRUNK]
+    assert len(trunk) > 10 and all(torch.equal(warm[k], theirs[k]) for k in trunk)
+    assert not any(torch.equal(plain[k], theirs[k]) for k in trunk if k.endswith("weight"))
+    heads = [k for k in warm if k.startswith("supervisor.loss_head")]
+    assert heads and all(torch.equal(warm[k], plain[k]) for k in heads)
+    assert identity(smoke_config('train.supervisor_init=""')) == identity(smoke_config())
+    with pytest.raises(CheckpointError, match="no supervisor trunk"):
+        training.warm_start(training.build_fresh(cfg, "interactron-rand",
+                                                 *_detector_of(smoke_detector),
+                                                 cfg.collect.depth + 1, 3),
+                            smoke_detector)
+
+
+def _detector_of(path) -> tuple:
+    from interactron.models.detr.detector import load_detector
+
+    detector, _, meta = load_detector(path)
+    return detector, len(meta["categories"])

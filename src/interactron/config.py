@@ -148,6 +148,8 @@ class TrainConfig:
     # the supervisor at lr_supervisor, which moves them ~1 % in a 6-epoch run
     scenes: int = 0  # train on the tasks of the first K training scenes only; 0 = all (a
     # data-scaling study: how the gain on unseen scenes grows with the scenes trained on)
+    supervisor_init: str = ""  # a trained run (e.g. checkpoints/cpu/multi-frame) whose
+    # supervisor trunk (embeddings, positions, blocks) starts φ; "" = random (paper)
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
     second_order: bool = True  # differentiate through the inner step (Algorithm 1)

@@ -41,7 +41,8 @@ LEVERS = {  # the named options of the learned loss, each alone on the preset
 # identity as it was, so the stages of a study made before them stay finished
 ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
          "adapt.learned_alpha": False, "adapt.steps": 1, "train.lr_alpha": 0.0,
-         "train.scenes": 0, "adapt.view_prior": 0.0}
+         "train.scenes": 0, "adapt.view_prior": 0.0,
+         "train.supervisor_init": ""}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")

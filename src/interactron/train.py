@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from interactron import atomic, distributed
-from interactron.checkpoint import CheckpointError, relative_detector
+from interactron.checkpoint import CheckpointError, read_weights, relative_detector
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames, build_cache
@@ -120,6 +120,30 @@ def prepare(cfg: Config, name: str, progress: bool = True
     return method, store, caches[0], caches[1]
 
 
+TRUNK = ("image_embed", "det_embed", "pos", "blocks", "ln_f")  # the supervisor but its heads
+
+
+def warm_start(method: Method, run: str | Path) -> list[str]:
+    """Start φ's trunk (``TRUNK``: embeddings, positions, blocks) from the supervisor of the
+    trained run ``run`` (``train.supervisor_init``, e.g. the multi-frame model, which has
+    learned to fuse the views); the heads stay as built. Returns the keys copied."""
+    theirs = read_weights(Path(run) / "model.safetensors")
+    ours = method.state_dict()
+    keys = [k for k in ours if k.startswith("supervisor.") and k.split(".")[1] in TRUNK]
+    missing = [k for k in keys if k not in theirs]
+    if not keys or missing:
+        raise CheckpointError(f"{run} holds no supervisor trunk for {method.name} (missing "
+                              f"{(missing or ['supervisor.*'])[0]}); point "
+                              "train.supervisor_init to a run of a supervisor method")
+    for k in keys:
+        if theirs[k].shape != ours[k].shape:
+            raise CheckpointError(f"{run}'s {k} is {tuple(theirs[k].shape)}, this config's "
+                                  f"{tuple(ours[k].shape)}; train.supervisor_init needs a run "
+                                  "of the same supervisor and detector sizes")
+    method.load_state_dict({**ours, **{k: theirs[k].to(ours[k].dtype) for k in keys}})
+    return keys
+
+
 def training_pool(store: Store, scenes: int) -> list[int]:
     """The training tasks a run draws its batches from: all, or (``train.scenes`` = K > 0)
     those of the store's first K training scenes."""
@@ -196,6 +220,8 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
         Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
+    if t.supervisor_init:  # before Run: a resumed run's own weights replace these
+        warm_start(method, t.supervisor_init)
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
     base_lrs = [g["lr"] for g in opt.param_groups]
