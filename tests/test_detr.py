@@ -140,6 +140,27 @@ def test_decode_with_own_parameters_equals_module_call() -> None:
     assert a["embed"].shape == (2, model.cfg.num_queries, model.cfg.d_model)
 
 
+def test_channels_last_convolutions_encode_exactly_as_contiguous_ones(tmp_path: Path) -> None:
+    """The backbone's weights are stored NHWC (speed); the encoder memory is bit for bit what
+    NCHW weights give, and a checkpoint holds them contiguous and loads them back equal."""
+    model = tiny().eval()
+    conv = model.backbone.stem[0].weight
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
+    nchw = tiny().eval()
+    for m in (nchw.backbone, nchw.input_proj):
+        for p in m.parameters():
+            p.data = p.data.contiguous()
+    x = torch.rand(3, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.equal(model.encode(x)["memory"], nchw.encode(x)["memory"])
+    save_checkpoint(tmp_path / "d", model, smoke_config(), {"step": 0})
+    weights, _, _ = read_checkpoint(tmp_path / "d")
+    assert weights["backbone.stem.0.weight"].is_contiguous()
+    back = tiny()
+    load_weights(back, weights, "d")
+    assert torch.equal(back.backbone.stem[0].weight, conv)
+
+
 def test_checkpoint_round_trip_and_clear_mismatch_errors(tmp_path: Path) -> None:
     model = tiny()
     model.eval()
