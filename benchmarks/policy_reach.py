@@ -11,6 +11,12 @@ exact mean over all 4ⁿ trajectories of each task), the best trajectory of each
 ceiling), fixed action sequences, trained runs (``--policy``: their own rollouts) and, with
 ``--ifga RUN``, each task's lowest-IFGA trajectory under RUN's learned loss (what P_exp would
 clone: chosen with frame 0's labels).
+
+``--score RUN[@BASELINE] ...`` then scores each method (``@view-teacher``: that test-time
+baseline around RUN) on frame 0 after three choices of each task's trajectory: its own
+rollouts, the trajectory that reaches the most misses (ties: the most objects seen larger)
+and the one that reaches the fewest: AP50 and its gain over the frozen detector, with the
+paired-bootstrap 95 % interval over tasks. What a perfect exploration policy would buy it.
 """
 
 from __future__ import annotations
@@ -28,65 +34,11 @@ from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.methods import load_method
-from interactron.metrics import trajectory_rng
+from interactron.methods.reach import reach, task_table, trajectory_counts
+from interactron.metrics import evaluate_method, trajectory_rng
 from interactron.sim.base import ACTION_NAMES, Action
 
 ROOT = Path(__file__).parents[1]
-SCORE, IOU, LARGER = 0.3, 0.5, 1.5
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of xyxy boxes (N, 4) × (M, 4)."""
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    return inter / np.maximum(area(a)[:, None] + area(b)[None] - inter, 1e-9)
-
-
-def detected(det: dict, boxes: np.ndarray, cats: np.ndarray) -> np.ndarray:
-    """Whether each truth box has a same-class detection (IoU ≥ 0.5, score ≥ 0.3)."""
-    keep = det["scores"] >= SCORE
-    dboxes, dlabels = det["boxes"][keep], det["labels"][keep]
-    if not len(boxes) or not len(dboxes):
-        return np.zeros(len(boxes), dtype=bool)
-    ok = (iou_matrix(boxes, dboxes) >= IOU) & (cats[:, None] == dlabels[None])
-    return ok.any(1)
-
-
-def task_table(store: Store, cache, detector, task: int) -> dict:
-    """For one task: the frame-0 objects, which are missed, and per state whether each is
-    seen 1.5× larger or detected."""
-    rec = store.task("test", task)
-    n = rec.num_states
-    frames = cache.gather([task], [list(range(n))])
-    with torch.no_grad():
-        out = detector.head({"memory": frames.memory[0], "ref": frames.ref[0],
-                             "pos": detector.pos.expand(n, -1, -1)})
-        dets = [{k: v.numpy() for k, v in d.items()} for d in detector.detections(out)]
-    boxes0, cats0, ids0, areas0 = (np.asarray(x) for x in rec.file.truth(0))
-    missed = ~detected(dets[0], boxes0.astype(float), cats0)
-    larger = np.zeros((n, len(ids0)), dtype=bool)
-    found = np.zeros((n, len(ids0)), dtype=bool)
-    for s in range(n):
-        b, c, ids, areas = (np.asarray(x) for x in rec.file.truth(s))
-        pos = {int(i): k for k, i in enumerate(ids)}
-        hit = detected(dets[s], b.astype(float), c)
-        for j, i in enumerate(ids0):
-            k = pos.get(int(i))
-            if k is not None:
-                larger[s, j] = areas[k] >= LARGER * max(float(areas0[j]), 1.0)
-                found[s, j] = hit[k]
-    return {"missed": missed, "larger": larger, "reached": larger | found,
-            "transitions": rec.transitions}
-
-
-def reach(table: dict, states: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """(missed objects reached, objects seen larger) along ``states`` (frame 0 excluded)."""
-    later = states[1:]
-    return table["reached"][later].any(0), table["larger"][later].any(0)
-
-
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
     """Each task's index (into ``every``, base-A order) of the trajectory of lowest IFGA under
     ``run``'s learned loss."""
@@ -96,6 +48,36 @@ def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) 
             for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}")]
 
 
+def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[dict],
+                   every: list[tuple[int, ...]]) -> list[dict]:
+    """``--score``: each run's AP50 gain over the frozen detector on its own rollouts, on each
+    task's most-reaching and on its least-reaching trajectory."""
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    picks: dict[str, list[list[int]]] = {"most misses reached": [],
+                                         "fewest misses reached": []}
+    for t in tables:
+        key = trajectory_counts(t, len(every[0])) @ np.array([1000, 1])  # misses, then seen
+        for name, k in (("most misses reached", key.argmax()),
+                        ("fewest misses reached", key.argmin())):
+            picks[name].append(follow(t["transitions"], every[int(k)]))
+    gt = json.loads(store.coco_path("test_frame0").read_text())
+    base = evaluate_method(frozen, cache, store, "test", 0, with_results=True)["results"]
+    rows = []
+    for spec in runs:
+        run, _, baseline = spec.partition("@")
+        m = load_method(run, baseline or None)
+        for name, chosen in (("own rollouts", None), *picks.items()):
+            if chosen is not None:
+                m.rollout = lambda cache, task, rng, chosen=chosen: chosen[task]
+            r = evaluate_method(m, cache, store, "test", m.cfg.seed, with_results=True)
+            gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base))["AP50"]
+            rows.append({"run": spec, "trajectory": name, "AP50": r["AP50"], "gain": gain})
+            print(f"  {spec:40s} {name:22s} AP50 {r['AP50']:.3f}  gain "
+                  f"{interval_text(gain)}", flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", default="data/cpu_val")
@@ -103,6 +85,8 @@ def main() -> None:
     ap.add_argument("--policy", nargs="*", default=[], help="trained runs to roll out")
     ap.add_argument("--ifga", nargs="*", default=[],
                     help="Interactron runs: also the reach of each task's lowest-IFGA trajectory")
+    ap.add_argument("--score", nargs="*", default=[], metavar="RUN[@BASELINE]",
+                    help="methods to score on each task's most / least reaching trajectory")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -111,17 +95,13 @@ def main() -> None:
     detector = model.detector.eval()
     cache = build_cache(detector, args.detector, store, "test", progress=True)
     depth = cache.depth
-    tables = [task_table(store, cache, detector, t) for t in range(cache.num_tasks)]
+    tables = [task_table(store, "test", cache, detector, t) for t in range(cache.num_tasks)]
     n_missed = sum(int(t["missed"].sum()) for t in tables)
     n_objects = sum(len(t["missed"]) for t in tables)
     print(f"{store.root}: {cache.num_tasks} tasks, {n_objects} frame-0 objects, "
           f"{n_missed} missed by the frozen detector ({100 * n_missed / n_objects:.0f} %)")
     every = list(itertools.product(range(4), repeat=depth))
-    per_traj = []  # (tasks, 4^n) missed reached, larger seen
-    for t in tables:
-        rows = [reach(t, follow(t["transitions"], a)) for a in every]
-        per_traj.append((np.array([r[0][t["missed"]].sum() for r in rows]),
-                         np.array([r[1].sum() for r in rows])))
+    per_traj = [trajectory_counts(t, depth).T for t in tables]  # (missed reached, seen larger)
     rows = []
 
     def line(name: str, missed_reached: float, seen_larger: float) -> None:
@@ -152,8 +132,9 @@ def main() -> None:
         ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
              / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
+    scored = score_on_reach(args.score, store, cache, model, tables, every) if args.score else []
     if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=1))
+        Path(args.out).write_text(json.dumps({"reach": rows, "scored": scored}, indent=1))
 
 
 if __name__ == "__main__":

@@ -134,3 +134,51 @@ def test_every_trajectory_scores_each_of_a_tasks_trajectories_once_in_table_orde
         alone = model.ifga(frames, model.inner_gradients(theta, frames, create_graph=False))
         torch.testing.assert_close(ifga[i:i + 1], alone, rtol=1e-4, atol=1e-5)
     assert ifga.std() > 0, "trajectories see other frames: their IFGAs differ"
+
+
+def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
+    """Reach along a trajectory: a miss counts once however many later states reach it, an
+    object found at frame 0 is no miss, and rows are in the cost table's base-A order."""
+    import numpy as np
+
+    from interactron.methods.reach import trajectory_counts
+
+    # depth 2, 2 actions: state 0 -a0-> 1, -a1-> 2; from 1: a0 -> 3, a1 -> 0; from 2: a0 -> 2
+    # (blocked), a1 -> 4. Objects: 0 and 1 missed, 2 found by the detector at frame 0.
+    transitions = np.array([[1, 2], [3, 0], [2, 4], [-1, -1], [-1, -1]])
+    reached = np.zeros((5, 3), dtype=bool)
+    larger = np.zeros((5, 3), dtype=bool)
+    reached[1, 0] = reached[3, 0] = True  # object 0 twice along (a0, a0): counted once
+    reached[4, [1, 2]] = larger[4, [1, 2]] = True  # object 2 is not a miss: seen, not reached
+    larger[2, 2] = True
+    table = {"missed": np.array([True, True, False]), "reached": reached | larger,
+             "larger": larger, "transitions": transitions}
+    counts = trajectory_counts(table, depth=2, n_actions=2)
+    # rows: (a0,a0) states 1,3; (a0,a1) 1,0; (a1,a0) 2,2; (a1,a1) 2,4
+    assert counts.tolist() == [[1, 0], [1, 0], [0, 1], [1, 2]]
+
+
+def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """train.trajectory_cost=reach: every (task, trajectory) cost is known before the first
+    step (P_exp exact), minus the misses reached; training does not overwrite it."""
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.methods import load_method
+    from interactron.methods.reach import reach_costs
+    from interactron.models.detr.detector import load_detector
+    from interactron.train import train
+
+    over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0",
+            "train.trajectory_cost=reach"]
+    cfg = smoke_config(*over)
+    train(cfg, "interactron", tmp_path / "run", progress=False)
+    table = load_method(tmp_path / "run").cost_table
+    detector, _, _ = load_detector(smoke_detector)
+    store = Store(smoke_store)
+    want = reach_costs(store, "train", build_cache(detector, smoke_detector, store, "train",
+                                                   cfg.train.feature_dtype), detector.eval())
+    assert not table.isnan().any() and torch.equal(table, want)
+    assert (table <= 0).all() and (table < 0).any(), "some trajectory reaches something"
+    rows = (table.amin(1, keepdim=True) == table).float().mean(1)  # ties of the best
+    assert (rows < 1).any(), "the cost tells trajectories apart"

@@ -156,8 +156,10 @@ class TrainConfig:
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
-    trajectory_cost: Literal["ifga", "adapted_loss"] = "ifga"  # the policy's target: lowest
-    # IFGA (paper) or lowest post-adaptation frame-0 loss (the authors' code)
+    trajectory_cost: Literal["ifga", "adapted_loss", "reach"] = "ifga"  # the policy's target:
+    # lowest IFGA (paper), lowest post-adaptation frame-0 loss (the authors' code), or most of
+    # the detector's frame-0 misses reached (methods/reach.py; every trajectory's cost known
+    # before training from the trees' labels, so P_exp is exact from the first step)
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs

@@ -29,6 +29,7 @@ from interactron.data.tree import follow
 from interactron.integrity import sealed_json
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
+from interactron.methods.reach import reach_costs
 from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector, load_detector
@@ -222,6 +223,10 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     if t.supervisor_init:  # before Run: a resumed run's own weights replace these
         warm_start(method, t.supervisor_init)
+    if t.trajectory_cost == "reach" and getattr(method, "learned_policy", False):
+        with torch.no_grad():  # P_exp's every cost, from the trees' labels (methods/reach.py)
+            method.cost_table.copy_(reach_costs(store, "train", train_cache, method.detector,
+                                                progress and lay.main))
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
     base_lrs = [g["lr"] for g in opt.param_groups]

@@ -185,14 +185,16 @@ class Interactron(SupervisorMethod):
         loss_theta, loss_phi = self.outer_losses(theta_i, frames, rng, total)
         # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ)), P_exp from the cost table, into
         # which the costs of this batch's trajectories (every slice's) are recorded first
+        # (train.trajectory_cost reach: the table holds every cost before training starts)
         loss_pol, logs = None, {}
-        if self.learned_policy:
+        if self.learned_policy and self.cfg.train.trajectory_cost != "reach":
             costs, explored = self.walked_costs(frames, g_ada)
             self.record_costs(reduction.gather(self.cost_updates(frames, costs)))
             if explored is not None:
                 self.record_costs(reduction.gather(self.cost_updates(frames.explored,
                                                                      explored)))
             logs["trajectory_cost"] = total(costs.sum().item()) / total(float(len(costs)))
+        if self.learned_policy:
             loss_pol, pol_logs = self.policy_loss(frames, total)
             logs.update(pol_logs)
         # the gradients: θ's of line 14; φ's of line 15 (second order only: first order, θᵢ

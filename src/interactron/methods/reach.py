@@ -1,0 +1,103 @@
+"""Policy reach: which of the detector's frame-0 misses a trajectory of the action tree reaches.
+
+A frame-0 object is *missed* when the detector has no same-class detection of it with IoU ≥ 0.5
+and score ≥ 0.3; a trajectory *reaches* it when a later frame shows it at least 1.5× larger
+(visible pixels) than frame 0 does, or the detector finds it there. It reads the labels of
+every state of the tree, so it is privileged, training-time information, like IFGA (frame 0's
+labels). ``benchmarks/policy_reach.py`` scores policies with it; ``train.trajectory_cost:
+reach`` makes it the cost the learned policy imitates (a named option; the paper: IFGA).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from interactron.data.features import FeatureCache
+from interactron.data.store import Store
+from interactron.data.tree import follow
+from interactron.models.detr.detector import Detector
+
+SCORE, IOU, LARGER = 0.3, 0.5, 1.5
+SEEN_WEIGHT = 1e-3  # in the cost: each object seen larger counts this much of a reached miss
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of xyxy boxes (N, 4) × (M, 4)."""
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
+    return inter / np.maximum(area(a)[:, None] + area(b)[None] - inter, 1e-9)
+
+
+def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) -> np.ndarray:
+    """Whether each truth box (xyxy) has a same-class detection (IoU ≥ 0.5, score ≥ 0.3)."""
+    keep = det["scores"] >= SCORE
+    dboxes, dlabels = det["boxes"][keep], det["labels"][keep]
+    if not len(boxes) or not len(dboxes):
+        return np.zeros(len(boxes), dtype=bool)
+    ok = (iou_matrix(boxes, dboxes) >= IOU) & (cats[:, None] == dlabels[None])
+    return ok.any(1)
+
+
+def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector, task: int
+               ) -> dict[str, Any]:
+    """One task: its frame-0 objects, which ``detector`` misses, and per state (S, objects)
+    whether each is seen 1.5× larger and whether it is reached (larger or detected)."""
+    rec = store.task(split, task)
+    n = rec.num_states
+    frames = cache.gather([task], [list(range(n))])
+    with torch.no_grad():
+        memory = {"memory": frames.memory[0], "pos": detector.pos.expand(n, -1, -1)}
+        if frames.ref is not None:
+            memory["ref"] = frames.ref[0]
+        out = detector.head(memory)
+        dets = [{k: v.numpy() for k, v in d.items()} for d in detector.detections(out)]
+    boxes0, cats0, ids0, areas0 = (np.asarray(x) for x in rec.file.truth(0))
+    missed = ~detected(dets[0], boxes0.astype(float), cats0)
+    larger = np.zeros((n, len(ids0)), dtype=bool)
+    found = np.zeros((n, len(ids0)), dtype=bool)
+    for s in range(n):
+        b, c, ids, areas = (np.asarray(x) for x in rec.file.truth(s))
+        pos = {int(i): k for k, i in enumerate(ids)}
+        hit = detected(dets[s], b.astype(float), c)
+        for j, i in enumerate(ids0):
+            k = pos.get(int(i))
+            if k is not None:
+                larger[s, j] = areas[k] >= LARGER * max(float(areas0[j]), 1.0)
+                found[s, j] = hit[k]
+    return {"missed": missed, "larger": larger, "reached": larger | found,
+            "transitions": cache.tree(task)}
+
+
+def reach(table: dict[str, Any], states: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame-0 object: (reached, seen larger) along ``states`` (frame 0 excluded)."""
+    later = states[1:]
+    return table["reached"][later].any(0), table["larger"][later].any(0)
+
+
+def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> np.ndarray:
+    """(A^depth, 2): misses reached and objects seen larger by each trajectory, base-A order
+    (the row of actions (a₁, …, aₙ) is Σ aᵢ A^(n−i), as the policy's cost table has it)."""
+    rows = []
+    for actions in itertools.product(range(n_actions), repeat=depth):
+        reached, larger = reach(table, follow(table["transitions"], actions))
+        rows.append((int(reached[table["missed"]].sum()), int(larger.sum())))
+    return np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+
+def reach_costs(store: Store, split: str, cache: FeatureCache, detector: Detector,
+                progress: bool = False) -> torch.Tensor:
+    """(tasks, A^depth) cost of every trajectory of every task: minus the misses it reaches,
+    minus ``SEEN_WEIGHT`` × the objects it shows larger (lowest = best, as IFGA)."""
+    rows = []
+    for task in tqdm(range(cache.num_tasks), desc=f"reach of every {split} trajectory",
+                     disable=not progress):
+        counts = trajectory_counts(task_table(store, split, cache, detector, task), cache.depth)
+        rows.append(-(counts[:, 0] + SEEN_WEIGHT * counts[:, 1]))
+    return torch.tensor(np.stack(rows), dtype=torch.float64)
