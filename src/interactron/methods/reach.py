@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 from interactron.data.features import FeatureCache
 from interactron.data.store import Store
-from interactron.data.tree import follow
 from interactron.models.detr.detector import Detector
 
 SCORE, IOU, LARGER = 0.3, 0.5, 1.5
@@ -84,11 +83,15 @@ def reach(table: dict[str, Any], states: list[int]) -> tuple[np.ndarray, np.ndar
 def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> np.ndarray:
     """(A^depth, 2): misses reached and objects seen larger by each trajectory, base-A order
     (the row of actions (a₁, …, aₙ) is Σ aᵢ A^(n−i), as the policy's cost table has it)."""
-    rows = []
-    for actions in itertools.product(range(n_actions), repeat=depth):
-        reached, larger = reach(table, follow(table["transitions"], actions))
-        rows.append((int(reached[table["missed"]].sum()), int(larger.sum())))
-    return np.array(rows, dtype=np.int64).reshape(-1, 2)
+    actions = np.array(list(itertools.product(range(n_actions), repeat=depth)))  # (T, depth)
+    state, later = np.zeros(len(actions), dtype=np.int64), []
+    for step in range(depth):  # every trajectory at once: follow() over the whole table
+        state = table["transitions"][state, actions[:, step]]
+        later.append(state)
+    states = np.stack(later, 1)  # (T, depth): the states after frame 0
+    reached = table["reached"][states].any(1)  # (T, objects)
+    larger = table["larger"][states].any(1)
+    return np.stack([reached[:, table["missed"]].sum(1), larger.sum(1)], 1).astype(np.int64)
 
 
 def reach_costs(store: Store, split: str, cache: FeatureCache, detector: Detector,
