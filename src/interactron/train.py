@@ -223,7 +223,8 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     if t.supervisor_init:  # before Run: a resumed run's own weights replace these
         warm_start(method, t.supervisor_init)
-    if t.trajectory_cost == "reach" and getattr(method, "learned_policy", False):
+    if (t.trajectory_cost == "reach" and getattr(method, "learned_policy", False)
+            and not (out / "state.pt").is_file()):  # (a resumed run's table is in its state)
         with torch.no_grad():  # P_exp's every cost, from the trees' labels (methods/reach.py)
             method.cost_table.copy_(reach_costs(store, "train", train_cache, method.detector,
                                                 progress and lay.main))

@@ -133,7 +133,7 @@ class Detector(nn.Module):
             self.register_buffer("grid_anchors", inverse_sigmoid(grid_anchors), persistent=False)
         self.head = DetrHead(cfg, num_classes)
         # the convolutions' weights stored NHWC: oneDNN then runs them without reordering them
-        # at every call (the small backbone 1.4x faster on one thread, the same values)
+        # at every call (the small backbone ~1.3x faster on one thread, the same values)
         self.backbone.to(memory_format=torch.channels_last)
         self.input_proj.to(memory_format=torch.channels_last)
 
