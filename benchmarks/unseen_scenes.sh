@@ -10,16 +10,12 @@ export OMP_NUM_THREADS=1
 scenes=${1:-val}
 out=${2:-runs/$scenes}
 C=${CKPT:-checkpoints/cpu}
-case $scenes in
-  val|holdout) S=data/cpu_$scenes; other=--other-scenes; cfg=configs/cpu_$scenes.yaml ;;
-  test) S=data/cpu; other=; cfg=configs/cpu.yaml ;;
-  *) echo "scenes: val, holdout or test, not '$scenes'" >&2; exit 2 ;;
-esac
-[ -f $S/manifest.json ] || interactron collect -c $cfg
+. benchmarks/scenes.sh
+scene_store "$scenes"
 mkdir -p "$out"
 row() {
   name=$1; shift
-  [ -f "$out/$name.json" ] || interactron evaluate --store $S $other \
+  [ -f "$out/$name.json" ] || interactron evaluate --store $S "${other[@]}" \
     --against $C/detector --out "$out/$name.json" "$@" > "$out/$name.txt" 2>&1
   echo "$name: $(grep 'gain over' "$out/$name.txt" | sed 's/.*tasks: //')"
 }
