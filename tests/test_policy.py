@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from interactron.data.features import TaskFrames
@@ -35,6 +36,28 @@ def test_expert_policy_picks_the_lowest_recorded_completion() -> None:
     assert method.expert_actions(0, [3, 0]) == [1, -1]  # nothing recorded after 3
     method.cost_table[0, method.trajectory_index([1, 1])] = 9.0  # revisits overwrite
     assert method.expert_actions(0, [0, 0]) == [2, 1]
+    assert method.expert_distribution(0, [3, 0])[1].sum() == 0  # no target: no loss there
+    method.cost_table[0, method.trajectory_index([3, 3])] = 1.0  # ties 2 → 3 exactly
+    p = method.expert_distribution(0, [0, 0])
+    assert p[0].tolist() == [0.0, 0.0, 0.5, 0.5] and p[1].tolist() == [0.0, 1.0, 0.0, 0.0]
+
+
+def test_policy_loss_is_the_cross_entropy_to_p_exp_and_splits_ties() -> None:
+    """L_pol: −log P_int of P_exp's action at each decision with a recorded completion, and
+    with a tie the mean over the tied actions (no tie-break towards action 0)."""
+    method, frames = tiny_method("interactron")
+    b, depth = frames.memory.shape[0], method.depth
+    method.cost_table = torch.full((b, 4 ** depth), float("nan"), dtype=torch.float64)
+    method.cost_table[:, method.trajectory_index([2, 1])] = 1.0
+    method.cost_table[:, method.trajectory_index([3, 0])] = 1.0  # first action: 2 or 3
+    frames.tasks, frames.actions = list(range(b)), [[0, 0]] * b  # after 0: nothing recorded
+    loss, logs = method.policy_loss(frames)
+    logp = method.policy_logits(TaskFrames(frames.memory[:, :depth], frames.ref[:, :depth],
+                                           [])).log_softmax(-1)
+    want = -(0.5 * (logp[:, 0, 2] + logp[:, 0, 3])).mean()  # b decisions have a target
+    assert torch.allclose(loss, want, rtol=1e-5), (loss, want)
+    picks = logp[:, 0].argmax(-1)
+    assert logs["policy_agreement"] == pytest.approx(float((picks >= 2).float().mean()))
 
 
 def test_policy_tokens_cannot_see_later_frames() -> None:

@@ -268,13 +268,24 @@ class Interactron(SupervisorMethod):
 
     def expert_actions(self, task: int, actions: list[int]) -> list[int]:
         """P_exp along ``actions``: after each prefix, the action that starts the completion
-        with the lowest recorded cost (-1 where no completion of the prefix was recorded)."""
+        with the lowest recorded cost (-1 where no completion of the prefix was recorded; of
+        tied actions, the first)."""
+        return [int(p.argmax()) if p.sum() > 0 else -1
+                for p in self.expert_distribution(task, actions)]
+
+    def expert_distribution(self, task: int, actions: list[int]) -> Tensor:
+        """P_exp along ``actions`` as a distribution (depth, A): after each prefix, uniform
+        over the actions whose best recorded completion has the lowest cost (one action,
+        unless costs tie exactly, as counts of ``trajectory_cost: reach`` do); a row of zeros
+        where no completion of the prefix was recorded."""
         costs = self.cost_table[task].reshape((self.n_actions,) * self.depth)
-        out = []
+        out = torch.zeros(self.depth, self.n_actions)
         for t in range(self.depth):
             sub = costs[tuple(actions[:t])].reshape(self.n_actions, -1)
             sub = torch.where(torch.isnan(sub), torch.inf, sub).min(1).values
-            out.append(int(sub.argmin()) if torch.isfinite(sub).any() else -1)
+            if torch.isfinite(sub).any():
+                best = (sub == sub.min()).float()
+                out[t] = best / best.sum()
         return out
 
     def policy_logits(self, frames: TaskFrames) -> Tensor:
@@ -317,17 +328,18 @@ class Interactron(SupervisorMethod):
                     ) -> tuple[Tensor, dict[str, float]]:
         """L_pol = −P_expᵀ log P_int^ρ along every trajectory walked or explored (the frames
         before each action are the policy's input, P_exp comes from the cost table), and the
-        numbers to log: the loss, how often the policy picks P_exp's action, the coverage."""
+        numbers to log: the loss, how often the policy picks (one of) P_exp's actions, the
+        coverage."""
         losses, agree = [], []
         for w in [frames] if frames.explored is None else [frames, frames.explored]:
-            expert = torch.tensor([self.expert_actions(task, actions) for task, actions in
-                                   zip(w.tasks, w.actions, strict=True)], device=w.memory.device)
+            expert = torch.stack([self.expert_distribution(task, actions) for task, actions in
+                                  zip(w.tasks, w.actions, strict=True)]).to(w.memory.device)
             logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
                 w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], []))
-            losses.append(F.cross_entropy(logits.flatten(0, 1), expert.flatten(),
-                                          ignore_index=-1, reduction="sum"))
-            agree.append((logits.argmax(-1) == expert)[expert >= 0].float())
-        agreed = torch.cat(agree)
+            known = expert.sum(-1) > 0  # (B, depth): decisions with a recorded completion
+            losses.append(-(expert * F.log_softmax(logits, -1)).sum(-1)[known].sum())
+            agree.append(expert.gather(-1, logits.argmax(-1, keepdim=True))[..., 0][known] > 0)
+        agreed = torch.cat(agree).float()
         count = total(float(len(agreed)))  # decisions with an expert action, over the batch
         loss = sum(losses) / count
         return loss, {"policy_loss": total(loss.item()),

@@ -1,0 +1,114 @@
+"""Can the learned policy clone an exact expert at all? The policy loss alone, many epochs.
+
+    python benchmarks/policy_imitation.py --run runs/warm/interactron-reach-prior [--epochs 20]
+
+Starts from a trained Interactron run whose cost table is full (``train.trajectory_cost:
+reach``: every trajectory's reach of the detector's misses, known from the trees' labels) and
+trains only the policy loss (L_pol of Algorithm 1, line 16: P_exp from that table, along a
+uniformly random trajectory of each task each epoch) on the run's training tasks, with θ and
+the learned loss left alone. ``--part policy`` trains the policy tokens and head only,
+``--part supervisor`` the whole supervisor. After each of ``--at`` epochs, prints the
+fraction of the frozen detector's frame-0 misses the policy's own rollouts reach on the
+validation scenes (benchmarks/policy_reach.py's measure), beside a random policy's (exact
+mean) and always-MoveAhead's. Weights are not saved: this measures learnability only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from interactron.data.features import build_cache
+from interactron.data.store import Store
+from interactron.data.tree import follow
+from interactron.methods import load_method
+from interactron.methods.reach import reach, task_table, trajectory_counts
+from interactron.metrics import trajectory_rng
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--train-store", default="data/cpu")
+    ap.add_argument("--val-store", default="data/cpu_val")
+    ap.add_argument("--detector", default="checkpoints/cpu/detector")
+    ap.add_argument("--part", choices=("policy", "supervisor"), default="supervisor")
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--at", default="1,2,5,10,20", help="epochs after which to measure reach")
+    ap.add_argument("--batch", type=int, default=16)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    method = load_method(args.run)
+    if not getattr(method, "learned_policy", False) or method.cost_table.isnan().any():
+        ap.error(f"{args.run}: needs an Interactron run with a full cost table "
+                 "(train.trajectory_cost=reach)")
+    train_cache = build_cache(method.detector, args.detector, Store(args.train_store), "train",
+                              method.cfg.train.feature_dtype)
+    val_store = Store(args.val_store)
+    val_cache = build_cache(method.detector, args.detector, val_store, "test",
+                            method.cfg.train.feature_dtype)
+    frozen = load_method(args.detector).detector.eval()  # whose misses are counted
+    tables = [task_table(val_store, "test", val_cache, frozen, t)
+              for t in range(val_cache.num_tasks)]
+    missed = sum(int(t["missed"].sum()) for t in tables)
+    counts = [trajectory_counts(t, val_cache.depth) for t in tables]
+    ahead = int(np.ravel_multi_index([0] * val_cache.depth, (4,) * val_cache.depth))
+    print(f"validation: random {100 * sum(c[:, 0].mean() for c in counts) / missed:.1f} %, "
+          f"always MoveAhead {100 * sum(c[ahead, 0] for c in counts) / missed:.1f} %, best "
+          f"{100 * sum(c[:, 0].max() for c in counts) / missed:.1f} % of {missed} misses")
+
+    def measure(epoch: int) -> None:
+        method.eval()
+        got, firsts = 0, np.zeros(4, dtype=int)
+        with torch.no_grad():
+            for task, t in enumerate(tables):
+                states = method.rollout(val_cache, task, trajectory_rng(0, task))
+                got += int(reach(t, states)[0][t["missed"]].sum())
+                firsts[method.next_action(val_cache.gather([task], [[0]]),
+                                          trajectory_rng(0, task))] += 1
+        method.train()
+        print(f"  after epoch {epoch}: the policy reaches {100 * got / missed:.1f} %; first "
+              f"actions (ahead, back, left, right) {firsts.tolist()}", flush=True)
+
+    names = ("policy_tokens", "policy_head") if args.part == "policy" else ("",)
+    params = [p for n, p in method.supervisor.named_parameters() if n.startswith(names)]
+    for p in method.parameters():
+        p.requires_grad_(False)
+    for p in params:
+        p.requires_grad_(True)
+    opt = torch.optim.Adam(params, lr=args.lr)
+    at = {int(a) for a in args.at.split(",")}
+    n = train_cache.num_tasks
+    rng = np.random.default_rng(0)
+    depth = train_cache.depth
+    method.train()
+    measure(0)
+    start = time.process_time()
+    for epoch in range(1, args.epochs + 1):
+        order = rng.permutation(n)
+        for b in tqdm(range(0, n, args.batch), desc=f"epoch {epoch}", leave=False,
+                      disable=None):
+            tasks = [int(k) for k in order[b:b + args.batch]]
+            actions = [[int(a) for a in rng.integers(0, 4, depth)] for _ in tasks]
+            frames = train_cache.gather(tasks, [follow(train_cache.tree(k), a)
+                                                for k, a in zip(tasks, actions, strict=True)])
+            frames.tasks, frames.actions = tasks, actions
+            opt.zero_grad(set_to_none=True)
+            loss, logs = method.policy_loss(frames)
+            loss.backward()
+            opt.step()
+        print(f"epoch {epoch}: last batch's policy loss {logs['policy_loss']:.3f}, agreement "
+              f"{logs['policy_agreement']:.2f}; {time.process_time() - start:.0f} CPU-s",
+              flush=True)
+        if epoch in at:
+            measure(epoch)
+
+
+if __name__ == "__main__":
+    main()
