@@ -48,6 +48,16 @@ def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) 
             for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}")]
 
 
+def reach_interval(gain: np.ndarray, missed: np.ndarray, resamples: int = 2000,
+                   seed: int = 0) -> tuple[float, float]:
+    """95 % interval of Σ gain / Σ missed (a policy's reach over random, per task: misses
+    reached minus random's exact mean) over task resamples."""
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(gain), (resamples, len(gain)))
+    ratios = gain[draws].sum(1) / np.maximum(missed[draws].sum(1), 1)
+    return float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))
+
+
 def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[dict],
                    every: list[tuple[int, ...]]) -> list[dict]:
     """``--score``: each run's AP50 gain over the frozen detector on its own rollouts, on each
@@ -118,16 +128,22 @@ def main() -> None:
         k = every.index((a,) * depth)
         line(f"always {ACTION_NAMES[Action(a)]}", sum(p[0][k] for p in per_traj) / n_missed,
              sum(p[1][k] for p in per_traj) / n_objects)
+    missed = np.array([t["missed"].sum() for t in tables], dtype=float)
+    random_mean = np.array([p[0].mean() for p in per_traj])
     for run in args.policy:
         m = load_method(run)
-        got_m, got_l = 0, 0
+        got_m, got_l = np.zeros(len(tables)), 0
         for task, t in enumerate(tables):
             with torch.no_grad():
                 states = m.rollout(cache, task, trajectory_rng(m.cfg.seed, task))
             r_m, r_l = reach(t, states)
-            got_m += int(r_m[t["missed"]].sum())
+            got_m[task] = r_m[t["missed"]].sum()
             got_l += int(r_l.sum())
-        line(f"{run}", got_m / n_missed, got_l / n_objects)
+        line(f"{run}", got_m.sum() / n_missed, got_l / n_objects)
+        lo, hi = reach_interval(got_m - random_mean, missed)
+        over = (got_m - random_mean).sum() / n_missed
+        print(f"  {'':34s} over random {100 * over:+.1f} points [{100 * lo:+.1f}, "
+              f"{100 * hi:+.1f}] (95 %, bootstrap over tasks)")
     for run in args.ifga:
         ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
