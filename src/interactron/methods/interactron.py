@@ -252,7 +252,11 @@ class Interactron(SupervisorMethod):
 
     def trajectory_costs(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None
                          ) -> Tensor:
-        """Cost of each task's trajectory: IFGA (paper) or the adapted frame-0 loss (authors)."""
+        """Cost of each task's trajectory: IFGA (paper) or the adapted frame-0 loss (authors);
+        ``reach`` costs come from the trees' labels before training (methods/reach.py)."""
+        if self.cfg.train.trajectory_cost == "reach":
+            raise ValueError("trajectory_cost reach is not computed from gradients: the table "
+                             "is filled before training (interactron.methods.reach)")
         if self.cfg.train.trajectory_cost == "ifga":
             return self.ifga(frames, g_ada, g_det)
         with torch.no_grad():
