@@ -15,12 +15,9 @@ for kv in "$@"; do sets+=(--set "$kv"); done
 mkdir -p "$(dirname "$out")"
 [ -f "$out/test_metrics.json" ] || interactron train -c configs/cpu.yaml --method "$method" \
   --out "$out" "${sets[@]}" > "$out.log" 2>&1
+. benchmarks/scenes.sh
 for s in val holdout test; do
-  case $s in
-    test) S=data/cpu; other=() ;;
-    *) S=data/cpu_$s; other=(--other-scenes)
-       [ -f $S/manifest.json ] || interactron collect -c configs/cpu_$s.yaml ;;
-  esac
+  scene_store $s
   interactron evaluate --checkpoint "$out" --store $S "${other[@]}" \
     --against checkpoints/cpu/detector --out "$out.$s.json" > "$out.$s.txt" 2>&1
   echo "$s: $(grep 'gain over' "$out.$s.txt" | sed 's/.*tasks: //')"
