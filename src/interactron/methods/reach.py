@@ -98,9 +98,11 @@ def reach_costs(store: Store, split: str, cache: FeatureCache, detector: Detecto
                 progress: bool = False) -> torch.Tensor:
     """(tasks, A^depth) cost of every trajectory of every task: minus the misses it reaches,
     minus ``SEEN_WEIGHT`` × the objects it shows larger (lowest = best, as IFGA)."""
-    rows = []
+    rows, was_training = [], detector.training
+    detector.eval()  # its detections as at test time (no dropout)
     for task in tqdm(range(cache.num_tasks), desc=f"reach of every {split} trajectory",
                      disable=not progress):
         counts = trajectory_counts(task_table(store, split, cache, detector, task), cache.depth)
         rows.append(-(counts[:, 0] + SEEN_WEIGHT * counts[:, 1]))
+    detector.train(was_training)
     return torch.tensor(np.stack(rows), dtype=torch.float64)
