@@ -19,19 +19,11 @@ from tqdm import tqdm
 
 from interactron.data.features import FeatureCache
 from interactron.data.store import Store
+from interactron.models.detr.box_ops import pairwise_iou
 from interactron.models.detr.detector import Detector
 
 SCORE, IOU, LARGER = 0.3, 0.5, 1.5
 SEEN_WEIGHT = 1e-3  # in the cost: each object seen larger counts this much of a reached miss
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of xyxy boxes (N, 4) × (M, 4)."""
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    return inter / np.maximum(area(a)[:, None] + area(b)[None] - inter, 1e-9)
 
 
 def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) -> np.ndarray:
@@ -40,7 +32,8 @@ def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) ->
     dboxes, dlabels = det["boxes"][keep], det["labels"][keep]
     if not len(boxes) or not len(dboxes):
         return np.zeros(len(boxes), dtype=bool)
-    ok = (iou_matrix(boxes, dboxes) >= IOU) & (cats[:, None] == dlabels[None])
+    iou = pairwise_iou(*(torch.as_tensor(x, dtype=torch.float64) for x in (boxes, dboxes)))[0]
+    ok = (iou.numpy() >= IOU) & (cats[:, None] == dlabels[None])
     return ok.any(1)
 
 
