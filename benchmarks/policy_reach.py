@@ -59,15 +59,16 @@ def reach_interval(gain: np.ndarray, missed: np.ndarray, resamples: int = 2000,
 
 
 def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[dict],
-                   every: list[tuple[int, ...]]) -> list[dict]:
+                   every: list[tuple[int, ...]], per_traj: list[np.ndarray]) -> list[dict]:
     """``--score``: each run's AP50 gain over the frozen detector on its own rollouts, on each
-    task's most-reaching and on its least-reaching trajectory."""
+    task's most-reaching and on its least-reaching trajectory (``per_traj``: each task's
+    (misses reached, objects seen larger) of every trajectory, rows first)."""
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     picks: dict[str, list[list[int]]] = {"most misses reached": [],
                                          "fewest misses reached": []}
-    for t in tables:
-        key = trajectory_counts(t, len(every[0])) @ np.array([1000, 1])  # misses, then seen
+    for t, counts in zip(tables, per_traj, strict=True):
+        key = np.array([1000, 1]) @ counts  # misses reached, then objects seen larger
         for name, k in (("most misses reached", key.argmax()),
                         ("fewest misses reached", key.argmin())):
             picks[name].append(follow(t["transitions"], every[int(k)]))
@@ -148,7 +149,8 @@ def main() -> None:
         ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
              / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
-    scored = score_on_reach(args.score, store, cache, model, tables, every) if args.score else []
+    scored = (score_on_reach(args.score, store, cache, model, tables, every, per_traj)
+              if args.score else [])
     if args.out:
         Path(args.out).write_text(json.dumps({"reach": rows, "scored": scored}, indent=1))
 
