@@ -58,7 +58,7 @@ def main() -> None:
               for t in range(val_cache.num_tasks)]
     missed = sum(int(t["missed"].sum()) for t in tables)
     counts = [trajectory_counts(t, val_cache.depth) for t in tables]
-    ahead = int(np.ravel_multi_index([0] * val_cache.depth, (4,) * val_cache.depth))
+    ahead = method.trajectory_index([0] * val_cache.depth)  # always MoveAhead
     print(f"validation: random {100 * sum(c[:, 0].mean() for c in counts) / missed:.1f} %, "
           f"always MoveAhead {100 * sum(c[ahead, 0] for c in counts) / missed:.1f} %, best "
           f"{100 * sum(c[:, 0].max() for c in counts) / missed:.1f} % of {missed} misses")
