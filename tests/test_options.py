@@ -191,7 +191,7 @@ def test_supervisor_init_starts_the_trunk_from_a_trained_run_and_keeps_the_heads
     cold = smoke_config(*base, *frozen)
     training.train(cold, "interactron-rand", tmp_path / "cold", progress=False)
     warm, plain = (read_weights(tmp_path / r / "model.safetensors") for r in ("warm", "cold"))
-    trunk = [k for k in warm if k.startswith("supervisor.") and k.split(".")[1] in training.TRUNK]
+    trunk = training.trunk_keys(warm)
     assert len(trunk) > 10 and all(torch.equal(warm[k], theirs[k]) for k in trunk)
     assert not any(torch.equal(plain[k], theirs[k]) for k in trunk if k.endswith("weight"))
     heads = [k for k in warm if k.startswith("supervisor.loss_head")]

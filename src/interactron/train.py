@@ -33,6 +33,7 @@ from interactron.methods.reach import reach_costs
 from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector, load_detector
+from interactron.models.supervisor import HEADS
 from interactron.trainer import Run, check_run, owned, set_lr
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
@@ -121,16 +122,20 @@ def prepare(cfg: Config, name: str, progress: bool = True
     return method, store, caches[0], caches[1]
 
 
-TRUNK = ("image_embed", "det_embed", "pos", "blocks", "ln_f")  # the supervisor but its heads
+def trunk_keys(state: dict[str, torch.Tensor]) -> list[str]:
+    """The keys of the supervisor's trunk in ``state``: every supervisor tensor but those of
+    the heads (supervisor.HEADS): embeddings, positions, blocks, final norm."""
+    heads = {module for modules in HEADS.values() for module in modules}
+    return [k for k in state if k.startswith("supervisor.") and k.split(".")[1] not in heads]
 
 
 def warm_start(method: Method, run: str | Path) -> list[str]:
-    """Start φ's trunk (``TRUNK``: embeddings, positions, blocks) from the supervisor of the
-    trained run ``run`` (``train.supervisor_init``, e.g. the multi-frame model, which has
-    learned to fuse the views); the heads stay as built. Returns the keys copied."""
+    """Start φ's trunk (:func:`trunk_keys`) from the supervisor of the trained run ``run``
+    (``train.supervisor_init``, e.g. the multi-frame model, which has learned to fuse the
+    views); the heads stay as built. Returns the keys copied."""
     theirs = read_weights(Path(run) / "model.safetensors")
     ours = method.state_dict()
-    keys = [k for k in ours if k.startswith("supervisor.") and k.split(".")[1] in TRUNK]
+    keys = trunk_keys(ours)
     missing = [k for k in keys if k not in theirs]
     if not keys or missing:
         raise CheckpointError(f"{run} holds no supervisor trunk for {method.name} (missing "
