@@ -164,7 +164,7 @@ def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
     object found at frame 0 is no miss, and rows are in the cost table's base-A order."""
     import numpy as np
 
-    from interactron.methods.reach import trajectory_counts
+    from interactron.methods.reach import trajectory_counts, trajectory_states
 
     # depth 2, 2 actions: state 0 -a0-> 1, -a1-> 2; from 1: a0 -> 3, a1 -> 0; from 2: a0 -> 2
     # (blocked), a1 -> 4. Objects: 0 and 1 missed, 2 found by the detector at frame 0.
@@ -178,6 +178,7 @@ def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
              "larger": larger, "transitions": transitions}
     counts = trajectory_counts(table, depth=2, n_actions=2)
     # rows: (a0,a0) states 1,3; (a0,a1) 1,0; (a1,a0) 2,2; (a1,a1) 2,4
+    assert trajectory_states(transitions, 2, 2).tolist() == [[1, 3], [1, 0], [2, 2], [2, 4]]
     assert counts.tolist() == [[1, 0], [1, 0], [0, 1], [1, 2]]
 
 

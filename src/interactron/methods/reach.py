@@ -40,7 +40,7 @@ def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) ->
 def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector, task: int
                ) -> dict[str, Any]:
     """One task: its frame-0 objects, which ``detector`` misses, and per state (S, objects)
-    whether each is seen 1.5× larger and whether it is reached (larger or detected)."""
+    whether each is seen 1.5× larger, detected, and reached (larger or detected)."""
     rec = store.task(split, task)
     n = rec.num_states
     frames = cache.gather([task], [list(range(n))])
@@ -63,7 +63,7 @@ def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector
             if k is not None:
                 larger[s, j] = areas[k] >= LARGER * max(float(areas0[j]), 1.0)
                 found[s, j] = hit[k]
-    return {"missed": missed, "larger": larger, "reached": larger | found,
+    return {"missed": missed, "larger": larger, "found": found, "reached": larger | found,
             "transitions": cache.tree(task)}
 
 
@@ -73,15 +73,20 @@ def reach(table: dict[str, Any], states: list[int]) -> tuple[np.ndarray, np.ndar
     return table["reached"][later].any(0), table["larger"][later].any(0)
 
 
-def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> np.ndarray:
-    """(A^depth, 2): misses reached and objects seen larger by each trajectory, base-A order
-    (the row of actions (a₁, …, aₙ) is Σ aᵢ A^(n−i), as the policy's cost table has it)."""
+def trajectory_states(transitions: np.ndarray, depth: int, n_actions: int = 4) -> np.ndarray:
+    """(A^depth, depth): the states after frame 0 of every trajectory, base-A order."""
     actions = np.array(list(itertools.product(range(n_actions), repeat=depth)))  # (T, depth)
     state, later = np.zeros(len(actions), dtype=np.int64), []
     for step in range(depth):  # every trajectory at once: follow() over the whole table
-        state = table["transitions"][state, actions[:, step]]
+        state = transitions[state, actions[:, step]]
         later.append(state)
-    states = np.stack(later, 1)  # (T, depth): the states after frame 0
+    return np.stack(later, 1)
+
+
+def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> np.ndarray:
+    """(A^depth, 2): misses reached and objects seen larger by each trajectory, base-A order
+    (the row of actions (a₁, …, aₙ) is Σ aᵢ A^(n−i), as the policy's cost table has it)."""
+    states = trajectory_states(table["transitions"], depth, n_actions)
     reached = table["reached"][states].any(1)  # (T, objects)
     larger = table["larger"][states].any(1)
     return np.stack([reached[:, table["missed"]].sum(1), larger.sum(1)], 1).astype(np.int64)
