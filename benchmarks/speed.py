@@ -2,6 +2,7 @@
 
     python benchmarks/speed.py --goals 2,3             # CPU preset: a few minutes
     python benchmarks/speed.py --goals 1 --repeats 1   # paper size: ~5 minutes a repeat, 7 GiB
+    python benchmarks/speed.py --goals 3 --bf16        # goal 3, also under bf16 autocast
 
 Weights are random and tasks synthetic (as in device_smoke.py): no data is needed, except the
 shipped checkpoint for goal 3. Every figure is CPU time (user + system) from getrusage, with
@@ -212,10 +213,13 @@ def goal3(args: argparse.Namespace) -> None:
         t["total"] = sum(t.values())
         return t, actions, det["scores"]
 
-    res: dict[str, list] = {"today": [], "fast": []}
+    impls = [("today", attention.reference), ("fast", contextlib.nullcontext)]
+    if args.bf16:  # the fast path under CPU autocast: bf16 products where the CPU has them
+        impls.append(("fast+bf16", lambda: torch.autocast("cpu", dtype=torch.bfloat16)))
+    res: dict[str, list] = {name: [] for name, _ in impls}
     outs = {}
     for i in range(args.episodes + 1):
-        for impl, ctx in (("today", attention.reference), ("fast", contextlib.nullcontext)):
+        for impl, ctx in impls:
             with ctx():
                 t, actions, scores = episode()
             if i:
@@ -233,6 +237,11 @@ def goal3(args: argparse.Namespace) -> None:
           f"total {med['today']['total'] / med['fast']['total']:.2f}x; same actions: "
           f"{outs['today'][0] == outs['fast'][0]}; frame-0 scores differ by "
           f"{float((outs['today'][1] - outs['fast'][1]).abs().max()):.1e}")
+    if args.bf16:
+        print(f"  bf16 autocast: total {med['fast+bf16']['total'] / med['fast']['total']:.2f}x "
+              f"the fast path's time; same actions: {outs['fast+bf16'][0] == outs['fast'][0]}; "
+              f"frame-0 scores differ by "
+              f"{float((outs['fast+bf16'][1].float() - outs['fast'][1]).abs().max()):.1e}")
 
 
 def main() -> None:
@@ -248,6 +257,8 @@ def main() -> None:
     ap.add_argument("--paper-steps", type=int, default=1)
     ap.add_argument("--cpu-steps", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=7)
+    ap.add_argument("--bf16", action="store_true",
+                    help="goal 3: also the fast path under bf16 CPU autocast")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {time.strftime('%Y-%m-%d')}")
     for g in args.goals.split(","):
