@@ -1,0 +1,267 @@
+"""What the other views can tell about frame 0, given a perfect mapping between views.
+
+    python benchmarks/view_ceiling.py [--store data/cpu_val] [--out FILE.json]
+
+An oracle of the views, not a method: it reads the labels of every state of each task's tree.
+A frame-0 object is *confirmed* by a set of views when the frozen detector detects it in one of
+them (same class, IoU ≥ 0.5, score ≥ 0.3: ``methods/reach.py``'s rule, matched through the
+stored instance ids). A perfect mapping then marks the frame-0 query that overlaps the object
+best (IoU ≥ 0.5) with the object's class. Three sets of views: the evaluation's random
+trajectory of each task (P_rand, as the view teacher sees it), the trajectory confirming the
+most frame-0 misses (ties: the most objects; a perfect explorer), and every state of the tree.
+
+Rows, AP50 gain over the frozen detector with the paired-bootstrap 95 % interval over tasks:
+- ``rescore``: the marked pairs' logits raised by 2, nothing else changed (the information's
+  worth when it is used directly);
+- ``step``: one SGD step of θ on the view teacher's loss (``methods/view_teacher.py``) whose
+  class-level vouching is replaced by the marks (a perfect-mapping view teacher);
+- ``geometric mapping``: the same marks made without labels, the way a method could. Each
+  confident later-view detection (score ≥ ``adapt.view_threshold``) of the random trajectory
+  is matched to frame 0 through the two camera poses: every frame-0 query box of that class
+  (score ≥ 0.05) is back-projected as an upright rectangle at 40 depths (0.3–10 m) and
+  projected into the later view; among the queries whose best projection overlaps the
+  detection with IoU ≥ 0.3, the highest-scoring one is marked;
+- references: the view teacher itself (class-level vouching from the random trajectory, its
+  own step size), and the frame-0 truth rescored (its true pairs up, its false pairs down);
+  the truth's own step is ``headroom.py``'s oracle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from interactron.methods.reach import task_table, trajectory_states
+from interactron.methods.view_teacher import view_targets
+from interactron.metrics import open_checkpoint, to_coco_results, trajectory_rng
+from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
+from interactron.stats import Matches, interval_text, paired_bootstrap
+
+ROOT = Path(__file__).parents[1]
+BOOST = 2.0  # logits added to a marked pair by ``rescore``
+LRS = (0.001, 0.003, 0.01)  # the step's sizes (the view teacher's own: 0.003)
+
+
+def frame0_marks(boxes: torch.Tensor, truth_boxes: np.ndarray, cats: np.ndarray,
+                 n_classes: int) -> tuple[torch.Tensor, np.ndarray]:
+    """(objects, Q, C) one-hot mark of each frame-0 object (its best-overlapping query, its
+    class; none below IoU 0.5) and (Q, C) whether a (query, class) pair is a true one."""
+    q_n = boxes.shape[0]
+    marks = torch.zeros(len(cats), q_n, n_classes)
+    true = np.zeros((q_n, n_classes), dtype=bool)
+    if len(cats):
+        iou = pairwise_iou(cxcywh_to_xyxy(boxes), torch.as_tensor(truth_boxes,
+                                                                 dtype=torch.float32))[0]
+        best, query = iou.max(0)
+        for j, c in enumerate(cats):
+            if best[j] >= 0.5:
+                marks[j, query[j], int(c)] = 1.0
+            true[(iou[:, j] >= 0.5).numpy(), int(c)] = True
+    return marks, true
+
+
+def camera_basis(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """(3, 3) rows right, up, forward of the embedded simulator's camera (sim/bullet)."""
+    yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
+    fwd = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch),
+                    math.sin(pitch)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    return np.stack([right, np.cross(right, fwd), fwd])
+
+
+def project_boxes(boxes: np.ndarray, pose0: np.ndarray, pose1: np.ndarray, sim, size: int,
+                  depths: np.ndarray) -> np.ndarray:
+    """(N, Z, 4) xyxy pixel boxes in the view at ``pose1`` of the (N, 4) boxes of the view at
+    ``pose0``, each taken as an upright rectangle at each of the ``depths`` (NaN: behind)."""
+    f, c = (size / 2) / math.tan(math.radians(sim.fov_deg) / 2), size / 2
+    r0, r1 = (camera_basis(p[2], sim.camera_pitch_deg) for p in (pose0, pose1))
+    eye0, eye1 = (np.array([p[0], p[1], sim.camera_height]) for p in (pose0, pose1))
+    u, v = boxes[:, [0, 2, 0, 2]], boxes[:, [1, 1, 3, 3]]  # (N, 4) corners
+    rays = np.stack([(u - c) / f, -(v - c) / f, np.ones_like(u)], -1)  # camera 0, unit depth
+    world = eye0 + (rays[:, None] * depths[None, :, None, None]) @ r0  # (N, Z, 4, 3)
+    cam = (world - eye1) @ r1.T
+    z = np.maximum(cam[..., 2], 1e-3)
+    pu, pv = c + f * cam[..., 0] / z, c - f * cam[..., 1] / z
+    out = np.stack([pu.min(-1), pv.min(-1), pu.max(-1), pv.max(-1)], -1)
+    return np.where((cam[..., 2] > 0.05).all(-1)[..., None], out, np.nan)
+
+
+def floor_depth(boxes: np.ndarray, sim, size: int) -> np.ndarray:
+    """(N,) camera depth at which the ray through each box's bottom centre meets the floor
+    (inf where it points above the horizon): objects stand on the floor or on furniture, so
+    their depth is at most about this."""
+    f, c = (size / 2) / math.tan(math.radians(sim.fov_deg) / 2), size / 2
+    r0 = camera_basis(0.0, sim.camera_pitch_deg)
+    ray = np.stack([((boxes[:, 0] + boxes[:, 2]) / 2 - c) / f, -(boxes[:, 3] - c) / f,
+                    np.ones(len(boxes))], -1) @ r0  # world direction, unit camera depth
+    return np.where(ray[:, 2] < -1e-6, sim.camera_height / np.maximum(-ray[:, 2], 1e-6),
+                    np.inf)
+
+
+def geometric_marks(probs: torch.Tensor, boxes: torch.Tensor, poses: np.ndarray, sim,
+                    size: int, threshold: float, band: tuple[float, float] | None = None
+                    ) -> torch.Tensor:
+    """(Q, C) frame-0 marks from the trajectory's own detections and camera poses (no
+    labels): see the module docstring. ``probs`` (F, Q, C), ``boxes`` (F, Q, 4) cxcywh;
+    ``band``: the depths tried for a box, as fractions of its :func:`floor_depth` (None:
+    all of them)."""
+    depths = np.geomspace(0.3, 10.0, 40)
+    xyxy = (cxcywh_to_xyxy(boxes) * size).double()
+    allowed = torch.ones(len(xyxy[0]), len(depths), dtype=torch.bool)
+    if band is not None:
+        fd = floor_depth(xyxy[0].numpy(), sim, size)[:, None]
+        allowed = torch.from_numpy((depths >= band[0] * fd) & (depths <= band[1] * fd))
+    marks = torch.zeros_like(probs[0])
+    for k in range(1, len(probs)):
+        queries, classes = torch.nonzero(probs[k] >= threshold, as_tuple=True)
+        if not len(queries):
+            continue
+        moved = project_boxes(xyxy[0].numpy(), poses[0], poses[k], sim, size, depths)
+        shown = torch.from_numpy(np.nan_to_num(moved, nan=-1.0))  # (Q, Z, 4)
+        for q, c in zip(queries.tolist(), classes.tolist(), strict=True):
+            iou = pairwise_iou(shown.reshape(-1, 4), xyxy[k, q][None])[0]
+            overlap = (iou.reshape(shown.shape[:2]) * allowed).amax(1)  # (Q,) at best depth
+            ok = (overlap >= 0.3) & (probs[0][:, c] >= 0.05)
+            if ok.any():
+                marks[int(torch.where(ok, probs[0][:, c], -1.0).argmax()), c] = 1.0
+    return marks
+
+
+def view_step(method, theta: dict[str, torch.Tensor], frames, target: torch.Tensor,
+              weight: torch.Tensor, lr: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Frame-0 (logits, boxes) of one task after one SGD step of θ on the view teacher's
+    loss form (per-query class BCE towards ``target`` (Q, C), weighted by ``weight`` (Q,))."""
+    p = {k: v.clone().requires_grad_() for k, v in theta.items()}
+    logits = method.decode(p, frames, per_task=False)["logits"][0, 0]
+    per_query = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    grads = torch.autograd.grad((per_query.sum(-1) * weight).sum(), list(p.values()))
+    new = {k: v - lr * g for (k, v), g in zip(theta.items(), grads, strict=True)}
+    with torch.no_grad():
+        out = method.decode(new, frames, per_task=False)
+    return out["logits"][0, 0], out["boxes"][0, 0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--store", default="data/cpu_val")
+    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
+    ap.add_argument("--resamples", type=int, default=1000)
+    ap.add_argument("--floor-band", default="", metavar="LO,HI",
+                    help="geometric mapping: try only depths within LO..HI x the depth where "
+                         "the box's bottom ray meets the floor (e.g. 0.45,1.15; default: all)")
+    ap.add_argument("--tasks", type=int, default=0, help="the first N tasks only (0: all)")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    t_start = time.perf_counter()
+    method, store, cache = open_checkpoint(args.detector, args.store, "test", "view-teacher",
+                                           other_scenes=True)
+    method.eval()
+    det, a = method.detector, method.cfg.adapt
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    size, depth = store.image_size, cache.depth
+    views = ("random trajectory", "best trajectory", "whole tree")
+    logits0, boxes0, memory0, true_pairs = [], [], [], []
+    marks: dict[str, list[torch.Tensor]] = {v: [] for v in (*views, "geometric mapping")}
+    counts = {v: np.zeros(2, dtype=np.int64) for v in views}  # misses, objects confirmed
+    teacher: list[tuple[torch.Tensor, torch.Tensor]] = []  # the view teacher's own targets
+    n_objects = n_missed = 0
+    band = tuple(float(x) for x in args.floor_band.split(",")) if args.floor_band else None
+    n_tasks = min(args.tasks or cache.num_tasks, cache.num_tasks)
+    for task in tqdm(range(n_tasks), desc="views of every task"):
+        table = task_table(store, "test", cache, det, task)
+        frames = cache.gather([task], [[0]])
+        with torch.no_grad():
+            out = method.decode(theta, frames, per_task=False)
+        lg, bx = out["logits"][0, 0], out["boxes"][0, 0]
+        logits0.append(lg), boxes0.append(bx), memory0.append(frames)
+        truth_boxes, cats, *_ = store.task("test", task).file.truth(0)
+        obj_marks, true = frame0_marks(bx, np.asarray(truth_boxes, dtype=np.float32) / size,
+                                       np.asarray(cats), lg.shape[-1])
+        true_pairs.append(torch.from_numpy(true))
+        missed, found = table["missed"], table["found"]
+        n_objects, n_missed = n_objects + len(missed), n_missed + int(missed.sum())
+        every = trajectory_states(table["transitions"], depth)  # (T, depth)
+        confirmed = found[every].any(1)  # (T, objects)
+        best = int(np.lexsort((-confirmed.sum(1), -confirmed[:, missed].sum(1)))[0])
+        rollout = method.rollout(cache, task, trajectory_rng(method.cfg.seed, task))
+        with torch.no_grad():
+            seen = method.decode(theta, cache.gather([task], [rollout]), per_task=False)
+        teacher.append(view_targets(seen["logits"][0], a.view_threshold, a.view_floor))
+        poses = store.task("test", task).poses[rollout]
+        marks["geometric mapping"].append(geometric_marks(
+            seen["logits"][0].sigmoid(), seen["boxes"][0], poses, method.cfg.sim, size,
+            a.view_threshold, band))
+        for v, states in zip(views, (rollout[1:], list(every[best]),
+                                     list(range(1, len(found)))), strict=True):
+            hit = found[states].any(0) if len(found[0]) else np.zeros(0, dtype=bool)
+            counts[v] += (int(hit[missed].sum()), int(hit.sum()))
+            marks[v].append(obj_marks[torch.from_numpy(hit)].amax(0) if hit.any()
+                            else torch.zeros_like(lg))
+    logits, boxes = torch.stack(logits0), torch.stack(boxes0)
+    gt = json.loads(store.coco_path("test_frame0").read_text())
+
+    def matches(lg: torch.Tensor, bx: torch.Tensor) -> Matches:
+        dets = det.detections({"logits": lg, "boxes": bx})
+        ids = list(range(1, len(dets) + 1))
+        return Matches(gt, to_coco_results(dets, ids), ids)
+
+    frozen = matches(logits, boxes)
+    rows: list[dict] = []
+
+    def row(views_of: str, use: str, m: Matches) -> None:
+        gain = paired_bootstrap(m, frozen, args.resamples)
+        rows.append({"views": views_of, "use": use, "AP50": float(m.ap()["AP50"][0]),
+                     **{f"{k}_gain": v for k, v in gain.items()}})
+        print(f"{views_of:18s} {use:44s} AP50 {interval_text(gain['AP50'])}  AP "
+              f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
+
+    def stepped(targets_of, lr: float) -> Matches:
+        """θ after one SGD step on each task's loss ``targets_of(task)`` -> (target, weight)."""
+        outs = [view_step(method, theta, frames, *targets_of(task), lr)
+                for task, frames in enumerate(memory0)]
+        return matches(torch.stack([o[0] for o in outs]), torch.stack([o[1] for o in outs]))
+
+    print(f"{args.store}: {n_tasks} tasks, {n_objects} frame-0 objects, {n_missed} "
+          f"missed by the frozen detector (AP50 {frozen.ap()['AP50'][0]:.3f})")
+    for v in views:
+        print(f"  {v}: confirms {counts[v][1]} objects ({counts[v][1] / n_objects:.1%}), "
+              f"{counts[v][0]} misses ({counts[v][0] / max(n_missed, 1):.1%})")
+    row(views[0], f"view teacher (class-level), lr {a.view_lr:g}",
+        stepped(lambda task: (teacher[task][0], teacher[task][1].clamp_min(a.view_background)),
+                a.view_lr))
+    for v in (*views, "geometric mapping"):
+        mk = torch.stack(marks[v])
+        row(v, f"rescore: marked pairs +{BOOST:g} logits", matches(logits + BOOST * mk, boxes))
+
+        def marked(task: int, mk=mk) -> tuple[torch.Tensor, torch.Tensor]:
+            own, weight = view_targets(logits[task][None], a.view_threshold, a.view_floor)
+            return (torch.maximum(own, mk[task]),
+                    torch.maximum(weight, mk[task].amax(1)).clamp_min(a.view_background))
+
+        for lr in LRS:
+            row(v, f"step: view-teacher loss on the marks, lr {lr:g}", stepped(marked, lr))
+    true = torch.stack(true_pairs).float()
+    false = (1 - true) * (logits.sigmoid() >= 0.05)
+    row("frame-0 truth", f"rescore: true pairs +{BOOST:g}", matches(logits + BOOST * true, boxes))
+    row("frame-0 truth", f"rescore: false pairs (score >= 0.05) -{BOOST:g}",
+        matches(logits - BOOST * false, boxes))
+    row("frame-0 truth", "rescore: both", matches(logits + BOOST * (true - false), boxes))
+    print(f"{time.perf_counter() - t_start:.0f} s")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"store": args.store, "counts": {
+            v: {"misses": int(c[0]), "objects": int(c[1])} for v, c in counts.items()},
+            "objects": n_objects, "missed": n_missed, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
