@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import frame0_marks, project_boxes, view_step
+from view_ceiling import frame0_marks, view_step
 
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
@@ -44,6 +44,7 @@ from interactron.metrics import (
     trajectory_rng,
 )
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
+from interactron.sim.camera import project_boxes
 from interactron.stats import Matches, interval_text, paired_bootstrap
 
 ROOT = Path(__file__).parents[1]
