@@ -51,6 +51,10 @@ ROOT = Path(__file__).parents[1]
 TRAIN_STREAM = 77  # the training tasks' trajectories, apart from the evaluation's
 CANDIDATE = 0.02  # frame-0 queries of the detection's class at least this confident
 DEPTHS = np.geomspace(0.3, 10.0, 40)
+FEATURES = ("frame-0 score", "later score", "top query of the class", "rank in the class",
+            "geometric overlap", "best geometric overlap", "queries overlapping",
+            "embedding cosine", "size ratio", "frame-0 size", "margin to its best class",
+            "overlap with the top query", "turns", "distance moved")  # candidates()' columns
 
 
 def logit(p: torch.Tensor) -> torch.Tensor:
@@ -93,10 +97,10 @@ def candidates(probs: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor,
                 torch.log(area[k, qk] / area[0][cand]).float(), torch.log(area[0][cand]).float(),
                 top_other[cand] - logit(p0), dup,
                 torch.full((len(cand),), turn), torch.full((len(cand),), shift)], 1)
+            assert f.shape[1] == len(FEATURES)
             feats.append(f)
             index += [(k, qk, int(q0), c) for q0 in cand.tolist()]
-    width = 14
-    return (torch.cat(feats) if feats else torch.zeros(0, width)), index
+    return (torch.cat(feats) if feats else torch.zeros(0, len(FEATURES))), index
 
 
 def labels_of(index: list[tuple[int, int, int, int]], boxes: torch.Tensor, task, states,
