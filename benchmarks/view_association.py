@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import frame0_marks, view_step
+from view_ceiling import frame0_marks, frame0_matches, view_step
 
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
@@ -40,7 +40,6 @@ from interactron.data.store import Store
 from interactron.methods.view_teacher import view_targets
 from interactron.metrics import (
     open_checkpoint,
-    to_coco_results,
     trajectory_rng,
 )
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
@@ -210,11 +209,9 @@ def main() -> None:
           f"train accuracy {acc:.3f}")
     evals = trajectories(method, cache, store, "test", None, args.tasks, True, "evaluation")
     gt = json.loads(store.coco_path("test_frame0").read_text())
-    ids = list(range(1, len(evals) + 1))
 
     def matches(lg: torch.Tensor, bx: torch.Tensor) -> Matches:
-        dets = method.detector.detections({"logits": lg, "boxes": bx})
-        return Matches(gt, to_coco_results(dets, ids), ids)
+        return frame0_matches(method.detector, gt, lg, bx)
 
     logits = torch.stack([r["logits"] for r in evals])
     boxes = torch.stack([r["boxes"] for r in evals])

@@ -97,6 +97,14 @@ def geometric_marks(probs: torch.Tensor, boxes: torch.Tensor, poses: np.ndarray,
     return marks
 
 
+def frame0_matches(detector, gt: dict, logits: torch.Tensor, boxes: torch.Tensor) -> Matches:
+    """Every task's frame-0 detections from (T, Q, ·) outputs, matched to the COCO truth
+    ``gt`` of tasks 1..T (image id = task + 1), for paired bootstraps."""
+    dets = detector.detections({"logits": logits, "boxes": boxes})
+    ids = list(range(1, len(dets) + 1))
+    return Matches(gt, to_coco_results(dets, ids), ids)
+
+
 def view_step(method, theta: dict[str, torch.Tensor], frames, target: torch.Tensor,
               weight: torch.Tensor, lr: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Frame-0 (logits, boxes) of one task after one SGD step of θ on the view teacher's
@@ -135,6 +143,7 @@ def main() -> None:
     marks: dict[str, list[torch.Tensor]] = {v: [] for v in (*views, "geometric mapping")}
     counts = {v: np.zeros(2, dtype=np.int64) for v in views}  # misses, objects confirmed
     teacher: list[tuple[torch.Tensor, torch.Tensor]] = []  # the view teacher's own targets
+    own: list[tuple[torch.Tensor, torch.Tensor]] = []  # frame 0's confident detections alone
     n_objects = n_missed = 0
     band = tuple(float(x) for x in args.floor_band.split(",")) if args.floor_band else None
     n_tasks = min(args.tasks or cache.num_tasks, cache.num_tasks)
@@ -145,7 +154,8 @@ def main() -> None:
             out = method.decode(theta, frames, per_task=False)
         lg, bx = out["logits"][0, 0], out["boxes"][0, 0]
         logits0.append(lg), boxes0.append(bx), memory0.append(frames)
-        truth_boxes, cats, *_ = store.task("test", task).file.truth(0)
+        rec = store.task("test", task)
+        truth_boxes, cats, *_ = rec.file.truth(0)
         obj_marks, true = frame0_marks(bx, np.asarray(truth_boxes, dtype=np.float32) / size,
                                        np.asarray(cats), lg.shape[-1])
         true_pairs.append(torch.from_numpy(true))
@@ -158,7 +168,8 @@ def main() -> None:
         with torch.no_grad():
             seen = method.decode(theta, cache.gather([task], [rollout]), per_task=False)
         teacher.append(view_targets(seen["logits"][0], a.view_threshold, a.view_floor))
-        poses = store.task("test", task).poses[rollout]
+        own.append(view_targets(lg[None], a.view_threshold, a.view_floor))
+        poses = rec.poses[rollout]
         marks["geometric mapping"].append(geometric_marks(
             seen["logits"][0].sigmoid(), seen["boxes"][0], poses, method.cfg.sim, size,
             a.view_threshold, band))
@@ -172,9 +183,7 @@ def main() -> None:
     gt = json.loads(store.coco_path("test_frame0").read_text())
 
     def matches(lg: torch.Tensor, bx: torch.Tensor) -> Matches:
-        dets = det.detections({"logits": lg, "boxes": bx})
-        ids = list(range(1, len(dets) + 1))
-        return Matches(gt, to_coco_results(dets, ids), ids)
+        return frame0_matches(det, gt, lg, bx)
 
     frozen = matches(logits, boxes)
     rows: list[dict] = []
@@ -205,8 +214,8 @@ def main() -> None:
         row(v, f"rescore: marked pairs +{BOOST:g} logits", matches(logits + BOOST * mk, boxes))
 
         def marked(task: int, mk=mk) -> tuple[torch.Tensor, torch.Tensor]:
-            own, weight = view_targets(logits[task][None], a.view_threshold, a.view_floor)
-            return (torch.maximum(own, mk[task]),
+            target, weight = own[task]
+            return (torch.maximum(target, mk[task]),
                     torch.maximum(weight, mk[task].amax(1)).clamp_min(a.view_background))
 
         for lr in LRS:
