@@ -1,0 +1,390 @@
+"""A learned rescoring of frame 0 from the frozen detector's detections in the other views.
+
+    python benchmarks/view_fusion.py [--select data/cpu_val] [--report data/cpu_holdout,data/cpu]
+
+``view_ceiling.py`` finds that the frozen detector's own detections along a random trajectory,
+mapped to frame 0 perfectly and used to rescore it, are worth +5.6 AP50 on the validation
+scenes; a pairwise association (``view_association.py``) learned from the training tasks
+ties the frozen detector. This probe learns the whole use end to end instead of the pairs
+alone: a small transformer reads every query of every frame of the trajectory (its class
+logits, box and the view's pose relative to frame 0; ``--embeddings`` adds its decoder
+embedding), with an attention bias from each (frame-0 query, later query) pair's features
+(``PAIR``: the geometry through the two camera poses among them), and outputs a correction of
+frame 0's class logits. It is trained with the detector's focal loss towards the labels of the
+frame it rescores (the best-overlapping query of each object, its class: the truth rescoring
+of ``view_ceiling.py``); the detector stays frozen. The training examples are rooted at any
+state of a training task's tree, with views near it (``--anchors any``), or at frame 0 with
+random trajectories (``--anchors frame0``).
+
+The same network with the later views hidden (``frame 0 only``) measures how much of any gain
+is plain recalibration of frame 0, which needs no views. The epoch is chosen on ``--select``
+(the validation scenes) by AP50; the ``--report`` stores are scored once, at that epoch. Each
+row is the AP50 gain over the frozen detector with the paired-bootstrap 95 % interval over
+tasks, on the evaluation's own random trajectories (those the view teacher sees).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).parent))
+from view_ceiling import frame0_marks, frame0_matches
+
+from interactron.checkpoint import detector_of
+from interactron.data.features import build_cache
+from interactron.data.store import Store
+from interactron.metrics import open_checkpoint, trajectory_rng
+from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
+from interactron.models.detr.criterion import sigmoid_focal_loss
+from interactron.sim.camera import project_boxes
+from interactron.stats import interval_text, paired_bootstrap
+
+ROOT = Path(__file__).parents[1]
+TRAIN_STREAM = 91  # the training tasks' trajectories, apart from the evaluation's
+DEPTHS = np.geomspace(0.3, 10.0, 40)
+POSE = ("forward", "left", "sin turn", "cos turn")  # a view's pose in frame 0's camera
+NEAR = (1.0, 120.0)  # a re-rooted example's views: at most this far (m) and turned (°)
+PAIR = ("geometric overlap", "embedding cosine", "log size ratio", "class agreement")
+
+
+def relative_pose(pose0: np.ndarray, pose: np.ndarray) -> list[float]:
+    """A pose (x, y, yaw°) in the frame of ``pose0``: metres ahead, metres left, the turn."""
+    yaw = math.radians(pose0[2])
+    dx, dy = pose[0] - pose0[0], pose[1] - pose0[1]
+    turn = math.radians(pose[2] - pose0[2])
+    return [dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw),
+            math.sin(turn), math.cos(turn)]
+
+
+def decoded(method, cache, task: int, states: list[int] | np.ndarray
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The frozen detector's (logits, boxes, embeddings), each (F, Q, ·), on ``states``."""
+    with torch.no_grad():
+        out = method.decode(method.theta(), cache.gather([task], [list(states)]), per_task=False)
+    return tuple(out[k][0].float() for k in ("logits", "boxes", "embed"))
+
+
+def inputs(logits: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor, poses: np.ndarray,
+           sim, size: int) -> dict[str, torch.Tensor]:
+    """The network's inputs for frame 0 and its views (row 0 the frame to rescore): tokens
+    (F, Q, D + C + 4 + len(POSE)), pair features (Q, (F-1)·Q, len(PAIR)), and frame 0's
+    logits and boxes."""
+    probs = logits.sigmoid()
+    pose = torch.tensor([relative_pose(poses[0], p) for p in poses], dtype=torch.float32)
+    tokens = torch.cat([embed, logits, boxes, pose[:, None].expand(-1, len(embed[0]), -1)], -1)
+    xyxy = (cxcywh_to_xyxy(boxes) * size).double()
+    area = ((xyxy[..., 2] - xyxy[..., 0]) * (xyxy[..., 3] - xyxy[..., 1])).clamp_min(1.0)
+    emb = F.normalize(embed, dim=-1)
+    pn = F.normalize(probs, dim=-1)
+    pairs = []
+    for k in range(1, len(poses)):
+        shown = torch.from_numpy(np.nan_to_num(project_boxes(
+            xyxy[0].numpy(), poses[0], poses[k], sim, size, DEPTHS), nan=-1.0))
+        geo = pairwise_iou(shown.reshape(-1, 4), xyxy[k])[0]  # (Q·Z, Q)
+        geo = geo.reshape(len(xyxy[0]), len(DEPTHS), -1).amax(1).float()  # (Q, Q)
+        pairs.append(torch.stack([geo, emb[0] @ emb[k].T,
+                                  torch.log(area[k][None] / area[0][:, None]).float(),
+                                  pn[0] @ pn[k].T], -1))
+    return {"tokens": tokens.half(), "pairs": torch.cat(pairs, 1).half(), "logits": logits[0],
+            "boxes": boxes[0]}
+
+
+def targets_of(rec, boxes0: torch.Tensor, size: int, n_classes: int, state: int = 0
+               ) -> torch.Tensor:
+    """(Q, C) 1 on each object's best-overlapping query (IoU ≥ 0.5) and class in ``state``."""
+    truth_boxes, cats, *_ = rec.file.truth(state)
+    marks, _ = frame0_marks(boxes0, np.asarray(truth_boxes, dtype=np.float32) / size,
+                            np.asarray(cats), n_classes)
+    return marks.amax(0) if len(marks) else torch.zeros(len(boxes0), n_classes)
+
+
+def examples(method, store: Store, cache, split: str, streams: list[int | None], limit: int,
+             desc: str) -> list[dict[str, torch.Tensor]]:
+    """One example a (task, trajectory stream): None is the evaluation's own trajectory."""
+    size, rows = store.image_size, []
+    n_tasks = min(limit or cache.num_tasks, cache.num_tasks)
+    for task in tqdm(range(n_tasks), desc=desc):
+        rec = store.task(split, task)
+        for s in streams:
+            rng = (trajectory_rng(method.cfg.seed, task) if s is None
+                   else trajectory_rng(method.cfg.seed, task, s))
+            states = method.rollout(cache, task, rng)
+            ex = inputs(*decoded(method, cache, task, states), rec.poses[states],
+                        method.cfg.sim, size)
+            ex["target"] = targets_of(rec, ex["boxes"], size, ex["logits"].shape[-1])
+            ex["task"] = torch.tensor(task)
+            rows.append(ex)
+    return rows
+
+
+def anchored_examples(method, store: Store, cache, split: str, per_task: int, n_views: int,
+                      limit: int, seed: int, desc: str) -> list[dict[str, torch.Tensor]]:
+    """``per_task`` examples a task, each rooted at a random state of its tree instead of
+    frame 0, with ``n_views`` other states near it (within ``NEAR`` metres and degrees) as its
+    views: every state's labels train the network, not frame 0's alone."""
+    size, rows = store.image_size, []
+    rng = np.random.default_rng([seed, TRAIN_STREAM])
+    for task in tqdm(range(min(limit or cache.num_tasks, cache.num_tasks)), desc=desc):
+        rec = store.task(split, task)
+        poses = rec.poses
+        states = np.arange(len(poses))
+        logits, boxes, embed = decoded(method, cache, task, states)
+        turn = np.abs((poses[:, None, 2] - poses[None, :, 2] + 180.0) % 360.0 - 180.0)
+        near = ((np.hypot(*(poses[:, None, :2] - poses[None, :, :2]).transpose(2, 0, 1))
+                 <= NEAR[0]) & (turn <= NEAR[1]) & ~np.eye(len(poses), dtype=bool))
+        for anchor in rng.choice(states, size=min(per_task, len(states)), replace=False):
+            pool = np.flatnonzero(near[anchor])
+            if not len(pool):
+                continue
+            views = rng.choice(pool, size=n_views, replace=len(pool) < n_views)
+            chosen = np.concatenate([[anchor], views])
+            ex = inputs(logits[chosen], boxes[chosen], embed[chosen], poses[chosen],
+                        method.cfg.sim, size)
+            ex["target"] = targets_of(rec, ex["boxes"], size, logits.shape[-1], int(anchor))
+            ex["task"] = torch.tensor(task)
+            rows.append(ex)
+    return rows
+
+
+class Fusion(nn.Module):
+    """Frame-0 queries attend to the later views' queries (and a null token), with a learned
+    per-head bias from each pair's features, then to each other; the output is added to
+    frame 0's logits (zero at the start, so the network starts at the frozen detector)."""
+
+    def __init__(self, d_token: int, n_classes: int, skip: int = 0, width: int = 64,
+                 heads: int = 4, layers: int = 2, dropout: float = 0.1) -> None:
+        super().__init__()
+        self.heads, self.layers, self.skip = heads, layers, skip
+        d_token -= skip
+        self.inp = nn.Sequential(nn.LayerNorm(d_token), nn.Linear(d_token, width))
+        self.frame = nn.Embedding(2, width)  # frame 0 or a later view
+        self.null = nn.Parameter(torch.zeros(1, 1, width))
+        self.bias = nn.Sequential(nn.Linear(len(PAIR), 32), nn.ReLU(),
+                                  nn.Linear(32, heads * layers))
+        self.cross = nn.ModuleList(nn.MultiheadAttention(width, heads, dropout, batch_first=True)
+                                   for _ in range(layers))
+        self.selfs = nn.ModuleList(nn.MultiheadAttention(width, heads, dropout, batch_first=True)
+                                   for _ in range(layers))
+        self.mlps = nn.ModuleList(nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 4 * width),
+                                                nn.GELU(), nn.Dropout(dropout),
+                                                nn.Linear(4 * width, width))
+                                  for _ in range(layers))
+        self.norms = nn.ModuleList(nn.LayerNorm(width) for _ in range(2 * layers))
+        self.out = nn.Linear(width, n_classes)
+        nn.init.zeros_(self.out.weight), nn.init.zeros_(self.out.bias)
+
+    def forward(self, tokens: torch.Tensor, pairs: torch.Tensor, views: bool = True
+                ) -> torch.Tensor:
+        """``tokens`` (B, F, Q, D), ``pairs`` (B, Q, (F-1)·Q, P) -> logit corrections (B, Q, C);
+        ``views`` False hides every later view (only the null token is left to attend to)."""
+        b, f, q, _ = tokens.shape
+        frame = self.frame(torch.tensor([0] + [1] * (f - 1)))[None, :, None]
+        x = self.inp(tokens[..., self.skip:]) + frame
+        x0, later = x[:, 0], torch.cat([self.null.expand(b, -1, -1), x[:, 1:].flatten(1, 2)], 1)
+        bias = self.bias(pairs).permute(0, 3, 1, 2)  # (B, H·layers, Q, (F-1)·Q)
+        bias = F.pad(bias, (1, 0))  # the null token: no bias
+        if not views:
+            bias = bias.clone()
+            bias[..., 1:] = -math.inf
+        for i in range(self.layers):
+            mask = bias[:, i * self.heads:(i + 1) * self.heads].reshape(b * self.heads, q, -1)
+            h = self.norms[2 * i](x0)
+            x0 = x0 + self.cross[i](h, later, later, attn_mask=mask, need_weights=False)[0]
+            h = self.norms[2 * i + 1](x0)
+            x0 = x0 + self.selfs[i](h, h, h, need_weights=False)[0]
+            x0 = x0 + self.mlps[i](x0)
+        return self.out(x0)
+
+
+def candidate_mask(logits: torch.Tensor, floor: float) -> torch.Tensor:
+    """1 on the (query, class) pairs the network may correct: frozen score ≥ ``floor``."""
+    return (logits.sigmoid() >= floor).float()
+
+
+def stack(rows: list[dict[str, torch.Tensor]], key: str) -> torch.Tensor:
+    return torch.stack([r[key] for r in rows]).float()
+
+
+def corrected(net: Fusion, rows: list[dict[str, torch.Tensor]], views: bool, floor: float
+              ) -> torch.Tensor:
+    """Frame 0's logits after the network's correction, for every example (eval mode)."""
+    net.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(rows), 64):
+            lg = stack(rows[i:i + 64], "logits")
+            delta = net(stack(rows[i:i + 64], "tokens"), stack(rows[i:i + 64], "pairs"), views)
+            out.append(lg + delta * candidate_mask(lg, floor))
+    return torch.cat(out)
+
+
+def objective(scores: torch.Tensor, target: torch.Tensor, form: str, hard: int = 256
+              ) -> torch.Tensor:
+    """The training loss of a batch's (pair) logits: the detector's focal loss per marked
+    object, or ``rank``: every marked pair against the batch's ``hard`` highest-scoring
+    unmarked ones, the logistic loss of their difference (AP ranks pairs across images)."""
+    if form == "focal":
+        return sigmoid_focal_loss(scores, target, 0.25, 2.0) / target.sum().clamp_min(1.0)
+    pos, neg = scores[target > 0], scores[target == 0]
+    if not len(pos) or not len(neg):
+        return scores.sum() * 0.0
+    neg = neg.topk(min(hard, len(neg))).values
+    return F.softplus(neg[None] - pos[:, None]).mean()
+
+
+def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: bool, epochs: int,
+          seed: int, skip: int, floor: float = 0.0, loss_form: str = "focal", batch: int = 32,
+          lr: float = 1e-3
+          ) -> tuple[list[float], list[dict]]:
+    """Fit a :class:`Fusion` (AdamW, one-cycle rate, :func:`objective` on the corrected
+    logits), scoring
+    ``score(logits)`` on the selection store after every epoch; the states of every epoch."""
+    torch.manual_seed(seed)
+    d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
+    net = Fusion(d_token, n_classes, skip)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.05)
+    steps = epochs * math.ceil(len(train_rows) / batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.1)
+    gen = torch.Generator().manual_seed(seed)
+    curve, states = [], []
+    for epoch in range(epochs):
+        net.train()
+        order, total = torch.randperm(len(train_rows), generator=gen), 0.0
+        for i in range(0, len(order), batch):
+            part = [train_rows[j] for j in order[i:i + batch].tolist()]
+            lg = stack(part, "logits")
+            keep = candidate_mask(lg, floor)
+            lg = lg + net(stack(part, "tokens"), stack(part, "pairs"), views) * keep
+            target = stack(part, "target")
+            loss = objective(lg[keep.bool()], target[keep.bool()], loss_form)
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            total += loss.detach().item() * len(part)
+        ap50 = score(corrected(net, val_rows, views, floor))
+        curve.append(ap50)
+        states.append({k: v.clone() for k, v in net.state_dict().items()})
+        print(f"  {'views' if views else 'frame 0 only'} epoch {epoch + 1}: train loss "
+              f"{total / len(train_rows):.4f}, selection AP50 {ap50:.4f}", flush=True)
+    return curve, states
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--select", default="data/cpu_val", help="the store that picks the epoch")
+    ap.add_argument("--report", default="data/cpu_holdout,data/cpu",
+                    help="stores scored once at the chosen epoch (comma-separated)")
+    ap.add_argument("--train-store", default="data/cpu")
+    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
+    ap.add_argument("--train-tasks", type=int, default=1000)
+    ap.add_argument("--train-split", default="train")
+    ap.add_argument("--anchors", choices=("frame0", "any"), default="any",
+                    help="root the training examples at frame 0 (with random trajectories) or "
+                         "at any state of the tree (with views near it)")
+    ap.add_argument("--trajectories", type=int, default=16,
+                    help="examples a training task (random trajectories, or anchors)")
+    ap.add_argument("--epochs", type=int, default=8)
+    ap.add_argument("--floor", type=float, default=0.0,
+                    help="correct (and train on) only the pairs whose frozen score is at least "
+                         "this (0: every pair)")
+    ap.add_argument("--loss", choices=("focal", "rank"), default="focal",
+                    help="focal: the detector's loss towards the labels; rank: marked pairs "
+                         "above the batch's hardest unmarked ones")
+    ap.add_argument("--embeddings", action="store_true",
+                    help="give the network the decoder embeddings too (default: logits, boxes "
+                         "and poses; the pairs' embedding cosine either way)")
+    ap.add_argument("--tasks", type=int, default=0, help="the first N tasks of each store")
+    ap.add_argument("--fit-tasks", type=int, default=200,
+                    help="also score the first N training tasks' frame 0 (how well the network "
+                         "fits what it was trained on; 0: not)")
+    ap.add_argument("--resamples", type=int, default=1000)
+    ap.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "interactron"
+                    / "view_fusion_train.pt", help="the training examples, made once (rebuilt "
+                                                  "when the options above change)")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    stores = {"select": (args.select, "test", args.tasks),
+              **{s: (s, "test", args.tasks) for s in args.report.split(",") if s}}
+    if args.fit_tasks:
+        stores["fit"] = (args.train_store, args.train_split, args.fit_tasks)
+    opened = {}
+    for name, (path, split, limit) in stores.items():
+        method, store, cache = open_checkpoint(args.detector, path, split, "view-teacher",
+                                               other_scenes=True)
+        method.eval()
+        opened[name] = (method, store, examples(method, store, cache, split, [None], limit,
+                                                f"views of {path} ({split})"), split)
+    method = opened["select"][0]
+    key = (f"{args.train_store}:{args.train_split}:{args.anchors}:"
+           f"{args.train_tasks}x{args.trajectories}")
+    if args.cache.exists() and torch.load(args.cache)["key"] == key:
+        train_rows = torch.load(args.cache)["rows"]
+    else:
+        train_store = Store(args.train_store)
+        train_cache = build_cache(method.detector, detector_of(args.detector), train_store,
+                                  args.train_split, method.cfg.train.feature_dtype)
+        if args.anchors == "frame0":
+            train_rows = examples(method, train_store, train_cache, args.train_split,
+                                  [TRAIN_STREAM + r for r in range(args.trajectories)],
+                                  args.train_tasks, "training trajectories")
+        else:
+            n_views = len(opened["select"][2][0]["tokens"]) - 1
+            train_rows = anchored_examples(method, train_store, train_cache, args.train_split,
+                                           args.trajectories, n_views, args.train_tasks,
+                                           method.cfg.seed, "training anchors")
+        args.cache.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"key": key, "rows": train_rows}, args.cache)
+    print(f"{len(train_rows)} training trajectories, "
+          f"{int(sum(r['target'].sum() for r in train_rows))} frame-0 objects marked")
+    scorers, frozen = {}, {}
+    for name, (m, store, rows, split) in opened.items():
+        gt = json.loads(store.coco_path(f"{split}_frame0").read_text())
+        boxes = stack(rows, "boxes")
+        scorers[name] = (lambda lg, gt=gt, boxes=boxes, m=m:
+                         frame0_matches(m.detector, gt, lg, boxes))
+        frozen[name] = scorers[name](stack(rows, "logits"))
+    select_rows = opened["select"][2]
+    result: dict = {"train_trajectories": len(train_rows), "rows": []}
+    d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
+    skip = 0 if args.embeddings else d_token - n_classes - 4 - len(POSE)
+    for views in (True, False):
+        curve, states = train(train_rows, select_rows,
+                              lambda lg: float(scorers["select"](lg).ap()["AP50"][0]),
+                              views, args.epochs, method.cfg.seed, skip, args.floor, args.loss)
+        best = int(np.argmax(curve))
+        net = Fusion(d_token, n_classes, skip)
+        net.load_state_dict(states[best])
+        label = "views" if views else "frame 0 only"
+        print(f"{label}: epoch {best + 1} chosen on {args.select}")
+        for name, (_, _, rows, split) in opened.items():
+            gain = paired_bootstrap(scorers[name](corrected(net, rows, views, args.floor)),
+                                    frozen[name],
+                                    args.resamples)
+            where = f"{stores[name][0]} ({split})"
+            result["rows"].append({"inputs": label, "store": where, "epoch": best + 1,
+                                   "curve": curve, **{f"{k}_gain": v for k, v in gain.items()}})
+            print(f"  {where:25s} AP50 {interval_text(gain['AP50'])}  AP "
+                  f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
+    print(f"{time.perf_counter() - t0:.0f} s")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,12 @@
+# Meta-training scenes the detector never saw: 600 tasks in scenes 0-99 of another world
+# (world_seed 1), same settings. The detector is pretrained on world 0's scenes 0-99, where it
+# is already better than on new scenes; a second stage trained on those tasks learns to
+# correct a detector that is more often right than it will be at test time.
+extends: cpu.yaml
+store: data/cpu_meta
+sim:
+  world_seed: 1
+collect:
+  n_pretrain_frames: 0
+  n_train_tasks: 600
+  n_test_tasks: 0
