@@ -109,6 +109,24 @@ def targets_of(rec, boxes0: torch.Tensor, size: int, n_classes: int, state: int 
     return marks.amax(0) if len(marks) else torch.zeros(len(boxes0), n_classes)
 
 
+def owners(rec, state: int, boxes: torch.Tensor, size: int, frame0: bool) -> torch.Tensor:
+    """(Q,) the stored instance id each query is (-1: none): in the frame to rescore, each
+    object's best-overlapping query (IoU ≥ 0.5); in a view, each query's best object."""
+    truth_boxes, _, ids, _ = rec.file.truth(state)
+    own = torch.full((len(boxes),), -1, dtype=torch.long)
+    if len(ids):
+        iou = pairwise_iou(cxcywh_to_xyxy(boxes), torch.as_tensor(
+            np.asarray(truth_boxes, dtype=np.float32) / size))[0]  # (Q, objects)
+        ids = torch.as_tensor(np.asarray(ids, dtype=np.int64))
+        if frame0:
+            best, query = iou.max(0)
+            own[query[best >= 0.5]] = ids[best >= 0.5]
+        else:
+            best, obj = iou.max(1)
+            own[best >= 0.5] = ids[obj[best >= 0.5]]
+    return own
+
+
 def examples(method, store: Store, cache, split: str, streams: list[int | None], limit: int,
              desc: str) -> list[dict[str, torch.Tensor]]:
     """One example a (task, trajectory stream): None is the evaluation's own trajectory."""
@@ -152,6 +170,9 @@ def anchored_examples(method, store: Store, cache, split: str, per_task: int, n_
             ex = inputs(logits[chosen], boxes[chosen], embed[chosen], poses[chosen],
                         method.cfg.sim, size)
             ex["target"] = targets_of(rec, ex["boxes"], size, logits.shape[-1], int(anchor))
+            own0 = owners(rec, int(anchor), boxes[anchor], size, True)
+            later = torch.cat([owners(rec, int(v), boxes[v], size, False) for v in views])
+            ex["same"] = (own0[:, None] == later[None]) & (own0[:, None] >= 0)
             ex["task"] = torch.tensor(task)
             rows.append(ex)
     return rows
@@ -162,16 +183,16 @@ class Fusion(nn.Module):
     per-head bias from each pair's features, then to each other; the output is added to
     frame 0's logits (zero at the start, so the network starts at the frozen detector)."""
 
-    def __init__(self, d_token: int, n_classes: int, skip: int = 0, width: int = 64,
-                 heads: int = 4, layers: int = 2, dropout: float = 0.1) -> None:
+    def __init__(self, d_token: int, n_classes: int, skip: int = 0, assoc: bool = False,
+                 width: int = 64, heads: int = 4, layers: int = 2, dropout: float = 0.1) -> None:
         super().__init__()
-        self.heads, self.layers, self.skip = heads, layers, skip
+        self.heads, self.layers, self.skip, self.assoc = heads, layers, skip, assoc
         d_token -= skip
         self.inp = nn.Sequential(nn.LayerNorm(d_token), nn.Linear(d_token, width))
         self.frame = nn.Embedding(2, width)  # frame 0 or a later view
         self.null = nn.Parameter(torch.zeros(1, 1, width))
         self.bias = nn.Sequential(nn.Linear(len(PAIR), 32), nn.ReLU(),
-                                  nn.Linear(32, heads * layers))
+                                  nn.Linear(32, heads * layers + int(assoc)))
         self.cross = nn.ModuleList(nn.MultiheadAttention(width, heads, dropout, batch_first=True)
                                    for _ in range(layers))
         self.selfs = nn.ModuleList(nn.MultiheadAttention(width, heads, dropout, batch_first=True)
@@ -187,12 +208,17 @@ class Fusion(nn.Module):
     def forward(self, tokens: torch.Tensor, pairs: torch.Tensor, views: bool = True
                 ) -> torch.Tensor:
         """``tokens`` (B, F, Q, D), ``pairs`` (B, Q, (F-1)·Q, P) -> logit corrections (B, Q, C);
-        ``views`` False hides every later view (only the null token is left to attend to)."""
+        ``views`` False hides every later view (only the null token is left to attend to).
+        With ``assoc``, one more output of the pair network is added to every head's bias and
+        kept in ``self.association`` (B, Q, (F-1)·Q): the logit that a pair is one object."""
         b, f, q, _ = tokens.shape
         frame = self.frame(torch.tensor([0] + [1] * (f - 1)))[None, :, None]
         x = self.inp(tokens[..., self.skip:]) + frame
         x0, later = x[:, 0], torch.cat([self.null.expand(b, -1, -1), x[:, 1:].flatten(1, 2)], 1)
-        bias = self.bias(pairs).permute(0, 3, 1, 2)  # (B, H·layers, Q, (F-1)·Q)
+        bias = self.bias(pairs).permute(0, 3, 1, 2)  # (B, H·layers [+1], Q, (F-1)·Q)
+        if self.assoc:
+            self.association = bias[:, -1]
+            bias = bias[:, :-1] + bias[:, -1:]
         bias = F.pad(bias, (1, 0))  # the null token: no bias
         if not views:
             bias = bias.clone()
@@ -244,15 +270,15 @@ def objective(scores: torch.Tensor, target: torch.Tensor, form: str, hard: int =
 
 
 def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: bool, epochs: int,
-          seed: int, skip: int, floor: float = 0.0, loss_form: str = "focal", batch: int = 32,
-          lr: float = 1e-3
+          seed: int, skip: int, floor: float = 0.0, loss_form: str = "focal", assoc: float = 0.0,
+          batch: int = 32, lr: float = 1e-3
           ) -> tuple[list[float], list[dict]]:
     """Fit a :class:`Fusion` (AdamW, one-cycle rate, :func:`objective` on the corrected
     logits), scoring
     ``score(logits)`` on the selection store after every epoch; the states of every epoch."""
     torch.manual_seed(seed)
     d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
-    net = Fusion(d_token, n_classes, skip)
+    net = Fusion(d_token, n_classes, skip, assoc > 0)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.05)
     steps = epochs * math.ceil(len(train_rows) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.1)
@@ -268,6 +294,9 @@ def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: boo
             lg = lg + net(stack(part, "tokens"), stack(part, "pairs"), views) * keep
             target = stack(part, "target")
             loss = objective(lg[keep.bool()], target[keep.bool()], loss_form)
+            if assoc > 0 and views:  # the association's own loss, on the instance ids
+                loss = loss + assoc * F.binary_cross_entropy_with_logits(
+                    net.association, stack(part, "same"))
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -303,6 +332,10 @@ def main() -> None:
     ap.add_argument("--loss", choices=("focal", "rank"), default="focal",
                     help="focal: the detector's loss towards the labels; rank: marked pairs "
                          "above the batch's hardest unmarked ones")
+    ap.add_argument("--assoc", type=float, default=0.0,
+                    help="weight of an auxiliary loss teaching one bias of the pair network "
+                         "which pairs are one object (the training trees' instance ids; 0: "
+                         "none)")
     ap.add_argument("--embeddings", action="store_true",
                     help="give the network the decoder embeddings too (default: logits, boxes "
                          "and poses; the pairs' embedding cosine either way)")
@@ -331,7 +364,7 @@ def main() -> None:
                                                 f"views of {path} ({split})"), split)
     method = opened["select"][0]
     key = (f"{args.train_store}:{args.train_split}:{args.anchors}:"
-           f"{args.train_tasks}x{args.trajectories}")
+           f"{args.train_tasks}x{args.trajectories}" + (":same" if args.assoc else ""))
     if args.cache.exists() and torch.load(args.cache)["key"] == key:
         train_rows = torch.load(args.cache)["rows"]
     else:
@@ -365,9 +398,10 @@ def main() -> None:
     for views in (True, False):
         curve, states = train(train_rows, select_rows,
                               lambda lg: float(scorers["select"](lg).ap()["AP50"][0]),
-                              views, args.epochs, method.cfg.seed, skip, args.floor, args.loss)
+                              views, args.epochs, method.cfg.seed, skip, args.floor, args.loss,
+                              args.assoc)
         best = int(np.argmax(curve))
-        net = Fusion(d_token, n_classes, skip)
+        net = Fusion(d_token, n_classes, skip, args.assoc > 0)
         net.load_state_dict(states[best])
         label = "views" if views else "frame 0 only"
         print(f"{label}: epoch {best + 1} chosen on {args.select}")

@@ -57,3 +57,16 @@ def test_the_rank_objective_falls_as_the_marked_pairs_rise_above_the_others() ->
     assert above < 0.05 < 1.0 < below
     focal = objective(torch.tensor([-2.0, 1.0, 0.5, -1.0]), target, "focal")
     assert focal > objective(torch.tensor([4.0, -3.0, -3.0, 5.0]), target, "focal") * 10
+
+
+def test_the_association_output_is_one_logit_a_pair_and_biases_the_attention() -> None:
+    torch.manual_seed(0)
+    net = Fusion(D, C, assoc=True).eval()
+    torch.nn.init.normal_(net.out.weight)
+    tokens, pairs = batch(0)
+    with torch.no_grad():
+        before = net(tokens, pairs)
+        assert net.association.shape == (2, Q, 2 * Q)
+        net.bias[-1].bias[-1] += 5.0  # raise only the association channel
+        after = net(tokens, pairs)
+    assert (before - after).abs().max() > 1e-4
