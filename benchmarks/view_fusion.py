@@ -274,8 +274,8 @@ def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: boo
           batch: int = 32, lr: float = 1e-3
           ) -> tuple[list[float], list[dict]]:
     """Fit a :class:`Fusion` (AdamW, one-cycle rate, :func:`objective` on the corrected
-    logits), scoring
-    ``score(logits)`` on the selection store after every epoch; the states of every epoch."""
+    logits), scoring ``score(logits)`` on the selection store after every epoch; returns the
+    scores and the network's state after every epoch."""
     torch.manual_seed(seed)
     d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
     net = Fusion(d_token, n_classes, skip, assoc > 0)
@@ -349,6 +349,8 @@ def main() -> None:
                                                   "when the options above change)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
+    if args.assoc and args.anchors == "frame0":
+        ap.error("--assoc needs --anchors any (its labels are made with the re-rooted examples)")
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     stores = {"select": (args.select, "test", args.tasks),
@@ -365,8 +367,9 @@ def main() -> None:
     method = opened["select"][0]
     key = (f"{args.train_store}:{args.train_split}:{args.anchors}:"
            f"{args.train_tasks}x{args.trajectories}" + (":same" if args.assoc else ""))
-    if args.cache.exists() and torch.load(args.cache)["key"] == key:
-        train_rows = torch.load(args.cache)["rows"]
+    saved = torch.load(args.cache) if args.cache.exists() else {}
+    if saved.get("key") == key:
+        train_rows = saved["rows"]
     else:
         train_store = Store(args.train_store)
         train_cache = build_cache(method.detector, detector_of(args.detector), train_store,
