@@ -1,7 +1,8 @@
 # Meta-training scenes the detector never saw: 600 tasks in scenes 0-99 of another world
 # (world_seed 1), same settings. The detector is pretrained on world 0's scenes 0-99, where it
-# is already better than on new scenes; a second stage trained on those tasks learns to
+# is already better than on new scenes, so a second stage trained on those tasks may learn to
 # correct a detector that is more often right than it will be at test time.
+# benchmarks/view_fusion.py --train-store data/cpu_meta tests this (docs/headroom.md (e)).
 extends: cpu.yaml
 store: data/cpu_meta
 sim:
