@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.stats import rankdata
 from torch import nn
 from tqdm import tqdm
 
@@ -68,18 +69,34 @@ def relative_pose(pose0: np.ndarray, pose: np.ndarray) -> list[float]:
 
 
 def decoded(method, cache, task: int, states: list[int] | np.ndarray
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The frozen detector's (logits, boxes, embeddings), each (F, Q, ·), on ``states``."""
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The frozen detector's (logits, boxes, embeddings), each (F, Q, ·), on ``states``, and
+    their encoder memory (F, L, d)."""
+    frames = cache.gather([task], [list(states)])
     with torch.no_grad():
-        out = method.decode(method.theta(), cache.gather([task], [list(states)]), per_task=False)
-    return tuple(out[k][0].float() for k in ("logits", "boxes", "embed"))
+        out = method.decode(method.theta(), frames, per_task=False)
+    return (*(out[k][0].float() for k in ("logits", "boxes", "embed")), frames.memory[0])
+
+
+def box_appearance(memory: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """(F, Q, d) unit mean encoder feature of the grid cells whose centres fall in each box
+    (cxcywh, normalised; the nearest cell where none does): what the box looks like."""
+    side = math.isqrt(memory.shape[1])
+    centre = (torch.arange(side, dtype=torch.float32) + 0.5) / side
+    cy, cx = torch.meshgrid(centre, centre, indexing="ij")  # row-major, as the memory
+    cells = torch.stack([cx.reshape(-1), cy.reshape(-1)], -1)  # (L, 2)
+    off = (cells[None, None] - boxes[..., None, :2]).abs()  # (F, Q, L, 2)
+    inside = (off <= boxes[..., None, 2:] / 2).all(-1).float()
+    nearest = F.one_hot((off ** 2).sum(-1).argmin(-1), len(cells)).float()
+    weight = torch.where(inside.sum(-1, keepdim=True) > 0, inside, nearest)
+    return F.normalize(weight @ memory.float() / weight.sum(-1, keepdim=True), dim=-1)
 
 
 def inputs(logits: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor, poses: np.ndarray,
-           sim, size: int) -> dict[str, torch.Tensor]:
+           sim, size: int, memory: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The network's inputs for frame 0 and its views (row 0 the frame to rescore): tokens
-    (F, Q, D + C + 4 + len(POSE)), pair features (Q, (F-1)·Q, len(PAIR)), and frame 0's
-    logits and boxes."""
+    (F, Q, D + C + 4 + len(POSE)), pair features (Q, (F-1)·Q, len(PAIR), one more with
+    ``memory``: the boxes' appearance cosine), and frame 0's logits and boxes."""
     probs = logits.sigmoid()
     pose = torch.tensor([relative_pose(poses[0], p) for p in poses], dtype=torch.float32)
     tokens = torch.cat([embed, logits, boxes, pose[:, None].expand(-1, len(embed[0]), -1)], -1)
@@ -87,15 +104,16 @@ def inputs(logits: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor, poses
     area = ((xyxy[..., 2] - xyxy[..., 0]) * (xyxy[..., 3] - xyxy[..., 1])).clamp_min(1.0)
     emb = F.normalize(embed, dim=-1)
     pn = F.normalize(probs, dim=-1)
+    look = box_appearance(memory, boxes) if memory is not None else None
     pairs = []
     for k in range(1, len(poses)):
         shown = torch.from_numpy(np.nan_to_num(project_boxes(
             xyxy[0].numpy(), poses[0], poses[k], sim, size, DEPTHS), nan=-1.0))
         geo = pairwise_iou(shown.reshape(-1, 4), xyxy[k])[0]  # (Q·Z, Q)
         geo = geo.reshape(len(xyxy[0]), len(DEPTHS), -1).amax(1).float()  # (Q, Q)
-        pairs.append(torch.stack([geo, emb[0] @ emb[k].T,
-                                  torch.log(area[k][None] / area[0][:, None]).float(),
-                                  pn[0] @ pn[k].T], -1))
+        pair = [geo, emb[0] @ emb[k].T, torch.log(area[k][None] / area[0][:, None]).float(),
+                pn[0] @ pn[k].T] + ([look[0] @ look[k].T] if look is not None else [])
+        pairs.append(torch.stack(pair, -1))
     return {"tokens": tokens.half(), "pairs": torch.cat(pairs, 1).half(), "logits": logits[0],
             "boxes": boxes[0]}
 
@@ -128,7 +146,7 @@ def owners(rec, state: int, boxes: torch.Tensor, size: int, frame0: bool) -> tor
 
 
 def examples(method, store: Store, cache, split: str, streams: list[int | None], limit: int,
-             desc: str) -> list[dict[str, torch.Tensor]]:
+             desc: str, appearance: bool = False) -> list[dict[str, torch.Tensor]]:
     """One example a (task, trajectory stream): None is the evaluation's own trajectory."""
     size, rows = store.image_size, []
     n_tasks = min(limit or cache.num_tasks, cache.num_tasks)
@@ -138,8 +156,9 @@ def examples(method, store: Store, cache, split: str, streams: list[int | None],
             rng = (trajectory_rng(method.cfg.seed, task) if s is None
                    else trajectory_rng(method.cfg.seed, task, s))
             states = method.rollout(cache, task, rng)
-            ex = inputs(*decoded(method, cache, task, states), rec.poses[states],
-                        method.cfg.sim, size)
+            logits, boxes, embed, memory = decoded(method, cache, task, states)
+            ex = inputs(logits, boxes, embed, rec.poses[states], method.cfg.sim, size,
+                        memory if appearance else None)
             ex["target"] = targets_of(rec, ex["boxes"], size, ex["logits"].shape[-1])
             ex["task"] = torch.tensor(task)
             rows.append(ex)
@@ -147,7 +166,8 @@ def examples(method, store: Store, cache, split: str, streams: list[int | None],
 
 
 def anchored_examples(method, store: Store, cache, split: str, per_task: int, n_views: int,
-                      limit: int, seed: int, desc: str) -> list[dict[str, torch.Tensor]]:
+                      limit: int, seed: int, desc: str, appearance: bool = False
+                      ) -> list[dict[str, torch.Tensor]]:
     """``per_task`` examples a task, each rooted at a random state of its tree instead of
     frame 0, with ``n_views`` other states near it (within ``NEAR`` metres and degrees) as its
     views: every state's labels train the network, not frame 0's alone."""
@@ -157,7 +177,7 @@ def anchored_examples(method, store: Store, cache, split: str, per_task: int, n_
         rec = store.task(split, task)
         poses = rec.poses
         states = np.arange(len(poses))
-        logits, boxes, embed = decoded(method, cache, task, states)
+        logits, boxes, embed, memory = decoded(method, cache, task, states)
         turn = np.abs((poses[:, None, 2] - poses[None, :, 2] + 180.0) % 360.0 - 180.0)
         near = ((np.hypot(*(poses[:, None, :2] - poses[None, :, :2]).transpose(2, 0, 1))
                  <= NEAR[0]) & (turn <= NEAR[1]) & ~np.eye(len(poses), dtype=bool))
@@ -168,7 +188,7 @@ def anchored_examples(method, store: Store, cache, split: str, per_task: int, n_
             views = rng.choice(pool, size=n_views, replace=len(pool) < n_views)
             chosen = np.concatenate([[anchor], views])
             ex = inputs(logits[chosen], boxes[chosen], embed[chosen], poses[chosen],
-                        method.cfg.sim, size)
+                        method.cfg.sim, size, memory[chosen] if appearance else None)
             ex["target"] = targets_of(rec, ex["boxes"], size, logits.shape[-1], int(anchor))
             own0 = owners(rec, int(anchor), boxes[anchor], size, True)
             later = torch.cat([owners(rec, int(v), boxes[v], size, False) for v in views])
@@ -184,14 +204,15 @@ class Fusion(nn.Module):
     frame 0's logits (zero at the start, so the network starts at the frozen detector)."""
 
     def __init__(self, d_token: int, n_classes: int, skip: int = 0, assoc: bool = False,
-                 width: int = 64, heads: int = 4, layers: int = 2, dropout: float = 0.1) -> None:
+                 n_pair: int = len(PAIR), width: int = 64, heads: int = 4, layers: int = 2,
+                 dropout: float = 0.1) -> None:
         super().__init__()
         self.heads, self.layers, self.skip, self.assoc = heads, layers, skip, assoc
         d_token -= skip
         self.inp = nn.Sequential(nn.LayerNorm(d_token), nn.Linear(d_token, width))
         self.frame = nn.Embedding(2, width)  # frame 0 or a later view
         self.null = nn.Parameter(torch.zeros(1, 1, width))
-        self.bias = nn.Sequential(nn.Linear(len(PAIR), 32), nn.ReLU(),
+        self.bias = nn.Sequential(nn.Linear(n_pair, 32), nn.ReLU(),
                                   nn.Linear(32, heads * layers + int(assoc)))
         self.cross = nn.ModuleList(nn.MultiheadAttention(width, heads, dropout, batch_first=True)
                                    for _ in range(layers))
@@ -238,6 +259,29 @@ def candidate_mask(logits: torch.Tensor, floor: float) -> torch.Tensor:
     return (logits.sigmoid() >= floor).float()
 
 
+def auc(same: np.ndarray, score: np.ndarray) -> float:
+    """The chance that a random same-object pair scores above a random other pair."""
+    r, n1 = rankdata(score), int(same.sum())
+    return float((r[same].sum() - n1 * (n1 + 1) / 2) / (n1 * (len(same) - n1)))
+
+
+def feature_auc(rows: list[dict[str, torch.Tensor]], n: int = 3000) -> dict[str, dict]:
+    """How well each pair feature alone tells the same object (the instance ids) from another,
+    over all pairs of the first ``n`` examples and over the geometric candidates only (overlap
+    ≥ 0.3 at some depth), where the association is hard."""
+    pairs = torch.cat([r["pairs"].float().reshape(-1, r["pairs"].shape[-1]) for r in rows[:n]])
+    same = torch.cat([r["same"].reshape(-1) for r in rows[:n]]).numpy().astype(bool)
+    names = (*PAIR, "appearance cosine")[:pairs.shape[1]]
+    out = {}
+    for part, keep in (("all pairs", np.ones(len(same), dtype=bool)),
+                       ("geometric candidates", pairs[:, 0].numpy() >= 0.3)):
+        out[part] = {"pairs": int(keep.sum()), "same": float(same[keep].mean()),
+                     **{k: auc(same[keep], pairs[keep, i].numpy()) for i, k in enumerate(names)}}
+        print(f"{part}: {int(keep.sum())} pairs, {same[keep].mean():.2%} the same object; AUC "
+              + ", ".join(f"{k} {out[part][k]:.3f}" for k in names))
+    return out
+
+
 def stack(rows: list[dict[str, torch.Tensor]], key: str) -> torch.Tensor:
     return torch.stack([r[key] for r in rows]).float()
 
@@ -278,7 +322,7 @@ def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: boo
     scores and the network's state after every epoch."""
     torch.manual_seed(seed)
     d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
-    net = Fusion(d_token, n_classes, skip, assoc > 0)
+    net = Fusion(d_token, n_classes, skip, assoc > 0, train_rows[0]["pairs"].shape[-1])
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.05)
     steps = epochs * math.ceil(len(train_rows) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.1)
@@ -336,6 +380,9 @@ def main() -> None:
                     help="weight of an auxiliary loss teaching one bias of the pair network "
                          "which pairs are one object (the training trees' instance ids; 0: "
                          "none)")
+    ap.add_argument("--appearance", action="store_true",
+                    help="one more pair feature: the cosine of the encoder features under the "
+                         "two boxes")
     ap.add_argument("--embeddings", action="store_true",
                     help="give the network the decoder embeddings too (default: logits, boxes "
                          "and poses; the pairs' embedding cosine either way)")
@@ -363,10 +410,12 @@ def main() -> None:
                                                other_scenes=True)
         method.eval()
         opened[name] = (method, store, examples(method, store, cache, split, [None], limit,
-                                                f"views of {path} ({split})"), split)
+                                                f"views of {path} ({split})", args.appearance),
+                        split)
     method = opened["select"][0]
     key = (f"{args.train_store}:{args.train_split}:{args.anchors}:"
-           f"{args.train_tasks}x{args.trajectories}" + (":same" if args.assoc else ""))
+           f"{args.train_tasks}x{args.trajectories}" + (":same" if args.assoc else "")
+           + (":look" if args.appearance else ""))
     saved = torch.load(args.cache) if args.cache.exists() else {}
     if saved.get("key") == key:
         train_rows = saved["rows"]
@@ -377,12 +426,12 @@ def main() -> None:
         if args.anchors == "frame0":
             train_rows = examples(method, train_store, train_cache, args.train_split,
                                   [TRAIN_STREAM + r for r in range(args.trajectories)],
-                                  args.train_tasks, "training trajectories")
+                                  args.train_tasks, "training trajectories", args.appearance)
         else:
             n_views = len(opened["select"][2][0]["tokens"]) - 1
             train_rows = anchored_examples(method, train_store, train_cache, args.train_split,
                                            args.trajectories, n_views, args.train_tasks,
-                                           method.cfg.seed, "training anchors")
+                                           method.cfg.seed, "training anchors", args.appearance)
         args.cache.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"key": key, "rows": train_rows}, args.cache)
     print(f"{len(train_rows)} training trajectories, "
@@ -396,6 +445,8 @@ def main() -> None:
         frozen[name] = scorers[name](stack(rows, "logits"))
     select_rows = opened["select"][2]
     result: dict = {"train_trajectories": len(train_rows), "rows": []}
+    if args.assoc:
+        result["feature_auc"] = feature_auc(train_rows)
     d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
     skip = 0 if args.embeddings else d_token - n_classes - 4 - len(POSE)
     for views in (True, False):
@@ -404,7 +455,7 @@ def main() -> None:
                               views, args.epochs, method.cfg.seed, skip, args.floor, args.loss,
                               args.assoc)
         best = int(np.argmax(curve))
-        net = Fusion(d_token, n_classes, skip, args.assoc > 0)
+        net = Fusion(d_token, n_classes, skip, args.assoc > 0, train_rows[0]["pairs"].shape[-1])
         net.load_state_dict(states[best])
         label = "views" if views else "frame 0 only"
         print(f"{label}: epoch {best + 1} chosen on {args.select}")

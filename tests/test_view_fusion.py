@@ -11,7 +11,15 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-from view_fusion import PAIR, Fusion, candidate_mask, objective, relative_pose
+from view_fusion import (
+    PAIR,
+    Fusion,
+    auc,
+    box_appearance,
+    candidate_mask,
+    objective,
+    relative_pose,
+)
 
 Q, C, D = 5, 3, 7  # queries, classes, token width
 
@@ -70,3 +78,23 @@ def test_the_association_output_is_one_logit_a_pair_and_biases_the_attention() -
         net.bias[-1].bias[-1] += 5.0  # raise only the association channel
         after = net(tokens, pairs)
     assert (before - after).abs().max() > 1e-4
+
+
+def test_box_appearance_averages_the_cells_under_the_box() -> None:
+    memory = torch.zeros(1, 16, 2)  # a 4 x 4 grid, row-major
+    memory[0, :, 0] = 1.0
+    memory[0, [0, 1, 4, 5], 1] = 3.0  # the top-left quarter looks different
+    boxes = torch.tensor([[[0.25, 0.25, 0.5, 0.5], [0.75, 0.75, 0.5, 0.5],
+                           [0.9, 0.1, 0.01, 0.01]]])  # top-left, bottom-right, a tiny one
+    look = box_appearance(memory, boxes)
+    torch.testing.assert_close(look[0, 0], torch.nn.functional.normalize(
+        torch.tensor([1.0, 3.0]), dim=0))
+    torch.testing.assert_close(look[0, 1], torch.tensor([1.0, 0.0]))
+    torch.testing.assert_close(look[0, 2], torch.tensor([1.0, 0.0]))  # its nearest cell
+
+
+def test_auc_is_the_chance_a_same_pair_outranks_another() -> None:
+    same = np.array([True, False, True, False])
+    assert auc(same, np.array([0.9, 0.1, 0.8, 0.2])) == 1.0
+    assert auc(same, np.array([0.1, 0.9, 0.2, 0.8])) == 0.0
+    assert auc(same, np.array([0.9, 0.5, 0.1, 0.5])) == 0.5
