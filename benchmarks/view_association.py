@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import frame0_marks, frame0_matches, view_step
+from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, view_step
 
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
@@ -43,13 +43,11 @@ from interactron.metrics import (
     trajectory_rng,
 )
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
-from interactron.sim.camera import project_boxes
 from interactron.stats import Matches, interval_text, paired_bootstrap
 
 ROOT = Path(__file__).parents[1]
 TRAIN_STREAM = 77  # the training tasks' trajectories, apart from the evaluation's
 CANDIDATE = 0.02  # frame-0 queries of the detection's class at least this confident
-DEPTHS = np.geomspace(0.3, 10.0, 40)
 FEATURES = ("frame-0 score", "later score", "top query of the class", "rank in the class",
             "geometric overlap", "best geometric overlap", "queries overlapping",
             "embedding cosine", "size ratio", "frame-0 size", "margin to its best class",
@@ -74,8 +72,7 @@ def candidates(probs: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor,
         dets_q, dets_c = torch.nonzero(probs[k] >= threshold, as_tuple=True)
         if not len(dets_q):
             continue
-        shown = torch.from_numpy(np.nan_to_num(project_boxes(
-            xyxy[0].numpy(), poses[0], poses[k], sim, size, DEPTHS), nan=-1.0))  # (Q, Z, 4)
+        overlaps = depth_overlaps(xyxy[0], xyxy[k], poses[0], poses[k], sim, size)  # (Q, Q, Z)
         rel = poses[k] - poses[0]
         turn = abs((rel[2] + 180.0) % 360.0 - 180.0) / 30.0
         shift = float(np.hypot(rel[0], rel[1]))
@@ -83,8 +80,7 @@ def candidates(probs: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor,
             cand = torch.nonzero(probs[0][:, c] >= CANDIDATE)[:, 0]
             if not len(cand):
                 continue
-            iou = pairwise_iou(shown[cand].reshape(-1, 4), xyxy[k, qk][None])[0]
-            geo = iou.reshape(len(cand), len(DEPTHS)).amax(1).float()
+            geo = overlaps[cand, qk].amax(1).float()
             p0 = probs[0][cand, c]
             best0 = int(probs[0][:, c].argmax())
             dup = pairwise_iou(xyxy[0][cand], xyxy[0][best0][None])[0][:, 0].float()

@@ -48,6 +48,17 @@ from interactron.stats import Matches, interval_text, paired_bootstrap
 ROOT = Path(__file__).parents[1]
 BOOST = 2.0  # logits added to a marked pair by ``rescore``
 LRS = (0.001, 0.003, 0.01)  # the step's sizes (the view teacher's own: 0.003)
+DEPTHS = np.geomspace(0.3, 10.0, 40)  # the camera depths a frame-0 box is tried at (m)
+
+
+def depth_overlaps(xyxy0: torch.Tensor, xyxy_k: torch.Tensor, pose0: np.ndarray,
+                   pose_k: np.ndarray, sim, size: int) -> torch.Tensor:
+    """(Q0, Qk, Z) IoU of each frame-0 pixel box, stood upright at each of ``DEPTHS`` and seen
+    from ``pose_k``, with each box of view k (0 where the rectangle falls behind the camera)."""
+    shown = torch.from_numpy(np.nan_to_num(project_boxes(
+        xyxy0.double().numpy(), pose0, pose_k, sim, size, DEPTHS), nan=-1.0))  # (Q0, Z, 4)
+    iou = pairwise_iou(shown.reshape(-1, 4), xyxy_k.double())[0]  # (Q0·Z, Qk)
+    return iou.reshape(len(xyxy0), len(DEPTHS), -1).transpose(1, 2)
 
 
 def frame0_marks(boxes: torch.Tensor, truth_boxes: np.ndarray, cats: np.ndarray,
@@ -75,22 +86,19 @@ def geometric_marks(probs: torch.Tensor, boxes: torch.Tensor, poses: np.ndarray,
     labels): see the module docstring. ``probs`` (F, Q, C), ``boxes`` (F, Q, 4) cxcywh;
     ``band``: the depths tried for a box, as fractions of its :func:`floor_depth` (None:
     all of them)."""
-    depths = np.geomspace(0.3, 10.0, 40)
     xyxy = (cxcywh_to_xyxy(boxes) * size).double()
-    allowed = torch.ones(len(xyxy[0]), len(depths), dtype=torch.bool)
+    allowed = torch.ones(len(xyxy[0]), len(DEPTHS), dtype=torch.bool)
     if band is not None:
         fd = floor_depth(xyxy[0].numpy(), sim, size)[:, None]
-        allowed = torch.from_numpy((depths >= band[0] * fd) & (depths <= band[1] * fd))
+        allowed = torch.from_numpy((fd * band[0] <= DEPTHS) & (fd * band[1] >= DEPTHS))
     marks = torch.zeros_like(probs[0])
     for k in range(1, len(probs)):
         queries, classes = torch.nonzero(probs[k] >= threshold, as_tuple=True)
         if not len(queries):
             continue
-        moved = project_boxes(xyxy[0].numpy(), poses[0], poses[k], sim, size, depths)
-        shown = torch.from_numpy(np.nan_to_num(moved, nan=-1.0))  # (Q, Z, 4)
+        iou = depth_overlaps(xyxy[0], xyxy[k], poses[0], poses[k], sim, size)  # (Q, Q, Z)
         for q, c in zip(queries.tolist(), classes.tolist(), strict=True):
-            iou = pairwise_iou(shown.reshape(-1, 4), xyxy[k, q][None])[0]
-            overlap = (iou.reshape(shown.shape[:2]) * allowed).amax(1)  # (Q,) at best depth
+            overlap = (iou[:, q] * allowed).amax(1)  # (Q,) at the best depth
             ok = (overlap >= 0.3) & (probs[0][:, c] >= 0.05)
             if ok.any():
                 marks[int(torch.where(ok, probs[0][:, c], -1.0).argmax()), c] = 1.0

@@ -40,7 +40,7 @@ from torch import nn
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import frame0_marks, frame0_matches
+from view_ceiling import depth_overlaps, frame0_marks, frame0_matches
 
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
@@ -48,12 +48,10 @@ from interactron.data.store import Store
 from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
 from interactron.models.detr.criterion import sigmoid_focal_loss
-from interactron.sim.camera import project_boxes
 from interactron.stats import interval_text, paired_bootstrap
 
 ROOT = Path(__file__).parents[1]
 TRAIN_STREAM = 91  # the training tasks' trajectories, apart from the evaluation's
-DEPTHS = np.geomspace(0.3, 10.0, 40)
 POSE = ("forward", "left", "sin turn", "cos turn")  # a view's pose in frame 0's camera
 NEAR = (1.0, 120.0)  # a re-rooted example's views: at most this far (m) and turned (°)
 PAIR = ("geometric overlap", "embedding cosine", "log size ratio", "class agreement")
@@ -107,10 +105,7 @@ def inputs(logits: torch.Tensor, boxes: torch.Tensor, embed: torch.Tensor, poses
     look = box_appearance(memory, boxes) if memory is not None else None
     pairs = []
     for k in range(1, len(poses)):
-        shown = torch.from_numpy(np.nan_to_num(project_boxes(
-            xyxy[0].numpy(), poses[0], poses[k], sim, size, DEPTHS), nan=-1.0))
-        geo = pairwise_iou(shown.reshape(-1, 4), xyxy[k])[0]  # (Q·Z, Q)
-        geo = geo.reshape(len(xyxy[0]), len(DEPTHS), -1).amax(1).float()  # (Q, Q)
+        geo = depth_overlaps(xyxy[0], xyxy[k], poses[0], poses[k], sim, size).amax(-1).float()
         pair = [geo, emb[0] @ emb[k].T, torch.log(area[k][None] / area[0][:, None]).float(),
                 pn[0] @ pn[k].T] + ([look[0] @ look[k].T] if look is not None else [])
         pairs.append(torch.stack(pair, -1))
