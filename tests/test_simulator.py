@@ -71,6 +71,24 @@ def test_box_of_a_known_object_matches_its_projection(sim: BulletSimulator) -> N
     assert more_cut.areas[0] < cut.areas[0]
 
 
+def test_depth_is_the_distance_along_the_view_axis(sim: BulletSimulator) -> None:
+    """The depth frame: the cube's front face 2 - side/2 ahead of a level camera, and with the
+    camera pitched down, the floor under the image's bottom row where floor_depth puts it."""
+    from interactron.sim.camera import floor_depth
+
+    _, side = _single_box_scene(sim)
+    obs = sim.observe()
+    x0, y0, x1, y1 = obs.boxes[0].astype(int)
+    assert obs.depth is not None and obs.depth.shape == obs.rgb.shape[:2]
+    face = obs.depth[y0 + 2:y1 - 2, x0 + 2:x1 - 2]
+    assert np.allclose(face, 2.0 - side / 2, atol=0.01), (face.min(), face.max())
+    assert obs.depth[(y0 + y1) // 2, x0 - 3] > 2.4  # beside it: the free floor is 2.5 m deep
+    _single_box_scene(sim, pitch=-30.0)
+    depth, w = sim.observe().depth, sim.cfg.image_size
+    bottom = np.array([[w / 2 - 0.5, w - 2.0, w / 2 + 0.5, w - 0.5]])  # row w-1's centre
+    assert depth[w - 1, w // 2] == pytest.approx(floor_depth(bottom, sim.cfg, w)[0], rel=0.01)
+
+
 def test_rendering_is_deterministic_within_and_across_processes(sim: BulletSimulator) -> None:
     sim.cfg.camera_pitch_deg = -20.0
     sim.reset(4, 11)

@@ -65,7 +65,9 @@ class Observation:
     """One egocentric frame and its ground truth.
 
     ``boxes`` are ``[x0, y0, x1, y1]`` pixel edges (x1, y1 exclusive) around the *visible*
-    pixels of each object; ``categories`` index the simulator's category list.
+    pixels of each object; ``categories`` index the simulator's category list. ``depth`` is a
+    depth sensor's frame where the backend renders one (the embedded one does; collection
+    does not store it).
     """
 
     rgb: np.ndarray  # (H, W, 3) uint8
@@ -73,6 +75,7 @@ class Observation:
     categories: np.ndarray  # (N,) int64
     instance_ids: np.ndarray  # (N,) int64, stable within a scene
     areas: np.ndarray  # (N,) int64, visible pixel counts
+    depth: np.ndarray | None = None  # (H, W) float32 camera depth (m, along the view axis)
 
     @property
     def num_objects(self) -> int:

@@ -252,7 +252,7 @@ class BulletSimulator:
                                     (0, 0, 1))
         hidden = self._hide_unseen(pose) if self.cull and not cfg.shadows else []
         az = plan.light["azimuth"]
-        _, _, rgba, _, seg = pb.getCameraImage(
+        _, _, rgba, zbuf, seg = pb.getCameraImage(
             size, size, view, self._proj, renderer=pb.ER_TINY_RENDERER,
             shadow=int(cfg.shadows), lightDirection=(math.cos(az), math.sin(az), 2.0),
             lightColor=plan.light["colour"], lightDistance=5.0,
@@ -269,7 +269,9 @@ class BulletSimulator:
         inst = self._uid_instance[np.clip(seg + 1, 0, len(self._uid_instance) - 1)]
         boxes, cats, ids, areas = boxes_from_segmentation(inst, self._instance_category,
                                                           cfg.min_box_area)
-        return Observation(np.ascontiguousarray(rgb), boxes, cats, ids, areas)
+        zbuf = np.asarray(zbuf, np.float64).reshape(size, size)  # OpenGL's [0, 1] z buffer
+        depth = (FAR * NEAR / (FAR - (FAR - NEAR) * zbuf)).astype(np.float32)
+        return Observation(np.ascontiguousarray(rgb), boxes, cats, ids, areas, depth)
 
     def _hide_unseen(self, pose: Pose) -> list[tuple[int, tuple, tuple]]:
         """Move objects wholly outside the view frustum out of the renderer's way.
