@@ -162,8 +162,26 @@ def geometric_marks(probs: torch.Tensor, boxes: torch.Tensor, poses: np.ndarray,
     return marks
 
 
+def owners(rec, state: int, boxes: torch.Tensor, size: int, frame0: bool) -> torch.Tensor:
+    """(Q,) the stored instance id each query is (-1: none): in the frame to rescore, each
+    object's best-overlapping query (IoU ≥ 0.5); in a view, each query's best object."""
+    truth_boxes, _, ids, _ = rec.file.truth(state)
+    own = torch.full((len(boxes),), -1, dtype=torch.long)
+    if len(ids):
+        iou = pairwise_iou(cxcywh_to_xyxy(boxes), torch.as_tensor(
+            np.asarray(truth_boxes, dtype=np.float32) / size))[0]  # (Q, objects)
+        ids = torch.as_tensor(np.asarray(ids, dtype=np.int64))
+        if frame0:
+            best, query = iou.max(0)
+            own[query[best >= 0.5]] = ids[best >= 0.5]
+        else:
+            best, obj = iou.max(1)
+            own[best >= 0.5] = ids[obj[best >= 0.5]]
+    return own
+
+
 def associated_marks(probs: torch.Tensor, boxes: torch.Tensor, rec, states: list[int],
-                     boxes0: torch.Tensor, threshold: float) -> torch.Tensor:
+                     boxes0: torch.Tensor, threshold: float, size: int) -> torch.Tensor:
     """(Q, C) frame-0 marks through a perfect association but the detector's own classes:
     each later detection scoring ≥ ``threshold`` on a stored object (IoU ≥ 0.5, any class)
     marks, with its own class, the frame-0 query that best covers the same object (by instance
@@ -173,20 +191,14 @@ def associated_marks(probs: torch.Tensor, boxes: torch.Tensor, rec, states: list
     truth0, _, ids0, _ = rec.file.truth(0)
     if not len(ids0):
         return marks
-    scale = float(rec.attrs["image_size"])
     iou0 = pairwise_iou(cxcywh_to_xyxy(boxes0), torch.as_tensor(
-        np.asarray(truth0, dtype=np.float32) / scale))[0]  # (Q, objects)
-    best, query = iou0.max(0)
+        np.asarray(truth0, dtype=np.float32) / size))[0]  # (Q, objects)
+    best, query = iou0.max(0)  # (two objects may share a query: both then mark it)
     where = {int(i): int(q) for i, b, q in zip(ids0, best, query, strict=True) if b >= 0.5}
     for k, state in enumerate(states[1:], 1):
-        truth, _, ids, _ = rec.file.truth(state)
-        if not len(ids):
-            continue
-        iou = pairwise_iou(cxcywh_to_xyxy(boxes[k]), torch.as_tensor(
-            np.asarray(truth, dtype=np.float32) / scale))[0]  # (Q, objects of view k)
-        cover, obj = iou.max(1)
+        seen = owners(rec, state, boxes[k], size, False)
         for q, c in torch.nonzero(probs[k] >= threshold).tolist():
-            q0 = where.get(int(ids[int(obj[q])])) if cover[q] >= 0.5 else None
+            q0 = where.get(int(seen[q])) if seen[q] >= 0 else None
             if q0 is not None:
                 marks[q0, c] = 1.0
     return marks
@@ -297,7 +309,7 @@ def main() -> None:
         for name, (t, of) in associations.items():
             if of == "random":
                 marks[name].append(associated_marks(seen["logits"][0].sigmoid(),
-                                                    seen["boxes"][0], rec, rollout, bx, t))
+                                                    seen["boxes"][0], rec, rollout, bx, t, size))
         if args.geometric_only:
             n_objects += len(cats)
             continue
@@ -313,7 +325,7 @@ def main() -> None:
         for name, (t, of) in associations.items():
             if of == "tree":
                 marks[name].append(associated_marks(tree["logits"][0].sigmoid(),
-                                                    tree["boxes"][0], rec, everywhere, bx, t))
+                                                    tree["boxes"][0], rec, everywhere, bx, t, size))
         for v, states in zip(views, (rollout[1:], list(every[best]),
                                      list(range(1, len(found)))), strict=True):
             hit = found[states].any(0) if len(found[0]) else np.zeros(0, dtype=bool)

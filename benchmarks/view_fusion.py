@@ -40,13 +40,13 @@ from torch import nn
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import depth_overlaps, frame0_marks, frame0_matches
+from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, owners
 
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.metrics import open_checkpoint, trajectory_rng
-from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
+from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.models.detr.criterion import sigmoid_focal_loss
 from interactron.stats import interval_text, paired_bootstrap
 
@@ -120,24 +120,6 @@ def targets_of(rec, boxes0: torch.Tensor, size: int, n_classes: int, state: int 
     marks, _ = frame0_marks(boxes0, np.asarray(truth_boxes, dtype=np.float32) / size,
                             np.asarray(cats), n_classes)
     return marks.amax(0) if len(marks) else torch.zeros(len(boxes0), n_classes)
-
-
-def owners(rec, state: int, boxes: torch.Tensor, size: int, frame0: bool) -> torch.Tensor:
-    """(Q,) the stored instance id each query is (-1: none): in the frame to rescore, each
-    object's best-overlapping query (IoU ≥ 0.5); in a view, each query's best object."""
-    truth_boxes, _, ids, _ = rec.file.truth(state)
-    own = torch.full((len(boxes),), -1, dtype=torch.long)
-    if len(ids):
-        iou = pairwise_iou(cxcywh_to_xyxy(boxes), torch.as_tensor(
-            np.asarray(truth_boxes, dtype=np.float32) / size))[0]  # (Q, objects)
-        ids = torch.as_tensor(np.asarray(ids, dtype=np.int64))
-        if frame0:
-            best, query = iou.max(0)
-            own[query[best >= 0.5]] = ids[best >= 0.5]
-        else:
-            best, obj = iou.max(1)
-            own[best >= 0.5] = ids[obj[best >= 0.5]]
-    return own
 
 
 def examples(method, store: Store, cache, split: str, streams: list[int | None], limit: int,

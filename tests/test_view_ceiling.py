@@ -63,8 +63,8 @@ def test_perfect_association_marks_frame_0_with_the_detections_own_classes(smoke
         if int(i) in again:
             expect[j, int(c)] = 1.0
     assert expect.sum() >= 1, "the smoke task shows some frame-0 object again"
-    assert torch.equal(associated_marks(probs, boxes, rec, states, boxes[0], 0.5), expect)
+    assert torch.equal(associated_marks(probs, boxes, rec, states, boxes[0], 0.5, size), expect)
     shifted = probs.clone()
     shifted[1:] = probs[1:].roll(1, dims=-1)  # the later views call every object the next class
-    assert torch.equal(associated_marks(shifted, boxes, rec, states, boxes[0], 0.5),
+    assert torch.equal(associated_marks(shifted, boxes, rec, states, boxes[0], 0.5, size),
                        expect.roll(1, dims=-1))
