@@ -1,12 +1,13 @@
 """How much can one SGD step on the detector gain? The oracle ceiling of the inner step.
 
-    python benchmarks/inner_step.py [--config configs/cpu.yaml] [--tasks 16]
+    python benchmarks/inner_step.py [--config configs/cpu.yaml] [--detector DIR] [--tasks 16]
 
 Takes a batch of training tasks and steps θ along the *true* frame-0 gradient
 ∇θ L_det(θ, f₀) (the best a learned loss could emulate) for several step sizes α, with θ
 restricted to different parts of the decoder + heads, and prints the change of the frame-0
 loss. Also the change from the untrained supervisor's gradient (a random learned loss).
-Needs the preset's store and pretrained detector (the feature cache is built if missing).
+Needs the preset's store; the detector is the shipped one unless ``--detector`` names another
+(the feature cache is built if missing).
 """
 
 from __future__ import annotations
@@ -35,10 +36,13 @@ ALPHAS = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(Path(__file__).parents[1] / "configs" / "cpu.yaml"))
+    ap.add_argument("--detector", default=str(Path(__file__).parents[1] / "checkpoints" / "cpu"
+                                              / "detector"), help="the pretrained detector")
     ap.add_argument("--tasks", type=int, default=16)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.config, ["adapt.theta=decoder_and_heads"])
+    cfg = load_config(args.config, ["adapt.theta=decoder_and_heads",
+                                    f"train.detector={args.detector}"])
     method, _, cache, _ = prepare(cfg, "interactron-rand", progress=True)
     tasks = batch_indices(0, args.tasks, cache.num_tasks, cfg.seed)
     frames = batch_frames(method, cache, tasks, [0] * len(tasks),

@@ -1,8 +1,10 @@
 """Benchmark the Interactron meta-step (Algorithm 1, second order) three ways, and inference.
 
-    python benchmarks/meta_step.py [--config configs/cpu.yaml] [--threads 1] [--steps 3]
+    python benchmarks/meta_step.py [--config configs/cpu.yaml] [--detector DIR] [--threads 1]
+        [--steps 3]
 
-Needs the preset's store and pretrained detector (its feature cache is built if missing).
+Needs the preset's store; the detector is the shipped one unless ``--detector`` names another
+(its feature cache is built if missing).
 1. ours: frames read from the feature cache, the B tasks of a batch vmapped;
 2. ours, looped: the same cache, one task at a time (isolates what batching gives);
 3. the authors' way: each task's frames decoded from the store and the frozen backbone +
@@ -111,10 +113,13 @@ def timed(fn, repeats: int) -> tuple[float, object]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(Path(__file__).parents[1] / "configs" / "cpu.yaml"))
+    ap.add_argument("--detector", default=str(Path(__file__).parents[1] / "checkpoints" / "cpu"
+                                              / "detector"), help="the pretrained detector")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=3, help="repeats; the best is reported")
     args = ap.parse_args()
-    cfg = load_config(args.config, [f"train.threads={args.threads}"])
+    cfg = load_config(args.config, [f"train.threads={args.threads}",
+                                    f"train.detector={args.detector}"])
     torch.set_num_threads(args.threads)
     method, store, cache, _ = prepare(cfg, "interactron-rand", progress=True)
     method.train()

@@ -19,9 +19,9 @@ ones; repeats alternate between the implementations.
    ``today``    this project before issue 14 (attention.reference(): written-out attention,
                 vmap(grad) inner step, glibc's default allocator);
    ``fast``     the fused attention, plain-autograd inner step, allocator.keep_freed_memory.
-2. CPU preset (configs/cpu.yaml), 16 tasks a step: meta_step.py's "ours" (meta_objective and
-   the gradients of θ and φ, interactron-rand), and Interactron.backward (with the policy),
-   on 1 and 2 threads: tasks/s.
+2. CPU preset (configs/cpu.yaml), 16 tasks a step: meta_step.py's "ours" (the inner step, the
+   outer losses and the gradients of θ and φ, interactron-rand), and Interactron.backward
+   (with the policy), on 1 and 2 threads: tasks/s.
 3. CPU preset, adaptive inference of one episode of the shipped interactron checkpoint without
    rendering: encode each frame as it arrives, 4 policy steps, the inner step, frame-0
    detection (one thread).
@@ -68,14 +68,14 @@ def build(preset: str, method_name: str, tasks: int):
     cfg = load_config(ROOT / PRESETS[preset])
     torch.manual_seed(0)
     det = Detector(cfg.detector, N_CLASSES, cfg.sim.image_size)
-    method = build_method(method_name, cfg, det, build_criterion(cfg, N_CLASSES),
+    method = build_method(method_name, cfg, det, build_criterion(cfg.detector, N_CLASSES),
                           cfg.collect.depth + 1, tasks).train()
     return cfg, method, batch(method, cfg, tasks, torch.device("cpu"))
 
 
 def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str) -> None:
     """One implementation in this process: a warm-up step, then ``steps`` timed ones."""
-    from meta_step import grads_of
+    from meta_step import grads_of, outer_losses
 
     from interactron.allocator import keep_freed_memory
     from interactron.models import attention
@@ -106,7 +106,7 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
             method.backward(frames, rng)
     else:
         def step() -> None:
-            grads_of(method, *method.meta_objective(frames, np.random.default_rng(0))[:2])
+            grads_of(method, *outer_losses(method, frames))
     runs = []
     with ctx():
         for i in range(steps + 1):

@@ -71,3 +71,21 @@ def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactro
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
     assert "same actions: True" in res.stdout, res.stdout
+
+
+def test_the_meta_step_speed_benchmark_runs_both_forms_at_the_cpu_preset() -> None:
+    """benchmarks/speed.py's goal-2 worker (random weights, synthetic tasks) runs a timed
+    meta-step of each form and prints its figures: the benchmark keeps up with the code."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    for what in ("meta", "backward"):
+        res = subprocess.run([sys.executable, str(root / "benchmarks" / "speed.py"), "--worker",
+                              "2", "fast", "1", "2", "1", what], capture_output=True, text=True,
+                             timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert res.returncode == 0, res.stderr[-2000:]
+        line = next(x for x in res.stdout.splitlines() if x.startswith("RESULT "))
+        assert json.loads(line[len("RESULT "):])["cpu"] > 0
