@@ -1,8 +1,10 @@
 """benchmarks/view_ceiling.py's label-free and oracle mappings: the depth sensor replayed from
-a store, the depth band it gives each box, and the association through instance ids."""
+a store, the depth band it gives each box, the association through instance ids, and the
+figure of their outputs."""
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -68,3 +70,25 @@ def test_perfect_association_marks_frame_0_with_the_detections_own_classes(smoke
     shifted[1:] = probs[1:].roll(1, dims=-1)  # the later views call every object the next class
     assert torch.equal(associated_marks(shifted, boxes, rec, states, boxes[0], 0.5, size),
                        expect.roll(1, dims=-1))
+
+
+def test_the_figure_draws_every_mapping_and_names_a_missing_output(tmp_path: Path) -> None:
+    import subprocess
+
+    import view_ceiling_figure as fig
+
+    script = Path(fig.__file__)
+    rows = [{"views": v, "use": u, "AP50_gain": {"gain": 0.01 * i, "lo": 0.0, "hi": 0.02 * i}}
+            for i, v in enumerate(fig.MAPPINGS.values()) for u in fig.USES.values()]
+    for name in list(fig.STORES)[:-1]:
+        (tmp_path / f"{name}.json").write_text(json.dumps({"rows": rows}))
+    res = subprocess.run([sys.executable, str(script), "--dir", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "test.json is missing" in res.stderr
+    assert "view_ceiling.py --depth-sensor 0.3 --out" in res.stderr
+    (tmp_path / "test.json").write_text(json.dumps({"rows": rows}))
+    res = subprocess.run([sys.executable, str(script), "--dir", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "ceiling.png").stat().st_size > 10_000
+    assert fig.gains(rows, rows[2]["views"], rows[2]["use"]) == (1.0, 0.0, 2.0)
