@@ -21,11 +21,11 @@ Rows, AP50 gain over the frozen detector with the paired-bootstrap 95 % interval
   (score ≥ 0.05) is back-projected as an upright rectangle at 40 depths (0.3–10 m) and
   projected into the later view; among the queries whose best projection overlaps the
   detection with IoU ≥ 0.3, the highest-scoring one is marked;
-- ``perfect association, own classes``: the random trajectory's (or the whole tree's)
-  detections (score ≥ the view teacher's threshold, or ≥ 0.3) associated with frame 0 through
-  the instance ids, but marking the class the detector gave them, not the object's: what a
-  label-free mapping could reach at best (the perfect mapping above also knows which
-  detections are right);
+- ``perfect association, own classes``: the random trajectory's (or the best trajectory's,
+  or the whole tree's) detections (score ≥ the view teacher's threshold, or ≥ 0.3)
+  associated with frame 0 through the instance ids, but marking the class the detector gave
+  them, not the object's: what a label-free mapping could reach at best (the perfect mapping
+  above also knows which detections are right);
 - ``--depth-sensor``: the geometric mapping with each frame-0 box standing only near the depth
   a depth sensor reads under it (frame 0 rendered again by the store's simulator);
 - references: the view teacher itself (class-level vouching from the random trajectory, its
@@ -267,8 +267,9 @@ def main() -> None:
                 for t in (None, *tolerances) for p in picks}
     oracle_views = () if args.geometric_only else views
     associations = {(f"perfect association, own classes (score >= {t:g})"
-                     + ("" if of == "random" else ", whole tree")): (t, of)
-                    for of in ("random", *(() if args.geometric_only else ("tree",)))
+                     + {"random": "", "best": ", best trajectory", "tree": ", whole tree"}[of]
+                     ): (t, of)
+                    for of in ("random", *(() if args.geometric_only else ("best", "tree")))
                     for t in sorted({a.view_threshold, SCORE}, reverse=True)}
     marks: dict[str, list[torch.Tensor]] = {v: [] for v in (*oracle_views, *associations,
                                                             *mappings)}
@@ -323,9 +324,11 @@ def main() -> None:
         with torch.no_grad():
             tree = method.decode(theta, cache.gather([task], [everywhere]), per_task=False)
         for name, (t, of) in associations.items():
-            if of == "tree":
-                marks[name].append(associated_marks(tree["logits"][0].sigmoid(),
-                                                    tree["boxes"][0], rec, everywhere, bx, t, size))
+            if of != "random":
+                states = everywhere if of == "tree" else [0, *every[best].tolist()]
+                marks[name].append(associated_marks(tree["logits"][0][states].sigmoid(),
+                                                    tree["boxes"][0][states], rec, states, bx, t,
+                                                    size))
         for v, states in zip(views, (rollout[1:], list(every[best]),
                                      list(range(1, len(found)))), strict=True):
             hit = found[states].any(0) if len(found[0]) else np.zeros(0, dtype=bool)

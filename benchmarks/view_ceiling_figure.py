@@ -28,6 +28,9 @@ MAPPINGS = {  # label in the figure: the ``views`` field of view_ceiling.py's ro
     "perfect mapping (labels),\nrandom trajectory": "random trajectory",
     "perfect association, own classes,\nwhole tree": ("perfect association, own classes "
                                                      "(score >= 0.5), whole tree"),
+    "perfect association, own classes,\nbest trajectory": ("perfect association, own "
+                                                          "classes (score >= 0.5), best "
+                                                          "trajectory"),
     "perfect association, own classes,\nrandom trajectory": ("perfect association, own "
                                                             "classes (score >= 0.5)"),
     "geometric, depth sensor": "geometric mapping, depth ±30%",
@@ -56,7 +59,7 @@ def main() -> None:
             ap.error(f"{path} is missing; write it with `python benchmarks/view_ceiling.py "
                      f"--depth-sensor 0.3 --out {path}` (and the matching --store)")
         runs[name] = json.loads(path.read_text())["rows"]
-    fig, axes = plt.subplots(1, len(USES), figsize=(11, 4.6), sharey=True)
+    fig, axes = plt.subplots(1, len(USES), figsize=(11, 5.2), sharey=True)
     height = 0.8 / len(STORES)
     for ax, (title, use) in zip(axes, USES.items(), strict=True):
         for s, (name, label) in enumerate(STORES.items()):
