@@ -248,6 +248,13 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=0, help="the first N tasks only (0: all)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
+    try:
+        tolerances = [float(x) for x in args.depth_sensor.split(",") if x]
+    except ValueError:
+        ap.error(f"--depth-sensor takes tolerances such as 0.15,0.3, not {args.depth_sensor!r}")
+    picks = args.pick.split(",")
+    if set(picks) - {"score", "overlap"}:
+        ap.error(f"--pick takes score and/or overlap, not {args.pick!r}")
     torch.set_num_threads(1)
     t_start = time.perf_counter()
     method, store, cache = open_checkpoint(args.detector, args.store, "test", "view-teacher",
@@ -258,10 +265,6 @@ def main() -> None:
     size, depth = store.image_size, cache.depth
     views = ("random trajectory", "best trajectory", "whole tree")
     logits0, boxes0, memory0, true_pairs = [], [], [], []
-    tolerances = [float(x) for x in args.depth_sensor.split(",") if x]
-    picks = args.pick.split(",")
-    if set(picks) - {"score", "overlap"}:
-        ap.error(f"--pick takes score and/or overlap, not {args.pick!r}")
     mappings = {("geometric mapping" + ("" if p == "score" else ", best overlap")
                  + ("" if t is None else f", depth ±{t:.0%}")): (t, p)
                 for t in (None, *tolerances) for p in picks}
