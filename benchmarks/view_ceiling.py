@@ -317,20 +317,19 @@ def main() -> None:
         if args.geometric_only:
             n_objects += len(cats)
             continue
-        table = task_table(store, "test", cache, det, task)
+        table = task_table(store, "test", cache, det, task, keep_outputs=True)
         missed, found = table["missed"], table["found"]
         n_objects, n_missed = n_objects + len(missed), n_missed + int(missed.sum())
         every = trajectory_states(table["transitions"], depth)  # (T, depth)
         confirmed = found[every].any(1)  # (T, objects)
         best = int(np.lexsort((-confirmed.sum(1), -confirmed[:, missed].sum(1)))[0])
-        everywhere = list(range(rec.num_states))
-        with torch.no_grad():
-            tree = method.decode(theta, cache.gather([task], [everywhere]), per_task=False)
+        tree = table["outputs"]  # the frozen detector on every state (θ is the detector's)
         for name, (t, of) in associations.items():
             if of != "random":
-                states = everywhere if of == "tree" else [0, *every[best].tolist()]
-                marks[name].append(associated_marks(tree["logits"][0][states].sigmoid(),
-                                                    tree["boxes"][0][states], rec, states, bx, t,
+                states = (list(range(rec.num_states)) if of == "tree"
+                          else [0, *every[best].tolist()])
+                marks[name].append(associated_marks(tree["logits"][states].sigmoid(),
+                                                    tree["boxes"][states], rec, states, bx, t,
                                                     size))
         for v, states in zip(views, (rollout[1:], list(every[best]),
                                      list(range(1, len(found)))), strict=True):

@@ -37,10 +37,12 @@ def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) ->
     return ok.any(1)
 
 
-def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector, task: int
-               ) -> dict[str, Any]:
+def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector, task: int,
+               keep_outputs: bool = False) -> dict[str, Any]:
     """One task: its frame-0 objects, which ``detector`` misses, and per state (S, objects)
-    whether each is seen 1.5× larger, detected, and reached (larger or detected)."""
+    whether each is seen 1.5× larger, detected, and reached (larger or detected);
+    ``keep_outputs``: also the detector's outputs on every state (``"outputs"``: logits and
+    boxes, (S, Q, ·)), for a caller that needs them too."""
     rec = store.task(split, task)
     n = rec.num_states
     frames = cache.gather([task], [list(range(n))])
@@ -63,8 +65,11 @@ def task_table(store: Store, split: str, cache: FeatureCache, detector: Detector
             if k is not None:
                 larger[s, j] = areas[k] >= LARGER * max(float(areas0[j]), 1.0)
                 found[s, j] = hit[k]
-    return {"missed": missed, "larger": larger, "found": found, "reached": larger | found,
-            "transitions": cache.tree(task)}
+    table = {"missed": missed, "larger": larger, "found": found, "reached": larger | found,
+             "transitions": cache.tree(task)}
+    if keep_outputs:
+        table["outputs"] = out
+    return table
 
 
 def reach(table: dict[str, Any], states: list[int]) -> tuple[np.ndarray, np.ndarray]:
