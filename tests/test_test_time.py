@@ -106,6 +106,13 @@ def test_an_exported_checkpoint_detects_like_the_original(smoke_store: Path, smo
     assert torch.equal(ref["boxes"], got["boxes"]) and torch.equal(ref["scores"], got["scores"])
     half = load_method(small).detect(images)
     assert torch.allclose(ref["scores"], half["scores"], atol=2e-2)
+    # exported again against a copy of the detector elsewhere (as reproduce adopts a shipped
+    # run): what the first export left out stays optional, and it detects bit for bit alike
+    moved = export_checkpoint(det, tmp_path / "study" / "detector", half=False)
+    again = export_checkpoint(small, tmp_path / "study" / "interactron" / "seed0", moved)
+    twice = load_method(again).detect(images)
+    assert torch.equal(half["boxes"], twice["boxes"]) and torch.equal(half["scores"],
+                                                                      twice["scores"])
     (det / "model.safetensors").rename(det / "gone.safetensors")
     with pytest.raises(CheckpointError, match="keep the two directories side by side"):
         load_method(small)

@@ -304,7 +304,8 @@ def _export(src: str | Path, out: Path, base: str | Path | None, half: bool) -> 
         meta.update(base=os.path.relpath(base, out), base_sha256=sha256(
             Path(base) / "model.safetensors"), detector=str(base))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, detector=str(base)))
-    meta["not_shipped"] = sorted(k for k in weights if k.split(".")[-1] in NOT_SHIPPED)
+    meta["not_shipped"] = sorted({*meta.get("not_shipped", ()),  # left out of an export before
+                                  *(k for k in weights if k.split(".")[-1] in NOT_SHIPPED)})
     meta["finished"] = is_finished(src, meta, cfg)  # a copy has no files that would say so
     if half:
         keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
