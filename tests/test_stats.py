@@ -88,5 +88,10 @@ def test_paired_interval():
     assert all(r["lo"] == r["hi"] == r["gain"] == 0 for r in same.values())
     two = paired_bootstrap([a, b], b, n_resamples=100, seed=0)  # two "seeds": the mean's gain
     assert two["AP50"]["gain"] == pytest.approx(res["AP50"]["gain"] / 2)
+    # what a Matches keeps of its resamples serves every later call, with any partner
+    fresh = paired_bootstrap(Matches(gt, dets[0]), Matches(gt, dets[1]), n_resamples=300, seed=0)
+    assert paired_bootstrap(a, b, n_resamples=300, seed=0) == fresh == res
+    other = paired_bootstrap(a, b, n_resamples=300, seed=1)  # other resamples: other bounds
+    assert other["AP50"]["gain"] == res["AP50"]["gain"] and other != res
     with pytest.raises(ValueError, match="same tasks"):
         paired_bootstrap(a, Matches(gt, dets[1], image_ids=[1, 2, 3]))

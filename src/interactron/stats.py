@@ -151,15 +151,23 @@ def paired_bootstrap(a: Matches | list[Matches], b: Matches | list[Matches],
         raise ValueError("paired bootstrap needs both methods scored on the same tasks")
     w = resample_weights(len(ids), n_resamples, seed)
 
-    def mean_ap(runs: list[Matches], weights: np.ndarray | None) -> dict[str, np.ndarray]:
-        aps = [r.ap(weights) for r in runs]
+    def resampled(r: Matches, start: int | None) -> dict[str, np.ndarray]:
+        """``r``'s APs on the resamples from ``start`` (None: on every task once), kept on
+        ``r``: a baseline compared with many rows is resampled once."""
+        memo = r.__dict__.setdefault("_resampled", {})
+        key = (len(ids), n_resamples, seed, chunk, start)
+        if key not in memo:
+            memo[key] = r.ap(None if start is None else w[start:start + chunk])
+        return memo[key]
+
+    def mean_ap(runs: list[Matches], start: int | None) -> dict[str, np.ndarray]:
+        aps = [resampled(r, start) for r in runs]
         return {k: np.mean([p[k] for p in aps], axis=0) for k in METRIC_IOUS}
 
     full_a, full_b = mean_ap(runs_a, None), mean_ap(runs_b, None)
     diffs: dict[str, list[np.ndarray]] = {k: [] for k in METRIC_IOUS}
     for start in range(0, n_resamples, chunk):
-        part = w[start:start + chunk]
-        pa, pb = mean_ap(runs_a, part), mean_ap(runs_b, part)
+        pa, pb = mean_ap(runs_a, start), mean_ap(runs_b, start)
         for k in METRIC_IOUS:
             diffs[k].append(pa[k] - pb[k])
     out = {}
