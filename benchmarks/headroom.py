@@ -21,7 +21,6 @@ import argparse
 import itertools
 import json
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +28,12 @@ import numpy as np
 import torch
 
 from interactron.config import load_config
-from interactron.data.datasets import batch_indices
-from interactron.data.features import FeatureCache, TaskFrames, build_cache
+from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.headroom import finetune_theta, frame0_results, oracle_theta
 from interactron.methods import load_method
-from interactron.methods.base import Method, Params, first_frame, frame, task_slice
+from interactron.methods.base import Method, Params, task_slice
 from interactron.metrics import to_coco_results, trajectory_rng
 from interactron.models.detr.detector import load_detector
 from interactron.stats import Matches, interval_text, paired_bootstrap
@@ -44,38 +43,12 @@ ROOT = Path(__file__).parents[1]
 ALPHAS = (3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1)
 
 
-def detections(method: Method, cache: FeatureCache,
-               params_of: Callable[[TaskFrames], tuple[Params, bool]], batch: int = 16
-               ) -> list[dict[str, Any]]:
-    """COCO results of frame 0 of every task, θ (per task or shared) from ``params_of``."""
-    results = []
-    for start in range(0, cache.num_tasks, batch):
-        tasks = list(range(start, min(cache.num_tasks, start + batch)))
-        frames = cache.gather(tasks, [[0]] * len(tasks))
-        params, per_task = params_of(frames)
-        with torch.no_grad():
-            out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
-        results += to_coco_results(method.detector.detections(out), [t + 1 for t in tasks])
-    return results
-
-
 def bare_method(cfg: Any) -> Method:
     """An untrained Interactron-Rand around the config's detector: its θ, decoder and
     criterion are all the oracle needs, so no training store is read."""
     detector, _, meta = load_detector(cfg.train.detector)
     return build_fresh(cfg, "interactron-rand", detector, len(meta["categories"]),
                        cfg.collect.depth + 1, 1)
-
-
-def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
-    """∇θ L_det(θᵢ, f₀) of every task (its own box count) at per-task ``params`` (dim B)."""
-    p = {k: v.detach().clone().requires_grad_() for k, v in params.items()}
-    out = frame(method.decode(p, first_frame(frames), per_task=True), 0)
-    loss = sum(method.detection_loss(task_slice(out, i), [t[0]])
-               for i, t in enumerate(frames.targets))
-    grads = torch.autograd.grad(loss, list(p.values()), allow_unused=True)
-    return {k: torch.zeros_like(v) if g is None else g for (k, v), g in
-            zip(p.items(), grads, strict=True)}
 
 
 class Table:
@@ -98,7 +71,6 @@ class Table:
 
 def oracle(method: Method, cache: FeatureCache, table: Table, group: str) -> None:
     """(a) θ stepped along the true frame-0 gradient (all terms, and the class term alone)."""
-    theta = {k: v.detach() for k, v in method.theta().items()}
     crit = method.criterion
     weights = crit.w_bbox, crit.w_giou
     for terms in ("all terms", "class term"):
@@ -107,49 +79,27 @@ def oracle(method: Method, cache: FeatureCache, table: Table, group: str) -> Non
             if terms == "class term" and steps > 1:
                 continue
 
-            def stepped(frames: TaskFrames, alpha: float = alpha, steps: int = steps
-                        ) -> tuple[Params, bool]:
-                p = {k: v.expand(len(frames.targets), *v.shape) for k, v in theta.items()}
-                for _ in range(steps):
-                    g = true_gradients(method, p, frames)
-                    p = {k: p[k] - alpha * g[k] for k in p}
-                return p, True
-
+            stepped = oracle_theta(method, alpha, steps)
             t0 = time.perf_counter()
             table.add(group, f"oracle, {terms}, {steps} step(s) of alpha {alpha:g}",
-                      detections(method, cache, stepped), time.perf_counter() - t0)
+                      frame0_results(method, cache, stepped), time.perf_counter() - t0)
     crit.w_bbox, crit.w_giou = weights
 
 
 def finetune(method: Method, train_cache: FeatureCache, cache: FeatureCache, table: Table,
              group: str, epochs: int, lr: float, batch: int, clip: float, seed: int) -> None:
-    """(b) θ trained on the training tasks' frames with L_det (Adam, linear decay)."""
-    theta = {k: v.detach() for k, v in method.theta().items()}
+    """(b) θ trained on the training tasks' frames with L_det (Adam, linear decay), scored
+    after every epoch."""
     for states in ("frame 0", "any stored state"):
-        params = {k: v.clone().requires_grad_() for k, v in theta.items()}
-        opt = torch.optim.Adam(params.values(), lr=lr)
-        n = train_cache.num_tasks
-        steps = epochs * n // batch
-        rng = np.random.default_rng(seed)
         t0 = time.perf_counter()
-        for step in range(steps):
-            tasks = batch_indices(step, batch, n, seed)
-            pick = [[0] if states == "frame 0" else [int(rng.integers(len(train_cache.tree(k))))]
-                    for k in tasks]
-            frames = train_cache.gather(tasks, pick)
-            for g in opt.param_groups:
-                g["lr"] = lr * (1 - step / steps)
-            out = frame(method.decode(params, frames, per_task=False), 0)
-            loss = method.detection_loss(out, [t[0] for t in frames.targets])
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params.values(), clip)
-            opt.step()
-            if (step + 1) % (n // batch) == 0:
-                fixed = {k: v.detach() for k, v in params.items()}
-                table.add(group, f"fine-tuned on {states}, epoch {(step + 1) // (n // batch)}",
-                          detections(method, cache, lambda f, p=fixed: (p, False)),
-                          time.perf_counter() - t0)
+
+        def score(epoch: int, theta: Params, states: str = states, t0: float = t0) -> None:
+            table.add(group, f"fine-tuned on {states}, epoch {epoch}",
+                      frame0_results(method, cache, lambda f: (theta, False)),
+                      time.perf_counter() - t0)
+
+        finetune_theta(method, train_cache, epochs, lr, batch, clip, seed,
+                       any_state=states != "frame 0", each_epoch=score)
 
 
 def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: int,
@@ -222,7 +172,7 @@ def main() -> None:
         cache = build_cache(method.detector, args.detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in method.theta().items()}
-            table = Table(gt, detections(method, cache, lambda f, p=fixed: (p, False)),
+            table = Table(gt, frame0_results(method, cache, lambda f, p=fixed: (p, False)),
                           args.resamples)
             base = table.frozen.ap()
             print(f"{store.root}: {cache.num_tasks} tasks; frozen detector AP50 "
@@ -238,7 +188,8 @@ def main() -> None:
         cache = build_cache(det.detector, args.detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in det.theta().items()}
-            table = Table(gt, detections(det, cache, lambda f: (fixed, False)), args.resamples)
+            table = Table(gt, frame0_results(det, cache, lambda f: (fixed, False)),
+                          args.resamples)
         for run in args.runs:
             policy_ceiling(run, cache, table, args.trajectories)
     if args.out and table is not None:

@@ -33,12 +33,15 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.headroom import reach_interval
 from interactron.methods import load_method
 from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import evaluate_method, trajectory_rng
 from interactron.sim.base import ACTION_NAMES, Action
 
 ROOT = Path(__file__).parents[1]
+
+
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
     """Each task's index (into ``every``, base-A order) of the trajectory of lowest IFGA under
     ``run``'s learned loss."""
@@ -46,16 +49,6 @@ def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) 
     assert len(every) == model.n_actions ** cache.depth
     return [int(torch.cat([c for *_, c in model.every_trajectory(cache, task, chunk)]).argmin())
             for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}")]
-
-
-def reach_interval(gain: np.ndarray, missed: np.ndarray, resamples: int = 2000,
-                   seed: int = 0) -> tuple[float, float]:
-    """95 % interval of Σ gain / Σ missed (a policy's reach over random, per task: misses
-    reached minus random's exact mean) over task resamples."""
-    rng = np.random.default_rng(seed)
-    draws = rng.integers(0, len(gain), (resamples, len(gain)))
-    ratios = gain[draws].sum(1) / np.maximum(missed[draws].sum(1), 1)
-    return float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))
 
 
 def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[dict],

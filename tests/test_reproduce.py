@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,10 +14,13 @@ import time
 from pathlib import Path
 
 import matplotlib.image as mpimg
+import pytest
 from typer.testing import CliRunner
 
+from interactron import reproduce
 from interactron.cli import app
 from interactron.integrity import read_json
+from interactron.methods import TRAINABLE
 from interactron.report import LADDER
 from interactron.reproduce import ABLATIONS
 
@@ -65,6 +69,15 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     results = json.loads((report / "results.json").read_text())
     assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "levers",
                                        "frames", "transfer"}
+    assert "## Headroom: what the ingredients allow" in text
+    for split in ("test", "val", "holdout"):  # the ceilings, scored like the rows
+        head = results["headroom"][split]
+        assert len(head["rows"]) == 6 and any(r.startswith("oracle") for r in head["rows"])
+        for row in head["rows"].values():
+            gain = row["gain"]["AP50"]
+            assert gain["lo"] <= gain["gain"] <= gain["hi"], (split, row)
+        shares = {p["policy"].split(" ")[0]: p["missed_reached"] for p in head["reach"]["rows"]}
+        assert 0 <= shares["random"] <= shares["the"] <= 1, shares  # the best one ≥ random
     assert set(results["summary"]["main"]) == {"single-frame", "multi-frame",
                                                "interactron-rand", "interactron"}
     for table in results["summary"].values():
@@ -75,10 +88,12 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         image = mpimg.imread(report / png)
         assert image.ndim == 3 and min(image.shape[:2]) > 50, png
         assert f"({png})" in text
-    assert len(ABLATIONS) == 8
+    assert len(ABLATIONS) == 9
     for store in ("smoke_val", "smoke_holdout"):  # the scenes outside the test split
         assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     assert "Gains with their uncertainty" in text and "Table 1's ladder" in text
+    claims = [line for line in text.splitlines() if line.startswith("- Table 1: ")]
+    assert claims and all("over tasks)." in line for line in claims)  # each with its interval
     for split in ("test", "val", "holdout"):
         rows = results["scenes"][split]
         assert set(LADDER) <= set(rows), split
@@ -103,7 +118,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     assert [w.stat().st_mtime_ns for w in weights] == stamps
 
 
-def test_reproduce_trains_and_scores_every_seed(tmp_path: Path) -> None:
+def test_reproduce_trains_and_scores_every_seed(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
     """--seeds 2: every trained row of the main table holds two seeds, all trained and scored
     on the one store the preset collected."""
     res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--seeds", "2",
@@ -113,3 +129,38 @@ def test_reproduce_trains_and_scores_every_seed(tmp_path: Path) -> None:
         "main"]
     assert {row: main[row]["seeds"] for row in main} == {
         "single-frame": 1, "multi-frame": 2, "interactron-rand": 2, "interactron": 2}
+
+    # seed 0's runs as if shipped (their training files left out): a second study copies them,
+    # with the test metrics their training wrote, and trains seed 1 again
+    shipped = tmp_path / "shipped" / "smoke"
+    shutil.copytree(tmp_path / "out" / "detector", shipped / "detector",
+                    ignore=shutil.ignore_patterns("features"))
+    for method in TRAINABLE:
+        (shipped / method).mkdir(parents=True)
+        for name in ("config.yaml", "meta.json", "model.safetensors"):  # what checkpoints/ has
+            shutil.copy2(tmp_path / "out" / method / "seed0" / name, shipped / method / name)
+    monkeypatch.setattr(reproduce, "SHIPPED", tmp_path / "shipped")
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--seeds", "2",
+                                   "--ablations", "none", "--out", str(tmp_path / "again"),
+                                   "--data", str(tmp_path / "out" / "data")])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("copied the shipped run") == len(TRAINABLE)
+    for method in TRAINABLE:
+        first, again = (tmp_path / d / method for d in ("out", "again"))
+        assert read_json(again / "seed0" / "test_metrics.json", "") == read_json(
+            first / "seed0" / "test_metrics.json", "")
+        assert (again / "seed1" / "log.jsonl").is_file()  # trained, not copied
+        assert not (again / "seed0" / "log.jsonl").is_file()
+    budget = {b["stage"]: b["status"] for b in json.loads(
+        (tmp_path / "again" / "report" / "results.json").read_text())["budget"]}
+    copies = {n for n, status in budget.items() if "a copy of the shipped" in status}
+    assert copies == {"pretrain detector", *(f"train {m} seed0" for m in TRAINABLE)}, budget
+    assert f"--data {tmp_path / 'out' / 'data'}" in (tmp_path / "again" / "report" /
+                                                   "report.md").read_text()
+
+
+def test_reproduce_help_names_every_ablation() -> None:
+    res = CliRunner().invoke(app, ["reproduce", "--help"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    text = " ".join(res.output.replace("│", " ").split())
+    assert all(name in text for name in ABLATIONS), [n for n in ABLATIONS if n not in text]

@@ -576,11 +576,14 @@ def reproduce(
         help="Where the stores go (default: OUT/data); e.g. --data data to use data/cpu, "
              "the store `interactron collect` writes.")] = None,
     ablations: Annotated[str | None, typer.Option(
-        help="Comma list of no-train-at-test, tent, pseudo-label, repeated-first-frame, "
-             "transfer, frames; 'all' or 'none' (default: none for cpu, all for smoke).")
+        help="Comma list of no-train-at-test, tent, pseudo-label, view-teacher, "
+             "repeated-first-frame, levers, transfer, frames, headroom (the ceilings: oracle "
+             "step, fine-tuning, a perfect explorer, policy reach); 'all' or 'none' (default: "
+             "none for cpu, all for smoke).")
                          ] = None,
     shipped: Annotated[bool, typer.Option(
-        help="Start from the shipped pretrained detector when its config matches.")] = True,
+        help="Start from the shipped checkpoints (the pretrained detector, seed 0's runs) "
+             "where their config and detector match; --no-shipped trains them again.")] = True,
     overrides: StudySet = None,
 ) -> None:
     """Run the whole study: collect, pretrain, train every method, evaluate, ablate, report.

@@ -228,8 +228,14 @@ TOY = {"smoke": "**This is the smoke preset:** a detector pretrained for 12 step
                 "hold. An AP of -1 means the 2 test tasks hold no object of that size."}
 
 
-def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
-    """The paper's orderings, each checked against the measured AP50 means."""
+def claims(s: dict[str, dict[str, dict[str, Any]]], matches: dict[str, list[Any]] | None = None,
+           resamples: int = 1000) -> list[str]:
+    """The paper's orderings, each checked against the measured AP50 means; where both rows
+    were scored on the test tasks (``matches``: row -> each seed's
+    :class:`~interactron.stats.Matches`), an ordering holds only if its paired-bootstrap 95 %
+    interval over tasks excludes 0 as well."""
+    from interactron.stats import interval_text, paired_bootstrap
+
     def get(table: str, row: str) -> dict[str, Any] | None:
         return s.get(table, {}).get(row)
 
@@ -255,7 +261,13 @@ def claims(s: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
         noise = max(ra["AP50_std"], rb["AP50_std"], TIE)
         verdict = ("holds" if va - vb > noise else "does NOT hold" if vb - va > noise
                    else "is a tie (within seed noise)")
-        out.append(f"- {where}: {a} > {b}: {verdict} here ({va:.4f} vs {vb:.4f}).")
+        ci = None
+        if matches and a in matches and b in matches and ta != "transfer":
+            ci = paired_bootstrap(matches[a], matches[b], resamples)["AP50"]
+            if verdict != "is a tie (within seed noise)" and ci["lo"] <= 0 <= ci["hi"]:
+                verdict = "is a tie (its interval over tasks holds 0)"
+        interval = "" if ci is None else f"; gain {interval_text(ci)} over tasks"
+        out.append(f"- {where}: {a} > {b}: {verdict} here ({va:.4f} vs {vb:.4f}{interval}).")
     return out
 
 
@@ -381,6 +393,51 @@ def scene_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str
     return lines, numbers
 
 
+HEADROOM_TEXT = (
+    "Ceilings that read labels no method sees (`interactron.headroom`), with the first seed's "
+    "runs: θ stepped along each task's *true* frame-0 gradient at the test-time α (one step, "
+    "and three of α/3); θ fine-tuned on the training tasks' frame 0 with no adaptation (what "
+    "training on task data alone gives); each trained method after a perfect explorer (each "
+    "task's trajectory that reaches the most of the frozen detector's misses). A frame-0 "
+    "object is *missed* when the frozen detector has no same-class detection of it (IoU ≥ 0.5, "
+    "score ≥ 0.3); a trajectory *reaches* it when a later frame shows it 1.5× larger or the "
+    "detector finds it there. Gains are over the single-frame detector on the same tasks, "
+    "with their paired-bootstrap 95 % interval over tasks.")
+
+
+def headroom_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
+    """Per split of ``study.headrooms``: the ceilings' AP50 and gains over single-frame, then
+    the policy reach; markdown lines and the numbers."""
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    lines, numbers = ["## Headroom: what the ingredients allow", "", HEADROOM_TEXT, ""], {}
+    for split, h in study.headrooms.items():
+        gt = json.loads(study.scene_stores[split].coco_path("test_frame0").read_text())
+        base = Matches(gt, study.scenes[split]["single-frame"][0]["results"])
+        lines += [f"### On {SCENES.get(split, split)}", "",
+                  "| ceiling | AP50 | AP50 gain | AP gain | AP75 gain |", "|---" * 5 + "|"]
+        numbers[split] = {"rows": {}, "reach": h["reach"]}
+        for m in h["rows"]:
+            row = m["row"]
+            ci = paired_bootstrap(Matches(gt, m["results"]), base, resamples)
+            numbers[split]["rows"][row] = {"AP50": m["AP50"], "gain": ci}
+            lines.append(f"| {row} | {m['AP50']:.3f} | " + " | ".join(
+                interval_text(ci[k]) for k in ("AP50", "AP", "AP75")) + " |")
+        r = h["reach"]
+        lines += ["", f"Policy reach: {r['objects']} frame-0 objects, {r['missed']} of them "
+                  f"({100 * r['missed'] / max(r['objects'], 1):.0f} %) missed by the frozen "
+                  "detector.", "", "| trajectories | misses reached | objects seen 1.5× larger "
+                  "| misses reached over random (points, 95 % interval over tasks) |",
+                  "|---|---|---|---|"]
+        for p in r["rows"]:
+            over = p.get("over_random")
+            cell = "–" if over is None else interval_text(over)
+            lines.append(f"| {p['policy']} | {100 * p['missed_reached']:.1f} % | "
+                         f"{100 * p['seen_larger']:.1f} % | {cell} |")
+        lines.append("")
+    return lines, numbers
+
+
 def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     """report.md, results.json and the figures of a ``reproduce`` study under ``out``, with
     ``strips``: pictures of live episodes (in ``out``) to show."""
@@ -397,8 +454,9 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
         {"summary": s, "rows": study.rows, "budget": budget, "paper": PAPER,
          "paper_ablations": PAPER_AP50, "paper_transfer": PAPER_TRANSFER}, indent=1))
     figures = [plot_bars(s, out / "ap50.png").name]
-    plot_curves(study.out, out / "curves.png")
-    figures.append("curves.png")
+    if any(log for m in TRAINABLE for log in (study.out / m).glob("seed*/log.jsonl")):
+        # (runs copied from the shipped checkpoints have no log: no empty figure for them)
+        figures.append(plot_curves(study.out, out / "curves.png").name)
     if "frames" in s:
         figures.append(plot_frames(s["frames"], out / "frames.png").name)
     figures += [p.name for p in strips]
@@ -406,9 +464,18 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     gap = 100 * (main["interactron"]["AP50"] - main["single-frame"]["AP50"])
     paper_gap = 100 * (PAPER["interactron"]["AP50"] - PAPER["single-frame"]["AP50"])
     command = (f"interactron reproduce --preset {study.preset} --seeds {len(study.seeds)} "
-               f"--out {study.out}" + (f" --ablations {','.join(study.ablations)}"
-                                       if study.ablations else ""))
-    verdicts = claims(s)
+               f"--out {study.out}"
+               + (f" --data {study.data}" if getattr(study, "data", None) is not None else "")
+               + ("" if getattr(study, "shipped", True) else " --no-shipped")
+               + (f" --ablations {','.join(study.ablations)}" if study.ablations else ""))
+    test_matches = None
+    if "test" in getattr(study, "scenes", {}):
+        from interactron.stats import Matches
+
+        gt = json.loads(study.scene_stores["test"].coco_path("test_frame0").read_text())
+        test_matches = {row: [Matches(gt, r["results"]) for r in seeds]
+                        for row, seeds in study.scenes["test"].items()}
+    verdicts = claims(s, test_matches)
     held = sum("holds here" in v for v in verdicts)
     ties = sum("tie" in v for v in verdicts)
     total = sum(b["minutes"] or 0 for b in budget)
@@ -435,11 +502,18 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                   "over seeds, with its paired-bootstrap 95 % interval over tasks (1000 task "
                   "resamples; every seed scored on the same resample). The seed std is beside "
                   "the AP50. A gain whose interval holds 0 is a tie.", "", *scene_lines]
+    if getattr(study, "headrooms", None):
+        head_lines, head_numbers = headroom_tables(study)
+        data = json.loads((out / "results.json").read_text())
+        (out / "results.json").write_text(json.dumps({**data, "headroom": head_numbers},
+                                                     indent=1))
+        lines += head_lines
     lines += ["## Where this benchmark agrees with the paper", "",
               f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "
               f"{len(verdicts)} hold and {ties} are ties (a difference within the larger "
-              f"seed std, or under {TIE}):", "", *verdicts, ""]
+              f"seed std, under {TIE}, or with a paired-bootstrap interval over the test "
+              "tasks that holds 0):", "", *verdicts, ""]
     if study.preset in TOY:
         lines[-1:] = ["", "(The smoke preset's metrics mean nothing: that these orderings do "
                       "not hold there is expected.)", ""]

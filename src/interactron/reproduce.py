@@ -31,7 +31,7 @@ from interactron.runlog import read_log
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
-             "levers", "transfer", "frames")
+             "levers", "transfer", "frames", "headroom")
 LEVERS = {  # the named options of the learned loss, each alone on the preset
     "learned step sizes (Meta-SGD)": {"adapt": {"learned_alpha": True}},
     "target loss (corrections of frame 0)": {"supervisor": {"loss_form": "target",
@@ -220,6 +220,8 @@ class Study:
         if bad:
             raise ReproduceError(f"unknown ablation {bad[0]!r}; choose from {', '.join(ABLATIONS)}")
         self.preset, self.out, self.seeds = preset, Path(out), list(range(seeds))
+        self.data = data
+        self.copied: set[str] = set()  # stages that copied a shipped checkpoint, not made it
         self.ablations, self.shipped, self.progress, self.echo = ablations, shipped, progress, echo
         det = self.out / "detector"
         store = Path(data if data is not None else self.out / "data") / Path(
@@ -232,11 +234,15 @@ class Study:
         # split (test, val, holdout) -> row -> seeds' metrics with their detections
         self.scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
         self.scene_stores: dict[str, Store] = {}
+        self.headrooms: dict[str, dict[str, Any]] = {}  # split -> ceilings (see headroom())
 
     # --- helpers ---------------------------------------------------------------------------
     def stage(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
               past: Callable[[], float | None] = lambda: None) -> None:
         self.budget.run(name, key, done, work, past, self.echo)
+        if name in self.copied:  # kept with the stage's record: a rerun's report says so too
+            self.budget.stages[name]["copied"] = True
+            self.budget.save()
 
     def add(self, table: str, row: str, metrics: dict[str, Any]) -> None:
         self.rows.setdefault(table, {}).setdefault(row, []).append(metrics)
@@ -281,6 +287,7 @@ class Study:
                     if f.is_file():
                         shutil.copy2(f, out / f.name)
                 self.echo(f"         copied the shipped detector from {shipped}")
+                self.copied.add(name)
                 return
             pretrain(cfg, cfg.store, out, progress=self.progress, extra_store=extra, init=init)
 
@@ -326,15 +333,29 @@ class Study:
 
     def train(self, cfg: Config, method: str, run: Path, name: str, detector_digest: str
               ) -> dict[str, Any]:
-        """Train ``method`` into ``run`` on the study's detector (weights ``detector_digest``)."""
+        """Train ``method`` into ``run`` on the study's detector (weights ``detector_digest``),
+        or copy the shipped run where it is the same (seed 0's, with ``shipped``)."""
         from interactron.train import train
 
         key = train_key(cfg, method, detector_digest)
         if run_key(run, method, finished=False) not in (None, key):  # finished or not
             raise ReproduceError(f"{run} holds a run of another config; move it away or pass "
                                  "another --out (nothing was overwritten)")
-        self.stage(name, key, lambda: run_key(run, method) == key,
-                   lambda: train(cfg, method, run, progress=self.progress),
+        def work() -> None:
+            shipped = SHIPPED / self.preset / method  # seed 0's run, shipped with the code
+            if self.shipped and run_key(shipped, method, finished=False) == key:
+                from interactron.checkpoint import export_checkpoint
+                from interactron.metrics import evaluate_checkpoint
+
+                # the same weights, exported against the study's copy of the shipped detector
+                export_checkpoint(shipped, run, base=Path(cfg.train.detector))
+                write_json(run / "test_metrics.json", evaluate_checkpoint(run))  # as train's
+                self.echo(f"         copied the shipped run from {shipped}")
+                self.copied.add(name)
+                return
+            train(cfg, method, run, progress=self.progress)
+
+        self.stage(name, key, lambda: run_key(run, method) == key, work,
                    lambda: log_seconds(run))
         return read_json(run / "test_metrics.json", METRICS_FIX)
 
@@ -427,6 +448,8 @@ class Study:
             self.frames_ablation(digest)
         if "transfer" in self.ablations:
             self.transfer(runs, digest)
+        if "headroom" in self.ablations:
+            self.headroom(runs, digest)
         self.echo("[run]    report")
         from interactron.report import write_study
 
@@ -515,6 +538,46 @@ class Study:
                 self.eval_key("transfer", run_key(run, method), store_key(alt), seed),
                 lambda run=run, seed=seed: self.evaluate(run, store, seed)))
 
+    def headroom(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
+        """The ceilings of :mod:`interactron.headroom` on every split (the first seed's runs):
+        the oracle step, θ fine-tuned on task data, a perfect explorer, policy reach."""
+        from interactron import headroom as hr
+        from interactron.data.features import build_cache
+        from interactron.methods import load_method
+        from interactron.metrics import open_checkpoint
+
+        cfg, seed = self.cfg, self.seeds[0]
+        det_dir, dtype, t = Path(cfg.train.detector), cfg.train.feature_dtype, cfg.train
+        trained = {m: runs[m, seed] for m in TRAINABLE}
+        finetuned: list[Any] = []  # made once, on the first split that needs it
+
+        def frozen() -> Any:
+            return load_method(det_dir, adapt={"theta": cfg.adapt.theta})
+
+        def work(split: str, st: Store) -> dict[str, Any]:
+            det = frozen()
+            if not finetuned:
+                train_cache = build_cache(det.detector, det_dir, Store(cfg.store), "train",
+                                          dtype, progress=self.progress)
+                finetuned.append(hr.finetune_theta(det, train_cache, t.epochs, t.lr_detector,
+                                                   t.batch_size, t.grad_clip, cfg.seed,
+                                                   self.progress))
+            cache = build_cache(det.detector, det_dir, st, "test", dtype, progress=self.progress)
+            opened = {m: open_checkpoint(run, st, other_scenes=split != "test")
+                      for m, run in trained.items()}
+            return hr.measure(det, st, cache, cfg.adapt.alpha,
+                              {m: (model, c) for m, (model, _, c) in opened.items()},
+                              finetuned[0], seed, self.progress)
+
+        for split, st in self.scene_stores.items():
+            key = self.eval_key("headroom", digest, [run_key(r, m) for m, r in trained.items()],
+                                stage_key(st.manifest["identity"]), cfg.adapt.alpha,
+                                cfg.adapt.theta, t.epochs, t.lr_detector, t.batch_size,
+                                t.grad_clip, seed)
+            self.headrooms[split] = self.evaluation(
+                f"headroom, {split} scenes", self.out / "evals" / "headroom" / f"{split}.json",
+                key, lambda split=split, st=st: work(split, st))
+
     def rollouts(self, out: Path, episodes: int = 2) -> list[Path]:
         """Fig. 4-style pictures of live episodes (one a file) of seed 0's Interactron on the
         first test scenes, next to the study's detector alone."""
@@ -542,6 +605,8 @@ class Study:
         rows = []
         for name, status in self.budget.now.items():  # in the order this run met them
             rec = self.budget.stages[name]
+            if rec.get("copied"):
+                status += ", a copy of the shipped checkpoint"
             rows.append({"stage": name, "status": status, "made": rec.get("made"),
                          "minutes": None if rec.get("seconds") is None else rec["seconds"] / 60})
         return rows

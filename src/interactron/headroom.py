@@ -1,0 +1,224 @@
+"""Headroom: what adaptation could gain at most on a store's tasks, beside what methods get.
+
+Each ceiling reads labels a method never sees, so none is a method:
+
+- **oracle step**: θ stepped along the *true* frame-0 gradient ∇θ L_det(θ, f₀) of the task
+  being scored (its own labels), at the test-time step size α;
+- **fine-tuned θ**: θ trained on the training tasks' frame 0 with L_det and no adaptation
+  (how much of a gain is only training on task data);
+- **perfect explorer**: a trained method on each task's trajectory that reaches the most of
+  the frozen detector's misses (:mod:`interactron.methods.reach`);
+- **policy reach**: the share of those misses that random trajectories, the best trajectory
+  and a learned policy reach.
+
+``interactron reproduce --ablations headroom`` puts them in its report; the benchmarks under
+``benchmarks/`` (headroom.py, policy_reach.py) print longer sweeps of the same measures.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from interactron.data.datasets import batch_indices
+from interactron.data.features import FeatureCache, TaskFrames
+from interactron.data.store import Store
+from interactron.data.tree import follow
+from interactron.methods.base import Method, Params, first_frame, frame, task_slice
+from interactron.methods.reach import reach, task_table, trajectory_counts
+from interactron.metrics import coco_metrics, evaluate_method, to_coco_results, trajectory_rng
+
+ThetaOf = Callable[[TaskFrames], tuple[Params, bool]]  # frames -> (θ, whether per task)
+
+
+def frame0_results(method: Method, cache: FeatureCache, theta_of: ThetaOf, batch: int = 16
+                   ) -> list[dict[str, Any]]:
+    """COCO results of frame 0 of every task of ``cache``, decoded with the θ that
+    ``theta_of`` gives each batch (one θ for all, or one per task)."""
+    results = []
+    for start in range(0, cache.num_tasks, batch):
+        tasks = list(range(start, min(cache.num_tasks, start + batch)))
+        frames = cache.gather(tasks, [[0]] * len(tasks))
+        params, per_task = theta_of(frames)
+        with torch.no_grad():
+            out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
+        results += to_coco_results(method.detector.detections(out), [t + 1 for t in tasks])
+    return results
+
+
+def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
+    """∇θ L_det(θᵢ, f₀) of every task, each against its own boxes, at per-task ``params``
+    (a leading task dimension)."""
+    p = {k: v.detach().clone().requires_grad_() for k, v in params.items()}
+    out = frame(method.decode(p, first_frame(frames), per_task=True), 0)
+    loss = sum(method.detection_loss(task_slice(out, i), [t[0]])
+               for i, t in enumerate(frames.targets))
+    grads = torch.autograd.grad(loss, list(p.values()), allow_unused=True)
+    return {k: torch.zeros_like(v) if g is None else g for (k, v), g in
+            zip(p.items(), grads, strict=True)}
+
+
+def oracle_theta(method: Method, alpha: float, steps: int = 1) -> ThetaOf:
+    """θ after ``steps`` steps of size ``alpha`` along each task's true frame-0 gradient."""
+    theta = {k: v.detach() for k, v in method.theta().items()}
+
+    def stepped(frames: TaskFrames) -> tuple[Params, bool]:
+        p = {k: v.expand(len(frames.targets), *v.shape) for k, v in theta.items()}
+        for _ in range(steps):
+            g = true_gradients(method, p, frames)
+            p = {k: p[k] - alpha * g[k] for k in p}
+        return p, True
+
+    return stepped
+
+
+def finetune_theta(method: Method, train_cache: FeatureCache, epochs: int, lr: float,
+                   batch: int, clip: float, seed: int, any_state: bool = False,
+                   progress: bool = False,
+                   each_epoch: Callable[[int, Params], None] | None = None) -> Params:
+    """θ trained on the training tasks' frame 0 (``any_state``: a random stored state of
+    each task instead) with L_det: Adam, linearly decayed from ``lr``, gradient norm clipped
+    at ``clip``, batches and states drawn from ``seed``; ``each_epoch(epoch, θ)`` is called
+    after every epoch."""
+    params = {k: v.detach().clone().requires_grad_() for k, v in method.theta().items()}
+    opt = torch.optim.Adam(params.values(), lr=lr)
+    n = train_cache.num_tasks
+    per_epoch, steps = max(1, n // batch), max(1, epochs * n // batch)
+    rng = np.random.default_rng(seed)
+    for step in tqdm(range(steps), desc="fine-tune θ on frame 0", disable=not progress):
+        tasks = batch_indices(step, batch, n, seed)
+        pick = [[int(rng.integers(len(train_cache.tree(k))))] if any_state else [0]
+                for k in tasks]
+        frames = train_cache.gather(tasks, pick)
+        for g in opt.param_groups:
+            g["lr"] = lr * (1 - step / steps)
+        out = frame(method.decode(params, frames, per_task=False), 0)
+        loss = method.detection_loss(out, [t[0] for t in frames.targets])
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params.values(), clip)
+        opt.step()
+        if each_epoch is not None and (step + 1) % per_epoch == 0:
+            each_epoch((step + 1) // per_epoch, {k: v.detach() for k, v in params.items()})
+    return {k: v.detach() for k, v in params.items()}
+
+
+def reach_tables(store: Store, cache: FeatureCache, detector: Any, progress: bool = False
+                 ) -> list[dict[str, Any]]:
+    """Per task of the test split: :func:`~interactron.methods.reach.task_table` (which
+    frame-0 objects the detector misses, which each state reaches)."""
+    was_training = detector.training
+    detector.eval()
+    tables = [task_table(store, "test", cache, detector, t)
+              for t in tqdm(range(cache.num_tasks), desc="reach of every state",
+                            disable=not progress)]
+    detector.train(was_training)
+    return tables
+
+
+def most_reaching(tables: list[dict[str, Any]], depth: int, n_actions: int = 4
+                  ) -> list[list[int]]:
+    """Each task's states along its trajectory that reaches the most misses (ties: the most
+    objects seen larger, then the first in base-A order)."""
+    every = list(itertools.product(range(n_actions), repeat=depth))
+    chosen = []
+    for t in tables:
+        key = trajectory_counts(t, depth, n_actions) @ np.array([1000, 1])
+        chosen.append(follow(t["transitions"], list(every[int(key.argmax())])))
+    return chosen
+
+
+def reach_interval(gain: np.ndarray, missed: np.ndarray, resamples: int = 2000,
+                   seed: int = 0) -> tuple[float, float]:
+    """95 % interval of Σ gain / Σ missed over task resamples (a policy's reach over
+    random's exact mean, as a share of the misses)."""
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(gain), (resamples, len(gain)))
+    ratios = gain[draws].sum(1) / np.maximum(missed[draws].sum(1), 1)
+    return float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))
+
+
+def policy_reach(tables: list[dict[str, Any]], depth: int,
+                 policies: dict[str, list[list[int]]]) -> dict[str, Any]:
+    """Shares of the misses reached (and of all frame-0 objects seen 1.5× larger) by random
+    trajectories (the exact mean over all of each task's), each task's best one, and each
+    of ``policies`` (name -> every task's states), with its interval over random."""
+    counts = [trajectory_counts(t, depth) for t in tables]  # (A^n, 2) a task
+    missed = np.array([t["missed"].sum() for t in tables], dtype=float)
+    objects = sum(len(t["missed"]) for t in tables)
+    n_missed = max(missed.sum(), 1.0)
+    random_mean = np.array([c[:, 0].mean() for c in counts])
+    rows = [{"policy": "random (exact mean over every trajectory)",
+             "missed_reached": random_mean.sum() / n_missed,
+             "seen_larger": sum(c[:, 1].mean() for c in counts) / objects},
+            {"policy": "the best trajectory of each task (a perfect explorer)",
+             "missed_reached": sum(c[:, 0].max() for c in counts) / n_missed,
+             "seen_larger": sum(c[:, 1].max() for c in counts) / objects}]
+    for name, states in policies.items():
+        got = np.zeros(len(tables))
+        larger = 0
+        for k, (t, s) in enumerate(zip(tables, states, strict=True)):
+            r_m, r_l = reach(t, s)
+            got[k] = r_m[t["missed"]].sum()
+            larger += int(r_l.sum())
+        lo, hi = reach_interval(got - random_mean, missed)
+        rows.append({"policy": name, "missed_reached": got.sum() / n_missed,
+                     "seen_larger": larger / objects,
+                     "over_random": {"gain": (got - random_mean).sum() / n_missed, "lo": lo,
+                                     "hi": hi}})
+    return {"objects": objects, "missed": int(missed.sum()), "rows": rows}
+
+
+def scored(results: list[dict[str, Any]], store: Store) -> dict[str, Any]:
+    """COCO metrics of frame-0 ``results`` on the store's test tasks, the results kept."""
+    return {**coco_metrics(store.coco_path("test_frame0"), results, store.image_size),
+            "results": results}
+
+
+def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
+            runs: dict[str, tuple[Method, FeatureCache]], finetuned: Params | None,
+            seed: int, progress: bool = False) -> dict[str, Any]:
+    """Every ceiling on the test tasks of ``store``: rows (each its name under ``row`` and its
+    metrics with their results, in order) and policy reach. ``detector``: the frozen detector
+    as a single-frame method (its θ is the one stepped); ``runs``: trained methods, each with
+    its own cache of the store, scored after a perfect explorer (an Interactron's policy's
+    reach is reported); ``finetuned``: θ from :func:`finetune_theta` (None: that row is left
+    out); ``seed``: of the methods' random episodes."""
+    rows: dict[str, dict[str, Any]] = {}
+    for steps in (1, 3):
+        name = (f"oracle: {steps} step{'s' * (steps > 1)} of α {alpha / steps:g} along the "
+                "true frame-0 gradient")
+        rows[name] = scored(frame0_results(detector, cache, oracle_theta(
+            detector, alpha / steps, steps)), store)
+    if finetuned is not None:
+        rows["θ fine-tuned on the training tasks' frame 0, no adaptation"] = scored(
+            frame0_results(detector, cache, lambda f: (finetuned, False)), store)
+    tables = reach_tables(store, cache, detector.detector, progress)
+    best = most_reaching(tables, cache.depth)
+    policies = {}
+    for name, (method, run_cache) in runs.items():
+        if method.name == "interactron":  # the one method whose policy is learned
+            with torch.no_grad():
+                policies[f"{name}'s policy"] = [
+                    method.rollout(run_cache, t, trajectory_rng(seed, t))
+                    for t in range(run_cache.num_tasks)]
+        rollout = method.rollout
+        method.rollout = lambda c, task, rng: best[task]  # type: ignore[method-assign]
+        try:
+            rows[f"{name}, a perfect explorer (the most-reaching trajectory)"] = \
+                evaluate_method(method, run_cache, store, "test", seed, with_results=True)
+        finally:
+            method.rollout = rollout  # type: ignore[method-assign]
+    return {"rows": [{"row": name, **m} for name, m in rows.items()],  # a list keeps the order
+            "reach": policy_reach(tables, cache.depth, policies)}
+
+
+def run_name(run: Path) -> str:
+    """A trained run's method name, as a report row calls it."""
+    return run.parent.name if run.name.startswith("seed") else run.name
