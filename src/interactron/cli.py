@@ -564,9 +564,10 @@ def verify(
 @app.command()
 def reproduce(
     preset: Annotated[str, typer.Option(
-        help="cpu (the study: about 76 min a seed from the shipped detector on one thread, "
-             "plus about 15 min to collect the store where there is none yet) or smoke (every "
-             "stage on a tiny configuration, about 30 s).")] = "cpu",
+        help="cpu (the study: seed 0 from the shipped runs in about 7 min once the stores "
+             "and feature caches exist; each seed trained, about 76 min on one thread; about "
+             "15 min to collect the store where there is none yet) or smoke (every stage on a "
+             "tiny configuration, under a minute).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).", min=1,
                                        max=1000)] = 1,
     out: Annotated[Path | None, typer.Option(
