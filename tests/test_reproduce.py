@@ -140,9 +140,10 @@ def test_reproduce_trains_and_scores_every_seed(tmp_path: Path,
         for name in ("config.yaml", "meta.json", "model.safetensors"):  # what checkpoints/ has
             shutil.copy2(tmp_path / "out" / method / "seed0" / name, shipped / method / name)
     monkeypatch.setattr(reproduce, "SHIPPED", tmp_path / "shipped")
+    (tmp_path / "out" / "data").rename(tmp_path / "data")  # where the shipped config says: gone
     res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--seeds", "2",
                                    "--ablations", "none", "--out", str(tmp_path / "again"),
-                                   "--data", str(tmp_path / "out" / "data")])
+                                   "--data", str(tmp_path / "data")])
     assert res.exit_code == 0, res.output
     assert res.output.count("copied the shipped run") == len(TRAINABLE)
     for method in TRAINABLE:
@@ -155,8 +156,8 @@ def test_reproduce_trains_and_scores_every_seed(tmp_path: Path,
         (tmp_path / "again" / "report" / "results.json").read_text())["budget"]}
     copies = {n for n, status in budget.items() if "a copy of the shipped" in status}
     assert copies == {"pretrain detector", *(f"train {m} seed0" for m in TRAINABLE)}, budget
-    assert f"--data {tmp_path / 'out' / 'data'}" in (tmp_path / "again" / "report" /
-                                                   "report.md").read_text()
+    assert f"--data {tmp_path / 'data'}" in (tmp_path / "again" / "report" /
+                                           "report.md").read_text()
 
 
 def test_reproduce_help_names_every_ablation() -> None:

@@ -341,6 +341,7 @@ class Study:
         if run_key(run, method, finished=False) not in (None, key):  # finished or not
             raise ReproduceError(f"{run} holds a run of another config; move it away or pass "
                                  "another --out (nothing was overwritten)")
+
         def work() -> None:
             shipped = SHIPPED / self.preset / method  # seed 0's run, shipped with the code
             if self.shipped and run_key(shipped, method, finished=False) == key:
@@ -349,7 +350,8 @@ class Study:
 
                 # the same weights, exported against the study's copy of the shipped detector
                 export_checkpoint(shipped, run, base=Path(cfg.train.detector))
-                write_json(run / "test_metrics.json", evaluate_checkpoint(run))  # as train's
+                write_json(run / "test_metrics.json",  # as train writes them, on this store
+                           evaluate_checkpoint(run, cfg.store))
                 self.echo(f"         copied the shipped run from {shipped}")
                 self.copied.add(name)
                 return
