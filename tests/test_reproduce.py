@@ -84,7 +84,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         for row in table.values():
             assert 0 <= row["AP50"] <= 1 and row["seeds"] >= 1
     assert len(results["budget"]) == len(seen) - 1  # every stage but the report, timed
-    for png in ("ap50.png", "curves.png", "frames.png", "rollout_0.png", "rollout_1.png"):
+    for png in ("ap50.png", "curves.png", "frames.png", "headroom.png", "rollout_0.png",
+                "rollout_1.png"):
         image = mpimg.imread(report / png)
         assert image.ndim == 3 and min(image.shape[:2]) > 50, png
         assert f"({png})" in text

@@ -438,6 +438,44 @@ def headroom_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[
     return lines, numbers
 
 
+def plot_headroom(scenes: dict[str, Any], headroom: dict[str, Any], png: Path) -> Path:
+    """One panel a set of scenes: each trained row's AP50 gain over single-frame and each
+    ceiling's, with their paired-bootstrap 95 % intervals over tasks (``scenes`` and
+    ``headroom``: the numbers of :func:`scene_tables` and :func:`headroom_tables`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    splits = [k for k in headroom if k in scenes]
+    fig, axes = plt.subplots(1, len(splits), figsize=(5.2 * len(splits), 4.2), dpi=110,
+                             sharey=True, squeeze=False)
+    for ax, split in zip(axes[0], splits, strict=True):
+        rows = [(r, v["gain"]["AP50"], "tab:blue") for r, v in scenes[split].items()
+                if v.get("gain") is not None and " > " not in r]
+        rows += [(r, v["gain"]["AP50"], "tab:grey") for r, v in headroom[split]["rows"].items()]
+        y = np.arange(len(rows))[::-1]
+        gains = np.array([100 * g["gain"] for _, g, _ in rows])
+        err = np.array([[100 * (g["gain"] - g["lo"]) for _, g, _ in rows],
+                        [100 * (g["hi"] - g["gain"]) for _, g, _ in rows]])
+        ax.barh(y, gains, xerr=err, color=[c for *_, c in rows], capsize=2)
+        ax.axvline(0, color="black", lw=0.8)
+        ax.set_yticks(y, [r for r, _, _ in rows], fontsize=7)
+        ax.set_title(SCENES.get(split, split).split(" (")[0], fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    fig.supxlabel("AP50 gain over single-frame, points (paired-bootstrap 95 % interval over "
+                  "tasks)", fontsize=9)
+    from matplotlib.patches import Patch
+
+    fig.legend(handles=[Patch(color="tab:blue", label="rows of the study"),
+                        Patch(color="tab:grey", label="ceilings (read labels)")],
+               loc="upper right", fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
 def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     """report.md, results.json and the figures of a ``reproduce`` study under ``out``, with
     ``strips``: pictures of live episodes (in ``out``) to show."""
@@ -507,7 +545,8 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
         data = json.loads((out / "results.json").read_text())
         (out / "results.json").write_text(json.dumps({**data, "headroom": head_numbers},
                                                      indent=1))
-        lines += head_lines
+        png = plot_headroom(data.get("scenes", {}), head_numbers, out / "headroom.png")
+        lines += [*head_lines, f"![The study's gains beside the ceilings]({png.name})", ""]
     lines += ["## Where this benchmark agrees with the paper", "",
               f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "
