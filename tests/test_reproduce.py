@@ -98,7 +98,7 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     for split in ("test", "val", "holdout"):
         rows = results["scenes"][split]
         assert set(LADDER) <= set(rows), split
-        for row in LADDER[1:]:
+        for row in (*LADDER[1:], "interactron-rand (repeated first frame)"):
             gain = rows[row]["gain"]["AP50"]
             assert gain["lo"] <= gain["gain"] <= gain["hi"], (split, row)
 

@@ -441,9 +441,11 @@ class Study:
         if "repeated-first-frame" in self.ablations:
             cs = variant(cfg, seed=self.seeds[0], adapt={"repeat_first_frame": True})
             run = out / "ablations" / "repeated-first-frame" / "interactron-rand" / "seed0"
-            self.add("repeated", "interactron-rand (repeated first frame)",
-                     self.train(cs, "interactron-rand", run,
-                                "train interactron-rand, repeated first frame", digest))
+            row = "interactron-rand (repeated first frame)"
+            self.add("repeated", row, self.train(cs, "interactron-rand", run,
+                                                 "train interactron-rand, repeated first frame",
+                                                 digest))
+            self.score(row, run, run_key(run, "interactron-rand"), self.seeds[0])
         if "levers" in self.ablations:
             self.levers(digest)
         if "frames" in self.ablations:
