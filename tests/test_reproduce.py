@@ -93,8 +93,13 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     for store in ("smoke_val", "smoke_holdout"):  # the scenes outside the test split
         assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     assert "Gains with their uncertainty" in text and "Table 1's ladder" in text
-    claims = [line for line in text.splitlines() if line.startswith("- Table 1: ")]
-    assert claims and all("over tasks)." in line for line in claims)  # each with its interval
+    claims = [line for line in text.splitlines() if line.startswith(("- Table 1: ",
+                                                                      "- Table 2: "))]
+    assert len(claims) >= 5 and all("over tasks)." in line for line in claims), claims
+    assert "## Gains in the alt appearance domain" in text  # Table 2's, with their intervals
+    alt = results["transfer_gains"]["alt"]
+    assert {"single-frame (alt domain included)", *LADDER} <= set(alt), set(alt)
+    assert "results" not in results["rows"]["transfer"]["interactron"][0]
     for split in ("test", "val", "holdout"):
         rows = results["scenes"][split]
         assert set(LADDER) <= set(rows), split

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -228,12 +229,13 @@ TOY = {"smoke": "**This is the smoke preset:** a detector pretrained for 12 step
                 "hold. An AP of -1 means the 2 test tasks hold no object of that size."}
 
 
-def claims(s: dict[str, dict[str, dict[str, Any]]], matches: dict[str, list[Any]] | None = None,
+def claims(s: dict[str, dict[str, dict[str, Any]]],
+           matches: Callable[[str, str], list[Any] | None] | None = None,
            resamples: int = 1000) -> list[str]:
     """The paper's orderings, each checked against the measured AP50 means; where both rows
-    were scored on the test tasks (``matches``: row -> each seed's
-    :class:`~interactron.stats.Matches`), an ordering holds only if its paired-bootstrap 95 %
-    interval over tasks excludes 0 as well."""
+    were scored task by task (``matches(table, row)``: each seed's
+    :class:`~interactron.stats.Matches` on the table's tasks, or None), an ordering holds
+    only if its paired-bootstrap 95 % interval over tasks excludes 0 as well."""
     from interactron.stats import interval_text, paired_bootstrap
 
     def get(table: str, row: str) -> dict[str, Any] | None:
@@ -262,8 +264,9 @@ def claims(s: dict[str, dict[str, dict[str, Any]]], matches: dict[str, list[Any]
         verdict = ("holds" if va - vb > noise else "does NOT hold" if vb - va > noise
                    else "is a tie (within seed noise)")
         ci = None
-        if matches and a in matches and b in matches and ta != "transfer":
-            ci = paired_bootstrap(matches[a], matches[b], resamples)["AP50"]
+        ma, mb = (None, None) if matches is None else (matches(ta, a), matches(tb, b))
+        if ma and mb:
+            ci = paired_bootstrap(ma, mb, resamples)["AP50"]
             if verdict != "is a tie (within seed noise)" and ci["lo"] <= 0 <= ci["hi"]:
                 verdict = "is a tie (its interval over tasks holds 0)"
         interval = "" if ci is None else f"; gain {interval_text(ci)} over tasks"
@@ -345,7 +348,9 @@ def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
     return png
 
 
-SCENES = {"test": "the test split (scenes of the test split, as in the tables above)",
+SCENES = {"alt": "the alt appearance domain (Table 2's transfer: the test tasks rendered "
+                "in the other domain)",
+          "test": "the test split (scenes of the test split, as in the tables above)",
           "val": "the validation scenes (used to choose hyper-parameters and checkpoints)",
           "holdout": "the held-out scenes (used by nothing but this report)"}
 LADDER = ("single-frame", "multi-frame", "interactron-rand", "interactron")  # Table 1's order
@@ -355,11 +360,18 @@ def scene_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str
     """Per split of ``study.scenes``: every row's AP50 (mean ± std over seeds) and its gains
     over single-frame with paired-bootstrap 95 % intervals over tasks, then Table 1's ladder
     step by step; markdown lines and the numbers."""
+    return gain_tables(study.scenes, study.scene_stores, resamples)
+
+
+def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]], stores: dict[str, Any],
+                resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
+    """:func:`scene_tables` of any rows (split -> row -> each seed's metrics with their
+    results) scored on the test tasks of ``stores[split]``."""
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     lines, numbers = [], {}
-    for split, rows in study.scenes.items():
-        gt = json.loads(study.scene_stores[split].coco_path("test_frame0").read_text())
+    for split, rows in scenes.items():
+        gt = json.loads(stores[split].coco_path("test_frame0").read_text())
         matches = {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
                    rows.items()}
         base = matches["single-frame"]
@@ -476,6 +488,30 @@ def plot_headroom(scenes: dict[str, Any], headroom: dict[str, Any], png: Path) -
     return png
 
 
+def row_matches(study: Any) -> Callable[[str, str], list[Any] | None]:
+    """``matches(table, row)`` for :func:`claims`: a row's seeds matched task by task on the
+    test split (Table 2's on the alt domain's tasks); None where it was not scored so."""
+    from interactron.stats import Matches
+
+    def matched(scenes: dict[str, list[dict[str, Any]]], store: Any
+                ) -> dict[str, list[Matches]]:
+        gt = json.loads(store.coco_path("test_frame0").read_text())
+        return {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
+                scenes.items()}
+
+    test = (matched(study.scenes["test"], study.scene_stores["test"])
+            if "test" in getattr(study, "scenes", {}) else {})
+    alt = (matched(study.transfer_scenes["alt"], study.transfer_store)
+           if "alt" in getattr(study, "transfer_scenes", {}) else {})
+
+    def matches(table: str, row: str) -> list[Matches] | None:
+        if table == "transfer":  # its frozen-detector row is the alt gains' base
+            return alt.get("single-frame" if row == "single-frame (default domain)" else row)
+        return test.get(row)
+
+    return matches
+
+
 def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     """report.md, results.json and the figures of a ``reproduce`` study under ``out``, with
     ``strips``: pictures of live episodes (in ``out``) to show."""
@@ -506,14 +542,7 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                + (f" --data {study.data}" if getattr(study, "data", None) is not None else "")
                + ("" if getattr(study, "shipped", True) else " --no-shipped")
                + (f" --ablations {','.join(study.ablations)}" if study.ablations else ""))
-    test_matches = None
-    if "test" in getattr(study, "scenes", {}):
-        from interactron.stats import Matches
-
-        gt = json.loads(study.scene_stores["test"].coco_path("test_frame0").read_text())
-        test_matches = {row: [Matches(gt, r["results"]) for r in seeds]
-                        for row, seeds in study.scenes["test"].items()}
-    verdicts = claims(s, test_matches)
+    verdicts = claims(s, row_matches(study))
     held = sum("holds here" in v for v in verdicts)
     ties = sum("tie" in v for v in verdicts)
     total = sum(b["minutes"] or 0 for b in budget)
@@ -540,6 +569,16 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                   "over seeds, with its paired-bootstrap 95 % interval over tasks (1000 task "
                   "resamples; every seed scored on the same resample). The seed std is beside "
                   "the AP50. A gain whose interval holds 0 is a tie.", "", *scene_lines]
+    if getattr(study, "transfer_scenes", None):
+        alt_lines, alt_numbers = gain_tables(study.transfer_scenes,
+                                             {"alt": study.transfer_store})
+        data = json.loads((out / "results.json").read_text())
+        (out / "results.json").write_text(json.dumps({**data, "transfer_gains": alt_numbers},
+                                                     indent=1))
+        lines += ["## Gains in the alt appearance domain", "",
+                  "Table 2's rows as gains over the frozen detector on the same alt-domain "
+                  "tasks, with their paired-bootstrap 95 % intervals over tasks.", "",
+                  *alt_lines]
     if getattr(study, "headrooms", None):
         head_lines, head_numbers = headroom_tables(study)
         data = json.loads((out / "results.json").read_text())

@@ -235,6 +235,9 @@ class Study:
         self.scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
         self.scene_stores: dict[str, Store] = {}
         self.headrooms: dict[str, dict[str, Any]] = {}  # split -> ceilings (see headroom())
+        # Table 2's rows on the alt domain's test tasks, with their detections (transfer())
+        self.transfer_scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
+        self.transfer_store: Store | None = None
 
     # --- helpers ---------------------------------------------------------------------------
     def stage(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
@@ -521,26 +524,37 @@ class Study:
         self.features(store, "feature caches, alt domain", splits=("test",))
         det_dir = Path(cfg.train.detector)
         seed0 = self.seeds[0]
-        self.add("transfer", "single-frame (default domain)", self.evaluation(
+        self.transfer_store = store
+
+        def scored(row: str, gains_row: str, metrics: dict[str, Any]) -> None:
+            """A row of Table 2, its detections kept for the gains' intervals over tasks."""
+            self.add("transfer", row, {k: v for k, v in metrics.items() if k != "results"})
+            self.transfer_scenes.setdefault("alt", {}).setdefault(gains_row, []).append(
+                metrics)
+
+        scored("single-frame (default domain)", "single-frame", self.evaluation(
             "evaluate single-frame, alt domain", out / "evals" / "transfer" / "single-frame.json",
-            self.eval_key("transfer", digest, store_key(alt)),
-            lambda: self.evaluate(det_dir, store, seed0)))
+            self.eval_key("transfer", digest, store_key(alt), "with results"),
+            lambda: self.evaluate(det_dir, store, seed0, with_results=True)))
         ref_dir = out / "ablations" / "transfer" / "detector-alt"
         ref = variant(alt, pretrain={"iterations": max(1, cfg.pretrain.iterations // 4),
                                      "warmup": max(1, cfg.pretrain.warmup // 4)})
         self.detector(ref, ref_dir, "pretrain detector with the alt domain", init=det_dir,
                       extra=cfg.store)
-        self.add("transfer", "single-frame (alt domain included)", self.evaluation(
+        row = "single-frame (alt domain included)"
+        scored(row, row, self.evaluation(
             "evaluate single-frame (alt included), alt domain",
             out / "evals" / "transfer" / "single-frame-alt.json",
-            self.eval_key("transfer-ref", sha256(ref_dir / "model.safetensors"), store_key(alt)),
-            lambda: self.evaluate(ref_dir, store, seed0)))
+            self.eval_key("transfer-ref", sha256(ref_dir / "model.safetensors"), store_key(alt),
+                          "with results"),
+            lambda: self.evaluate(ref_dir, store, seed0, with_results=True)))
         for (method, seed), run in runs.items():
-            self.add("transfer", method, self.evaluation(
+            scored(method, method, self.evaluation(
                 f"evaluate {method} seed{seed}, alt domain",
                 out / "evals" / "transfer" / method / f"seed{seed}.json",
-                self.eval_key("transfer", run_key(run, method), store_key(alt), seed),
-                lambda run=run, seed=seed: self.evaluate(run, store, seed)))
+                self.eval_key("transfer", run_key(run, method), store_key(alt), seed,
+                              "with results"),
+                lambda run=run, seed=seed: self.evaluate(run, store, seed, with_results=True)))
 
     def headroom(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
         """The ceilings of :mod:`interactron.headroom` on every split (the first seed's runs):
