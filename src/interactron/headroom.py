@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -218,7 +217,3 @@ def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
     return {"rows": [{"row": name, **m} for name, m in rows.items()],  # a list keeps the order
             "reach": policy_reach(tables, cache.depth, policies)}
 
-
-def run_name(run: Path) -> str:
-    """A trained run's method name, as a report row calls it."""
-    return run.parent.name if run.name.startswith("seed") else run.name
