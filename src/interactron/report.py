@@ -356,33 +356,41 @@ SCENES = {"alt": "the alt appearance domain (Table 2's transfer: the test tasks 
 LADDER = ("single-frame", "multi-frame", "interactron-rand", "interactron")  # Table 1's order
 
 
-def scene_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
-    """Per split of ``study.scenes``: every row's AP50 (mean ± std over seeds) and its gains
-    over single-frame with paired-bootstrap 95 % intervals over tasks, then Table 1's ladder
-    step by step; markdown lines and the numbers."""
-    return gain_tables(study.scenes, study.scene_stores, resamples)
+def matched(scenes: dict[str, dict[str, list[dict[str, Any]]]], stores: dict[str, Any]
+            ) -> dict[str, dict[str, list[Any]]]:
+    """split -> row -> each seed's :class:`~interactron.stats.Matches` on the test tasks of
+    ``stores[split]``: made once a row, so every interval that reads it shares its kept
+    resamples."""
+    from interactron.stats import Matches
+
+    out = {}
+    for split, rows in scenes.items():
+        gt = json.loads(stores[split].coco_path("test_frame0").read_text())
+        out[split] = {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
+                      rows.items()}
+    return out
 
 
-def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]], stores: dict[str, Any],
-                resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
-    """:func:`scene_tables` of any rows (split -> row -> each seed's metrics with their
-    results) scored on the test tasks of ``stores[split]``."""
-    from interactron.stats import Matches, interval_text, paired_bootstrap
+def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]],
+                matches: dict[str, dict[str, list[Any]]], resamples: int = 1000
+                ) -> tuple[list[str], dict[str, Any]]:
+    """Per split of ``scenes`` (row -> each seed's metrics): every row's AP50 (mean ± std
+    over seeds) and its gains over single-frame with paired-bootstrap 95 % intervals over
+    tasks (``matches``: those rows from :func:`matched`), then Table 1's ladder step by step;
+    markdown lines and the numbers."""
+    from interactron.stats import interval_text, paired_bootstrap
 
     lines, numbers = [], {}
     for split, rows in scenes.items():
-        gt = json.loads(stores[split].coco_path("test_frame0").read_text())
-        matches = {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
-                   rows.items()}
-        base = matches["single-frame"]
+        base = matches[split]["single-frame"]
         n_tasks = len(base[0].image_ids)
         lines += [f"### On {SCENES.get(split, split)}: {n_tasks} tasks", "",
                   "| row | seeds | AP50 | AP50 gain | AP gain | AP75 gain |", "|---" * 6 + "|"]
         numbers[split] = {}
         for row, seeds in rows.items():
             ap50 = np.array([r["AP50"] for r in seeds])
-            ci = paired_bootstrap(matches[row], base, resamples) if row != "single-frame" \
-                else None
+            ci = (paired_bootstrap(matches[split][row], base, resamples)
+                  if row != "single-frame" else None)
             numbers[split][row] = {"seeds": len(seeds), "AP50": float(ap50.mean()),
                                    "AP50_std": float(ap50.std()), "gain": ci}
             cells = ["–"] * 3 if ci is None else [interval_text(ci[k]) for k in
@@ -392,9 +400,10 @@ def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]], stores: dict
         lines += ["", "Table 1's ladder, one step at a time (AP50 points, paired-bootstrap 95 % "
                   "interval over tasks; a step holds when its interval excludes 0 and it "
                   "exceeds the larger seed std):", ""]
-        ladder = [r for r in LADDER if r in matches]
+        ladder = [r for r in LADDER if r in rows]
         for lo_row, hi_row in itertools.pairwise(ladder):
-            ci = paired_bootstrap(matches[hi_row], matches[lo_row], resamples)["AP50"]
+            ci = paired_bootstrap(matches[split][hi_row], matches[split][lo_row],
+                                  resamples)["AP50"]
             noise = max(numbers[split][hi_row]["AP50_std"], numbers[split][lo_row]["AP50_std"])
             verdict = ("holds" if ci["lo"] > 0 and ci["gain"] > noise else
                        "does NOT hold" if ci["hi"] < 0 and -ci["gain"] > noise else "tie")
@@ -417,15 +426,17 @@ HEADROOM_TEXT = (
     "with their paired-bootstrap 95 % interval over tasks.")
 
 
-def headroom_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
-    """Per split of ``study.headrooms``: the ceilings' AP50 and gains over single-frame, then
-    the policy reach; markdown lines and the numbers."""
+def headroom_tables(study: Any, matches: dict[str, dict[str, list[Any]]],
+                    resamples: int = 1000) -> tuple[list[str], dict[str, Any]]:
+    """Per split of ``study.headrooms``: the ceilings' AP50 and gains over single-frame
+    (``matches``: the study's rows from :func:`matched`), then the policy reach; markdown
+    lines and the numbers."""
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     lines, numbers = ["## Headroom: what the ingredients allow", "", HEADROOM_TEXT, ""], {}
     for split, h in study.headrooms.items():
         gt = json.loads(study.scene_stores[split].coco_path("test_frame0").read_text())
-        base = Matches(gt, study.scenes[split]["single-frame"][0]["results"])
+        base = matches[split]["single-frame"][0]
         lines += [f"### On {SCENES.get(split, split)}", "",
                   "| ceiling | AP50 | AP50 gain | AP gain | AP75 gain |", "|---" * 5 + "|"]
         numbers[split] = {"rows": {}, "reach": h["reach"]}
@@ -453,7 +464,7 @@ def headroom_tables(study: Any, resamples: int = 1000) -> tuple[list[str], dict[
 def plot_headroom(scenes: dict[str, Any], headroom: dict[str, Any], png: Path) -> Path:
     """One panel a set of scenes: each trained row's AP50 gain over single-frame and each
     ceiling's, with their paired-bootstrap 95 % intervals over tasks (``scenes`` and
-    ``headroom``: the numbers of :func:`scene_tables` and :func:`headroom_tables`)."""
+    ``headroom``: the numbers of :func:`gain_tables` and :func:`headroom_tables`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -488,25 +499,17 @@ def plot_headroom(scenes: dict[str, Any], headroom: dict[str, Any], png: Path) -
     return png
 
 
-def row_matches(study: Any) -> Callable[[str, str], list[Any] | None]:
+def row_matches(scenes: dict[str, dict[str, list[Any]]], alt: dict[str, dict[str, list[Any]]]
+                ) -> Callable[[str, str], list[Any] | None]:
     """``matches(table, row)`` for :func:`claims`: a row's seeds matched task by task on the
-    test split (Table 2's on the alt domain's tasks); None where it was not scored so."""
-    from interactron.stats import Matches
+    test split (``scenes["test"]``; Table 2's on the alt domain's tasks, ``alt["alt"]``);
+    None where it was not scored so."""
+    test, transfer = scenes.get("test", {}), alt.get("alt", {})
 
-    def matched(scenes: dict[str, list[dict[str, Any]]], store: Any
-                ) -> dict[str, list[Matches]]:
-        gt = json.loads(store.coco_path("test_frame0").read_text())
-        return {row: [Matches(gt, r["results"]) for r in seeds] for row, seeds in
-                scenes.items()}
-
-    test = (matched(study.scenes["test"], study.scene_stores["test"])
-            if "test" in getattr(study, "scenes", {}) else {})
-    alt = (matched(study.transfer_scenes["alt"], study.transfer_store)
-           if "alt" in getattr(study, "transfer_scenes", {}) else {})
-
-    def matches(table: str, row: str) -> list[Matches] | None:
+    def matches(table: str, row: str) -> list[Any] | None:
         if table == "transfer":  # its frozen-detector row is the alt gains' base
-            return alt.get("single-frame" if row == "single-frame (default domain)" else row)
+            return transfer.get("single-frame" if row == "single-frame (default domain)"
+                                else row)
         return test.get(row)
 
     return matches
@@ -524,9 +527,12 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     s = {t: summarise(rows) for t, rows in study.rows.items()}
     budget = study.stage_table()
-    (out / "results.json").write_text(json.dumps(
-        {"summary": s, "rows": study.rows, "budget": budget, "paper": PAPER,
-         "paper_ablations": PAPER_AP50, "paper_transfer": PAPER_TRANSFER}, indent=1))
+    data = {"summary": s, "rows": study.rows, "budget": budget, "paper": PAPER,
+            "paper_ablations": PAPER_AP50, "paper_transfer": PAPER_TRANSFER}
+    scenes = getattr(study, "scenes", {})
+    transfer = getattr(study, "transfer_scenes", {})
+    scene_matches = matched(scenes, study.scene_stores) if scenes else {}
+    alt_matches = matched(transfer, {"alt": study.transfer_store}) if transfer else {}
     figures = [plot_bars(s, out / "ap50.png").name]
     if any(log for m in TRAINABLE for log in (study.out / m).glob("seed*/log.jsonl")):
         # (runs copied from the shipped checkpoints have no log: no empty figure for them)
@@ -542,7 +548,7 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                + (f" --data {study.data}" if getattr(study, "data", None) is not None else "")
                + ("" if getattr(study, "shipped", True) else " --no-shipped")
                + (f" --ablations {','.join(study.ablations)}" if study.ablations else ""))
-    verdicts = claims(s, row_matches(study))
+    verdicts = claims(s, row_matches(scene_matches, alt_matches))
     held = sum("holds here" in v for v in verdicts)
     ties = sum("tie" in v for v in verdicts)
     total = sum(b["minutes"] or 0 for b in budget)
@@ -559,33 +565,24 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     for table in TABLES:
         if table in s:
             lines += [table_markdown(table, s[table], main if table != "main" else {}), ""]
-    if getattr(study, "scenes", None):
-        scene_lines, scene_numbers = scene_tables(study)
-        data = json.loads((out / "results.json").read_text())
-        (out / "results.json").write_text(json.dumps({**data, "scenes": scene_numbers},
-                                                     indent=1))
+    if scenes:
+        scene_lines, data["scenes"] = gain_tables(scenes, scene_matches)
         lines += ["## Gains with their uncertainty, on scenes nobody tuned on", "",
                   "Each gain is over the single-frame detector on the same tasks, the mean "
                   "over seeds, with its paired-bootstrap 95 % interval over tasks (1000 task "
                   "resamples; every seed scored on the same resample). The seed std is beside "
                   "the AP50. A gain whose interval holds 0 is a tie.", "", *scene_lines]
-    if getattr(study, "transfer_scenes", None):
-        alt_lines, alt_numbers = gain_tables(study.transfer_scenes,
-                                             {"alt": study.transfer_store})
-        data = json.loads((out / "results.json").read_text())
-        (out / "results.json").write_text(json.dumps({**data, "transfer_gains": alt_numbers},
-                                                     indent=1))
+    if transfer:
+        alt_lines, data["transfer_gains"] = gain_tables(transfer, alt_matches)
         lines += ["## Gains in the alt appearance domain", "",
                   "Table 2's rows as gains over the frozen detector on the same alt-domain "
                   "tasks, with their paired-bootstrap 95 % intervals over tasks.", "",
                   *alt_lines]
     if getattr(study, "headrooms", None):
-        head_lines, head_numbers = headroom_tables(study)
-        data = json.loads((out / "results.json").read_text())
-        (out / "results.json").write_text(json.dumps({**data, "headroom": head_numbers},
-                                                     indent=1))
-        png = plot_headroom(data.get("scenes", {}), head_numbers, out / "headroom.png")
+        head_lines, data["headroom"] = headroom_tables(study, scene_matches)
+        png = plot_headroom(data["scenes"], data["headroom"], out / "headroom.png")
         lines += [*head_lines, f"![The study's gains beside the ceilings]({png.name})", ""]
+    (out / "results.json").write_text(json.dumps(data, indent=1))
     lines += ["## Where this benchmark agrees with the paper", "",
               f"Interactron − single-frame AP50 gap: {gap:+.1f} points (paper: "
               f"{paper_gap:+.1f}). Of the paper's orderings checked here, {held} of "

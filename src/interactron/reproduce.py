@@ -569,11 +569,8 @@ class Study:
         trained = {m: runs[m, seed] for m in TRAINABLE}
         finetuned: list[Any] = []  # made once, on the first split that needs it
 
-        def frozen() -> Any:
-            return load_method(det_dir, adapt={"theta": cfg.adapt.theta})
-
         def work(split: str, st: Store) -> dict[str, Any]:
-            det = frozen()
+            det = load_method(det_dir, adapt={"theta": cfg.adapt.theta})  # the frozen θ
             if not finetuned:
                 train_cache = build_cache(det.detector, det_dir, Store(cfg.store), "train",
                                           dtype, progress=self.progress)
