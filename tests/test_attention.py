@@ -2,6 +2,8 @@
 values as the written-out implementation, derivatives checked numerically, the policy's
 per-episode cache equal to the block-causal pass."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -154,6 +156,34 @@ def test_keep_freed_memory() -> None:
     from interactron.allocator import keep_freed_memory
 
     assert keep_freed_memory() is keep_freed_memory()
+
+
+def test_release_freed_memory_hands_free_heap_pages_back() -> None:
+    """Big buffers freed between small objects that stay (the feature-cache build's pattern)
+    remain resident until released; released, the resident set falls by most of them."""
+    import sys
+
+    from interactron.allocator import release_freed_memory
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc's malloc_trim")
+
+    def anon_mb() -> float:
+        status = Path("/proc/self/status").read_text()
+        return int(status.split("RssAnon:")[1].split()[0]) / 1024
+
+    np.ones(1 << 18)  # a 2 MB block, freed at once: glibc serves the next ones from its heap
+    kept, big = [], []
+    for _ in range(100):
+        big.append(np.ones(1 << 18))  # 2 MB, every page touched
+        kept.append(np.ones(512))  # 4 kB from the same heap, between them
+    start = anon_mb()
+    del big
+    freed = anon_mb()
+    assert start - freed < 50, (start, freed)  # freed, but still resident
+    assert release_freed_memory()
+    assert freed - anon_mb() > 150, (freed, anon_mb())  # of the 200 MB freed
+    assert len(kept) == 100
 
 
 def test_gelu_gradcheck_gradgradcheck_and_values() -> None:

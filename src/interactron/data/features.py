@@ -26,6 +26,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from interactron import atomic, cache_home
+from interactron.allocator import release_freed_memory
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
 from interactron.data.store import Store, StoreError, sha256
@@ -34,6 +35,7 @@ from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
 
 CACHE_VERSION = 1
+TRIM_EVERY = 16  # batches between two releases of the freed memory to the kernel
 
 
 @dataclass
@@ -234,6 +236,8 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
             ref[row: row + len(pending)] = out["ref"].numpy()
         row += len(pending)
         pending.clear()
+        if (row // batch_size) % TRIM_EVERY == 0:
+            release_freed_memory()  # else the freed batches stay resident (allocator.py)
 
     bar = tqdm(total=total, desc=f"caching {split} features", unit="frame", disable=not progress)
     for t in range(n_tasks):
@@ -269,4 +273,5 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
          "seconds": time.perf_counter() - started}))
     tmp.rename(directory)
     detector.train(was_training)
+    release_freed_memory()
     return FeatureCache(directory)
