@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from interactron.methods.base import first_frame, frame
@@ -137,6 +138,40 @@ def test_train_scenes_draws_every_batch_from_the_first_scenes_tasks(
     assert meta["tasks_trained_on"] == len(mine) and meta["train_tasks"] == 3
     assert meta["total_steps"] == -(-cfg.train.epochs * len(mine) // cfg.train.batch_size)
     assert identity(smoke_config("train.scenes=0")) == identity(smoke_config())
+
+
+def test_train_tasks_draws_every_batch_from_the_first_tasks(
+        smoke_store, smoke_detector, tmp_path, monkeypatch) -> None:
+    """train.tasks = K: the run trains on the store's first K tasks only; more than the store
+    holds is one line naming the fix; fewer_tasks keeps the preset's number of steps."""
+    from interactron import train as training
+    from interactron.data.store import Store, StoreError
+    from interactron.reproduce import fewer_tasks, variant
+
+    from .conftest import train_overrides
+
+    store = Store(smoke_store)
+    assert training.training_pool(store, 0, 2) == [0, 1]
+    with pytest.raises(StoreError, match=r"lower train\.tasks"):
+        training.training_pool(store, 0, 4)
+    drawn: list[int] = []
+    real = training.batch_frames
+    monkeypatch.setattr(training, "batch_frames", lambda m, c, tasks, *a: (
+        drawn.extend(tasks), real(m, c, tasks, *a))[1])
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path))
+    few = variant(cfg, train=fewer_tasks(cfg, 2))
+    assert few.train.tasks == 2 and few.train.epochs > cfg.train.epochs
+    training.train(variant(few, train={"eval_every": 0}), "multi-frame", tmp_path / "run",
+                   progress=False)
+    assert set(drawn) == {0, 1}
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert meta["tasks_trained_on"] == 2 and meta["train_tasks"] == 3
+    b = cfg.train.batch_size
+    assert meta["total_steps"] == -(-few.train.epochs * 2 // b)
+    big = smoke_config("collect.n_train_tasks=1000", "train.epochs=6", "train.batch_size=16")
+    steps = lambda c, n: -(-c.train.epochs * n // c.train.batch_size)  # noqa: E731
+    assert steps(variant(big, train=fewer_tasks(big, 200)), 200) == steps(big, 1000) == 375
+    assert identity(smoke_config("train.tasks=0")) == identity(smoke_config())
 
 
 def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from interactron import reproduce
 from interactron.cli import app
+from interactron.data.store import Store
 from interactron.integrity import read_json
 from interactron.methods import TRAINABLE
 from interactron.report import LADDER
@@ -96,6 +97,24 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     claims = [line for line in text.splitlines() if line.startswith(("- Table 1: ",
                                                                       "- Table 2: "))]
     assert len(claims) >= 5 and all("over tasks)." in line for line in claims), claims
+    frames = results["frames_gains"]["test"]  # Table 4's rows, with their intervals
+    for method in ("interactron", "multi-frame"):
+        for n in (3, 4):
+            gain = frames[f"{method} ({n} frames, 2 tasks)"]["gain"]["AP50"]
+            assert gain["lo"] <= gain["gain"] <= gain["hi"], (method, n)
+        step = frames[f"{method} (4 frames, 2 tasks) > {method} (3 frames, 2 tasks)"]
+        assert step["verdict"] in ("holds", "tie", "does NOT hold")
+    assert "## Gains with more frames" in text and "Longer trajectories" in text
+    deep = json.loads((tmp_path / "out" / "data" / "smoke-frames4" / "manifest.json")
+                      .read_text())["identity"]["collect"]
+    assert deep["n_train_tasks"] == 2 and deep["depth"] == 3  # the first 2 of the 3 tasks
+    first = [Store(tmp_path / "out" / "data" / name).task("train", 1).attrs
+             for name in ("smoke", "smoke-frames4")]
+    assert [(a["scene"], a["episode"]) for a in first] == [(first[0]["scene"],
+                                                           first[0]["episode"])] * 2
+    few = read_json(tmp_path / "out" / "ablations" / "frames3-2tasks" / "interactron" / "seed0"
+                    / "meta.json", "")
+    assert few["tasks_trained_on"] == 2 and few["train_tasks"] == 3
     assert "## Gains in the alt appearance domain" in text  # Table 2's, with their intervals
     alt = results["transfer_gains"]["alt"]
     assert {"single-frame (alt domain included)", *LADDER} <= set(alt), set(alt)
@@ -171,3 +190,13 @@ def test_reproduce_help_names_every_ablation() -> None:
     assert res.exit_code == 0, res.output
     text = " ".join(res.output.replace("│", " ").split())
     assert all(name in text for name in ABLATIONS), [n for n in ABLATIONS if n not in text]
+
+
+@pytest.mark.parametrize("flags, says", [(["--frames", "3"], "must exceed the preset's 3"),
+                                         (["--frames", "5,x"], "as integers")])
+def test_reproduce_refuses_bad_frames_in_one_line(tmp_path: Path, flags: list[str],
+                                                  says: str) -> None:
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--out",
+                                   str(tmp_path / "out"), *flags])
+    assert res.exit_code == 2 and says in res.output, res.output
+    assert not (tmp_path / "out").exists()  # refused before anything was written

@@ -585,6 +585,14 @@ def reproduce(
     shipped: Annotated[bool, typer.Option(
         help="Start from the shipped checkpoints (the pretrained detector, seed 0's runs) "
              "where their config and detector match; --no-shipped trains them again.")] = True,
+    frames: Annotated[str | None, typer.Option(
+        help="The frames ablation's trajectory lengths, a comma list, each longer than the "
+             "preset's (default: 7,9 for cpu).")] = None,
+    frames_tasks: Annotated[int | None, typer.Option(
+        help="Training tasks of the frames ablation's deeper stores (default: 200 for cpu, "
+             "whose 1000 would take ~4.8x the main store's tree frames at 7 frames and ~21x "
+             "at 9; 0 = all). Below the preset's count, the preset's length is trained again "
+             "on the same tasks, for as many steps, to compare with.", min=0)] = None,
     overrides: StudySet = None,
 ) -> None:
     """Run the whole study: collect, pretrain, train every method, evaluate, ablate, report.
@@ -601,8 +609,14 @@ def reproduce(
     names = (ABLATIONS if chosen == "all" else () if chosen == "none"
              else tuple(x.strip() for x in chosen.split(",") if x.strip()))
     with _errors(out or Path("runs") / preset):
+        try:
+            lengths = None if frames is None else tuple(
+                int(x) for x in frames.split(",") if x.strip())
+        except ValueError:
+            _fail(f"--frames {frames}: give trajectory lengths as integers, e.g. --frames 7,9")
         study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
-                      shipped=shipped, echo=typer.echo, data=data)
+                      shipped=shipped, echo=typer.echo, data=data, frames=lengths,
+                      frames_tasks=frames_tasks)
         path = study.run()
     typer.echo((path / "report.md").read_text())
     typer.echo(f"wrote {path}")

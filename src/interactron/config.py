@@ -148,6 +148,8 @@ class TrainConfig:
     # the supervisor at lr_supervisor, which moves them ~1 % in a 6-epoch run
     scenes: int = 0  # train on the tasks of the first K training scenes only; 0 = all (a
     # data-scaling study: how the gain on unseen scenes grows with the scenes trained on)
+    tasks: int = 0  # train on the store's first K training tasks only; 0 = all (the frames
+    # ablation's matched rows: the tasks of a deeper store with fewer tasks, at the usual depth)
     supervisor_init: str = ""  # a trained run (e.g. checkpoints/cpu/multi-frame) whose
     # supervisor trunk (embeddings, positions, blocks) starts φ; "" = random (paper)
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
@@ -515,8 +517,8 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
-        (t.warmup >= 0 and t.average_last >= 0 and t.eval_every >= 0 and t.scenes >= 0,
-         "train.warmup, average_last, eval_every and scenes must be >= 0"),
+        (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks) >= 0,
+         "train.warmup, average_last, eval_every, scenes and tasks must be >= 0"),
         (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "

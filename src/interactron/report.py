@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import itertools
 import json
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -201,7 +202,7 @@ TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
               "the paper)", ("single-frame", "multi-frame", "interactron-rand", "interactron")),
     "levers": ("Named departures from the paper, one at a time (Interactron-Rand, first "
                "seed)", ("single-frame", "multi-frame", "interactron-rand")),
-    "frames": ("Number of frames (paper Table 4)", ()),
+    "frames": ("Number of frames (paper Table 4)", ("single-frame",)),
     "transfer": ("Transfer to the alt appearance domain (paper Table 2: AI2-THOR -> Habitat)",
                  ()),
 }
@@ -322,24 +323,41 @@ def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
     return png
 
 
+FRAMES_ROW = re.compile(r"^(?P<method>[\w-]+) \((?P<frames>\d+) frames(?P<tasks>.*)\)$")
+
+
+def frames_series(rows: Iterable[str]) -> dict[tuple[str, str], list[tuple[int, str]]]:
+    """The rows of the frames table by (method, task-count suffix): (frames, row), shortest
+    first: each series is one training set, its lengths compared step by step."""
+    out: dict[tuple[str, str], list[tuple[int, str]]] = {}
+    for row in rows:
+        m = FRAMES_ROW.match(row)
+        if m:
+            out.setdefault((m["method"], m["tasks"]), []).append((int(m["frames"]), row))
+    return {k: sorted(v) for k, v in out.items()}
+
+
 def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
-    """AP50 against the number of frames (paper Table 4), ours and the paper's."""
+    """AP50 against the number of frames (paper Table 4): one line per method and training
+    set here, the paper's dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=110)
-    for method, colour in (("interactron", "tab:red"), ("multi-frame", "tab:orange")):
-        ours = sorted((int(r.split("(")[1].split()[0]), v["AP50"]) for r, v in s.items()
-                      if r.startswith(method + " ("))
-        if ours:
-            ax.plot(*zip(*ours, strict=True), "o-", color=colour, label=f"{method} (here)")
+    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=110)
+    colours = {"interactron": "tab:red", "multi-frame": "tab:orange"}
+    for (method, tasks), series in frames_series(s).items():
+        xs = [n for n, _ in series]
+        ax.plot(xs, [s[r]["AP50"] for _, r in series], "o-" if tasks else "D",
+                color=colours.get(method, "tab:grey"), alpha=1.0 if tasks else 0.6,
+                label=f"{method} (here{tasks or ', all tasks'})")
+    for method, colour in colours.items():
         paper = sorted((n, PAPER_AP50[f"{method} ({n} frames)"]) for n in (5, 7, 9))
-        ax.plot(*zip(*paper, strict=True), "s--", color=colour, alpha=0.5,
+        ax.plot(*zip(*paper, strict=True), "s--", color=colour, alpha=0.4,
                 label=f"{method} (paper)")
     ax.set_xlabel("frames (1 + actions)")
-    ax.set_ylabel("AP50")
+    ax.set_ylabel("AP50, frame 0 of the test tasks")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -372,12 +390,14 @@ def matched(scenes: dict[str, dict[str, list[dict[str, Any]]]], stores: dict[str
 
 
 def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]],
-                matches: dict[str, dict[str, list[Any]]], resamples: int = 1000
+                matches: dict[str, dict[str, list[Any]]], resamples: int = 1000,
+                steps: tuple[str, list[tuple[str, str]]] | None = None
                 ) -> tuple[list[str], dict[str, Any]]:
     """Per split of ``scenes`` (row -> each seed's metrics): every row's AP50 (mean ± std
     over seeds) and its gains over single-frame with paired-bootstrap 95 % intervals over
-    tasks (``matches``: those rows from :func:`matched`), then Table 1's ladder step by step;
-    markdown lines and the numbers."""
+    tasks (``matches``: those rows from :func:`matched`), then the steps (``steps``: a title
+    and (lower, higher) row pairs; default Table 1's ladder); markdown lines and the
+    numbers."""
     from interactron.stats import interval_text, paired_bootstrap
 
     lines, numbers = [], {}
@@ -397,11 +417,12 @@ def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]],
                                                   ("AP50", "AP", "AP75")]
             lines.append(f"| {row} | {len(seeds)} | {ap50.mean():.3f} ± {ap50.std():.3f} | "
                          + " | ".join(cells) + " |")
-        lines += ["", "Table 1's ladder, one step at a time (AP50 points, paired-bootstrap 95 % "
+        title, pairs = steps or ("Table 1's ladder", list(itertools.pairwise(
+            [r for r in LADDER if r in rows])))
+        lines += ["", f"{title}, one step at a time (AP50 points, paired-bootstrap 95 % "
                   "interval over tasks; a step holds when its interval excludes 0 and it "
                   "exceeds the larger seed std):", ""]
-        ladder = [r for r in LADDER if r in rows]
-        for lo_row, hi_row in itertools.pairwise(ladder):
+        for lo_row, hi_row in pairs:
             ci = paired_bootstrap(matches[split][hi_row], matches[split][lo_row],
                                   resamples)["AP50"]
             noise = max(numbers[split][hi_row]["AP50_std"], numbers[split][lo_row]["AP50_std"])
@@ -547,6 +568,8 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                f"--out {study.out}"
                + (f" --data {study.data}" if getattr(study, "data", None) is not None else "")
                + ("" if getattr(study, "shipped", True) else " --no-shipped")
+               + "".join(f" --{flag} {value}" for flag, value in getattr(
+                   study, "frames_flags", lambda: [])())
                + (f" --ablations {','.join(study.ablations)}" if study.ablations else ""))
     verdicts = claims(s, row_matches(scene_matches, alt_matches))
     held = sum("holds here" in v for v in verdicts)
@@ -578,6 +601,18 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                   "Table 2's rows as gains over the frozen detector on the same alt-domain "
                   "tasks, with their paired-bootstrap 95 % intervals over tasks.", "",
                   *alt_lines]
+    frames = getattr(study, "frames_scenes", {})
+    if frames:
+        pairs = [p for series in frames_series(frames["test"]).values()
+                 for p in itertools.pairwise(r for _, r in series)]
+        frame_lines, data["frames_gains"] = gain_tables(
+            frames, matched(frames, {"test": study.scene_stores["test"]}),
+            steps=("Longer trajectories", pairs))
+        lines += ["## Gains with more frames", "",
+                  "Table 4's rows as gains over the frozen detector on the test tasks, with "
+                  "their paired-bootstrap 95 % intervals over tasks (the first seed), then "
+                  "each method's longer trajectories against its shorter ones trained on the "
+                  "same tasks.", "", *frame_lines]
     if getattr(study, "headrooms", None):
         head_lines, data["headroom"] = headroom_tables(study, scene_matches)
         png = plot_headroom(data["scenes"], data["headroom"], out / "headroom.png")

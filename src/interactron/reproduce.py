@@ -41,12 +41,15 @@ LEVERS = {  # the named options of the learned loss, each alone on the preset
 # identity as it was, so the stages of a study made before them stay finished
 ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
          "adapt.learned_alpha": False, "adapt.steps": 1, "train.lr_alpha": 0.0,
-         "train.scenes": 0, "adapt.view_prior": 0.0,
+         "train.scenes": 0, "train.tasks": 0, "adapt.view_prior": 0.0,
          "train.supervisor_init": ""}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
 FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
+# training tasks of their deeper stores (0 = the preset's count): at the cpu preset a task's
+# depth-6 tree (7 frames) holds ~4.8x the frames of its depth-4 one, a depth-8 tree ~21x
+FRAMES_TASKS = {"cpu": 200, "smoke": 2}
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
 # training never reads them (but the view teacher's under adapt.view_prior, see identity),
@@ -181,6 +184,16 @@ def variant(cfg: Config, **sections: dict[str, Any]) -> Config:
     return dataclasses.replace(cfg, **changes)
 
 
+def fewer_tasks(cfg: Config, tasks: int) -> dict[str, int]:
+    """The train section that trains on the first ``tasks`` training tasks for as many steps
+    as the preset does on all of them: epochs, the evaluation cadence and the averaged last
+    epochs scaled by the ratio of the task counts. (A task's index alone decides its scene and
+    start pose, so a store with fewer tasks holds the first of the preset's.)"""
+    f, t = cfg.collect.n_train_tasks / tasks, cfg.train
+    return {"tasks": tasks, "epochs": max(1, round(t.epochs * f)),
+            "eval_every": round(t.eval_every * f), "average_last": round(t.average_last * f)}
+
+
 def scenes_variant(cfg: Config, name: str) -> Config:
     """The store of ``name`` (:data:`OTHER_SCENES`): twice the test split's tasks, in the next
     block of as many scenes after the test scenes (val: the first such block), nothing else."""
@@ -211,9 +224,12 @@ class Study:
     def __init__(self, preset: str, out: Path, seeds: int, ablations: tuple[str, ...],
                  overrides: list[str] | None = None, shipped: bool = True,
                  progress: bool = True, echo: Callable[[str], None] = print,
-                 data: Path | None = None) -> None:
+                 data: Path | None = None, frames: tuple[int, ...] | None = None,
+                 frames_tasks: int | None = None) -> None:
         """``data``: where the stores go (default: ``out``/data), as the preset's store name
-        (``--set store=...`` overrides that)."""
+        (``--set store=...`` overrides that); ``frames``, ``frames_tasks``: the frames
+        ablation's trajectory lengths and training tasks (:data:`FRAMES`,
+        :data:`FRAMES_TASKS`)."""
         if preset not in PRESETS:
             raise ReproduceError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
         bad = sorted(set(ablations) - set(ABLATIONS))
@@ -229,6 +245,15 @@ class Study:
         self.cfg = load_config(PRESETS[preset], [f"store={store}", f"train.out={self.out}",
                                                  f"train.detector={det}",
                                                  f"pretrain.out={det}", *(overrides or [])])
+        self.frames = tuple(frames or FRAMES[preset])
+        self.frames_tasks = FRAMES_TASKS[preset] if frames_tasks is None else frames_tasks
+        base = self.cfg.collect.depth + 1
+        if any(n <= base for n in self.frames):
+            raise ReproduceError(f"--frames {','.join(map(str, self.frames))}: each length must "
+                                 f"exceed the preset's {base} frames, e.g. --frames {base + 2}")
+        if self.frames_tasks < 0:
+            raise ReproduceError(f"--frames-tasks {self.frames_tasks}: give a count >= 0 (0 = "
+                                 "every training task)")
         self.budget = Budget(self.out)
         self.rows: dict[str, dict[str, list[dict[str, Any]]]] = {}  # table -> row -> seeds
         # split (test, val, holdout) -> row -> seeds' metrics with their detections
@@ -238,6 +263,17 @@ class Study:
         # Table 2's rows on the alt domain's test tasks, with their detections (transfer())
         self.transfer_scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
         self.transfer_store: Store | None = None
+        # Table 4's rows on the test split's tasks, with their detections (frames_ablation())
+        self.frames_scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
+
+    def frames_flags(self) -> list[tuple[str, str]]:
+        """The command's frames-ablation flags that differ from the preset's defaults."""
+        flags = []
+        if "frames" in self.ablations and self.frames != FRAMES[self.preset]:
+            flags.append(("frames", ",".join(map(str, self.frames))))
+        if "frames" in self.ablations and self.frames_tasks != FRAMES_TASKS[self.preset]:
+            flags.append(("frames-tasks", str(self.frames_tasks)))
+        return flags
 
     # --- helpers ---------------------------------------------------------------------------
     def stage(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
@@ -497,22 +533,53 @@ class Study:
                                                digest))
             self.score(row, run, run_key(run, "interactron-rand"), seed)
 
+    def frames_variant(self, frames: int) -> tuple[Config, str]:
+        """The config of the frames ablation's rows of ``frames`` frames (the first seed's)
+        and their folder under ``ablations/``. Where :attr:`frames_tasks` (N) is below the
+        preset's training tasks, the deeper stores hold their first N only (the same tasks,
+        see :func:`fewer_tasks`), and the preset's own length is trained on those N too."""
+        cfg, n = self.cfg, self.frames_tasks
+        few = 0 < n < cfg.collect.n_train_tasks
+        train = fewer_tasks(cfg, n) if few else {}
+        folder = f"frames{frames}" + (f"-{n}tasks" if few else "")
+        if frames == cfg.collect.depth + 1:  # the main store, its first n training tasks
+            return variant(cfg, seed=self.seeds[0], train=train), folder
+        return variant(cfg, seed=self.seeds[0], store=f"{cfg.store}-frames{frames}",
+                       collect={"depth": frames - 1, "n_pretrain_frames": 0,
+                                **({"n_train_tasks": n} if few else {})}, train=train), folder
+
     def frames_ablation(self, digest: str) -> None:
-        """Paper Table 4: longer trajectories need deeper trees: a store of its own."""
-        cfg, seed = self.cfg, self.seeds[0]
-        self.add("frames", f"interactron ({cfg.collect.depth + 1} frames)",
-                 self.rows["main"]["interactron"][0])
-        self.add("frames", f"multi-frame ({cfg.collect.depth + 1} frames)",
-                 self.rows["main"]["multi-frame"][0])
-        for frames in FRAMES[self.preset]:
-            deep = variant(cfg, seed=seed, store=f"{cfg.store}-frames{frames}",
-                           collect={"depth": frames - 1, "n_pretrain_frames": 0})
-            self.collect(deep, f"collect {frames}-frame trees")
+        """Paper Table 4: longer trajectories need deeper trees, in a store of their own
+        (:meth:`frames_variant`). With fewer training tasks than the preset's, the preset's
+        length is trained again on the same tasks for as many steps, so that the rows
+        compared differ in their frames only. Every row is scored on the test tasks with its
+        detections, for the gains' intervals."""
+        cfg, seed, n = self.cfg, self.seeds[0], self.frames_tasks
+        few = 0 < n < cfg.collect.n_train_tasks
+        base, tag = cfg.collect.depth + 1, f", {n} tasks" if few else ""
+        test = self.frames_scenes.setdefault("test", {})
+        test["single-frame"] = self.scenes["test"]["single-frame"]
+        for method in ("interactron", "multi-frame"):
+            row = f"{method} ({base} frames)"
+            self.add("frames", row, self.rows["main"][method][0])
+            test[row] = self.scenes["test"][method][:1]
+        for frames in ((base,) if few else ()) + self.frames:
+            cs, folder = self.frames_variant(frames)
+            st = self.scene_stores["test"]
+            if frames != base:
+                st = self.collect(cs, f"collect {frames}-frame trees")
+                self.features(st, f"feature caches, {frames}-frame trees")
             for method in ("multi-frame", "interactron"):
-                run = self.out / "ablations" / f"frames{frames}" / method / f"seed{seed}"
-                self.add("frames", f"{method} ({frames} frames)",
-                         self.train(deep, method, run, f"train {method}, {frames} frames",
-                                    digest))
+                row = f"{method} ({frames} frames{tag})"
+                run = self.out / "ablations" / folder / method / f"seed{seed}"
+                self.train(cs, method, run, f"train {row}", digest)
+                metrics = self.evaluation(
+                    f"score {row} seed{seed}", self.out / "evals" / "frames" / slug(row) /
+                    f"seed{seed}.json", self.eval_key("frames", run_key(run, method),
+                                                      store_key(cs), seed, "with results"),
+                    lambda run=run, st=st: self.evaluate(run, st, seed, with_results=True))
+                self.add("frames", row, {k: v for k, v in metrics.items() if k != "results"})
+                test[row] = [metrics]
 
     def transfer(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
         """Paper Table 2: evaluate in the other appearance domain, next to a detector that

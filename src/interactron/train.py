@@ -150,13 +150,18 @@ def warm_start(method: Method, run: str | Path) -> list[str]:
     return keys
 
 
-def training_pool(store: Store, scenes: int) -> list[int]:
-    """The training tasks a run draws its batches from: all, or (``train.scenes`` = K > 0)
-    those of the store's first K training scenes."""
+def training_pool(store: Store, scenes: int, tasks: int = 0) -> list[int]:
+    """The training tasks a run draws its batches from: all, or only the store's first
+    ``tasks`` (``train.tasks`` > 0), and of those only the ones of the first ``scenes``
+    training scenes (``train.scenes`` > 0)."""
     n = store.num_tasks("train")
+    if tasks > n:
+        raise StoreError(f"store {store.root} has {n} training tasks, fewer than train.tasks="
+                         f"{tasks}; lower train.tasks (0 = every task)")
+    first = range(tasks or n)
     if scenes == 0:
-        return list(range(n))
-    pool = [i for i in range(n) if int(store.task("train", i).attrs["scene"]) < scenes]
+        return list(first)
+    pool = [i for i in first if int(store.task("train", i).attrs["scene"]) < scenes]
     if not pool:
         raise StoreError(f"store {store.root} has no training task in its first {scenes} "
                          "scenes; raise train.scenes (0 = every scene)")
@@ -237,7 +242,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     opt = torch.optim.Adam(method.param_groups())
     base_lrs = [g["lr"] for g in opt.param_groups]
     params = [p for g in opt.param_groups for p in g["params"]]
-    pool = training_pool(store, t.scenes)  # store indices of the tasks trained on
+    pool = training_pool(store, t.scenes, t.tasks)  # store indices of the tasks trained on
     n, b = len(pool), t.batch_size
     steps_per_epoch = n / b  # batches run on across epoch boundaries
     total = math.ceil(t.epochs * n / b)
