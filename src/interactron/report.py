@@ -208,10 +208,18 @@ TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
 }
 
 
+# a row of the frames table: "interactron (7 frames, 200 tasks)"
+FRAMES_ROW = re.compile(r"^(?P<method>[\w-]+) \((?P<frames>\d+) frames(?P<tasks>[^)]*)\)$")
+
+
 def paper_ap50(table: str, row: str) -> float | None:
-    """The paper's AP50 of a row of a table (None where the paper has none)."""
+    """The paper's AP50 of a row of a table (None where the paper has none; a frames row
+    trained on fewer tasks gets the paper's row of as many frames)."""
     if table == "transfer":
         return PAPER_TRANSFER.get(row, {}).get("AP50")
+    m = FRAMES_ROW.match(row)
+    if m and table == "frames":
+        row = f"{m['method']} ({m['frames']} frames)"
     return PAPER.get(row, {}).get("AP50", PAPER_AP50.get(row))
 
 
@@ -323,9 +331,6 @@ def plot_bars(s: dict[str, dict[str, dict[str, Any]]], png: Path) -> Path:
     return png
 
 
-FRAMES_ROW = re.compile(r"^(?P<method>[\w-]+) \((?P<frames>\d+) frames(?P<tasks>.*)\)$")
-
-
 def frames_series(rows: Iterable[str]) -> dict[tuple[str, str], list[tuple[int, str]]]:
     """The rows of the frames table by (method, task-count suffix): (frames, row), shortest
     first: each series is one training set, its lengths compared step by step."""
@@ -337,27 +342,38 @@ def frames_series(rows: Iterable[str]) -> dict[tuple[str, str], list[tuple[int, 
     return {k: sorted(v) for k, v in out.items()}
 
 
-def plot_frames(s: dict[str, dict[str, Any]], png: Path) -> Path:
-    """AP50 against the number of frames (paper Table 4): one line per method and training
-    set here, the paper's dashed."""
+def plot_frames(gains: dict[str, dict[str, Any]], png: Path) -> Path:
+    """AP50 gain over single-frame against the number of frames (paper Table 4): each method
+    and training set here with its paired-bootstrap 95 % interval over tasks (``gains``: the
+    test split's rows of :func:`gain_tables`), the paper's dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=110)
+    fig, ax = plt.subplots(figsize=(5.8, 3.9), dpi=110)
     colours = {"interactron": "tab:red", "multi-frame": "tab:orange"}
-    for (method, tasks), series in frames_series(s).items():
-        xs = [n for n, _ in series]
-        ax.plot(xs, [s[r]["AP50"] for _, r in series], "o-" if tasks else "D",
-                color=colours.get(method, "tab:grey"), alpha=1.0 if tasks else 0.6,
-                label=f"{method} (here{tasks or ', all tasks'})")
+    lengths = {5, 7, 9}
+    for k, ((method, tasks), series) in enumerate(frames_series(gains).items()):
+        ci = [gains[r]["gain"]["AP50"] for _, r in series]
+        xs = [n + 0.06 * (k - 1.5) for n, _ in series]  # side by side, not on top
+        lengths |= {n for n, _ in series}
+        ax.errorbar(xs, [100 * c["gain"] for c in ci],
+                    yerr=[[100 * (c["gain"] - c["lo"]) for c in ci],
+                          [100 * (c["hi"] - c["gain"]) for c in ci]],
+                    fmt="o-" if tasks else "D", capsize=3, alpha=1.0 if tasks else 0.6,
+                    color=colours.get(method, "tab:grey"),
+                    label=f"{method} (here{tasks or ', all tasks'})")
+    base = PAPER["single-frame"]["AP50"]
     for method, colour in colours.items():
-        paper = sorted((n, PAPER_AP50[f"{method} ({n} frames)"]) for n in (5, 7, 9))
+        paper = sorted((n, 100 * (PAPER_AP50[f"{method} ({n} frames)"] - base))
+                       for n in (5, 7, 9))
         ax.plot(*zip(*paper, strict=True), "s--", color=colour, alpha=0.4,
                 label=f"{method} (paper)")
+    ax.axhline(0, color="black", lw=0.8)
+    ax.set_xticks(sorted(lengths))
     ax.set_xlabel("frames (1 + actions)")
-    ax.set_ylabel("AP50, frame 0 of the test tasks")
+    ax.set_ylabel("AP50 gain over single-frame (points)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -558,8 +574,6 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     if any(log for m in TRAINABLE for log in (study.out / m).glob("seed*/log.jsonl")):
         # (runs copied from the shipped checkpoints have no log: no empty figure for them)
         figures.append(plot_curves(study.out, out / "curves.png").name)
-    if "frames" in s:
-        figures.append(plot_frames(s["frames"], out / "frames.png").name)
     figures += [p.name for p in strips]
     main = s["main"]
     gap = 100 * (main["interactron"]["AP50"] - main["single-frame"]["AP50"])
@@ -613,6 +627,7 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
                   "their paired-bootstrap 95 % intervals over tasks (the first seed), then "
                   "each method's longer trajectories against its shorter ones trained on the "
                   "same tasks.", "", *frame_lines]
+        figures.insert(1, plot_frames(data["frames_gains"]["test"], out / "frames.png").name)
     if getattr(study, "headrooms", None):
         head_lines, data["headroom"] = headroom_tables(study, scene_matches)
         png = plot_headroom(data["scenes"], data["headroom"], out / "headroom.png")
