@@ -1,4 +1,5 @@
-"""Keep freed memory in the process instead of handing it back to the kernel (glibc only).
+"""Keep freed memory in the process instead of handing it back to the kernel (glibc only),
+or hand it back at once where a loop would otherwise hoard it (:func:`release_freed_memory`).
 
 Second-order meta-steps allocate and free many large tensors (the paper preset's attention
 tensors are 135 MB a task and layer). glibc serves each request above 32 MiB with a fresh
@@ -47,7 +48,7 @@ def keep_freed_memory() -> bool:
 def release_freed_memory() -> bool:
     """Hand the heap's free pages back to the kernel now (glibc's ``malloc_trim``); returns
     whether it could. A loop that frees big buffers between small objects it keeps (the
-    feature-cache build: ~0.14 MB a frame, 16 GB for a 7-frame store's training split) leaves
+    feature-cache build: ~0.17 MB a frame, 16 GB for a 7-frame store's training split) leaves
     them free inside malloc, counted in the resident set, unless they are released."""
     trim = getattr(_libc(), "malloc_trim", None)
     if trim is None:
