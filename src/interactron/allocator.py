@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import sys
 
 M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_MAX = -1, -2, -4
 _done = False
 
 
+@functools.cache
 def _libc() -> ctypes.CDLL | None:
     """glibc, on Linux; None elsewhere."""
     if not sys.platform.startswith("linux"):

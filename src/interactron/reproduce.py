@@ -533,20 +533,26 @@ class Study:
                                                digest))
             self.score(row, run, run_key(run, "interactron-rand"), seed)
 
+    @property
+    def frames_fewer(self) -> int:
+        """N where the frames ablation trains on the first N training tasks only (N below the
+        preset's count), else 0 (all of them)."""
+        n = self.frames_tasks
+        return n if 0 < n < self.cfg.collect.n_train_tasks else 0
+
     def frames_variant(self, frames: int) -> tuple[Config, str]:
         """The config of the frames ablation's rows of ``frames`` frames (the first seed's)
         and their folder under ``ablations/``. Where :attr:`frames_tasks` (N) is below the
         preset's training tasks, the deeper stores hold their first N only (the same tasks,
         see :func:`fewer_tasks`), and the preset's own length is trained on those N too."""
-        cfg, n = self.cfg, self.frames_tasks
-        few = 0 < n < cfg.collect.n_train_tasks
-        train = fewer_tasks(cfg, n) if few else {}
-        folder = f"frames{frames}" + (f"-{n}tasks" if few else "")
+        cfg, n = self.cfg, self.frames_fewer
+        train = fewer_tasks(cfg, n) if n else {}
+        folder = f"frames{frames}" + (f"-{n}tasks" if n else "")
         if frames == cfg.collect.depth + 1:  # the main store, its first n training tasks
             return variant(cfg, seed=self.seeds[0], train=train), folder
         return variant(cfg, seed=self.seeds[0], store=f"{cfg.store}-frames{frames}",
                        collect={"depth": frames - 1, "n_pretrain_frames": 0,
-                                **({"n_train_tasks": n} if few else {})}, train=train), folder
+                                **({"n_train_tasks": n} if n else {})}, train=train), folder
 
     def frames_ablation(self, digest: str) -> None:
         """Paper Table 4: longer trajectories need deeper trees, in a store of their own
@@ -554,16 +560,15 @@ class Study:
         length is trained again on the same tasks for as many steps, so that the rows
         compared differ in their frames only. Every row is scored on the test tasks with its
         detections, for the gains' intervals."""
-        cfg, seed, n = self.cfg, self.seeds[0], self.frames_tasks
-        few = 0 < n < cfg.collect.n_train_tasks
-        base, tag = cfg.collect.depth + 1, f", {n} tasks" if few else ""
+        cfg, seed, n = self.cfg, self.seeds[0], self.frames_fewer
+        base, tag = cfg.collect.depth + 1, f", {n} tasks" if n else ""
         test = self.frames_scenes.setdefault("test", {})
         test["single-frame"] = self.scenes["test"]["single-frame"]
         for method in ("interactron", "multi-frame"):
             row = f"{method} ({base} frames)"
             self.add("frames", row, self.rows["main"][method][0])
             test[row] = self.scenes["test"][method][:1]
-        for frames in ((base,) if few else ()) + self.frames:
+        for frames in ((base,) if n else ()) + self.frames:
             cs, folder = self.frames_variant(frames)
             st = self.scene_stores["test"]
             if frames != base:
