@@ -21,7 +21,9 @@ ones; repeats alternate between the implementations.
    ``fast``     the fused attention, plain-autograd inner step, allocator.keep_freed_memory.
 2. CPU preset (configs/cpu.yaml), 16 tasks a step: meta_step.py's "ours" (the inner step, the
    outer losses and the gradients of θ and φ, interactron-rand), and Interactron.backward
-   (with the policy), on 1 and 2 threads: tasks/s.
+   (with the policy), on 1 and 2 threads: tasks/s. ``first-order`` is the fast path's
+   Interactron.backward during MAML++'s warm-up (train.first_order_steps: θ first order, φ
+   second order).
 3. CPU preset, adaptive inference of one episode of the shipped interactron checkpoint without
    rendering: encode each frame as it arrives, 4 policy steps, the inner step, frame-0
    detection (one thread).
@@ -57,7 +59,7 @@ def delta(a: dict[str, float], b: dict[str, float], per: int) -> dict[str, float
     return d
 
 
-def build(preset: str, method_name: str, tasks: int):
+def build(preset: str, method_name: str, tasks: int, overrides: list[str] | None = None):
     from device_smoke import N_CLASSES, PRESETS, batch
 
     from interactron.config import load_config
@@ -65,7 +67,7 @@ def build(preset: str, method_name: str, tasks: int):
     from interactron.models.detr.detector import Detector
     from interactron.pretrain import build_criterion
 
-    cfg = load_config(ROOT / PRESETS[preset])
+    cfg = load_config(ROOT / PRESETS[preset], overrides)
     torch.manual_seed(0)
     det = Detector(cfg.detector, N_CLASSES, cfg.sim.image_size)
     method = build_method(method_name, cfg, det, build_criterion(cfg.detector, N_CLASSES),
@@ -81,12 +83,14 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
     from interactron.models import attention
 
     torch.set_num_threads(threads)
-    if impl == "fast":
+    if impl in ("fast", "first-order"):
         keep_freed_memory()
     preset = "paper" if goal == "1" else "cpu"
     method_name = "interactron" if what == "backward" else "interactron-rand"
-    cfg, method, frames = build(preset, method_name, tasks)
-    ctx = contextlib.nullcontext if impl == "fast" else attention.reference
+    # first-order: the fast path during train.first_order_steps (θ first order, φ second)
+    warm = [f"train.first_order_steps={steps + 1}"] if impl == "first-order" else None
+    cfg, method, frames = build(preset, method_name, tasks, warm)
+    ctx = attention.reference if impl == "today" else contextlib.nullcontext
     rng = np.random.default_rng(0)
     if impl == "authors":
         from meta_step import authors_way, totals
@@ -168,6 +172,8 @@ def goal2(args: argparse.Namespace) -> None:
     for what in ("meta", "backward"):
         for threads in (1, 2):
             res: dict[str, list] = {"today": [], "fast": []}
+            if what == "backward":  # the step of MAML++'s warm-up (train.first_order_steps)
+                res["first-order"] = []
             for _ in range(args.repeats):
                 for impl in res:
                     res[impl].append(spawn("2", impl, threads, 16, args.cpu_steps, what))
@@ -177,7 +183,7 @@ def goal2(args: argparse.Namespace) -> None:
             print(f" {label}, {threads} thread(s):")
             print(HEADER)
             for impl in res:
-                print(row(impl, med[impl], med["today"] if impl == "fast" else None))
+                print(row(impl, med[impl], med["today"] if impl != "today" else None))
             print(f"  wall speed-up: {med['today']['wall'] / med['fast']['wall']:.2f}x",
                   flush=True)
 

@@ -189,6 +189,35 @@ def test_first_order_drops_the_second_order_term() -> None:
     assert any(differs), "the second-order term must change θ's gradient"
 
 
+def test_first_order_warm_up_switches_to_second_order_at_its_step() -> None:
+    """MAML++'s warm-up: before step K θ's gradient is the first-order one, φ's the second-order
+    one throughout; from step K on both equal the second-order step's."""
+    runs = {name: tiny_method("interactron-rand", "adapt.alpha=0.05", *sets,
+                              dtype=torch.float64)[0]
+            for name, sets in (("warm", ["train.first_order_steps=3"]),
+                               ("first", ["train.second_order=false"]), ("second", []))}
+    _, frames = tiny_method("interactron-rand", dtype=torch.float64)
+    train_supervisor_a_little(runs["second"], frames)
+    for m in runs.values():
+        m.load_state_dict(runs["second"].state_dict())
+
+    def grads(m, step: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        for p in m.parameters():
+            p.grad = None
+        m.backward(frames, np.random.default_rng(0), step=step)
+        return ([p.grad for p in m.theta().values()],
+                [p.grad for p in m.supervisor.parameters() if p.grad is not None])
+
+    first_theta, _ = grads(runs["first"], 2)
+    second_theta, second_phi = grads(runs["second"], 2)
+    assert any(not torch.allclose(a, b) for a, b in zip(first_theta, second_theta, strict=True))
+    for step, theta_want in ((2, first_theta), (3, second_theta)):
+        theta, phi = grads(runs["warm"], step)
+        assert len(phi) == len(second_phi) > 0
+        for a, b in zip([*theta, *phi], [*theta_want, *second_phi], strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
 def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
     method, frames = tiny_method("multi-frame", "train.lr_supervisor=0.003")
     single, _ = tiny_method("single-frame")

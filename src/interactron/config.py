@@ -155,6 +155,10 @@ class TrainConfig:
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
     second_order: bool = True  # differentiate through the inner step (Algorithm 1)
+    first_order_steps: int = 0  # MAML++'s first-order warm-up: for the first K steps θ's
+    # outer gradient is first order (∂L_det/∂θᵢ, not through the inner step), φ's stays second
+    # order (without it the learned loss gets no gradient); 0 = second order throughout
+    # (paper); K >= the run's steps = the authors' code (θ first order, φ second order)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
@@ -517,8 +521,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
-        (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks) >= 0,
-         "train.warmup, average_last, eval_every, scenes and tasks must be >= 0"),
+        (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks,
+             t.first_order_steps) >= 0,
+         "train.warmup, average_last, eval_every, scenes, tasks and first_order_steps must "
+         "be >= 0"),
         (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "

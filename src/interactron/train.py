@@ -292,7 +292,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
             set_lr(opt, base_lrs, lr_factor(step, total, t.warmup))
             opt.zero_grad(set_to_none=True)
             logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]),
-                                   ACROSS_PROCESSES)
+                                   ACROSS_PROCESSES, step)
             distributed.sum_gradients(params)
             norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
                      for g in opt.param_groups}

@@ -156,9 +156,10 @@ class Method(nn.Module):
         return TaskFrames(enc["memory"][None], enc["ref"][None] if "ref" in enc else None, [])
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator,
-                 reduction: Reduction = alone) -> dict[str, float]:
+                 reduction: Reduction = alone, step: int = 0) -> dict[str, float]:
         """Compute the training loss of a batch (``frames``: this process's slice of it, see
-        :class:`Reduction`) and fill ``.grad``; returns numbers to log, for the whole batch."""
+        :class:`Reduction`) at training step ``step`` and fill ``.grad``; returns numbers to
+        log, for the whole batch."""
         raise NotImplementedError(f"{self.name} is not trained")
 
     def own_weights(self, weights: dict[str, Tensor]) -> dict[str, Tensor]:

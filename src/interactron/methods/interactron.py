@@ -172,10 +172,13 @@ class Interactron(SupervisorMethod):
         return loss_theta, loss_phi
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator,
-                 reduction: Reduction = alone) -> dict[str, float]:
+                 reduction: Reduction = alone, step: int = 0) -> dict[str, float]:
         """One meta-step of Algorithm 1 on a batch whose trajectories Fᵢ were taken (lines
         3–11): fill the gradients of θ, φ and ρ (lines 12–16); returns numbers to log."""
         second_order, total = self.cfg.train.second_order, reduction.total
+        # MAML++'s first-order warm-up (train.first_order_steps): θ's gradient of line 14
+        # without the term through the inner step; φ's of line 15 stays second order
+        theta_first = second_order and step < self.cfg.train.first_order_steps
         theta, phi = self.theta(), self.phi()
         # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), all tasks at once, graph kept (second order)
         g_ada = self.inner_gradients(theta, frames, create_graph=second_order)
@@ -199,7 +202,11 @@ class Interactron(SupervisorMethod):
             logs.update(pol_logs)
         # the gradients: θ's of line 14; φ's of line 15 (second order only: first order, θᵢ
         # does not depend on φ, so the learned loss gets none) and ρ's of line 16
-        g_theta = torch.autograd.grad(loss_theta, list(theta.values()), retain_graph=True)
+        if theta_first:  # ∂L_det/∂θᵢ, summed over the tasks' own θᵢ
+            g_theta = [g.sum(0) for g in torch.autograd.grad(
+                loss_theta, list(theta_i.values()), retain_graph=True)]
+        else:
+            g_theta = torch.autograd.grad(loss_theta, list(theta.values()), retain_graph=True)
         phi_objective = loss_phi if second_order else None
         if loss_pol is not None:
             phi_objective = loss_pol if phi_objective is None else phi_objective + loss_pol

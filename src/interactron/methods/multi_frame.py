@@ -34,7 +34,7 @@ class MultiFrame(SupervisorMethod):
                 "boxes": (inverse_sigmoid(f0["boxes"]) + d_boxes).sigmoid()}
 
     def backward(self, frames: TaskFrames, rng: np.random.Generator,
-                 reduction: Reduction = alone) -> dict[str, float]:
+                 reduction: Reduction = alone, step: int = 0) -> dict[str, float]:
         """L_det of the fused frame-0 detections; fills the gradients of θ and φ."""
         loss = self.detection_loss(self.predict(frames), [t[0] for t in frames.targets],
                                    reduction.total)
