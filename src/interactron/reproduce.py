@@ -268,10 +268,12 @@ class Study:
 
     def frames_flags(self) -> list[tuple[str, str]]:
         """The command's frames-ablation flags that differ from the preset's defaults."""
+        if "frames" not in self.ablations:
+            return []
         flags = []
-        if "frames" in self.ablations and self.frames != FRAMES[self.preset]:
+        if self.frames != FRAMES[self.preset]:
             flags.append(("frames", ",".join(map(str, self.frames))))
-        if "frames" in self.ablations and self.frames_tasks != FRAMES_TASKS[self.preset]:
+        if self.frames_tasks != FRAMES_TASKS[self.preset]:
             flags.append(("frames-tasks", str(self.frames_tasks)))
         return flags
 
