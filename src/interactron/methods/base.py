@@ -106,15 +106,21 @@ class Method(nn.Module):
         """θ: the adapted parameters (``adapt.theta`` of the decoder + heads), by name."""
         return {k: v for k, v in self.detector.adapted_parameters().items() if v.requires_grad}
 
-    def decode_task(self, params: Params, memory: Tensor, ref: Tensor | None) -> dict[str, Any]:
-        """Decode one task's F frames (memory (F, L, d)) with ``params``."""
+    def decode_task(self, params: Params | None, memory: Tensor, ref: Tensor | None
+                    ) -> dict[str, Any]:
+        """Decode one task's F frames (memory (F, L, d)) with ``params`` (None: the detector's
+        own weights, without the cost of a functional call)."""
         m = {"memory": memory, "pos": self.detector.pos.expand(memory.shape[0], -1, -1)}
         if ref is not None:
             m["ref"] = ref
+        if params is None:
+            return self.detector.head(m)
         return functional_call(self.detector.head, params, (m,))
 
-    def decode(self, params: Params, frames: TaskFrames, per_task: bool) -> dict[str, Any]:
-        """Outputs (B, F, Q, ·) for every frame; ``per_task``: params carry a leading B dim."""
+    def decode(self, params: Params | None, frames: TaskFrames, per_task: bool
+               ) -> dict[str, Any]:
+        """Outputs (B, F, Q, ·) for every frame; ``per_task``: params carry a leading B dim;
+        ``params`` None: the detector's own weights."""
         if frames.memory.shape[0] == 1 and attention.fast_enabled():  # one task: no vmap
             one = {k: v[0] for k, v in params.items()} if per_task else params
             return _lead(self.decode_task(one, frames.memory[0], None if frames.ref is None

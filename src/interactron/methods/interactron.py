@@ -388,7 +388,7 @@ class Interactron(SupervisorMethod):
         for f in range(start, n):
             one = TaskFrames(frames.memory[:, f:f + 1], None if ref is None else ref[:, f:f + 1],
                              [])
-            out = self.decode(self.theta(), one, per_task=False)
+            out = self.decode(None, one, per_task=False)  # θ is the detector's own here
             logits, past = self.supervisor.policy_step(past, f, self.image_tokens(one),
                                                        out["embed"], out["logits"], out["boxes"])
         self._episode = {"key": key, "frames": n, "memory": frames.memory.clone(),

@@ -63,15 +63,19 @@ class Block(nn.Module):
         x = x[:, rows] + self.drop(self.proj(att.transpose(1, 2).reshape(b, n, w)))
         return x + self.drop(self.mlp(self.ln2(x)))
 
-    def step(self, x: Tensor, past: tuple[Tensor, Tensor] | None
+    def step(self, x: Tensor, past: tuple[Tensor, Tensor] | None, last: bool = False
              ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
         """``forward`` for one more block of tokens that sees the earlier blocks' keys and
-        values ``past`` (and itself), as under a block-causal mask; returns them extended."""
+        values ``past`` (and itself), as under a block-causal mask; returns them extended.
+        ``last``: only the last token's output is wanted (every token is still a key and a
+        value), so only its query, projection and MLP are run."""
         b, t, w = x.shape
         h = self.n_heads
         q, k, v = self.qkv(self.ln1(x)).reshape(b, t, 3, h, w // h).permute(2, 0, 3, 1, 4)
         if past is not None:
             k, v = torch.cat([past[0], k], 2), torch.cat([past[1], v], 2)
+        if last:
+            x, q, t = x[:, -1:], q[:, :, -1:], 1
         att = attention(q, k, v, None, self.dropout, self.training)
         x = x + self.drop(self.proj(att.transpose(1, 2).reshape(b, t, w)))
         return x + self.drop(self.mlp(self.ln2(x))), (k, v)
@@ -248,8 +252,9 @@ class Supervisor(nn.Module):
         x = self.tokens(images, embed, logits, boxes, first=frame)
         x = torch.cat([x, self.policy_tokens[frame:frame + 1][None].expand(b, -1, -1)], 1)
         kv = []
-        for i, block in enumerate(self.blocks):
-            x, new = block.step(x, None if past is None else past[i])
+        for i, block in enumerate(self.blocks):  # the last block: the policy token's row only
+            x, new = block.step(x, None if past is None else past[i],
+                                last=i == len(self.blocks) - 1)
             kv.append(new)
         return self.policy_head(self.ln_f(x[:, -1])), kv
 
