@@ -27,6 +27,12 @@ ones; repeats alternate between the implementations.
 3. CPU preset, adaptive inference of one episode of the shipped interactron checkpoint without
    rendering: encode each frame as it arrives, 4 policy steps, the inner step, frame-0
    detection (one thread).
+
+Each goal also prints what it asks of the arithmetic: the matrix products and convolutions a
+step runs (FLOPs counted by torch's FlopCounterMode in one more, untimed step), the rate they
+must run at to meet the goal, and that rate against this core's float32 peak (the best of five
+2048³ products on one thread). Element-wise work is not counted, so a goal that needs more
+than the peak cannot be met by any kernels for the same products.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +127,44 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
                 runs.append(delta(a, usage(), tasks))
     out = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
     out["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    with ctx():  # one more step, untimed: the products it runs (GFLOP a task)
+        out["gflop"] = products(step) / tasks / 1e9
     print("RESULT " + json.dumps(out), flush=True)
+
+
+def products(run: Callable[[], object]) -> float:
+    """FLOPs of the matrix products and convolutions ``run`` does (torch's FlopCounterMode:
+    element-wise work is not counted, so time / these is a lower bound on any kernel's)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        run()
+    return float(counter.get_total_flops())
+
+
+def product_peak(threads: int = 1, n: int = 2048, repeats: int = 5) -> float:
+    """This machine's float32 product rate, GFLOP/s: the best of ``repeats`` n³ products
+    (a large sgemm, the fastest kernel torch has here) on ``threads`` threads."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    torch.set_num_threads(before)
+    return 2 * n**3 / best / 1e9
+
+
+def bound(what: str, gflop: float, seconds: float, peak: float, per: str = "a task") -> str:
+    """One line: what the goal ``what`` (``seconds`` CPU-s ``per``) asks of this core, where
+    the products are ``gflop`` GFLOP ``per`` and the fastest product runs ``peak`` GFLOP/s."""
+    need = gflop / seconds
+    return (f"  {what}: {seconds:.4g} CPU-s {per} needs {need:.0f} GFLOP/s of products "
+            f"({gflop:.4g} GFLOP {per}), {need / peak:.2f}x this core's peak of {peak:.0f}; "
+            f"at the peak the products alone take {gflop / peak:.4g} s")
 
 
 def spawn(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
@@ -137,12 +181,14 @@ def spawn(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
 
 def row(name: str, r: dict[str, float], base: dict[str, float] | None) -> str:
     ratio = f"{base['cpu'] / r['cpu']:5.2f}x" if base else "    - "
+    rate = f"{r['gflop'] / r['cpu']:7.1f}" if "gflop" in r else f"{'-':>7s}"
     return (f"  {name:34s} {r['cpu']:8.3f} {r['sys']:7.3f} {r['wall']:8.3f} "
-            f"{r['faults'] / 1e3:9.1f} {r['peak_gib']:6.2f}  {1 / r['cpu']:7.2f}  {ratio}")
+            f"{r['faults'] / 1e3:9.1f} {r['peak_gib']:6.2f}  {1 / r['cpu']:7.2f} {rate}  "
+            f"{ratio}")
 
 
 HEADER = (f"  {'per task':34s} {'CPU s':>8s} {'sys s':>7s} {'wall s':>8s} {'k faults':>9s} "
-          f"{'GiB':>6s}  {'tasks/s':>7s}  speed-up (CPU)")
+          f"{'GiB':>6s}  {'tasks/s':>7s} {'GFLOP/s':>7s}  speed-up (CPU)")
 
 
 def median_runs(results: list[dict[str, float]]) -> dict[str, float]:
@@ -165,10 +211,13 @@ def goal1(args: argparse.Namespace) -> None:
         print(row(impl, med[impl], med["authors"] if impl != "authors" else None))
     print(f"  fast vs today: {med['today']['cpu'] / med['fast']['cpu']:.2f}x CPU time, "
           f"{med['today']['wall'] / med['fast']['wall']:.2f}x wall", flush=True)
+    print(bound("5x the authors'", med["fast"]["gflop"], med["authors"]["cpu"] / 5,
+                product_peak(args.threads)), flush=True)
 
 
 def goal2(args: argparse.Namespace) -> None:
     print("goal 2: CPU preset, 16 tasks a step")
+    peak = product_peak(1)
     for what in ("meta", "backward"):
         for threads in (1, 2):
             res: dict[str, list] = {"today": [], "fast": []}
@@ -186,6 +235,10 @@ def goal2(args: argparse.Namespace) -> None:
                 print(row(impl, med[impl], med["today"] if impl != "today" else None))
             print(f"  wall speed-up: {med['today']['wall'] / med['fast']['wall']:.2f}x",
                   flush=True)
+            if threads == 1:  # the goal is one thread's: 4x today's CPU time a task
+                for impl in [k for k in res if k != "today"]:
+                    print(bound(f"4x today's, {impl}'s products", med[impl]["gflop"],
+                                med["today"]["cpu"] / 4, peak), flush=True)
 
 
 def goal3(args: argparse.Namespace) -> None:
@@ -199,23 +252,25 @@ def goal3(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(1)
     frames = [rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(5)]
 
-    def episode() -> tuple[dict[str, float], list[int], torch.Tensor]:
+    def episode(clock: Callable[[], float] = time.process_time
+                ) -> tuple[dict[str, float], list[int], torch.Tensor]:
+        """One episode; what ``clock`` counts (CPU seconds, or products done) in each part."""
         t = {"encode": 0.0, "policy": 0.0, "adapt+detect": 0.0}
         enc, actions = [], []
         with torch.no_grad():
             for i, rgb in enumerate(frames):
-                t0 = time.process_time()
+                t0 = clock()
                 enc.append(model.encode_frames([rgb]))
-                t["encode"] += time.process_time() - t0
-                t0 = time.process_time()
+                t["encode"] += clock() - t0
+                t0 = clock()
                 seen = TaskFrames(torch.cat([e.memory for e in enc], 1),
                                   torch.cat([e.ref for e in enc], 1), [])
                 if i < len(frames) - 1:
                     actions.append(model.next_action(seen, np.random.default_rng(0)))
-                t["policy"] += time.process_time() - t0
-            t0 = time.process_time()
+                t["policy"] += clock() - t0
+            t0 = clock()
             det = model.detector.detections(model.predict(seen))[0]
-            t["adapt+detect"] += time.process_time() - t0
+            t["adapt+detect"] += clock() - t0
         t["total"] = sum(t.values())
         return t, actions, det["scores"]
 
@@ -243,6 +298,14 @@ def goal3(args: argparse.Namespace) -> None:
           f"total {med['today']['total'] / med['fast']['total']:.2f}x; same actions: "
           f"{outs['today'][0] == outs['fast'][0]}; frame-0 scores differ by "
           f"{float((outs['today'][1] - outs['fast'][1]).abs().max()):.1e}")
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:  # the fast path's products, by part
+        flops = episode(lambda: counter.get_total_flops() / 1e9)[0]
+    peak = product_peak(1)
+    print("  fast path's products, GFLOP (GFLOP/s): " + ", ".join(
+        f"{k} {flops[k]:.3f} ({flops[k] / med['fast'][k] * 1e3:.0f})" for k in flops))
+    print(bound("100 ms", flops["total"], 0.1, peak, "an episode"))
     if args.bf16:
         print(f"  bf16 autocast: total {med['fast+bf16']['total'] / med['fast']['total']:.2f}x "
               f"the fast path's time; same actions: {outs['fast+bf16'][0] == outs['fast'][0]}; "
