@@ -134,7 +134,7 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
 
 def products(run: Callable[[], object]) -> float:
     """FLOPs of the matrix products and convolutions ``run`` does (torch's FlopCounterMode:
-    element-wise work is not counted, so time / these is a lower bound on any kernel's)."""
+    element-wise work is not counted, so these / the peak rate bound any kernels' time below)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
