@@ -68,7 +68,7 @@ def main() -> None:
             states = model.rollout(cache, t, trajectory_rng(cfg.seed, t))
             own = cache.gather([t], [states])
             picks["the model's policy"].append(model.detector.detections(model.predict(
-                TaskFrames(own.memory, own.ref, own.targets)))[0])
+                TaskFrames(own.memory, own.ref, own.targets, moves=own.moves)))[0])
     print(f"{args.checkpoint}: {n} test tasks x {len(every)} trajectories")
     print(f"  Spearman rank correlation of IFGA and adapted loss: mean {np.mean(rhos):.3f}, "
           f"median {np.median(rhos):.3f}; same best trajectory in {same}/{n} tasks")

@@ -102,3 +102,59 @@ def test_pictures_go_under_runs_by_default(smoke_store: Path, tmp_path: Path,
     assert res.exit_code == 0, res.output
     assert (tmp_path / "runs" / "show" / f"{smoke_store.name}_test_0.png").is_file()
     assert [p.name for p in tmp_path.iterdir()] == ["runs"]
+
+
+def test_a_live_episode_gives_pose_tokens_the_poses_the_agent_reached(smoke_detector: Path
+                                                                      ) -> None:
+    """``supervisor.pose_tokens`` in a live episode: what the supervisor reads of each frame
+    (odometry of the agent's moves, blocked ones as none) is where the simulator put the
+    camera, relative to the first frame."""
+    import math
+
+    import torch
+
+    from interactron.methods import build_method
+    from interactron.models.detr.criterion import build_criterion
+    from interactron.models.detr.detector import load_detector
+
+    det, _, meta = load_detector(smoke_detector)
+    cfg = smoke_config("supervisor.pose_tokens=true")
+    n = len(meta["categories"])
+    method = build_method("interactron", cfg, det, build_criterion(cfg.detector, n), 3).eval()
+    with torch.no_grad():
+        method.supervisor.pose_embed.normal_(generator=torch.Generator().manual_seed(0))
+    read, reached = [], []
+    poses = method.poses
+    method.poses = lambda frames: read.append(poses(frames)) or read[-1]  # type: ignore
+
+    class Recorded:  # the real simulator, its first move blocked, every pose kept
+        def __init__(self, sim):
+            self.sim = sim
+
+        def __getattr__(self, name):
+            return getattr(self.sim, name)
+
+        def step(self, action) -> bool:
+            if not reached:  # the first frame's; its move is blocked
+                reached.extend([self.sim.pose] * 2)
+                return False
+            moved = self.sim.step(action)
+            reached.append(self.sim.pose)
+            return moved
+
+    sim = make_simulator(cfg.sim)
+    try:
+        ep = run_episode(method, 3, 0, Recorded(sim))
+    finally:
+        sim.close()
+    assert ep.blocked == [True, False]
+    got = read[-1][0]  # the adapting step's: every frame
+    assert got.shape == (len(ep.frames), 4) and len(reached) == len(ep.frames)
+    x0, y0, yaw0 = reached[0].x, reached[0].y, reached[0].yaw
+    c, s = math.cos(math.radians(yaw0)), math.sin(math.radians(yaw0))
+    span = cfg.sim.move_step * (len(ep.frames) - 1)
+    for p, row in zip(reached, got.tolist(), strict=True):
+        dx, dy, turn = p.x - x0, p.y - y0, math.radians(p.yaw - yaw0)
+        want = [(c * dx + s * dy) / span, (-s * dx + c * dy) / span, math.cos(turn),
+                math.sin(turn)]
+        assert row == pytest.approx(want, abs=1e-4)

@@ -124,16 +124,18 @@ def test_first_order_inner_step_equals_todays() -> None:
         torch.testing.assert_close(new[k], old[k], rtol=1e-12, atol=1e-14)
 
 
-def test_the_policys_episode_cache_equals_the_block_causal_pass() -> None:
-    method, frames = tiny_method("interactron", dtype=torch.float64)
+@pytest.mark.parametrize("poses", [False, True])
+def test_the_policys_episode_cache_equals_the_block_causal_pass(poses: bool) -> None:
+    method, frames = tiny_method("interactron", f"supervisor.pose_tokens={poses}",
+                                 dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
     with torch.no_grad():  # off the initialisation
         for p in method.supervisor.parameters():
             p.add_(0.1 * torch.randn(p.shape, generator=g, dtype=p.dtype))
     method.eval()
-    one = TaskFrames(frames.memory[:1], frames.ref[:1], [])
+    one = TaskFrames(frames.memory[:1], frames.ref[:1], [], moves=frames.moves[:1])
     for n in range(1, frames.memory.shape[1]):
-        seen = TaskFrames(one.memory[:, :n], one.ref[:, :n], [])
+        seen = TaskFrames(one.memory[:, :n], one.ref[:, :n], [], moves=one.moves[:, :n])
         with attention.reference():
             want = method.policy_logits(seen)[0, -1]
         torch.testing.assert_close(method.episode_policy_logits(seen), want, rtol=1e-10,
@@ -141,11 +143,12 @@ def test_the_policys_episode_cache_equals_the_block_causal_pass() -> None:
         assert method._episode["frames"] == n
     with torch.no_grad():  # a weight changes: the kept keys and values are not used
         method.supervisor.blocks[0].qkv.weight.mul_(1.5)
-    seen = TaskFrames(one.memory[:, :2], one.ref[:, :2], [])
+    seen = TaskFrames(one.memory[:, :2], one.ref[:, :2], [], moves=one.moves[:, :2])
     with attention.reference():
         want = method.policy_logits(seen)[0, -1]
     torch.testing.assert_close(method.episode_policy_logits(seen), want, rtol=1e-10, atol=1e-12)
-    other = TaskFrames(frames.memory[1:, :2], frames.ref[1:, :2], [])  # another episode
+    other = TaskFrames(frames.memory[1:, :2], frames.ref[1:, :2], [],  # another episode
+                       moves=frames.moves[1:, :2])
     with attention.reference():
         want = method.policy_logits(other)[0, -1]
     torch.testing.assert_close(method.episode_policy_logits(other), want, rtol=1e-10,

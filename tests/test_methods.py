@@ -38,7 +38,8 @@ def tiny_method(name: str, *overrides: str, dtype: torch.dtype = torch.float32):
     targets = [[{"labels": torch.randint(0, 5, (3,), generator=g),
                  "boxes": (torch.rand(3, 4, generator=g, dtype=dtype) * 0.3 + 0.2)}
                 for _ in range(F)] for _ in range(B)]
-    return method, TaskFrames(mem, ref, targets)
+    moves = torch.tensor([[-1, 0, 2], [-1, 3, -1]])[:, :F]  # ahead, left; right, blocked
+    return method, TaskFrames(mem, ref, targets, moves=moves)
 
 
 def train_supervisor_a_little(method, frames, steps: int = 3) -> None:
@@ -233,6 +234,36 @@ def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
     assert losses[-1] < 0.5 * losses[0]
 
 
+@pytest.mark.parametrize("name", ["interactron-rand", "multi-frame"])
+def test_pose_tokens_start_as_the_paper_form_and_learn(name: str) -> None:
+    """``supervisor.pose_tokens``: the same initialisation and outputs as without it (the
+    embedding starts at zero), a gradient for the embedding from the method's own loss (the
+    meta-gradient through the inner step, for Interactron), and outputs that then follow the
+    moves; frames without moves are refused with the fix named."""
+    plain, frames = tiny_method(name)
+    posed, _ = tiny_method(name, "supervisor.pose_tokens=true")
+    own = {k: v for k, v in posed.state_dict().items() if k != "supervisor.pose_embed"}
+    assert own.keys() == plain.state_dict().keys()
+    assert all(torch.equal(v, plain.state_dict()[k]) for k, v in own.items())
+    a, b = plain.predict(frames), posed.predict(frames)
+    assert torch.equal(a["logits"], b["logits"]) and torch.equal(a["boxes"], b["boxes"])
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():  # off the initialisation (the fusion heads start at zero)
+        for n, p in posed.supervisor.named_parameters():
+            if n != "pose_embed":
+                p.add_(0.05 * torch.randn(p.shape, generator=gen))
+    posed.backward(frames, np.random.default_rng(0))
+    g = posed.supervisor.pose_embed.grad
+    assert g is not None and g.abs().sum() > 0
+    with torch.no_grad():
+        posed.supervisor.pose_embed.copy_(torch.randn(g.shape, generator=gen))
+    moved = posed.predict(frames)
+    still = dataclasses.replace(frames, moves=torch.full_like(frames.moves, -1))
+    assert not torch.allclose(moved["logits"], posed.predict(still)["logits"])
+    with pytest.raises(ValueError, match="pose_tokens needs the moves"):
+        posed.predict(dataclasses.replace(frames, moves=None))
+
+
 def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
     from interactron.metrics import trajectory_rng
 
@@ -291,6 +322,7 @@ def test_feature_cache_matches_the_detector_on_images(smoke_store: Path,
     assert torch.equal(frames.targets[0][1]["labels"],
                        torch.as_tensor(task.frame(states[1]).categories))
     assert np.array_equal(cache.tree(1), task.transitions)
+    assert frames.moves.tolist() == [[-1, 2]]  # what the agent knows of its moves
     again = build_cache(det, smoke_detector, store, "test", "float32", progress=False)
     assert again.dir == cache.dir  # reused, not rebuilt
     half = build_cache(det, smoke_detector, store, "test", "float16", progress=False)
@@ -503,3 +535,42 @@ def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
         from safetensors.torch import load_file
         weights[seed] = load_file(out / "model.safetensors")
     assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_the_odometry_of_cached_moves_is_the_simulators_pose(smoke_store: Path,
+                                                             smoke_detector: Path) -> None:
+    """What ``supervisor.pose_tokens`` reads: along every walk of a stored tree, the poses the
+    moves give (the cached frames' ``moves``) are the poses the simulator reached, taken
+    relative to the start."""
+    import itertools
+    import math
+
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.data.tree import follow
+    from interactron.models.detr.detector import load_detector
+    from interactron.sim.base import odometry
+
+    det, _, _ = load_detector(smoke_detector)
+    store = Store(smoke_store)
+    cache = build_cache(det, smoke_detector, store, "test", "float32", progress=False)
+    cfg = smoke_config().sim
+    checked = 0
+    for t in range(min(cache.num_tasks, 3)):
+        task = store.task("test", t)
+        x0, y0, yaw0 = task.poses[0]
+        c, s = math.cos(math.radians(yaw0)), math.sin(math.radians(yaw0))
+        walks = [follow(cache.tree(t), a)
+                 for a in itertools.product(range(4), repeat=cache.depth)]
+        frames = cache.gather([t] * len(walks), walks)
+        for walk, moves in zip(walks, frames.moves.tolist(), strict=True):
+            for pose, state in zip(odometry(moves, cfg.move_step, cfg.rotate_step_deg), walk,
+                                   strict=True):
+                x, y, yaw = task.poses[state]
+                dx, dy = x - x0, y - y0  # the stored pose in the start's frame
+                assert pose.x == pytest.approx(c * dx + s * dy, abs=1e-4)
+                assert pose.y == pytest.approx(-s * dx + c * dy, abs=1e-4)
+                turn = (yaw - yaw0 - pose.yaw + 180) % 360 - 180
+                assert turn == pytest.approx(0, abs=1e-3)
+                checked += 1
+    assert checked > 0

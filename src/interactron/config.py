@@ -131,6 +131,8 @@ class SupervisorConfig:
     # (class logits, box in logit space) and L_ada is half the squared distance to it
     target_frames: Literal["all", "first"] = "all"  # loss_form target: corrections of every
     # frame's detections, or of frame 0's only
+    pose_tokens: bool = False  # every token of a frame also gets an embedding of the frame's
+    # pose relative to frame 0, from the agent's own moves (the paper: no such input)
 
 
 @dataclass

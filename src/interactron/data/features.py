@@ -30,6 +30,7 @@ from interactron.allocator import release_freed_memory
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
 from interactron.data.store import Store, StoreError, sha256
+from interactron.data.tree import moves_along
 from interactron.integrity import DamagedFile, read_json, sealed_json
 from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
@@ -42,7 +43,9 @@ TRIM_EVERY = 16  # batches between two releases of the freed memory to the kerne
 class TaskFrames:
     """Frames of B tasks: memory (B, F, L, d), refs (B, F, Q, 4) or None, targets (B lists of
     F dicts with ``labels`` and normalised cxcywh ``boxes``; empty at test time), and, in
-    training, the task indices and the actions that led to the frames."""
+    training, the task indices and the actions that led to the frames. ``moves`` (B, F):
+    the move that led to each frame as the agent knows it (-1: frame 0 or a blocked move),
+    where known (the supervisor's ``pose_tokens`` read it)."""
 
     memory: Tensor
     ref: Tensor | None
@@ -50,6 +53,7 @@ class TaskFrames:
     tasks: list[int] | None = None
     actions: list[list[int]] | None = None
     explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
+    moves: Tensor | None = None
 
     def to(self, device: torch.device | str) -> TaskFrames:
         """The same frames (and targets, and explored frames) on ``device``."""
@@ -57,7 +61,8 @@ class TaskFrames:
         return TaskFrames(self.memory.to(device), None if self.ref is None else
                           self.ref.to(device), [[move(t) for t in task] for task in self.targets],
                           self.tasks, self.actions,
-                          None if self.explored is None else self.explored.to(device))
+                          None if self.explored is None else self.explored.to(device),
+                          self.moves)
 
 
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:
@@ -140,7 +145,9 @@ class FeatureCache:
             out[order] = r
             ref = torch.from_numpy(out).reshape(*rows.shape, *self.ref.shape[1:])
         targets = [[self.target(int(r)) for r in task_rows] for task_rows in rows]
-        return TaskFrames(memory, ref, targets)
+        moves = torch.tensor([moves_along(self.tree(t), s) for t, s in zip(tasks, states,
+                                                                          strict=True)])
+        return TaskFrames(memory, ref, targets, moves=moves)
 
 
 def cache_root(detector_dir: str | Path) -> Path:

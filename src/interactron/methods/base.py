@@ -9,6 +9,7 @@ tasks, so a batch of tasks is one batched computation rather than a Python loop.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -24,6 +25,7 @@ from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import HEADS, Supervisor
+from interactron.sim.base import odometry
 
 Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
@@ -260,7 +262,8 @@ def task_slice(out: dict[str, Any], i: int) -> dict[str, Any]:
 def first_frame(frames: TaskFrames) -> TaskFrames:
     """Frame 0 of every task (targets too, where there are any)."""
     return TaskFrames(frames.memory[:, :1], None if frames.ref is None else frames.ref[:, :1],
-                      [t[:1] for t in frames.targets])
+                      [t[:1] for t in frames.targets],
+                      moves=None if frames.moves is None else frames.moves[:, :1])
 
 
 class SupervisorMethod(Method):
@@ -346,3 +349,20 @@ class SupervisorMethod(Method):
     def image_tokens(self, frames: TaskFrames) -> Tensor:
         """Pooled encoder memory (B, F, P, d): the supervisor's image tokens."""
         return self.supervisor.pooled(frames.memory)
+
+    def poses(self, frames: TaskFrames) -> Tensor | None:
+        """The supervisor's pose input (B, F, 4) where ``supervisor.pose_tokens`` is set (else
+        None): each frame's pose relative to frame 0 by the odometry of the frames' moves,
+        forward and left in units of the farthest a walk can go, and the turn's cos and sin."""
+        if not self.cfg.supervisor.pose_tokens:
+            return None
+        if frames.moves is None:
+            raise ValueError("supervisor.pose_tokens needs the moves that led to the frames "
+                             "(TaskFrames.moves): the feature cache and the agent give them")
+        sim = self.cfg.sim
+        reach = sim.move_step * max(self.supervisor.frames - 1, 1)
+        rows = [[(p.x / reach, p.y / reach, math.cos(math.radians(p.yaw)),
+                  math.sin(math.radians(p.yaw)))
+                 for p in odometry(m, sim.move_step, sim.rotate_step_deg)]
+                for m in frames.moves.tolist()]
+        return torch.tensor(rows, dtype=frames.memory.dtype, device=frames.memory.device)

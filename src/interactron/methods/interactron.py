@@ -78,17 +78,22 @@ class Interactron(SupervisorMethod):
                 (train_tasks, self.n_actions ** self.depth), float("nan"), dtype=torch.float64))
 
     # --- the learned loss and the inner step ---------------------------------------------
-    def learned_loss(self, theta: Params, memory: Tensor, ref: Tensor | None) -> Tensor:
+    def learned_loss(self, theta: Params, memory: Tensor, ref: Tensor | None,
+                     poses: Tensor | None = None) -> Tensor:
         """L_ada^φ(θ, F) of one task: the supervisor over its frames and θ's detections."""
         out = self.decode_task(theta, memory, ref)
         return self.inner_loss(self.supervisor.pooled(memory)[None],
-                               {k: out[k][None] for k in ("embed", "logits", "boxes")})[0]
+                               {k: out[k][None] for k in ("embed", "logits", "boxes")},
+                               None if poses is None else poses[None])[0]
 
-    def inner_loss(self, images: Tensor, out: dict[str, Tensor]) -> Tensor:
-        """The loss of the inner step per task (B,) from the tasks' pooled images and θ's
-        detections (B, F, ...): the learned loss, plus ``adapt.view_prior`` × the view
-        teacher's hand-made loss where that is set (a named option; the paper has none)."""
-        loss = self.supervisor.learned_loss(images, out["embed"], out["logits"], out["boxes"])
+    def inner_loss(self, images: Tensor, out: dict[str, Tensor], poses: Tensor | None = None
+                   ) -> Tensor:
+        """The loss of the inner step per task (B,) from the tasks' pooled images, θ's
+        detections (B, F, ...) and, where the supervisor reads them, the frames' poses: the
+        learned loss, plus ``adapt.view_prior`` × the view teacher's hand-made loss where that
+        is set (a named option; the paper has none)."""
+        loss = self.supervisor.learned_loss(images, out["embed"], out["logits"], out["boxes"],
+                                            poses)
         w = self.cfg.adapt.view_prior
         if w > 0:
             loss = loss + w * torch.stack([view_loss(x, self.cfg.adapt) for x in out["logits"]])
@@ -101,9 +106,11 @@ class Interactron(SupervisorMethod):
         if attention.fast_enabled():
             grads = self.batched_inner_gradients(theta, frames, create_graph, per_task)
         else:  # today's reference: per-task gradients by torch.func
-            ref_dim = 0 if frames.ref is not None else None
-            grads = vmap(grad(self.learned_loss), in_dims=(0 if per_task else None, 0, ref_dim),
-                         randomness="different")(theta, frames.memory, frames.ref)
+            poses = self.poses(frames)
+            dims = (0 if per_task else None, 0, None if frames.ref is None else 0,
+                    None if poses is None else 0)
+            grads = vmap(grad(self.learned_loss), in_dims=dims, randomness="different")(
+                theta, frames.memory, frames.ref, poses)
         return grads if create_graph else {k: g.detach() for k, g in grads.items()}
 
     def batched_inner_gradients(self, theta: Params, frames: TaskFrames, create_graph: bool,
@@ -118,7 +125,8 @@ class Interactron(SupervisorMethod):
                 theta = {k: v.detach().requires_grad_() for k, v in theta.items()}
             copies = theta if per_task else {k: v.expand(b, *v.shape) for k, v in theta.items()}
             out = self.decode(copies, frames, per_task=True)
-            loss = self.inner_loss(self.supervisor.pooled(frames.memory), out)
+            loss = self.inner_loss(self.supervisor.pooled(frames.memory), out,
+                                   self.poses(frames))
             grads = torch.autograd.grad(loss.sum(), list(copies.values()),
                                         create_graph=create_graph)
         return dict(zip(copies, grads, strict=True))
@@ -304,7 +312,7 @@ class Interactron(SupervisorMethod):
         with torch.no_grad():
             out = self.decode(self.theta(), frames, per_task=False)
         return self.supervisor.policy(self.image_tokens(frames), out["embed"], out["logits"],
-                                      out["boxes"])
+                                      out["boxes"], self.poses(frames))
 
     def cost_updates(self, frames: TaskFrames, costs: Tensor) -> list[tuple[int, int, float]]:
         """(task, trajectory row, cost) of each of the frames' trajectories."""
@@ -346,7 +354,8 @@ class Interactron(SupervisorMethod):
             expert = torch.stack([self.expert_distribution(task, actions) for task, actions in
                                   zip(w.tasks, w.actions, strict=True)]).to(w.memory.device)
             logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
-                w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], []))
+                w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], [],
+                moves=None if w.moves is None else w.moves[:, :self.depth]))
             known = expert.sum(-1) > 0  # (B, depth): decisions with a recorded completion
             losses.append(-(expert * F.log_softmax(logits, -1)).sum(-1)[known].sum())
             agree.append(expert.gather(-1, logits.argmax(-1, keepdim=True))[..., 0][known] > 0)
@@ -380,19 +389,23 @@ class Interactron(SupervisorMethod):
         n, ref = frames.memory.shape[1], frames.ref
         weights = [*self.theta().values(), *self.supervisor.parameters()]
         key = [(w.data_ptr(), w._version) for w in weights]
+        poses = self.poses(frames)  # of every frame: odometry runs from frame 0
         c, start, past = getattr(self, "_episode", None), 0, None
         if (c is not None and c["key"] == key and c["frames"] == n - 1
                 and torch.equal(c["memory"], frames.memory[:, :n - 1])
-                and (ref is None or torch.equal(c["ref"], ref[:, :n - 1]))):
+                and (ref is None or torch.equal(c["ref"], ref[:, :n - 1]))
+                and (poses is None or torch.equal(c["poses"], poses[:, :n - 1]))):
             start, past = n - 1, c["past"]
         for f in range(start, n):
             one = TaskFrames(frames.memory[:, f:f + 1], None if ref is None else ref[:, f:f + 1],
                              [])
             out = self.decode(None, one, per_task=False)  # θ is the detector's own here
-            logits, past = self.supervisor.policy_step(past, f, self.image_tokens(one),
-                                                       out["embed"], out["logits"], out["boxes"])
+            logits, past = self.supervisor.policy_step(
+                past, f, self.image_tokens(one), out["embed"], out["logits"], out["boxes"],
+                None if poses is None else poses[:, f:f + 1])
         self._episode = {"key": key, "frames": n, "memory": frames.memory.clone(),
-                         "ref": None if ref is None else ref.clone(), "past": past}
+                         "ref": None if ref is None else ref.clone(), "poses": poses,
+                         "past": past}
         return logits[0]
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
