@@ -219,6 +219,45 @@ def test_first_order_warm_up_switches_to_second_order_at_its_step() -> None:
             torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("theta_first", [False, True])
+def test_the_multi_step_loss_weighs_each_inner_steps_outer_loss(theta_first: bool) -> None:
+    """MAML++'s multi-step loss over 2 inner steps, annealed over 4 training steps: at step 0
+    every gradient is the mean of the one-step and the two-step runs' (the outer losses are
+    weighed, nothing else changes), at step 2 a quarter and three quarters, from step 4 on
+    the two-step run's; so too with θ's gradient first order."""
+    warm = ["train.first_order_steps=10"] if theta_first else []
+    runs = {name: tiny_method("interactron-rand", "adapt.alpha=0.05", *warm, *sets,
+                              dtype=torch.float64)[0]
+            for name, sets in (("msl", ["adapt.steps=2", "train.multi_step_loss=4"]),
+                               ("one", []), ("two", ["adapt.steps=2"]))}
+    _, frames = tiny_method("interactron-rand", dtype=torch.float64)
+    train_supervisor_a_little(runs["two"], frames)
+    for m in runs.values():
+        m.load_state_dict(runs["two"].state_dict())
+    assert runs["msl"].step_weights(0) == [0.5, 0.5]
+    assert runs["msl"].step_weights(2) == [0.25, 0.75]
+    assert runs["msl"].step_weights(4) == runs["two"].step_weights(0) == [0.0, 1.0]
+
+    def grads(m, step: int) -> list[torch.Tensor]:
+        for p in m.parameters():
+            p.grad = None
+        m.backward(frames, np.random.default_rng(0), step=step)
+        return [p.grad for p in [*m.theta().values(), *m.supervisor.parameters()]]
+
+    one, two = grads(runs["one"], 0), grads(runs["two"], 0)
+    assert any(not torch.allclose(a, b) for a, b in zip(one, two, strict=True))
+    for step, w in ((0, 0.5), (2, 0.25), (4, 0.0), (9, 0.0)):
+        for got, a, b in zip(grads(runs["msl"], step), one, two, strict=True):
+            torch.testing.assert_close(got, w * a + (1 - w) * b, rtol=1e-9, atol=1e-12)
+
+
+def test_the_multi_step_loss_needs_more_than_one_inner_step() -> None:
+    from interactron.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"set adapt\.steps > 1 with it"):
+        smoke_config("train.multi_step_loss=10")
+
+
 def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
     method, frames = tiny_method("multi-frame", "train.lr_supervisor=0.003")
     single, _ = tiny_method("single-frame")

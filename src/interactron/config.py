@@ -161,6 +161,9 @@ class TrainConfig:
     # outer gradient is first order (∂L_det/∂θᵢ, not through the inner step), φ's stays second
     # order (without it the learned loss gets no gradient); 0 = second order throughout
     # (paper); K >= the run's steps = the authors' code (θ first order, φ second order)
+    multi_step_loss: int = 0  # MAML++'s multi-step loss (with adapt.steps > 1): for the
+    # first K steps the outer loss weighs the θ after every inner step, from equal weights
+    # annealed linearly to the last step's alone; 0 = the last step's alone (MAML, paper)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
@@ -524,9 +527,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
         (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks,
-             t.first_order_steps) >= 0,
-         "train.warmup, average_last, eval_every, scenes, tasks and first_order_steps must "
-         "be >= 0"),
+             t.first_order_steps, t.multi_step_loss) >= 0,
+         "train.warmup, average_last, eval_every, scenes, tasks, first_order_steps and "
+         "multi_step_loss must be >= 0"),
         (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "
@@ -534,6 +537,8 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         # adapt
         (a.alpha >= 0 and a.inner_clip >= 0, "adapt.alpha and adapt.inner_clip must be >= 0"),
         (1 <= a.steps <= 10, "adapt.steps must lie in 1..10"),
+        (t.multi_step_loss == 0 or a.steps > 1,
+         "train.multi_step_loss weighs the inner steps: set adapt.steps > 1 with it"),
         (not a.learned_alpha or a.alpha > 0, "adapt.learned_alpha needs adapt.alpha > 0 (its "
                                              "start)"),
         (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),

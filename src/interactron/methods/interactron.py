@@ -8,6 +8,7 @@ random order, one per epoch, and a table keeps the latest cost of each (task, tr
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 from collections.abc import Iterator
@@ -151,13 +152,26 @@ class Interactron(SupervisorMethod):
               first: Params | None = None) -> Params:
         """The inner step(s) of every task: θᵢ (leading dim B), differentiable if asked;
         ``first``: the first step's gradients, where they are already computed."""
+        return self.adapt_steps(theta, frames, create_graph, first)[-1]
+
+    def adapt_steps(self, theta: Params, frames: TaskFrames, create_graph: bool,
+                    first: Params | None = None) -> list[Params]:
+        """:meth:`adapt`'s θᵢ after each of its ``adapt.steps`` inner steps."""
         if first is None:
             first = self.inner_gradients(theta, frames, create_graph)
-        theta_i = self.inner_step(theta, first)
+        steps = [self.inner_step(theta, first)]
         for _ in range(self.cfg.adapt.steps - 1):  # MAML's multi-step inner loop
-            theta_i = self.inner_step(theta_i, self.inner_gradients(theta_i, frames,
-                                                                    create_graph, True))
-        return theta_i
+            steps.append(self.inner_step(steps[-1], self.inner_gradients(
+                steps[-1], frames, create_graph, True)))
+        return steps
+
+    def step_weights(self, step: int) -> list[float]:
+        """The outer loss's weight of the θᵢ after each inner step at training step ``step``:
+        the last one's alone (MAML), or under ``train.multi_step_loss`` = T (MAML++) equal
+        weights annealed linearly until step T to the last one's alone."""
+        k, t = self.cfg.adapt.steps, self.cfg.train.multi_step_loss
+        r = max(0.0, 1 - step / t) if t else 0.0  # how much of the equal weights is left
+        return [r / k] * (k - 1) + [1 - (k - 1) * r / k]
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
         if not self.cfg.adapt.at_test:  # the paper's "no train at test" ablation
@@ -179,6 +193,17 @@ class Interactron(SupervisorMethod):
             flat(out), [f for task in targets for f in task], total)
         return loss_theta, loss_phi
 
+    def weighted_outer_losses(self, steps: list[Params], weights: list[float],
+                              frames: TaskFrames, rng: np.random.Generator, total: Total
+                              ) -> list[tuple[float, Params, Tensor, Tensor]]:
+        """(weight, θᵢ, L_θ, L_φ) of :meth:`outer_losses` for the θᵢ after each inner step
+        with a weight > 0, all on the same frames (every step but the last draws from a copy
+        of ``rng``: the draws are the same, and ``rng`` advances as for one step)."""
+        used = [(w, th) for w, th in zip(weights, steps, strict=True) if w > 0]
+        return [(w, th, *self.outer_losses(th, frames, rng if j == len(used) - 1 else
+                                           copy.deepcopy(rng), total))
+                for j, (w, th) in enumerate(used)]
+
     def backward(self, frames: TaskFrames, rng: np.random.Generator,
                  reduction: Reduction = alone, step: int = 0) -> dict[str, float]:
         """One meta-step of Algorithm 1 on a batch whose trajectories Fᵢ were taken (lines
@@ -190,10 +215,13 @@ class Interactron(SupervisorMethod):
         theta, phi = self.theta(), self.phi()
         # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), all tasks at once, graph kept (second order)
         g_ada = self.inner_gradients(theta, frames, create_graph=second_order)
-        theta_i = self.adapt(theta, frames, second_order, g_ada)  # (adapt.steps > 1: more)
+        steps = self.adapt_steps(theta, frames, second_order, g_ada)  # adapt.steps > 1: more
         # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)   (authors' code: a random frame of Fᵢ)
         # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
-        loss_theta, loss_phi = self.outer_losses(theta_i, frames, rng, total)
+        # (of the last θᵢ; MAML++'s multi-step loss: of the θᵢ after each inner step, weighted)
+        outer = self.weighted_outer_losses(steps, self.step_weights(step), frames, rng, total)
+        loss_theta = sum(w * lt for w, _, lt, _ in outer)
+        loss_phi = sum(w * lp for w, _, _, lp in outer)
         # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ)), P_exp from the cost table, into
         # which the costs of this batch's trajectories (every slice's) are recorded first
         # (train.trajectory_cost reach: the table holds every cost before training starts)
@@ -210,9 +238,11 @@ class Interactron(SupervisorMethod):
             logs.update(pol_logs)
         # the gradients: θ's of line 14; φ's of line 15 (second order only: first order, θᵢ
         # does not depend on φ, so the learned loss gets none) and ρ's of line 16
-        if theta_first:  # ∂L_det/∂θᵢ, summed over the tasks' own θᵢ
-            g_theta = [g.sum(0) for g in torch.autograd.grad(
-                loss_theta, list(theta_i.values()), retain_graph=True)]
+        if theta_first:  # ∂L_det/∂θᵢ, summed over the tasks' own θᵢ (and the steps')
+            per_step = [torch.autograd.grad(lt, list(th.values()), retain_graph=True)
+                        for _, th, lt, _ in outer]
+            g_theta = [sum(w * g.sum(0) for (w, *_), g in zip(outer, gs, strict=True))
+                       for gs in zip(*per_step, strict=True)]
         else:
             g_theta = torch.autograd.grad(loss_theta, list(theta.values()), retain_graph=True)
         phi_objective = loss_phi if second_order else None
@@ -227,7 +257,8 @@ class Interactron(SupervisorMethod):
                                                            per_task=False), 0),
                                          [f[0] for f in frames.targets], total)
         # each slice's losses are its shares of the batch's: their totals are the batch's
-        loss, loss_all, unadapted = (total(x.item()) for x in (loss_theta, loss_phi, before))
+        last_theta, last_phi = outer[-1][2:]  # the last inner step's, whatever the weights
+        loss, loss_all, unadapted = (total(x.item()) for x in (last_theta, last_phi, before))
         return {"loss": loss, "loss_all_frames": loss_all, "loss_unadapted": unadapted,
                 "inner_gain": unadapted - loss, **logs}
 
