@@ -55,6 +55,12 @@ class TaskFrames:
     explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
     moves: Tensor | None = None
 
+    def span(self, start: int, stop: int) -> TaskFrames:
+        """Frames ``start``..``stop - 1`` of every task: memory, refs, targets and moves."""
+        cut = lambda t: None if t is None else t[:, start:stop]  # noqa: E731
+        return TaskFrames(self.memory[:, start:stop], cut(self.ref),
+                          [t[start:stop] for t in self.targets], moves=cut(self.moves))
+
     def to(self, device: torch.device | str) -> TaskFrames:
         """The same frames (and targets, and explored frames) on ``device``."""
         move = lambda t: {k: v.to(device) for k, v in t.items()}  # noqa: E731

@@ -261,9 +261,7 @@ def task_slice(out: dict[str, Any], i: int) -> dict[str, Any]:
 
 def first_frame(frames: TaskFrames) -> TaskFrames:
     """Frame 0 of every task (targets too, where there are any)."""
-    return TaskFrames(frames.memory[:, :1], None if frames.ref is None else frames.ref[:, :1],
-                      [t[:1] for t in frames.targets],
-                      moves=None if frames.moves is None else frames.moves[:, :1])
+    return frames.span(0, 1)
 
 
 class SupervisorMethod(Method):

@@ -384,9 +384,7 @@ class Interactron(SupervisorMethod):
         for w in [frames] if frames.explored is None else [frames, frames.explored]:
             expert = torch.stack([self.expert_distribution(task, actions) for task, actions in
                                   zip(w.tasks, w.actions, strict=True)]).to(w.memory.device)
-            logits = self.policy_logits(TaskFrames(  # frames 0..n-1: where actions are chosen
-                w.memory[:, :self.depth], None if w.ref is None else w.ref[:, :self.depth], [],
-                moves=None if w.moves is None else w.moves[:, :self.depth]))
+            logits = self.policy_logits(w.span(0, self.depth))  # where actions are chosen
             known = expert.sum(-1) > 0  # (B, depth): decisions with a recorded completion
             losses.append(-(expert * F.log_softmax(logits, -1)).sum(-1)[known].sum())
             agree.append(expert.gather(-1, logits.argmax(-1, keepdim=True))[..., 0][known] > 0)
@@ -428,8 +426,7 @@ class Interactron(SupervisorMethod):
                 and (poses is None or torch.equal(c["poses"], poses[:, :n - 1]))):
             start, past = n - 1, c["past"]
         for f in range(start, n):
-            one = TaskFrames(frames.memory[:, f:f + 1], None if ref is None else ref[:, f:f + 1],
-                             [])
+            one = frames.span(f, f + 1)
             out = self.decode(None, one, per_task=False)  # θ is the detector's own here
             logits, past = self.supervisor.policy_step(
                 past, f, self.image_tokens(one), out["embed"], out["logits"], out["boxes"],
