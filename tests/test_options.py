@@ -174,6 +174,59 @@ def test_train_tasks_draws_every_batch_from_the_first_tasks(
     assert identity(smoke_config("train.tasks=0")) == identity(smoke_config())
 
 
+def test_extra_stores_append_their_training_tasks_to_the_stores(
+        smoke_store, smoke_detector, tmp_path, monkeypatch) -> None:
+    """train.extra_stores: a store of another world's training tasks follows the store's own;
+    its cache reads each task's frames from the right part, in the order asked; a run draws
+    from every task of both; a store named twice and a scene filter beside it are refused."""
+    from interactron import train as training
+    from interactron.config import ConfigError
+    from interactron.data.collect import collect
+    from interactron.data.features import ConcatCache, build_cache
+    from interactron.data.store import Store, StoreError
+    from interactron.models.detr.detector import load_detector
+
+    from .conftest import train_overrides
+
+    more = tmp_path / "more"
+    collect(smoke_config("sim.world_seed=1", "collect.n_pretrain_frames=0",
+                         "collect.n_train_tasks=2", "collect.n_test_tasks=0"), more, workers=0,
+            progress=False)
+    detector = load_detector(smoke_detector)[0]
+    parts = [build_cache(detector, smoke_detector, Store(s), "train", "float16", progress=False)
+             for s in (smoke_store, more)]
+    both = ConcatCache(parts)
+    assert both.num_tasks == 5 and both.depth == parts[0].depth
+    tasks, states = [3, 0, 4, 2, 1], [[0, 1], [0, 2], [0, 3], [0, 1], [0, 4]]
+    got = both.gather(tasks, states)
+    for i, (task, st) in enumerate(zip(tasks, states, strict=True)):
+        part, local = (parts[0], task) if task < 3 else (parts[1], task - 3)
+        want = part.gather([local], [st])
+        assert torch.equal(got.memory[i], want.memory[0]) and torch.equal(got.ref[i], want.ref[0])
+        assert torch.equal(got.moves[i], want.moves[0])
+        assert all(torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["labels"], b["labels"])
+                   for a, b in zip(got.targets[i], want.targets[0], strict=True))
+        assert np.array_equal(both.tree(task), part.tree(local))
+    assert not torch.equal(got.memory[0], parts[0].gather([0], [[0, 1]]).memory[0])
+
+    drawn: list[int] = []
+    real = training.batch_frames
+    monkeypatch.setattr(training, "batch_frames", lambda m, c, tasks, *a: (
+        drawn.extend(tasks), real(m, c, tasks, *a))[1])
+    sets = (*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0")
+    training.train(smoke_config(*sets, f"train.extra_stores=[{more}]"), "multi-frame",
+                   tmp_path / "run", progress=False)
+    assert set(drawn) == {0, 1, 2, 3, 4}
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert meta["tasks_trained_on"] == meta["train_tasks"] == 5
+    with pytest.raises(StoreError, match="twice"):
+        training.training_stores(smoke_config(*sets, f"train.extra_stores=[{more}, {more}]"),
+                                 Store(smoke_store))
+    with pytest.raises(ConfigError, match=r"train\.extra_stores"):
+        smoke_config(*sets, f"train.extra_stores=[{more}]", "train.scenes=1")
+    assert identity(smoke_config("train.extra_stores=[]")) == identity(smoke_config())
+
+
 def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     """adapt.view_prior = w: ∇θ of the inner loss is the learned loss's plus w × the view
     teacher's, for every task; φ still gets its meta-gradient; and the identity keeps the

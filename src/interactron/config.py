@@ -152,6 +152,9 @@ class TrainConfig:
     # data-scaling study: how the gain on unseen scenes grows with the scenes trained on)
     tasks: int = 0  # train on the store's first K training tasks only; 0 = all (the frames
     # ablation's matched rows: the tasks of a deeper store with fewer tasks, at the usual depth)
+    extra_stores: list[str] = field(default_factory=list)  # more training tasks: the
+    # training tasks of these stores (same settings; other scenes or world seeds, e.g.
+    # configs/cpu_more.yaml) follow the store's own; [] = the store's alone
     supervisor_init: str = ""  # a trained run (e.g. checkpoints/cpu/multi-frame) whose
     # supervisor trunk (embeddings, positions, blocks) starts φ; "" = random (paper)
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
@@ -526,6 +529,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
+        (not t.extra_stores or t.scenes == t.tasks == 0,
+         "train.scenes and train.tasks select tasks of the store alone; set both to 0 to "
+         "train with train.extra_stores"),
         (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks,
              t.first_order_steps, t.multi_step_loss) >= 0,
          "train.warmup, average_last, eval_every, scenes, tasks, first_order_steps and "

@@ -23,7 +23,7 @@ from interactron import atomic, distributed
 from interactron.checkpoint import CheckpointError, read_weights, relative_detector
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
-from interactron.data.features import FeatureCache, TaskFrames, build_cache
+from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
 from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError, sha256
 from interactron.data.tree import follow
 from interactron.integrity import sealed_json
@@ -100,7 +100,7 @@ def build_fresh(cfg: Config, name: str, detector: Detector, categories: int, fra
 
 
 def prepare(cfg: Config, name: str, progress: bool = True
-            ) -> tuple[Method, Store, FeatureCache, FeatureCache]:
+            ) -> tuple[Method, Store, FeatureCache | ConcatCache, FeatureCache]:
     """The method around the pretrained detector, the store and both splits' feature caches."""
     t = cfg.train
     detector, det_cfg, meta = load_detector(t.detector)
@@ -114,12 +114,36 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
         raise CheckpointError(f"{t.detector} was trained on other categories or image size "
                               f"than store {store.root}")
+    stores = training_stores(cfg, store)
     with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
-        caches = [build_cache(detector, t.detector, store, split, t.feature_dtype,
-                              progress=progress) for split in ("train", "test")]
-    method = build_fresh(cfg, name, detector, len(meta["categories"]), caches[0].depth + 1,
-                         caches[0].num_tasks)
-    return method, store, caches[0], caches[1]
+        caches = [build_cache(detector, t.detector, s, "train", t.feature_dtype,
+                              progress=progress) for s in stores]
+        test_cache = build_cache(detector, t.detector, store, "test", t.feature_dtype,
+                                 progress=progress)
+    train_cache = caches[0] if len(caches) == 1 else ConcatCache(caches)
+    method = build_fresh(cfg, name, detector, len(meta["categories"]), train_cache.depth + 1,
+                         train_cache.num_tasks)
+    return method, store, train_cache, test_cache
+
+
+def training_stores(cfg: Config, store: Store) -> list[Store]:
+    """``store`` and the stores of ``train.extra_stores``, whose training tasks follow its
+    own: each must hold training tasks collected with the same settings and categories (its
+    scenes, tasks and world seed may differ)."""
+    stores, seen = [store], {store.root.resolve()}
+    for path in cfg.train.extra_stores:
+        extra = Store(path)
+        if extra.root.resolve() in seen:
+            raise StoreError(f"train.extra_stores names {path} twice, or the store itself; "
+                             "list each other store once")
+        seen.add(extra.root.resolve())
+        extra.check_compatible(cfg.to_dict(), "this", other_world=True)
+        if extra.categories != store.categories or extra.num_tasks("train") == 0:
+            raise StoreError(f"store {path} has no training tasks or other categories than "
+                             f"{store.root}; train.extra_stores takes stores of more training "
+                             "tasks collected with the same settings (e.g. configs/cpu_more.yaml)")
+        stores.append(extra)
+    return stores
 
 
 def trunk_keys(state: dict[str, torch.Tensor]) -> list[str]:
@@ -236,13 +260,16 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     if (t.trajectory_cost == "reach" and getattr(method, "learned_policy", False)
             and not (out / "state.pt").is_file()):  # (a resumed run's table is in its state)
         with torch.no_grad():  # P_exp's every cost, from the trees' labels (methods/reach.py)
-            method.cost_table.copy_(reach_costs(store, "train", train_cache, method.detector,
-                                                progress and lay.main))
+            parts = getattr(train_cache, "parts", [train_cache])  # one per training store
+            method.cost_table.copy_(torch.cat([
+                reach_costs(s, "train", c, method.detector, progress and lay.main)
+                for s, c in zip(training_stores(cfg, store), parts, strict=True)]))
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
     base_lrs = [g["lr"] for g in opt.param_groups]
     params = [p for g in opt.param_groups for p in g["params"]]
-    pool = training_pool(store, t.scenes, t.tasks)  # store indices of the tasks trained on
+    pool = (training_pool(store, t.scenes, t.tasks) if not t.extra_stores  # the config
+            else list(range(train_cache.num_tasks)))  # refuses scenes / tasks with extras
     n, b = len(pool), t.batch_size
     steps_per_epoch = n / b  # batches run on across epoch boundaries
     total = math.ceil(t.epochs * n / b)

@@ -156,6 +156,49 @@ class FeatureCache:
         return TaskFrames(memory, ref, targets, moves=moves)
 
 
+class ConcatCache:
+    """Several caches of one split read as one: task ``k`` of the second follows the first's
+    last task (``train.extra_stores``: more training tasks from other stores)."""
+
+    def __init__(self, parts: list[FeatureCache]) -> None:
+        if len({c.depth for c in parts}) != 1 or len({c.memory.shape[1:] for c in parts}) != 1:
+            raise StoreError("the feature caches of " + ", ".join(str(c.dir) for c in parts)
+                             + " differ in tree depth or token shape; train.extra_stores "
+                             "takes stores collected and cached with the store's settings")
+        self.parts, self.depth = parts, parts[0].depth
+        self.starts = np.cumsum([0] + [c.num_tasks for c in parts])
+
+    @property
+    def num_tasks(self) -> int:
+        return int(self.starts[-1])
+
+    def locate(self, task: int) -> tuple[FeatureCache, int]:
+        """The part holding ``task``, and the task's index there."""
+        if not 0 <= task < self.num_tasks:
+            raise IndexError(f"task {task} of {self.num_tasks}")
+        part = int(np.searchsorted(self.starts, task, side="right")) - 1
+        return self.parts[part], task - int(self.starts[part])
+
+    def tree(self, task: int) -> np.ndarray:
+        cache, local = self.locate(task)
+        return cache.tree(local)
+
+    def gather(self, tasks: list[int], states: list[list[int]]) -> TaskFrames:
+        """:meth:`FeatureCache.gather` over the parts, the tasks in the order given."""
+        where = [self.locate(t) for t in tasks]
+        pieces, order = [], []
+        for cache in self.parts:
+            mine = [i for i, (c, _) in enumerate(where) if c is cache]
+            if mine:
+                pieces.append(cache.gather([where[i][1] for i in mine], [states[i] for i in mine]))
+                order += mine
+        back = torch.as_tensor(np.argsort(order))  # position in ``order`` of each task
+        cat = lambda ts: None if ts[0] is None else torch.cat(ts)[back]  # noqa: E731
+        targets = [t for p in pieces for t in p.targets]
+        return TaskFrames(cat([p.memory for p in pieces]), cat([p.ref for p in pieces]),
+                          [targets[int(j)] for j in back], moves=cat([p.moves for p in pieces]))
+
+
 def cache_root(detector_dir: str | Path) -> Path:
     """Where the caches of a detector go: beside it (``features/``), or for a shipped detector
     (``checkpoints/``, left as shipped) under the user cache, per detector digest."""

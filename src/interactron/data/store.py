@@ -290,12 +290,16 @@ class Store:
                              f"{diff}; use a store collected with that config (only sim.domain "
                              "may differ; `evaluate --other-scenes` takes a store of other scenes)")
 
-    def check_compatible(self, cfg_dict: dict[str, Any], whose: str) -> None:
+    def check_compatible(self, cfg_dict: dict[str, Any], whose: str,
+                         other_world: bool = False) -> None:
         """Refuse a store whose frames, action trees or categories are not what ``cfg_dict``
-        (``whose`` config) trains on; its scenes and tasks may be others."""
+        (``whose`` config) trains on; its scenes and tasks may be others, and with
+        ``other_world`` its world seed too (more training scenes: ``train.extra_stores``)."""
         mine, theirs = self.manifest["identity"], store_identity(cfg_dict)
         for section, keys in COMPATIBLE.items():
             for key in keys:
+                if other_world and f"{section}.{key}" == "sim.world_seed":
+                    continue
                 a, b = mine[section].get(key), theirs[section].get(key)
                 if a != b:
                     raise StoreError(f"store {self.root} has {section}.{key} = {a!r} where "
