@@ -1,3 +1,4 @@
+import re
 from pathlib import Path
 
 from PIL import Image
@@ -82,3 +83,51 @@ def test_pretrain_then_evaluate_end_to_end(smoke_store: Path, tmp_path: Path) ->
     assert any("test_AP50" in e for e in log) and any("loss" in e for e in log)
     result = runner.invoke(app, ["evaluate", "--checkpoint", str(tmp_path / "nothing")])
     assert result.exit_code == 2 and "no checkpoint in" in result.output
+
+
+def test_cache_builds_what_a_run_then_reads(smoke_store: Path, smoke_detector: Path,
+                                            tmp_path: Path) -> None:
+    """`interactron cache` builds the training caches of the store and of train.extra_stores
+    and the test cache, where a run then finds them fresh (nothing is rebuilt, by the run or a
+    second `cache`); a split the store lacks is said; a bad --split is one line."""
+    import shutil
+
+    from interactron.data.collect import collect
+    from interactron.train import prepare
+
+    from .conftest import error_line, smoke_config, train_overrides
+
+    detector = tmp_path / "detector"  # a copy without caches: the command must build them
+    shutil.copytree(smoke_detector, detector, ignore=shutil.ignore_patterns("features"))
+    more_sets = ["sim.world_seed=1", "collect.n_pretrain_frames=0", "collect.n_train_tasks=2",
+                 "collect.n_test_tasks=0"]
+    more = tmp_path / "more"
+    collect(smoke_config(*more_sets), more, workers=0, progress=False)
+    args = ["cache", "-c", str(SMOKE), "--detector", str(detector), "--set",
+            f"store={smoke_store}", "--set", f"train.extra_stores=[{more}]"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    said = re.findall(r"(train|test): (\d+) tasks, .* in (\S+)", result.output)
+    assert [(s, n) for s, n, _ in said] == [("train", "3"), ("train", "2"), ("test", "2")], (
+        result.output)
+    built = {d for _, _, d in said}
+    assert all(Path(d).parent.parent == detector / "features" for d in built)
+    stamps = {p: p.stat().st_mtime_ns for p in (detector / "features").rglob("*") if p.is_file()}
+    assert len(stamps) >= 3 * 4
+
+    cfg = smoke_config(*train_overrides(smoke_store, detector, tmp_path),
+                       f"train.extra_stores=[{more}]")
+    _, _, train_cache, test_cache = prepare(cfg, "multi-frame", progress=False)
+    assert {str(c.dir) for c in train_cache.parts} | {str(test_cache.dir)} == built
+    assert runner.invoke(app, args).exit_code == 0
+    assert {p: p.stat().st_mtime_ns for p in (detector / "features").rglob("*")
+            if p.is_file()} == stamps
+
+    result = runner.invoke(app, ["cache", "-c", str(SMOKE), "--detector", str(detector),
+                                 "--split", "test", "--set", f"store={more}",
+                                 *(a for kv in more_sets for a in ("--set", kv))])
+    assert result.exit_code == 0, result.output
+    assert "holds no test tasks: nothing to cache" in result.output
+    assert not re.search(r"(train|test): \d+ tasks", result.output)
+    result = runner.invoke(app, [*args, "--split", "val"])
+    assert "choose train or test" in error_line(result.exit_code, result.output)

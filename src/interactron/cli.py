@@ -280,6 +280,44 @@ def _print_per_class(per_class: dict[str, float]) -> None:
 
 
 @app.command()
+def cache(
+    config: ConfigOpt = None,
+    split: Annotated[list[str] | None, typer.Option(
+        help="train (the training tasks of the store and of train.extra_stores) or test; "
+             "repeatable (default: both).")] = None,
+    detector: Annotated[Path | None, typer.Option(
+        help="Pretrained detector whose features to cache (default: train.detector), e.g. "
+             "checkpoints/cpu/detector.")] = None,
+    overrides: TrainSet = None,
+) -> None:
+    """Build the feature caches that `train` and `evaluate` read, before they need them.
+
+    The frozen detector's encoder outputs for every frame of the config's store (`--set
+    store=...`), and for the training split of the stores of train.extra_stores too. A fresh
+    cache is left as it is; one that another process is building is waited for. Caches of
+    different stores build at once in separate commands, one core each.
+    """
+    from interactron.train import feature_caches, open_store
+
+    splits = tuple(dict.fromkeys(split or ["train", "test"]))
+    if set(splits) - {"train", "test"}:
+        _fail(f"--split {','.join(splits)}: choose train or test")
+    cfg = _load(config, [*(overrides or []),
+                         *([f"train.detector={detector}"] if detector is not None else [])])
+    with _errors():
+        det, _, store = open_store(cfg)
+        empty = [s for s in splits if store.num_tasks(s) == 0]
+        for s in empty:
+            typer.echo(f"{store.root} holds no {s} tasks: nothing to cache")
+        caches = feature_caches(cfg, det, store, tuple(s for s in splits if s not in empty))
+    for s, built in caches.items():
+        for c in built:
+            size = sum(f.stat().st_size for f in c.dir.iterdir() if f.is_file()) / 2**20
+            typer.echo(f"{s}: {c.num_tasks} tasks, {len(c.memory)} frames, {size:.0f} MiB "
+                       f"in {c.dir}")
+
+
+@app.command()
 def train(
     method: Annotated[str, typer.Option(
         help="multi-frame (fusion baseline), interactron-rand (learned loss, random policy) "
@@ -301,7 +339,7 @@ def train(
     """Train a method on the stored training tasks (meta-training for Interactron).
 
     The first run caches the pretrained detector's encoder outputs for every stored frame
-    (in features/ beside train.detector); later runs reuse them. Under `torchrun
+    (`interactron cache` builds them beforehand); later runs reuse them. Under `torchrun
     --nproc_per_node N -m interactron train ...` the N processes split each batch
     (train.batch_size is the whole batch) and apply the same updates; rank 0 writes the run.
 

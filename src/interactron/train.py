@@ -99,31 +99,47 @@ def build_fresh(cfg: Config, name: str, detector: Detector, categories: int, fra
                         train_tasks)
 
 
+def open_store(cfg: Config) -> tuple[Detector, dict[str, Any], Store]:
+    """The pretrained detector of ``train.detector``, its metadata and the config's store,
+    refused where they do not belong together."""
+    detector, det_cfg, meta = load_detector(cfg.train.detector)
+    if det_cfg.detector != cfg.detector:
+        raise CheckpointError(f"{cfg.train.detector} was pretrained with another detector "
+                              "config; use its config (or point train.detector to a matching "
+                              "checkpoint)")
+    store = Store(cfg.store, expect=cfg.to_dict(), ignore=NOT_COMPARED)
+    if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
+        raise CheckpointError(f"{cfg.train.detector} was trained on other categories or image "
+                              f"size than store {store.root}")
+    return detector, meta, store
+
+
+def feature_caches(cfg: Config, detector: Detector, store: Store,
+                   splits: tuple[str, ...] = ("train", "test"), progress: bool = True
+                   ) -> dict[str, list[FeatureCache]]:
+    """The detector's feature caches of ``splits``, built where missing or stale: for
+    ``train`` one a store of :func:`training_stores`, for ``test`` the store's own."""
+    stores = {"train": training_stores(cfg, store) if "train" in splits else [],
+              "test": [store]}
+    with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
+        return {split: [build_cache(detector, cfg.train.detector, s, split,
+                                    cfg.train.feature_dtype, progress=progress)
+                        for s in stores[split]] for split in splits}
+
+
 def prepare(cfg: Config, name: str, progress: bool = True
             ) -> tuple[Method, Store, FeatureCache | ConcatCache, FeatureCache]:
     """The method around the pretrained detector, the store and both splits' feature caches."""
-    t = cfg.train
-    detector, det_cfg, meta = load_detector(t.detector)
-    if det_cfg.detector != cfg.detector:
-        raise CheckpointError(f"{t.detector} was pretrained with another detector config; use "
-                              "its config (or point train.detector to a matching checkpoint)")
-    store = Store(cfg.store, expect=cfg.to_dict(), ignore=NOT_COMPARED)
+    detector, meta, store = open_store(cfg)
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
-    if store.categories != meta["categories"] or store.image_size != meta["image_size"]:
-        raise CheckpointError(f"{t.detector} was trained on other categories or image size "
-                              f"than store {store.root}")
-    stores = training_stores(cfg, store)
-    with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
-        caches = [build_cache(detector, t.detector, s, "train", t.feature_dtype,
-                              progress=progress) for s in stores]
-        test_cache = build_cache(detector, t.detector, store, "test", t.feature_dtype,
-                                 progress=progress)
-    train_cache = caches[0] if len(caches) == 1 else ConcatCache(caches)
+    caches = feature_caches(cfg, detector, store, progress=progress)
+    train_cache = caches["train"][0] if len(caches["train"]) == 1 else ConcatCache(
+        caches["train"])
     method = build_fresh(cfg, name, detector, len(meta["categories"]), train_cache.depth + 1,
                          train_cache.num_tasks)
-    return method, store, train_cache, test_cache
+    return method, store, train_cache, caches["test"][0]
 
 
 def training_stores(cfg: Config, store: Store) -> list[Store]:
