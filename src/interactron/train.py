@@ -118,7 +118,7 @@ def feature_caches(cfg: Config, detector: Detector, store: Store,
                    splits: tuple[str, ...] = ("train", "test"), progress: bool = True
                    ) -> dict[str, list[FeatureCache]]:
     """The detector's feature caches of ``splits``, built where missing or stale: for
-    ``train`` one a store of :func:`training_stores`, for ``test`` the store's own."""
+    ``train`` one per store of :func:`training_stores`, for ``test`` the store's own."""
     stores = {"train": training_stores(cfg, store) if "train" in splits else [],
               "test": [store]}
     with distributed.main_first():  # rank 0 builds the shared cache, the others then read it
