@@ -86,6 +86,10 @@ def _os_message(exc: OSError, where: Path) -> str:
     return f"{path}: {what}"
 
 
+def _folder_bytes(path: Path) -> int:
+    """The bytes of the files directly in ``path`` (a cache split, an exported checkpoint)."""
+    return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+
 def _load(config: Path | None, overrides: list[str] | None):
     with _errors():
         return load_config(config, overrides)
@@ -312,9 +316,8 @@ def cache(
         caches = feature_caches(cfg, det, store, tuple(s for s in splits if s not in empty))
     for s, built in caches.items():
         for c in built:
-            size = sum(f.stat().st_size for f in c.dir.iterdir() if f.is_file()) / 2**20
-            typer.echo(f"{s}: {c.num_tasks} tasks, {len(c.memory)} frames, {size:.0f} MiB "
-                       f"in {c.dir}")
+            typer.echo(f"{s}: {c.num_tasks} tasks, {len(c.memory)} frames, "
+                       f"{_folder_bytes(c.dir) / 2**20:.0f} MiB in {c.dir}")
 
 
 @app.command()
@@ -578,8 +581,7 @@ def export(
 
     with _errors(out):
         path = export_checkpoint(checkpoint, out, base, half)
-    size = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
-    typer.echo(f"wrote {path} ({size / 1e6:.1f} MB)")
+    typer.echo(f"wrote {path} ({_folder_bytes(path) / 1e6:.1f} MB)")
 
 
 @app.command()
