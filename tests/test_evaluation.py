@@ -6,6 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -197,3 +198,60 @@ def test_evaluate_against_method_scores_a_test_time_peer_around_the_checkpoint(
     res = CliRunner().invoke(app, [*base, "--against-method", "view-teacher"])
     assert res.exit_code == 2 and "--against-method needs --against" in res.output
     assert len(res.output.strip().splitlines()) == 1, res.output
+
+
+def test_a_killed_cache_build_resumes_where_it_stopped_with_the_same_bytes(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from interactron.data import features
+
+    store, det = Store(smoke_store), load_detector(smoke_detector)[0]
+    encode, calls = det.encode, []
+
+    def counted(images):  # one call a batch, and one probe a build
+        calls.append(len(images))
+        if kill_after and len(calls) > kill_after:
+            raise KeyboardInterrupt  # the build dies between two batches
+        return encode(images)
+
+    monkeypatch.setattr(det, "encode", counted)
+    monkeypatch.setattr(features, "CHECKPOINT_SECONDS", 0.0)  # a checkpoint after every batch
+    detectors = {}
+    for name in ("whole", "killed"):
+        detectors[name] = tmp_path / name
+        shutil.copytree(smoke_detector, detectors[name], ignore=shutil.ignore_patterns("features"))
+    kill_after = 0
+    whole = build_cache(det, detectors["whole"], store, "train", "float32", batch_size=4,
+                        progress=False)
+    batches = len(calls) - 1
+    assert batches >= 4, "the store must fill several batches"
+    calls.clear()
+    kill_after = 1 + batches // 2  # the probe, then half the batches
+    with pytest.raises(KeyboardInterrupt):
+        build_cache(det, detectors["killed"], store, "train", "float32", batch_size=4,
+                    progress=False)
+    partial = find_cache(detectors["killed"], store, "train", "float32")
+    assert (partial.with_name(partial.name + ".partial") / features.PROGRESS).is_file()
+    calls.clear()
+    kill_after = 0
+    resumed = build_cache(det, detectors["killed"], store, "train", "float32", batch_size=4,
+                          progress=False)
+    assert len(calls) - 1 == batches - batches // 2, "only the batches not yet on disk"
+    assert resumed.meta["files"] == whole.meta["files"], "the bytes of an uninterrupted build"
+    assert not (resumed.dir / features.PROGRESS).exists()
+    # a checkpoint of another build (here another batch size) is not resumed from
+    shutil.rmtree(resumed.dir)
+    kill_after = 1 + batches // 2
+    with pytest.raises(KeyboardInterrupt):
+        build_cache(det, detectors["killed"], store, "train", "float32", batch_size=4,
+                    progress=False)
+    calls.clear()
+    kill_after = 0
+    again = build_cache(det, detectors["killed"], store, "train", "float32", batch_size=8,
+                        progress=False)
+    assert len(calls) - 1 == -(-sum(store.task("train", t).num_states
+                                   for t in range(store.num_tasks("train"))) // 8)
+    for name in ("boxes.npy", "labels.npy", "transitions.npy", "state_offsets.npy"):
+        assert again.meta["files"][name] == whole.meta["files"][name], name
+    np.testing.assert_allclose(np.load(again.dir / "memory.npy"),
+                               np.load(whole.dir / "memory.npy"), rtol=1e-4, atol=1e-5)

@@ -298,7 +298,8 @@ def cache(
 
     The frozen detector's encoder outputs for every frame of the config's store (`--set
     store=...`), and for the training split of the stores of train.extra_stores too. A fresh
-    cache is left as it is; one that another process is building is waited for. Caches of
+    cache is left as it is; one that another process is building is waited for; one whose
+    build was killed resumes from its last checkpoint (a minute old at most). Caches of
     different stores build at once in separate commands, one core each.
     """
     from interactron.train import feature_caches, open_store

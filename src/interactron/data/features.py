@@ -6,16 +6,20 @@ never changes: it is computed once per (detector, store) and kept on disk as mem
 reads a task's frames without decoding a single image. A cache lives beside its detector
 (``features/{store}-{store digest}/{split}``, one folder per store content), or, for a shipped
 detector, which stays as shipped, under the user cache (:func:`cache_root`).
-``meta.json`` is written last: a cache without it is incomplete and is rebuilt. It is sealed
-and lists every array file's SHA-256, checked when the cache is opened, so a damaged cache is
-named, never read as features. One process builds a cache at a time; another one that needs
-it waits, then reads it.
+``meta.json`` is written last: a cache without it is incomplete. It is sealed and lists every
+array file's SHA-256, checked when the cache is opened, so a damaged cache is named, never
+read as features. One process builds a cache at a time; another one that needs it waits, then
+reads it. A build checkpoints every minute: one killed part-way resumes where it stopped and
+ends with the bytes of one that was not.
 """
 
 from __future__ import annotations
 
+import io
+import json
 import shutil
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +41,8 @@ from interactron.models.detr.detector import Detector
 
 CACHE_VERSION = 1
 TRIM_EVERY = 16  # batches between two releases of the freed memory to the kernel
+CHECKPOINT_SECONDS = 60.0  # a killed build resumes from a checkpoint at most this old
+PROGRESS = "progress.npz"  # in the build's .partial folder: how far it got
 
 
 @dataclass
@@ -263,9 +269,6 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     if directory.exists():
         shutil.rmtree(directory)
     tmp = directory.with_name(directory.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
     started = time.perf_counter()
     n_tasks = store.num_tasks(split)
     counts = [store.task(split, t).num_states for t in range(n_tasks)]
@@ -274,14 +277,26 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     was_training = detector.training
     detector.eval()
     probe = detector.encode(torch.zeros(1, 3, store.image_size, store.image_size))
-    memory = np.lib.format.open_memmap(tmp / "memory.npy", "w+", np.dtype(dtype),
-                                       (total, *probe["memory"].shape[1:]))
-    ref = (np.lib.format.open_memmap(tmp / "ref.npy", "w+", np.float32,
-                                     (total, *probe["ref"].shape[1:]))
-           if "ref" in probe else None)
-    boxes, labels, box_counts, transitions = [], [], [], []
+    shapes = {k: (total, *probe[k].shape[1:]) for k in ("memory", "ref") if k in probe}
+    key = json.dumps({"identity": identity, "states": total, "batch_size": batch_size,
+                      "shapes": shapes}, sort_keys=True)
+    done = _progress(tmp, key)
+    arrays = _reopen(tmp, shapes) if done else None
+    if done is None or arrays is None:  # nothing to resume: start afresh
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", "w+",
+                                               np.dtype(dtype if k == "memory" else np.float32),
+                                               shape) for k, shape in shapes.items()}
+        done = {"rows": 0, "task": 0, "state": 0, "boxes": [], "labels": [],
+                "box_counts": [], "transitions": []}
+    memory, ref = arrays["memory"], arrays.get("ref")
+    boxes, labels = done["boxes"], done["labels"]
+    box_counts, transitions = done["box_counts"], done["transitions"]
     pending: list[np.ndarray] = []
-    row = 0
+    row = done["rows"]
+    checkpointed = time.monotonic()
 
     def flush() -> None:
         nonlocal row
@@ -295,11 +310,15 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
         if (row // batch_size) % TRIM_EVERY == 0:
             release_freed_memory()  # else the freed batches stay resident (allocator.py)
 
-    bar = tqdm(total=total, desc=f"caching {split} features", unit="frame", disable=not progress)
-    for t in range(n_tasks):
+    resumed = f" (resumed at {row})" if row else ""
+    bar = tqdm(total=total, initial=row, desc=f"caching {split} features{resumed}",
+               unit="frame", disable=not progress)
+    for t in range(done["task"], n_tasks):
         task = store.task(split, t)
-        transitions.append(np.asarray(task.transitions, dtype=np.int32))
-        for s in range(task.num_states):
+        first = done["state"] if t == done["task"] else 0
+        if first == 0:
+            transitions.append(np.asarray(task.transitions, dtype=np.int32))
+        for s in range(first, task.num_states):
             frame = task.frame(s)
             tgt = target_from_frame(frame, store.image_size)
             boxes.append(tgt["boxes"].numpy())
@@ -309,19 +328,23 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
             if len(pending) == batch_size:
                 flush()
                 bar.update(batch_size)
+                if time.monotonic() - checkpointed >= CHECKPOINT_SECONDS:
+                    _checkpoint(tmp, key, arrays, row, t, s + 1, boxes, labels, box_counts,
+                                transitions)
+                    checkpointed = time.monotonic()
     if pending:
         bar.update(len(pending))
         flush()
     bar.close()
-    memory.flush()
-    if ref is not None:
-        ref.flush()
+    for a in arrays.values():
+        a.flush()
     np.save(tmp / "state_offsets.npy", state_offsets)
     np.save(tmp / "box_offsets.npy",
             np.concatenate([[0], np.cumsum(box_counts)]).astype(np.int64))
     np.save(tmp / "boxes.npy", np.concatenate(boxes).astype(np.float32).reshape(-1, 4))
     np.save(tmp / "labels.npy", np.concatenate(labels).astype(np.int64))
     np.save(tmp / "transitions.npy", np.concatenate(transitions).reshape(total, -1))
+    (tmp / PROGRESS).unlink(missing_ok=True)
     depth = int(store.manifest["identity"]["collect"]["depth"])
     files = {p.name: sha256(p) for p in sorted(tmp.glob("*.npy"))}
     atomic.write_bytes(tmp / "meta.json", sealed_json(
@@ -331,3 +354,48 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     detector.train(was_training)
     release_freed_memory()
     return FeatureCache(directory)
+
+
+def _checkpoint(tmp: Path, key: str, arrays: dict[str, np.ndarray], rows: int, task: int,
+                state: int, boxes: list[np.ndarray], labels: list[np.ndarray],
+                box_counts: list[int], transitions: list[np.ndarray]) -> None:
+    """Record how far a build got, after its feature rows are on disk: the next (task, state)
+    to encode and the ground truth read so far, so that a killed build resumes there."""
+    for a in arrays.values():
+        a.flush()
+    buffer = io.BytesIO()
+    np.savez(buffer, key=np.array(key), position=np.array([rows, task, state]),
+             boxes=np.concatenate(boxes).astype(np.float32).reshape(-1, 4),
+             labels=np.concatenate(labels).astype(np.int64),
+             box_counts=np.asarray(box_counts, dtype=np.int64),
+             transitions=np.concatenate(transitions))
+    atomic.write_bytes(tmp / PROGRESS, buffer.getvalue())
+
+
+def _reopen(tmp: Path, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray] | None:
+    """The feature arrays of a killed build, open for writing, or None where one is missing
+    or of another shape."""
+    try:
+        arrays = {k: np.load(tmp / f"{k}.npy", mmap_mode="r+") for k in shapes}
+    except (OSError, ValueError):
+        return None
+    return arrays if all(a.shape == shapes[k] for k, a in arrays.items()) else None
+
+
+def _progress(tmp: Path, key: str) -> dict[str, Any] | None:
+    """What a killed build of the same cache (``key``: identity, size, batch) left in ``tmp``,
+    or None where there is nothing to resume (no checkpoint, another build's, unreadable)."""
+    try:
+        with np.load(tmp / PROGRESS, allow_pickle=False) as f:
+            if str(f["key"]) != key:
+                return None
+            rows, task, state = (int(v) for v in f["position"])
+            counts = f["box_counts"].tolist()
+            arrays = {k: f[k] for k in ("boxes", "labels", "transitions")}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if len(counts) != rows or sum(counts) != len(arrays["labels"]):
+        return None
+    return {"rows": rows, "task": task, "state": state, "boxes": [arrays["boxes"]],
+            "labels": [arrays["labels"]], "box_counts": counts,
+            "transitions": [arrays["transitions"]]}
