@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The "more than 100 scenes" rows of docs/headroom.md (b'), from nothing to their scores, in one
+# command that resumes: rerun it after a kill (or in a later session, with data/ and the user
+# cache kept) and it goes on where it stopped. Collection, feature caches and training resume
+# from their own checkpoints; a finished step is skipped.
+#     benchmarks/more_scenes.sh [ROW ...]   rows: mf-200 ir-200 mf-300 ir-300 (default: all)
+# A row M-K trains method M (multi-frame, interactron-rand) on K scenes (100 of the preset's
+# world, 100 more of each extra world) for the preset's 6 epochs, from the shipped detector, and
+# writes runs/scenes/M-K{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
+# runs/scenes/M-K.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
+# Costs on a 2-core machine (one thread a process): a 1000-task store ~15-30 min to collect,
+# its cache 17-90 min, the runs of docs/headroom.md (b'); everything is logged to runs/scenes/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1
+rows=("$@"); [ ${#rows[@]} -gt 0 ] || rows=(mf-200 ir-200 mf-300 ir-300)
+mkdir -p runs/scenes
+. benchmarks/scenes.sh
+det=checkpoints/cpu/detector
+for row in "${rows[@]}"; do
+  case $row in
+    mf-*) method=multi-frame ;;
+    ir-*) method=interactron-rand ;;
+    *) echo "more_scenes: rows are mf-200 ir-200 mf-300 ir-300, not '$row'" >&2; exit 2 ;;
+  esac
+  case ${row#*-} in
+    200) extras=(data/cpu_more) ;;
+    300) extras=(data/cpu_more data/cpu_more2) ;;
+    *) echo "more_scenes: rows are mf-200 ir-200 mf-300 ir-300, not '$row'" >&2; exit 2 ;;
+  esac
+  for e in "${extras[@]}"; do  # collect resumes; a complete store is checked and kept
+    interactron collect -c "configs/${e#data/}.yaml" --workers 1 >> "runs/scenes/collect.log" 2>&1
+  done
+  list=$(IFS=,; echo "[${extras[*]}]")
+  echo "$row: caches"
+  interactron cache -c configs/cpu.yaml --detector $det --set "train.extra_stores=$list" \
+    >> runs/scenes/cache.log 2>&1
+  for s in val holdout; do
+    scene_store $s
+    interactron cache -c "configs/cpu_$s.yaml" --detector $det --split test \
+      >> runs/scenes/cache.log 2>&1
+  done
+  echo "$row: train and score against the frozen detector"
+  benchmarks/lever.sh "runs/scenes/$row" "$method" "train.extra_stores=$list"
+  echo "$row: against the shipped 100-scene run, on the same tasks"
+  for s in val holdout test; do
+    scene_store $s
+    interactron evaluate --checkpoint "runs/scenes/$row" --store $S "${other[@]}" \
+      --against "checkpoints/cpu/$method" > "runs/scenes/$row.vs100.$s.txt" 2>&1
+    echo "$s: $(grep 'gain over' "runs/scenes/$row.vs100.$s.txt" | sed 's/.*tasks: //')"
+  done
+done
