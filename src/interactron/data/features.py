@@ -271,7 +271,11 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     tmp = directory.with_name(directory.name + ".partial")
     started = time.perf_counter()
     n_tasks = store.num_tasks(split)
-    counts = [store.task(split, t).num_states for t in range(n_tasks)]
+    counts, transitions = [], []  # every task's size and tree, read without its frames
+    for t in range(n_tasks):
+        task = store.task(split, t)
+        counts.append(task.num_states)
+        transitions.append(np.asarray(task.transitions, dtype=np.int32))
     state_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     total = int(state_offsets[-1])
     was_training = detector.training
@@ -289,13 +293,12 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", "w+",
                                                np.dtype(dtype if k == "memory" else np.float32),
                                                shape) for k, shape in shapes.items()}
-        done = {"rows": 0, "task": 0, "state": 0, "boxes": [], "labels": [],
-                "box_counts": [], "transitions": []}
+        done = {"rows": 0, "boxes": [], "labels": [], "box_counts": []}
     memory, ref = arrays["memory"], arrays.get("ref")
-    boxes, labels = done["boxes"], done["labels"]
-    box_counts, transitions = done["box_counts"], done["transitions"]
+    boxes, labels, box_counts = done["boxes"], done["labels"], done["box_counts"]
     pending: list[np.ndarray] = []
     row = done["rows"]
+    start = int(np.searchsorted(state_offsets, row, side="right")) - 1  # the task of row
     checkpointed = time.monotonic()
 
     def flush() -> None:
@@ -313,12 +316,9 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     resumed = f" (resumed at {row})" if row else ""
     bar = tqdm(total=total, initial=row, desc=f"caching {split} features{resumed}",
                unit="frame", disable=not progress)
-    for t in range(done["task"], n_tasks):
+    for t in range(start, n_tasks):
         task = store.task(split, t)
-        first = done["state"] if t == done["task"] else 0
-        if first == 0:
-            transitions.append(np.asarray(task.transitions, dtype=np.int32))
-        for s in range(first, task.num_states):
+        for s in range(row - int(state_offsets[t]) if t == start else 0, task.num_states):
             frame = task.frame(s)
             tgt = target_from_frame(frame, store.image_size)
             boxes.append(tgt["boxes"].numpy())
@@ -329,8 +329,7 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
                 flush()
                 bar.update(batch_size)
                 if time.monotonic() - checkpointed >= CHECKPOINT_SECONDS:
-                    _checkpoint(tmp, key, arrays, row, t, s + 1, boxes, labels, box_counts,
-                                transitions)
+                    _checkpoint(tmp, key, arrays, boxes, labels, box_counts)
                     checkpointed = time.monotonic()
     if pending:
         bar.update(len(pending))
@@ -356,19 +355,17 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
     return FeatureCache(directory)
 
 
-def _checkpoint(tmp: Path, key: str, arrays: dict[str, np.ndarray], rows: int, task: int,
-                state: int, boxes: list[np.ndarray], labels: list[np.ndarray],
-                box_counts: list[int], transitions: list[np.ndarray]) -> None:
-    """Record how far a build got, after its feature rows are on disk: the next (task, state)
-    to encode and the ground truth read so far, so that a killed build resumes there."""
+def _checkpoint(tmp: Path, key: str, arrays: dict[str, np.ndarray], boxes: list[np.ndarray],
+                labels: list[np.ndarray], box_counts: list[int]) -> None:
+    """Record how far a build got, after its feature rows are on disk: the ground truth of
+    every state encoded so far (one box count a state), so that a killed build resumes there."""
     for a in arrays.values():
         a.flush()
     buffer = io.BytesIO()
-    np.savez(buffer, key=np.array(key), position=np.array([rows, task, state]),
+    np.savez(buffer, key=np.array(key),
              boxes=np.concatenate(boxes).astype(np.float32).reshape(-1, 4),
              labels=np.concatenate(labels).astype(np.int64),
-             box_counts=np.asarray(box_counts, dtype=np.int64),
-             transitions=np.concatenate(transitions))
+             box_counts=np.asarray(box_counts, dtype=np.int64))
     atomic.write_bytes(tmp / PROGRESS, buffer.getvalue())
 
 
@@ -389,13 +386,10 @@ def _progress(tmp: Path, key: str) -> dict[str, Any] | None:
         with np.load(tmp / PROGRESS, allow_pickle=False) as f:
             if str(f["key"]) != key:
                 return None
-            rows, task, state = (int(v) for v in f["position"])
             counts = f["box_counts"].tolist()
-            arrays = {k: f[k] for k in ("boxes", "labels", "transitions")}
+            boxes, labels = f["boxes"], f["labels"]
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
-    if len(counts) != rows or sum(counts) != len(arrays["labels"]):
+    if not counts or sum(counts) != len(labels) or len(boxes) != len(labels):
         return None
-    return {"rows": rows, "task": task, "state": state, "boxes": [arrays["boxes"]],
-            "labels": [arrays["labels"]], "box_counts": counts,
-            "transitions": [arrays["transitions"]]}
+    return {"rows": len(counts), "boxes": [boxes], "labels": [labels], "box_counts": counts}
