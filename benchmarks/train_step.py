@@ -1,0 +1,79 @@
+"""Wall time of whole training steps (batch, method.backward, clipping, Adam), per configuration.
+
+    python benchmarks/train_step.py [--config configs/cpu.yaml] [--method interactron-rand]
+        [--threads 1] [--warmup 1] [--steps 6] [--set KEY=VALUE ...] [--variant KEY=VALUE ...]
+
+Trains ``--warmup + --steps`` steps of ``--method`` from the shipped detector into a temporary
+run directory, with every step logged (train.log_every=1), and reads each step's time from the
+log: the steps after the warm-up are reported (median, min, max). Each ``--variant`` (one
+``KEY=VALUE`` override, or several joined by ``;``) is another configuration timed the same way
+after the base one, with its ratio to it; e.g. the cost of a second training store:
+    --variant "train.extra_stores=[data/cpu_more]"
+The batches differ between configurations (their task pools differ), so compare medians.
+Run it on an otherwise idle machine: any other busy process slows a step many times over.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+from pathlib import Path
+
+from interactron.config import load_config
+from interactron.train import train
+
+ROOT = Path(__file__).parents[1]
+
+
+def step_seconds(log: Path, warmup: int) -> list[float]:
+    """Seconds of each logged step after the first ``warmup``, from the log's minutes."""
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    at = {r["step"]: r["minutes"] for r in rows if "loss" in r and "minutes" in r}
+    steps = sorted(s for s in at if s > warmup and s - 1 in at)
+    return [60 * (at[s] - at[s - 1]) for s in steps]
+
+
+def time_steps(config: str, method: str, overrides: list[str], warmup: int, steps: int
+               ) -> list[float]:
+    """Per-step seconds of ``steps`` training steps after ``warmup`` ones, in a fresh run."""
+    cfg = load_config(config, [f"train.detector={ROOT / 'checkpoints' / 'cpu' / 'detector'}",
+                               "train.log_every=1", *overrides])
+    with tempfile.TemporaryDirectory(prefix="train_step_") as tmp:
+        train(cfg, method, Path(tmp) / "run", max_steps=warmup + steps, progress=False)
+        return step_seconds(Path(tmp) / "run" / "log.jsonl", warmup)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "cpu.yaml"))
+    ap.add_argument("--method", default="interactron-rand")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (train.threads)")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed steps first")
+    ap.add_argument("--steps", type=int, default=6, help="timed steps")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="override for every configuration (repeatable)")
+    ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[;...]",
+                    help="another configuration to time against the base (repeatable)")
+    args = ap.parse_args()
+    if args.steps < 1 or args.warmup < 1:
+        ap.error("--steps and --warmup must be at least 1 (the first step builds the graph)")
+    base = [f"train.threads={args.threads}", *args.sets]
+    print(f"{args.config}, {args.method}, {args.threads} thread(s), {args.warmup} warm-up + "
+          f"{args.steps} timed steps a configuration", flush=True)
+    medians: list[float] = []
+    for name in ["base", *args.variant]:
+        extra = [] if name == "base" else [kv.strip() for kv in name.split(";") if kv.strip()]
+        secs = time_steps(args.config, args.method, base + extra, args.warmup, args.steps)
+        if not secs:
+            raise SystemExit(f"no timed steps were logged for {name}; raise --steps")
+        med = statistics.median(secs)
+        medians.append(med)
+        ratio = "" if name == "base" else f"  x{med / medians[0]:.2f} the base"
+        print(f"  {name:40s} median {med:.2f} s/step (min {min(secs):.2f}, max "
+              f"{max(secs):.2f}, {len(secs)} steps){ratio}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
