@@ -8,6 +8,8 @@
 # world, 100 more of each extra world) for the preset's 6 epochs, from the shipped detector, and
 # writes runs/scenes/M-K{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
 # runs/scenes/M-K.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
+# THREADS=2 trains on two torch threads (train.threads; the 200- and 300-scene Interactron-Rand
+# rows of docs/headroom.md did), the default one.
 # Costs on a 2-core machine (one thread a process): a 1000-task store ~15-30 min to collect,
 # its cache 17-90 min, the runs of docs/headroom.md (b'); everything is logged to runs/scenes/.
 set -euo pipefail
@@ -41,7 +43,8 @@ for row in "${rows[@]}"; do
       >> runs/scenes/cache.log 2>&1
   done
   echo "$row: train and score against the frozen detector"
-  benchmarks/lever.sh "runs/scenes/$row" "$method" "train.extra_stores=$list"
+  benchmarks/lever.sh "runs/scenes/$row" "$method" "train.extra_stores=$list" \
+    "train.threads=${THREADS:-1}"
   echo "$row: against the shipped 100-scene run, on the same tasks"
   for s in val holdout test; do
     scene_store $s

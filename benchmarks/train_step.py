@@ -2,6 +2,7 @@
 
     python benchmarks/train_step.py [--config configs/cpu.yaml] [--method interactron-rand]
         [--threads 1] [--warmup 1] [--steps 6] [--set KEY=VALUE ...] [--variant KEY=VALUE ...]
+        [--resume RUN] [--flush-denormal]
 
 Trains ``--warmup + --steps`` steps of ``--method`` from the shipped detector into a temporary
 run directory, with every step logged (train.log_every=1), and reads each step's time from the
@@ -10,6 +11,9 @@ log: the steps after the warm-up are reported (median, min, max). Each ``--varia
 after the base one, with its ratio to it; e.g. the cost of a second training store:
     --variant "train.extra_stores=[data/cpu_more]"
 The batches differ between configurations (their task pools differ), so compare medians.
+``--resume RUN`` times steps that go on from a copy of RUN's last checkpoint instead (RUN is
+left untouched; give the ``--set`` options RUN was trained with): whether a trained state
+steps slower than a fresh one. ``--flush-denormal`` sets ``torch.set_flush_denormal(True)``.
 Run it on an otherwise idle machine: any other busy process slows a step many times over.
 """
 
@@ -17,9 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import tempfile
 from pathlib import Path
+
+import torch
 
 from interactron.config import load_config
 from interactron.train import train
@@ -35,14 +42,23 @@ def step_seconds(log: Path, warmup: int) -> list[float]:
     return [60 * (at[s] - at[s - 1]) for s in steps]
 
 
-def time_steps(config: str, method: str, overrides: list[str], warmup: int, steps: int
-               ) -> list[float]:
-    """Per-step seconds of ``steps`` training steps after ``warmup`` ones, in a fresh run."""
+def time_steps(config: str, method: str, overrides: list[str], warmup: int, steps: int,
+               resume: Path | None = None) -> list[float]:
+    """Per-step seconds of ``steps`` training steps after ``warmup`` ones, in a fresh run or
+    going on from a copy of ``resume``'s last checkpoint."""
     cfg = load_config(config, [f"train.detector={ROOT / 'checkpoints' / 'cpu' / 'detector'}",
                                "train.log_every=1", *overrides])
     with tempfile.TemporaryDirectory(prefix="train_step_") as tmp:
-        train(cfg, method, Path(tmp) / "run", max_steps=warmup + steps, progress=False)
-        return step_seconds(Path(tmp) / "run" / "log.jsonl", warmup)
+        out, start = Path(tmp) / "run", 0
+        if resume is not None:
+            if not (resume / "state.pt").is_file():
+                raise SystemExit(f"--resume {resume}: no state.pt there; name a run directory "
+                                 "that has a checkpoint")
+            shutil.copytree(resume, out, ignore=shutil.ignore_patterns(".lock", "tb"))
+            start = json.loads((out / "meta.json").read_text())["step"]
+        train(cfg, method, out, max_steps=start + warmup + steps, progress=False,
+              proceed=resume is not None)  # log_every=1 differs from the run's config
+        return step_seconds(out / "log.jsonl", start + warmup)
 
 
 def main() -> None:
@@ -56,16 +72,23 @@ def main() -> None:
                     help="override for every configuration (repeatable)")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[;...]",
                     help="another configuration to time against the base (repeatable)")
+    ap.add_argument("--resume", type=Path, help="time steps going on from a copy of this run")
+    ap.add_argument("--flush-denormal", action="store_true",
+                    help="torch.set_flush_denormal(True): subnormal floats become zero")
     args = ap.parse_args()
     if args.steps < 1 or args.warmup < 1:
         ap.error("--steps and --warmup must be at least 1 (the first step builds the graph)")
     base = [f"train.threads={args.threads}", *args.sets]
+    torch.set_flush_denormal(args.flush_denormal)
     print(f"{args.config}, {args.method}, {args.threads} thread(s), {args.warmup} warm-up + "
-          f"{args.steps} timed steps a configuration", flush=True)
+          f"{args.steps} timed steps a configuration"
+          + (f", going on from {args.resume}" if args.resume else "")
+          + (", flush-denormal" if args.flush_denormal else ""), flush=True)
     medians: list[float] = []
     for name in ["base", *args.variant]:
         extra = [] if name == "base" else [kv.strip() for kv in name.split(";") if kv.strip()]
-        secs = time_steps(args.config, args.method, base + extra, args.warmup, args.steps)
+        secs = time_steps(args.config, args.method, base + extra, args.warmup, args.steps,
+                          args.resume)
         if not secs:
             raise SystemExit(f"no timed steps were logged for {name}; raise --steps")
         med = statistics.median(secs)
