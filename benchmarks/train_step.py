@@ -90,7 +90,9 @@ def main() -> None:
         secs = time_steps(args.config, args.method, base + extra, args.warmup, args.steps,
                           args.resume)
         if not secs:
-            raise SystemExit(f"no timed steps were logged for {name}; raise --steps")
+            why = ("--resume needs a run that has not finished (a checkpoint before its last "
+                   "step)" if args.resume else "the run ended before the timed steps")
+            raise SystemExit(f"no timed steps were logged for {name}: {why}")
         med = statistics.median(secs)
         medians.append(med)
         ratio = "" if name == "base" else f"  x{med / medians[0]:.2f} the base"
