@@ -20,7 +20,6 @@ Run it on an otherwise idle machine: any other busy process slows a step many ti
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import tempfile
@@ -28,7 +27,9 @@ from pathlib import Path
 
 import torch
 
+from interactron.checkpoint import read_meta
 from interactron.config import load_config
+from interactron.runlog import read_log
 from interactron.train import train
 
 ROOT = Path(__file__).parents[1]
@@ -36,8 +37,7 @@ ROOT = Path(__file__).parents[1]
 
 def step_seconds(log: Path, warmup: int) -> list[float]:
     """Seconds of each logged step after the first ``warmup``, from the log's minutes."""
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    at = {r["step"]: r["minutes"] for r in rows if "loss" in r and "minutes" in r}
+    at = {r["step"]: r["minutes"] for r in read_log(log) if "loss" in r and "minutes" in r}
     steps = sorted(s for s in at if s > warmup and s - 1 in at)
     return [60 * (at[s] - at[s - 1]) for s in steps]
 
@@ -55,7 +55,7 @@ def time_steps(config: str, method: str, overrides: list[str], warmup: int, step
                 raise SystemExit(f"--resume {resume}: no state.pt there; name a run directory "
                                  "that has a checkpoint")
             shutil.copytree(resume, out, ignore=shutil.ignore_patterns(".lock", "tb"))
-            start = json.loads((out / "meta.json").read_text())["step"]
+            start = read_meta(out)["step"]
         train(cfg, method, out, max_steps=start + warmup + steps, progress=False,
               proceed=resume is not None)  # log_every=1 differs from the run's config
         return step_seconds(out / "log.jsonl", start + warmup)
