@@ -6,8 +6,10 @@
 #     benchmarks/more_scenes.sh [ROW ...]   rows: mf-200 ir-200 mf-300 ir-300 (default: all)
 # A row M-K trains method M (multi-frame, interactron-rand) on K scenes (100 of the preset's
 # world, 100 more of each extra world) for the preset's 6 epochs, from the shipped detector, and
-# writes runs/scenes/M-K{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
-# runs/scenes/M-K.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
+# writes runs/scenes/ROW{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
+# runs/scenes/ROW.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
+# Suffixes: -prior adds the view teacher's loss to the learned loss (adapt.view_prior=0.1),
+# -sN trains with seed N; e.g. ir-300-prior-s1.
 # THREADS=2 trains on two torch threads (train.threads; the 200- and 300-scene Interactron-Rand
 # rows of docs/headroom.md did), the default one.
 # Costs on a 2-core machine (one thread a process): a 1000-task store ~15-30 min to collect,
@@ -19,17 +21,32 @@ rows=("$@"); [ ${#rows[@]} -gt 0 ] || rows=(mf-200 ir-200 mf-300 ir-300)
 mkdir -p runs/scenes
 . benchmarks/scenes.sh
 det=checkpoints/cpu/detector
-for row in "${rows[@]}"; do
-  case $row in
-    mf-*) method=multi-frame ;;
-    ir-*) method=interactron-rand ;;
-    *) echo "more_scenes: rows are mf-200 ir-200 mf-300 ir-300, not '$row'" >&2; exit 2 ;;
+bad() { echo "more_scenes: rows are M-K[-prior][-sN] with M mf or ir and K 200 or 300 (e.g. ir-300-prior-s1), not '$row'" >&2; exit 2; }
+parse() {  # sets method, extras and options from $row, or exits naming the form
+  local m k rest opt
+  IFS=- read -r m k rest <<< "$row"
+  case $m in
+    mf) method=multi-frame ;;
+    ir) method=interactron-rand ;;
+    *) bad ;;
   esac
-  case ${row#*-} in
+  case $k in
     200) extras=(data/cpu_more) ;;
     300) extras=(data/cpu_more data/cpu_more2) ;;
-    *) echo "more_scenes: rows are mf-200 ir-200 mf-300 ir-300, not '$row'" >&2; exit 2 ;;
+    *) bad ;;
   esac
+  options=()
+  for opt in ${rest//-/ }; do
+    case $opt in
+      prior) [ "$method" = interactron-rand ] || bad; options+=(adapt.view_prior=0.1) ;;
+      s[0-9]*) [[ ${opt#s} =~ ^[0-9]+$ ]] || bad; options+=("seed=${opt#s}") ;;
+      *) bad ;;
+    esac
+  done
+}
+for row in "${rows[@]}"; do parse; done  # every row checked before any work starts
+for row in "${rows[@]}"; do
+  parse
   for e in "${extras[@]}"; do  # collect resumes; a complete store is checked and kept
     interactron collect -c "configs/${e#data/}.yaml" --workers 1 >> "runs/scenes/collect.log" 2>&1
   done
@@ -44,7 +61,7 @@ for row in "${rows[@]}"; do
   done
   echo "$row: train and score against the frozen detector"
   benchmarks/lever.sh "runs/scenes/$row" "$method" "train.extra_stores=$list" \
-    "train.threads=${THREADS:-1}"
+    "train.threads=${THREADS:-1}" "${options[@]}"
   echo "$row: against the shipped 100-scene run, on the same tasks"
   for s in val holdout test; do
     scene_store $s
