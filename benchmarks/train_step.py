@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from interactron.checkpoint import read_meta
+from interactron.checkpoint import is_finished, read_meta
 from interactron.config import load_config
 from interactron.runlog import read_log
 from interactron.train import train
@@ -51,9 +51,6 @@ def time_steps(config: str, method: str, overrides: list[str], warmup: int, step
     with tempfile.TemporaryDirectory(prefix="train_step_") as tmp:
         out, start = Path(tmp) / "run", 0
         if resume is not None:
-            if not (resume / "state.pt").is_file():
-                raise SystemExit(f"--resume {resume}: no state.pt there; name a run directory "
-                                 "that has a checkpoint")
             shutil.copytree(resume, out, ignore=shutil.ignore_patterns(".lock", "tb"))
             start = read_meta(out)["step"]
         train(cfg, method, out, max_steps=start + warmup + steps, progress=False,
@@ -78,6 +75,13 @@ def main() -> None:
     args = ap.parse_args()
     if args.steps < 1 or args.warmup < 1:
         ap.error("--steps and --warmup must be at least 1 (the first step builds the graph)")
+    if args.resume is not None:  # checked once, before any copy or training
+        if not (args.resume / "state.pt").is_file():
+            raise SystemExit(f"--resume {args.resume}: no state.pt there; name a run directory "
+                             "that has a checkpoint")
+        if is_finished(args.resume):
+            raise SystemExit(f"--resume {args.resume}: that run has finished; name one whose "
+                             "last checkpoint is before its last step")
     base = [f"train.threads={args.threads}", *args.sets]
     torch.set_flush_denormal(args.flush_denormal)
     print(f"{args.config}, {args.method}, {args.threads} thread(s), {args.warmup} warm-up + "
@@ -90,8 +94,8 @@ def main() -> None:
         secs = time_steps(args.config, args.method, base + extra, args.warmup, args.steps,
                           args.resume)
         if not secs:
-            why = ("--resume needs a run that has not finished (a checkpoint before its last "
-                   "step)" if args.resume else "the run ended before the timed steps")
+            why = ("the resumed run has fewer steps left than --warmup + --steps" if args.resume
+                   else "the run ended before the timed steps")
             raise SystemExit(f"no timed steps were logged for {name}: {why}")
         med = statistics.median(secs)
         medians.append(med)
