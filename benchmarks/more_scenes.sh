@@ -4,12 +4,13 @@
 # cache kept) and it goes on where it stopped. Collection, feature caches and training resume
 # from their own checkpoints; a finished step is skipped.
 #     benchmarks/more_scenes.sh [ROW ...]   rows: mf-200 ir-200 mf-300 ir-300 (default: all)
-# A row M-K trains method M (multi-frame, interactron-rand) on K scenes (100 of the preset's
+# A row M-K trains method M (mf multi-frame, ir interactron-rand, i interactron) on K scenes (100 of the preset's
 # world, 100 more of each extra world) for the preset's 6 epochs, from the shipped detector, and
 # writes runs/scenes/ROW{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
 # runs/scenes/ROW.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
 # Suffixes: -prior adds the view teacher's loss to the learned loss (adapt.view_prior=0.1),
-# -sN trains with seed N; e.g. ir-300-prior-s1.
+# -reach has the learned policy imitate reach instead of IFGA (train.trajectory_cost=reach; i
+# only), -sN trains with seed N; e.g. ir-300-prior-s1, i-300-reach-prior.
 # THREADS=2 trains on two torch threads (train.threads; the 200- and 300-scene Interactron-Rand
 # rows of docs/headroom.md did), the default one.
 # Costs on a 2-core machine (one thread a process): a 1000-task store ~15-30 min to collect,
@@ -21,13 +22,14 @@ rows=("$@"); [ ${#rows[@]} -gt 0 ] || rows=(mf-200 ir-200 mf-300 ir-300)
 mkdir -p runs/scenes
 . benchmarks/scenes.sh
 det=checkpoints/cpu/detector
-bad() { echo "more_scenes: rows are M-K[-prior][-sN] with M mf or ir and K 200 or 300 (e.g. ir-300-prior-s1), not '$row'" >&2; exit 2; }
+bad() { echo "more_scenes: rows are M-K[-reach][-prior][-sN] with M mf, ir or i and K 200 or 300 (e.g. ir-300-prior-s1), not '$row'" >&2; exit 2; }
 parse() {  # sets method, extras and options from $row, or exits naming the form
   local m k rest opt
   IFS=- read -r m k rest <<< "$row"
   case $m in
     mf) method=multi-frame ;;
     ir) method=interactron-rand ;;
+    i) method=interactron ;;
     *) bad ;;
   esac
   case $k in
@@ -38,7 +40,8 @@ parse() {  # sets method, extras and options from $row, or exits naming the form
   options=()
   for opt in ${rest//-/ }; do
     case $opt in
-      prior) [ "$method" = interactron-rand ] || bad; options+=(adapt.view_prior=0.1) ;;
+      prior) [ "$method" != multi-frame ] || bad; options+=(adapt.view_prior=0.1) ;;
+      reach) [ "$method" = interactron ] || bad; options+=(train.trajectory_cost=reach) ;;
       s[0-9]*) [[ ${opt#s} =~ ^[0-9]+$ ]] || bad; options+=("seed=${opt#s}") ;;
       *) bad ;;
     esac
