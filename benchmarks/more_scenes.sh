@@ -4,8 +4,9 @@
 # cache kept) and it goes on where it stopped. Collection, feature caches and training resume
 # from their own checkpoints; a finished step is skipped.
 #     benchmarks/more_scenes.sh [ROW ...]   rows: mf-200 ir-200 mf-300 ir-300 (default: all)
-# A row M-K trains method M (mf multi-frame, ir interactron-rand, i interactron) on K scenes (100 of the preset's
-# world, 100 more of each extra world) for the preset's 6 epochs, from the shipped detector, and
+# A row M-K trains method M (mf multi-frame, ir interactron-rand, i interactron) on K scenes
+# (100 of the preset's world, 100 more of each extra world) for the preset's 6 epochs, from the
+# shipped detector, and
 # writes runs/scenes/ROW{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
 # runs/scenes/ROW.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
 # Suffixes: -prior adds the view teacher's loss to the learned loss (adapt.view_prior=0.1),
