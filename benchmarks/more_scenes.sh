@@ -3,12 +3,12 @@
 # command that resumes: rerun it after a kill (or in a later session, with data/ and the user
 # cache kept) and it goes on where it stopped. Collection, feature caches and training resume
 # from their own checkpoints; a finished step is skipped.
-#     benchmarks/more_scenes.sh [ROW ...]   rows: mf-200 ir-200 mf-300 ir-300 (default: all)
+#     benchmarks/more_scenes.sh [ROW ...]   default: mf-200 ir-200 mf-300 ir-300
 # A row M-K trains method M (mf multi-frame, ir interactron-rand, i interactron) on K scenes
 # (100 of the preset's world, 100 more of each extra world) for the preset's 6 epochs, from the
-# shipped detector, and
-# writes runs/scenes/ROW{,.val,.holdout,.test}.{json,txt} (against the frozen detector) and
-# runs/scenes/ROW.vs100.{val,holdout,test}.txt (against the shipped 100-scene run, same tasks).
+# shipped detector, and writes runs/scenes/ROW{,.val,.holdout,.test}.{json,txt} (against the
+# frozen detector) and runs/scenes/ROW.vs100.{val,holdout,test}.txt (against the shipped
+# 100-scene run of the same method, on the same tasks).
 # Suffixes: -prior adds the view teacher's loss to the learned loss (adapt.view_prior=0.1),
 # -reach has the learned policy imitate reach instead of IFGA (train.trajectory_cost=reach; i
 # only), -sN trains with seed N; e.g. ir-300-prior-s1, i-300-reach-prior.
