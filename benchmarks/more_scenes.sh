@@ -15,7 +15,9 @@
 # THREADS=2 trains on two torch threads (train.threads; the 200- and 300-scene Interactron-Rand
 # rows of docs/headroom.md did), the default one.
 # Costs on a 2-core machine (one thread a process): a 1000-task store ~15-30 min to collect,
-# its cache 17-90 min, the runs of docs/headroom.md (b'); everything is logged to runs/scenes/.
+# its cache 17-90 min, the runs of docs/headroom.md (b'); a -reach row's first run adds ~27 min
+# to score every trajectory (kept beside the caches: later seeds read it); everything is
+# logged to runs/scenes/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -201,8 +202,41 @@ def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
     detector, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)
     want = reach_costs(store, "train", build_cache(detector, smoke_detector, store, "train",
-                                                   cfg.train.feature_dtype), detector.eval())
+                                                   cfg.train.feature_dtype), detector.eval(),
+                       reuse=False)  # computed here, not read from what training kept
     assert not table.isnan().any() and torch.equal(table, want)
     assert (table <= 0).all() and (table < 0).any(), "some trajectory reaches something"
     rows = (table.amin(1, keepdim=True) == table).float().mean(1)  # ties of the best
     assert (rows < 1).any(), "the cost tells trajectories apart"
+
+
+def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detector(
+        smoke_store: Path, smoke_detector: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The table is computed once a (detector, store): a second call reads it without scoring
+    a task; a damaged file, or other detector weights, compute it afresh."""
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.methods import reach
+    from interactron.models.detr.detector import load_detector
+
+    detector, _, _ = load_detector(smoke_detector)
+    store = Store(smoke_store)
+    cache = build_cache(detector, smoke_detector, store, "train", "float32")
+    path = reach.costs_path(cache, detector)
+    path.unlink(missing_ok=True)
+    first = reach.reach_costs(store, "train", cache, detector)
+    assert path.is_file()
+    computed = reach.task_table
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the kept table should have been read")
+
+    monkeypatch.setattr(reach, "task_table", refuse)
+    assert torch.equal(reach.reach_costs(store, "train", cache, detector), first)
+    monkeypatch.setattr(reach, "task_table", computed)
+    path.write_bytes(b"not an array")
+    assert torch.equal(reach.reach_costs(store, "train", cache, detector), first)
+    assert np.load(path).shape == tuple(first.shape), "the damaged file is replaced"
+    with torch.no_grad():
+        next(detector.parameters()).add_(1.0)
+    assert reach.costs_path(cache, detector) != path, "other weights, another table"

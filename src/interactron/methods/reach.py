@@ -10,13 +10,19 @@ reach`` makes it the cost the learned policy imitates (a named option; the paper
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import itertools
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from interactron.atomic import write_bytes
 from interactron.data.features import FeatureCache
 from interactron.data.store import Store
 from interactron.models.detr.box_ops import pairwise_iou
@@ -97,15 +103,45 @@ def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> 
     return np.stack([reached[:, table["missed"]].sum(1), larger.sum(1)], 1).astype(np.int64)
 
 
+def costs_path(cache: FeatureCache, detector: Detector) -> Path:
+    """Where :func:`reach_costs` keeps its table: beside the feature cache (whose directory is
+    keyed by the detector's and the store's content), named by the detector's own weights and
+    this module's thresholds, so a change to either computes the table afresh."""
+    digest = hashlib.sha256(json.dumps({"score": SCORE, "iou": IOU, "larger": LARGER,
+                                        "seen_weight": SEEN_WEIGHT}).encode())
+    for name, tensor in sorted(detector.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return cache.dir / f"reach-costs-{digest.hexdigest()[:16]}.npy"
+
+
 def reach_costs(store: Store, split: str, cache: FeatureCache, detector: Detector,
-                progress: bool = False) -> torch.Tensor:
+                progress: bool = False, reuse: bool = True) -> torch.Tensor:
     """(tasks, A^depth) cost of every trajectory of every task: minus the misses it reaches,
-    minus ``SEEN_WEIGHT`` × the objects it shows larger (lowest = best, as IFGA)."""
+    minus ``SEEN_WEIGHT`` × the objects it shows larger (lowest = best, as IFGA).
+    ``reuse``: read the table :func:`costs_path` kept, and keep a new one there (it does not
+    depend on the seed, so each seed of a run after the first skips computing it)."""
+    n_actions = cache.transitions.shape[1]  # the tree's actions
+    path, shape = costs_path(cache, detector), (cache.num_tasks, n_actions ** cache.depth)
+    if reuse and path.is_file():
+        try:
+            kept = np.load(path, allow_pickle=False)
+        except (OSError, ValueError):  # damaged: computed again below, and replaced
+            kept = None
+        if kept is not None and kept.shape == shape and kept.dtype == np.float64:
+            return torch.from_numpy(kept)
     rows, was_training = [], detector.training
     detector.eval()  # its detections as at test time (no dropout)
     for task in tqdm(range(cache.num_tasks), desc=f"reach of every {split} trajectory",
                      disable=not progress):
-        counts = trajectory_counts(task_table(store, split, cache, detector, task), cache.depth)
+        counts = trajectory_counts(task_table(store, split, cache, detector, task), cache.depth,
+                                  n_actions)
         rows.append(-(counts[:, 0] + SEEN_WEIGHT * counts[:, 1]))
     detector.train(was_training)
-    return torch.tensor(np.stack(rows), dtype=torch.float64)
+    table = np.stack(rows).astype(np.float64)
+    if reuse:
+        buffer = io.BytesIO()
+        np.save(buffer, table, allow_pickle=False)
+        with contextlib.suppress(OSError):  # a read-only cache: computed again next time
+            write_bytes(path, buffer.getvalue())
+    return torch.from_numpy(table)
