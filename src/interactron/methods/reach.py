@@ -30,6 +30,7 @@ from interactron.models.detr.detector import Detector
 
 SCORE, IOU, LARGER = 0.3, 0.5, 1.5
 SEEN_WEIGHT = 1e-3  # in the cost: each object seen larger counts this much of a reached miss
+COSTS_VERSION = 1  # in the kept table's name: raise it when what a trajectory reaches changes
 
 
 def detected(det: dict[str, np.ndarray], boxes: np.ndarray, cats: np.ndarray) -> np.ndarray:
@@ -105,10 +106,10 @@ def trajectory_counts(table: dict[str, Any], depth: int, n_actions: int = 4) -> 
 
 def costs_path(cache: FeatureCache, detector: Detector) -> Path:
     """Where :func:`reach_costs` keeps its table: beside the feature cache (whose directory is
-    keyed by the detector's and the store's content), named by the detector's own weights and
-    this module's thresholds, so a change to either computes the table afresh."""
-    digest = hashlib.sha256(json.dumps({"score": SCORE, "iou": IOU, "larger": LARGER,
-                                        "seen_weight": SEEN_WEIGHT}).encode())
+    keyed by the detector's and the store's content), named by the detector's own weights,
+    this module's thresholds and ``COSTS_VERSION``, so a change to any computes it afresh."""
+    digest = hashlib.sha256(json.dumps({"version": COSTS_VERSION, "score": SCORE, "iou": IOU,
+                                        "larger": LARGER, "seen_weight": SEEN_WEIGHT}).encode())
     for name, tensor in sorted(detector.state_dict().items()):
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
