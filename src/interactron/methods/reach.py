@@ -23,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from interactron.atomic import write_bytes
+from interactron.checkpoint import weights_digest
 from interactron.data.features import FeatureCache
 from interactron.data.store import Store
 from interactron.models.detr.box_ops import pairwise_iou
@@ -108,12 +109,10 @@ def costs_path(cache: FeatureCache, detector: Detector) -> Path:
     """Where :func:`reach_costs` keeps its table: beside the feature cache (whose directory is
     keyed by the detector's and the store's content), named by the detector's own weights,
     this module's thresholds and ``COSTS_VERSION``, so a change to any computes it afresh."""
-    digest = hashlib.sha256(json.dumps({"version": COSTS_VERSION, "score": SCORE, "iou": IOU,
-                                        "larger": LARGER, "seen_weight": SEEN_WEIGHT}).encode())
-    for name, tensor in sorted(detector.state_dict().items()):
-        digest.update(name.encode())
-        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    return cache.dir / f"reach-costs-{digest.hexdigest()[:16]}.npy"
+    key = json.dumps({"version": COSTS_VERSION, "score": SCORE, "iou": IOU, "larger": LARGER,
+                      "seen_weight": SEEN_WEIGHT,
+                      "detector": weights_digest(detector.state_dict())})
+    return cache.dir / f"reach-costs-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npy"
 
 
 def reach_costs(store: Store, split: str, cache: FeatureCache, detector: Detector,
