@@ -161,6 +161,79 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
     assert abs(analytic) > 1e-8
 
 
+def test_the_alignment_term_adds_the_gradient_of_its_misalignment_to_phis() -> None:
+    """train.align_loss: φ's gradient is the paper's plus w × ∇φ of the mean over tasks of
+    1 − cos(∇θ L_ada, ∇θ L_det(f₀)) (checked by finite differences); θ's is unchanged."""
+    w = 0.7
+    plain, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
+                                "detector.box_refine=false", dtype=torch.float64)
+    aligned, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", f"train.align_loss={w}",
+                             "detector.box_refine=false", dtype=torch.float64)
+    train_supervisor_a_little(plain, frames)
+    aligned.load_state_dict(plain.state_dict())
+    grads = {}
+    for name, m in (("plain", plain), ("aligned", aligned)):
+        for p in m.parameters():
+            p.grad = None
+        logs = m.backward(frames, np.random.default_rng(0))
+        grads[name] = [torch.zeros_like(p) if p.grad is None else p.grad.clone()
+                       for p in [*m.theta().values(), *m.supervisor.parameters()]]
+    assert "align_cosine" in logs and "align_cosine" not in plain.backward(
+        frames, np.random.default_rng(0))
+    n_theta = len(aligned.theta())
+    for a, b in zip(grads["plain"][:n_theta], grads["aligned"][:n_theta], strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    extra = [b - a for a, b in zip(grads["plain"][n_theta:], grads["aligned"][n_theta:],
+                                   strict=True)]
+    phi = list(aligned.supervisor.parameters())
+    g = torch.Generator().manual_seed(4)
+    direction = [torch.randn(p.shape, generator=g, dtype=p.dtype) for p in phi]
+    analytic = sum((e * d).sum() for e, d in zip(extra, direction, strict=True)).item()
+    g_det = aligned.detection_gradients(frames)
+
+    def misalignment(sign: float, eps: float = 1e-6) -> float:
+        with torch.no_grad():
+            for p, d in zip(phi, direction, strict=True):
+                p += sign * eps * d
+        theta = {k: v.detach() for k, v in aligned.theta().items()}
+        cos = aligned.gradient_cosine(aligned.inner_gradients(theta, frames, False), g_det)
+        with torch.no_grad():
+            for p, d in zip(phi, direction, strict=True):
+                p -= sign * eps * d
+        return w * (1 - cos).mean().item()
+
+    numeric = (misalignment(1.0) - misalignment(-1.0)) / 2e-6
+    assert abs(analytic) > 1e-8
+    assert analytic == pytest.approx(numeric, rel=1e-4)
+    assert logs["align_cosine"] == pytest.approx(1 - misalignment(0.0) / w, rel=1e-9)
+
+
+def test_training_phi_on_the_alignment_term_turns_the_learned_gradient_to_the_true_one() -> None:
+    """A few Adam steps of φ on the alignment term alone must raise the cosine between the
+    learned loss's θ-gradient and frame 0's true one by a wide margin."""
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
+                                 "train.align_loss=1.0")
+    g_det = method.detection_gradients(frames)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    opt = torch.optim.Adam(method.supervisor.parameters(), lr=3e-3)
+    before = method.gradient_cosine(method.inner_gradients(theta, frames, False), g_det)
+    for _ in range(40):
+        opt.zero_grad()
+        cos = method.gradient_cosine(method.inner_gradients(method.theta(), frames, True),
+                                     g_det)
+        (1 - cos).mean().backward()
+        opt.step()
+    after = method.gradient_cosine(method.inner_gradients(theta, frames, False), g_det)
+    assert after.min().item() > 0.7 and (after - before).min().item() > 0.5, (before, after)
+
+
+def test_the_alignment_term_needs_second_order() -> None:
+    from interactron.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"keep train\.second_order=true"):
+        smoke_config("train.align_loss=1", "train.second_order=false")
+
+
 def test_first_order_drops_the_second_order_term() -> None:
     first, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
                                 "train.second_order=false", dtype=torch.float64)

@@ -167,6 +167,10 @@ class TrainConfig:
     multi_step_loss: int = 0  # MAML++'s multi-step loss (with adapt.steps > 1): for the
     # first K steps the outer loss weighs the θ after every inner step, from equal weights
     # annealed linearly to the last step's alone; 0 = the last step's alone (MAML, paper)
+    align_loss: float = 0.0  # weight of a gradient-alignment term in φ's outer loss: the
+    # mean over tasks of 1 − cos(∇θ L_ada^φ(θ, Fᵢ), ∇θ L_det(θ, f₀)), which points the learned
+    # loss's step where the true frame-0 gradient points (IFGA as a training signal, scale-
+    # free); 0 = none (paper: IFGA only ranks trajectories for the policy)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
@@ -554,6 +558,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (a.view_background >= 0 and a.view_lr >= 0,
          "adapt.view_background and adapt.view_lr must be >= 0"),
         (a.view_prior >= 0, "adapt.view_prior must be >= 0"),
+        (t.align_loss >= 0, "train.align_loss must be >= 0"),
+        (t.align_loss == 0 or t.second_order,
+         "train.align_loss trains φ through the inner gradient: keep train.second_order=true "
+         "with it"),
     ]
 
 

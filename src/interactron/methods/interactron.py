@@ -222,10 +222,16 @@ class Interactron(SupervisorMethod):
         outer = self.weighted_outer_losses(steps, self.step_weights(step), frames, rng, total)
         loss_theta = sum(w * lt for w, _, lt, _ in outer)
         loss_phi = sum(w * lp for w, _, _, lp in outer)
+        logs: dict[str, float] = {}
+        if self.cfg.train.align_loss > 0:  # a named option: φ also points g_ada at ∇θ L_det(f₀)
+            misalign = 1 - self.gradient_cosine(g_ada, self.detection_gradients(frames))
+            loss_phi = loss_phi + self.cfg.train.align_loss * misalign.sum() / total(
+                float(len(misalign)))
+            logs["align_cosine"] = 1 - total(misalign.sum().item()) / total(float(len(misalign)))
         # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ)), P_exp from the cost table, into
         # which the costs of this batch's trajectories (every slice's) are recorded first
         # (train.trajectory_cost reach: the table holds every cost before training starts)
-        loss_pol, logs = None, {}
+        loss_pol = None
         if self.learned_policy and self.cfg.train.trajectory_cost != "reach":
             costs, explored = self.walked_costs(frames, g_ada)
             self.record_costs(reduction.gather(self.cost_updates(frames, costs)))
@@ -273,6 +279,15 @@ class Interactron(SupervisorMethod):
         grads = torch.autograd.grad(sum(losses), list(theta.values()), allow_unused=True)
         return {k: torch.zeros_like(v) if g is None else g
                 for (k, v), g in zip(theta.items(), grads, strict=True)}
+
+    @staticmethod
+    def gradient_cosine(a: Params, b: Params) -> Tensor:
+        """cos(aᵢ, bᵢ) per task (B,) of two gradients over every θ tensor (leading dim B);
+        differentiable in both."""
+        dot = sum((a[k] * b[k]).flatten(1).sum(1) for k in b)
+        na = sum(a[k].pow(2).flatten(1).sum(1) for k in b)
+        nb = sum(b[k].pow(2).flatten(1).sum(1) for k in b)
+        return dot / (na * nb).clamp_min(1e-24).sqrt()
 
     def ifga(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None) -> Tensor:
         """IFGA(Fᵢ) = Σ |∇θ L_ada^φ(θ, Fᵢ) − ∇θ L_det(θ, [f₀])| per task (B,); ``g_det``, if
