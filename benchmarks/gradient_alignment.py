@@ -2,15 +2,25 @@
 
     python benchmarks/gradient_alignment.py --run RUN [RUN ...] [--store data/cpu_val]
         [--split test] [--tasks 200]
+    python benchmarks/gradient_alignment.py --run RUN [RUN ...] --decompose [--store S]
+    python benchmarks/gradient_alignment.py --curve COS:RATIO [...] [--store S] [--alpha A]
 
 For each task (its trajectory drawn as the evaluator draws it), the cosine between the
 learned loss's θ-gradient ∇θ L_ada^φ(θ, F) and the true frame-0 gradient ∇θ L_det(θ, f₀)
 (which reads the labels), over every adapted θ tensor, and the same for the class head
-alone (where the oracle step's gain lives, docs/headroom.md (a)), and the frame-0 detection
+alone (``--curve 1:1 --only class_embed``: the oracle step there alone is worth nearly all
+of its gain), and the frame-0 detection
 loss that the learned step gains, beside what one step along the true gradient at the same α
-gains. Printed per run: each mean over tasks with its bootstrap 95 % interval. ``--split train`` scores the run's own training
-tasks (how well it fits), the default test split of ``--store`` unseen scenes (how well that
-carries over). A cosine of 1 is the oracle's direction; 0, a step orthogonal to it.
+gains. Printed per run: each mean over tasks with its bootstrap 95 % interval. ``--split
+train`` scores the run's own training tasks (how well it fits), the default test split of
+``--store`` unseen scenes (how well that carries over). A cosine of 1 is the oracle's
+direction; 0, a step orthogonal to it.
+
+``--decompose`` splits each run's learned step into its component along the true gradient
+and the rest, and scores each alone (AP50 on frame 0, as the evaluator scores it).
+``--curve`` steps the frozen detector along made gradients of a given cosine with the true one
+and norm ratio to it, their error a random orthogonal direction: what that alignment would be
+worth if the error were unstructured. Both read frame 0's labels: they are diagnostics.
 """
 
 from __future__ import annotations
@@ -63,6 +73,99 @@ def cosines(model, cache, tasks: list[int], seed: int, batch: int = 16
     return tuple(torch.cat(x).numpy() for x in (every, head, gain, oracle))
 
 
+def blended_theta(method, alpha: float, cos: float, ratio: float, only: str = "",
+                  seed: int = 0):
+    """θ after one step of size ``alpha`` along a made gradient of each task: ``ratio`` × the
+    true frame-0 gradient's norm, at cosine ``cos`` with it, the rest a random direction
+    orthogonal to it (seeded by the task). What a learned loss of that alignment could give
+    if its error were unstructured. ``only``: the step moves the θ tensors of that name prefix
+    alone (the gradient made from theirs)."""
+    from interactron.headroom import true_gradients
+
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    moved = [k for k in theta if k.startswith(only)]
+
+    def stepped(frames):
+        b = len(frames.targets)
+        p = {k: v.expand(b, *v.shape) for k, v in theta.items()}
+        true = true_gradients(method, p, frames)
+        t = torch.cat([true[k].flatten(1) for k in moved], 1)
+        gen = torch.Generator().manual_seed(seed)
+        n = torch.randn(t.shape, generator=gen, dtype=t.dtype)
+        unit = t / t.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        n = n - (n * unit).sum(1, keepdim=True) * unit
+        n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        made = ratio * t.norm(dim=1, keepdim=True) * (cos * unit + (1 - cos ** 2) ** 0.5 * n)
+        out, start = dict(p), 0
+        for k in moved:
+            v, size = p[k], p[k][0].numel()
+            out[k] = v - alpha * made[:, start:start + size].reshape(v.shape)
+            start += size
+        return out, True
+
+    return stepped
+
+
+def cosine_curve(detector: str, store: Store, alpha: float, points: list[tuple[float, float]],
+                 only: str = "") -> None:
+    """``--curve``: the frozen detector's AP50 gain after a step along made gradients of each
+    (cosine, norm ratio), with the paired-bootstrap 95 % interval over tasks."""
+    import json
+
+    from interactron.headroom import frame0_results, scored
+    from interactron.metrics import open_checkpoint
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    method, store, cache = open_checkpoint(detector, store, other_scenes=True)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    gt = json.loads(store.coco_path("test_frame0").read_text())
+    base = scored(frame0_results(method, cache, lambda f: (theta, False)), store)
+    print(f"{store.root.name}: frozen detector AP50 {base['AP50']:.3f}; one step of α {alpha}"
+          + (f" of the θ tensors {only}*" if only else ""))
+    for cos, ratio in points:
+        r = scored(frame0_results(method, cache, blended_theta(method, alpha, cos, ratio, only)),
+                   store)
+        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        print(f"  cosine {cos:.2f}, norm ratio {ratio:.2f}: AP50 {r['AP50']:.3f}, gain "
+              f"{interval_text(gain['AP50'])}")
+
+
+def decompose(run: str, store: Store, detector: str) -> None:
+    """``--decompose``: the run's AP50 gain over the frozen detector after its learned step,
+    after that step's component along each task's true frame-0 gradient alone, and after the
+    rest alone (each with its paired-bootstrap 95 % interval over tasks): whether what the
+    learned step gets wrong is harmless noise or undoes what it gets right."""
+    import json
+
+    from interactron.metrics import evaluate_method, open_checkpoint
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    model, store, cache = open_checkpoint(run, store, other_scenes=True)
+    frozen, _, frozen_cache = open_checkpoint(detector, store, other_scenes=True)
+    gt = json.loads(store.coco_path("test_frame0").read_text())
+    base = evaluate_method(frozen, frozen_cache, store, "test", 0, with_results=True)
+    learned, part = model.inner_gradients, {"name": "learned step"}
+
+    def split(theta, frames, create_graph, per_task=False):
+        g = learned(theta, frames, create_graph, per_task)
+        if part["name"] == "learned step":
+            return g
+        with torch.enable_grad():
+            t = model.detection_gradients(frames)
+        dot = sum((g[k] * t[k]).flatten(1).sum(1) for k in t)
+        c = dot / sum(t[k].pow(2).flatten(1).sum(1) for k in t).clamp_min(1e-24)
+        along = {k: c.view(-1, *[1] * (t[k].dim() - 1)) * t[k] for k in t}
+        return along if part["name"].startswith("along") else {k: g[k] - along[k] for k in t}
+
+    model.inner_gradients = split  # type: ignore[method-assign]
+    for name in ("learned step", "along the true gradient", "orthogonal to it"):
+        part["name"] = name
+        r = evaluate_method(model, cache, store, "test", model.cfg.seed, with_results=True)
+        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        print(f"{Path(run).name:28s} {store.root.name}: {name:24s} AP50 {r['AP50']:.3f}, "
+              f"gain {interval_text(gain['AP50'])}", flush=True)
+
+
 def interval(x: np.ndarray, n: int = 1000) -> str:
     """Mean with its bootstrap 95 % interval over tasks."""
     rng = np.random.default_rng(0)
@@ -73,12 +176,34 @@ def interval(x: np.ndarray, n: int = 1000) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", nargs="+", required=True, help="trained learned-loss runs")
+    ap.add_argument("--run", nargs="+", default=[], help="trained learned-loss runs")
+    ap.add_argument("--curve", nargs="*", metavar="COS:RATIO", default=None,
+                    help="instead: the frozen detector stepped along made gradients of these "
+                         "cosines with the true one and norm ratios to it (e.g. 1:1 0.4:0.55)")
+    ap.add_argument("--decompose", action="store_true",
+                    help="instead: each run's AP50 gain after its learned step, after the "
+                         "step's component along the true gradient, and after the rest")
+    ap.add_argument("--detector", default="checkpoints/cpu/detector",
+                    help="the frozen detector (gains are over it; --curve steps it)")
+    ap.add_argument("--alpha", type=float, default=0.03, help="--curve's step size")
+    ap.add_argument("--only", default="", metavar="PREFIX",
+                    help="--curve moves the θ tensors of this name prefix alone")
     ap.add_argument("--store", default=None, help="store (default: each run's own)")
     ap.add_argument("--split", default="test", choices=("train", "test"))
     ap.add_argument("--tasks", type=int, default=200, help="the first N tasks of the split")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.curve is not None:
+        points = [tuple(float(x) for x in c.split(":")) for c in args.curve]
+        cosine_curve(args.detector, Store(args.store or "data/cpu_val"), args.alpha, points,
+                     args.only)
+        return
+    if not args.run:
+        ap.error("give --run RUN ... (or --curve)")
+    if args.decompose:
+        for run in args.run:
+            decompose(run, Store(args.store or "data/cpu_val"), args.detector)
+        return
     for run in args.run:
         model = load_method(run)
         model.eval()
