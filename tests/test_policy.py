@@ -61,6 +61,26 @@ def test_policy_loss_is_the_cross_entropy_to_p_exp_and_splits_ties() -> None:
     assert logs["policy_agreement"] == pytest.approx(float((picks >= 2).float().mean()))
 
 
+def test_the_alignment_term_and_ifga_share_frame_0s_gradient_and_record_the_same_costs() -> None:
+    """With train.align_loss the IFGA of the walked trajectories reads the frame-0 gradient
+    the alignment term computed; the costs recorded must equal those of the run without it."""
+    runs = {w: tiny_method("interactron", "adapt.alpha=0.05", f"train.align_loss={w}",
+                           dtype=torch.float64) for w in (0.0, 0.5)}
+    _, frames = runs[0.0]
+    b, depth = frames.memory.shape[0], runs[0.0][0].depth
+    frames.tasks, frames.actions = list(range(b)), [[1, 2]] * b
+    for m, _ in runs.values():
+        m.cost_table = torch.full((b, 4 ** depth), float("nan"), dtype=torch.float64)
+    tables = []
+    for m, _ in runs.values():
+        m.load_state_dict(runs[0.0][0].state_dict())
+        m.backward(frames, np.random.default_rng(0))
+        tables.append(m.cost_table.clone())
+    recorded = ~torch.isnan(tables[0])
+    assert int(recorded.sum()) == b
+    torch.testing.assert_close(tables[0], tables[1], rtol=0, atol=0, equal_nan=True)
+
+
 def test_policy_tokens_cannot_see_later_frames() -> None:
     method, frames = tiny_method("interactron")
     n = F - 1  # decisions: after frames 0 .. n-1

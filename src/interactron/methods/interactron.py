@@ -223,8 +223,10 @@ class Interactron(SupervisorMethod):
         loss_theta = sum(w * lt for w, _, lt, _ in outer)
         loss_phi = sum(w * lp for w, _, _, lp in outer)
         logs: dict[str, float] = {}
+        g_det = None  # ∇θ L_det(θ, f₀), computed once where the alignment term or IFGA needs it
         if self.cfg.train.align_loss > 0:  # a named option: φ also points g_ada at ∇θ L_det(f₀)
-            misalign = 1 - self.gradient_cosine(g_ada, self.detection_gradients(frames))
+            g_det = self.detection_gradients(frames)
+            misalign = 1 - self.gradient_cosine(g_ada, g_det)
             loss_phi = loss_phi + self.cfg.train.align_loss * misalign.sum() / total(
                 float(len(misalign)))
             logs["align_cosine"] = 1 - total(misalign.sum().item()) / total(float(len(misalign)))
@@ -233,7 +235,7 @@ class Interactron(SupervisorMethod):
         # (train.trajectory_cost reach: the table holds every cost before training starts)
         loss_pol = None
         if self.learned_policy and self.cfg.train.trajectory_cost != "reach":
-            costs, explored = self.walked_costs(frames, g_ada)
+            costs, explored = self.walked_costs(frames, g_ada, g_det)
             self.record_costs(reduction.gather(self.cost_updates(frames, costs)))
             if explored is not None:
                 self.record_costs(reduction.gather(self.cost_updates(frames.explored,
@@ -367,11 +369,15 @@ class Interactron(SupervisorMethod):
         return [(task, self.trajectory_index(actions), c) for task, actions, c in
                 zip(frames.tasks, frames.actions, costs.tolist(), strict=True)]
 
-    def walked_costs(self, frames: TaskFrames, g_ada: Params) -> tuple[Tensor, Tensor | None]:
+    def walked_costs(self, frames: TaskFrames, g_ada: Params, g_det: Params | None = None
+                     ) -> tuple[Tensor, Tensor | None]:
         """The cost of each task's trajectory (B,) and of each explored one (None where none
-        were explored), from the inner gradients ``g_ada`` of the trajectories trained on."""
-        g_det = (self.detection_gradients(frames) if self.cfg.train.trajectory_cost == "ifga"
-                 else None)
+        were explored), from the inner gradients ``g_ada`` of the trajectories trained on;
+        ``g_det``: frame 0's gradient where it is already computed."""
+        if self.cfg.train.trajectory_cost != "ifga":
+            g_det = None
+        elif g_det is None:
+            g_det = self.detection_gradients(frames)
         costs = self.trajectory_costs(frames, g_ada, g_det)
         x = frames.explored
         if x is None:
