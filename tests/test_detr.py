@@ -59,6 +59,31 @@ def test_perfect_predictions_cost_nothing_and_matching_recovers_the_order(focal:
     assert terms["class"].item() == pytest.approx(0.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("focal", [True, False])
+def test_the_loss_splits_into_matched_and_unmatched_class_terms_and_boxes(focal: bool) -> None:
+    """weighted_terms: its three parts add up to the criterion's loss (every decoder layer and
+    the encoder's proposals), and the matched part moves only the matched queries' logits."""
+    model = tiny(focal=focal)
+    cfg = model.cfg
+    crit = SetCriterion(5, HungarianMatcher(cfg.cost_class, cfg.cost_bbox, cfg.cost_giou,
+                                            cfg.focal), cfg.cost_class, cfg.cost_bbox,
+                        cfg.cost_giou, cfg.focal)
+    out = model(torch.rand(2, 3, 64, 64, generator=torch.Generator().manual_seed(0)))
+    tgt = targets(2)
+    parts = crit.weighted_terms(out, tgt)
+    loss, _ = crit(out, tgt)
+    assert set(parts) == {"class_matched", "class_unmatched", "boxes"}
+    assert min(v.item() for v in parts.values()) > 0
+    assert sum(parts.values()).item() == pytest.approx(loss.item(), rel=1e-5)
+    logits = out["logits"]
+    (grad,) = torch.autograd.grad(parts["class_matched"], logits, retain_graph=True)
+    moved = grad.abs().sum(-1) > 0
+    matched = torch.zeros_like(moved)
+    for b, (rows, _) in enumerate(crit.matcher(logits, out["boxes"], tgt)):
+        matched[b, rows] = True
+    assert torch.equal(moved, matched)
+
+
 @pytest.mark.parametrize("variant", [{}, {"two_stage": False, "encoder_loss": False,
                                           "anchor_queries": False, "focal": False}])
 def test_loss_halves_when_overfitting_one_batch(variant: dict) -> None:
