@@ -161,14 +161,23 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
     assert abs(analytic) > 1e-8
 
 
-def test_the_alignment_term_adds_the_gradient_of_its_misalignment_to_phis() -> None:
+@pytest.mark.parametrize("target", ["all", "class_matched", "class_matched_unshifted"])
+def test_the_alignment_term_adds_the_gradient_of_its_misalignment_to_phis(target: str) -> None:
     """train.align_loss: φ's gradient is the paper's plus w × ∇φ of the mean over tasks of
-    1 − cos(∇θ L_ada, ∇θ L_det(f₀)) (checked by finite differences); θ's is unchanged."""
+    1 − cos(∇θ L_ada, ∇θ L_det(f₀)) (checked by finite differences); θ's is unchanged.
+    ``train.align_target=class_matched``: the same against the gradient of L_det's class term
+    on the matched queries alone, which differs from the whole loss's; ``_unshifted``: both
+    without their component along the label-free direction that raises every score."""
     w = 0.7
     plain, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
                                 "detector.box_refine=false", dtype=torch.float64)
     aligned, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", f"train.align_loss={w}",
-                             "detector.box_refine=false", dtype=torch.float64)
+                             f"train.align_target={target}", "detector.box_refine=false",
+                             dtype=torch.float64)
+    if target != "all":  # the box head starts at zero: move it so that boxes follow θ
+        with torch.no_grad():
+            plain.detector.head.bbox_embed.layers[-1].weight.normal_(
+                0, 0.3, generator=torch.Generator().manual_seed(5))
     train_supervisor_a_little(plain, frames)
     aligned.load_state_dict(plain.state_dict())
     grads = {}
@@ -189,14 +198,23 @@ def test_the_alignment_term_adds_the_gradient_of_its_misalignment_to_phis() -> N
     g = torch.Generator().manual_seed(4)
     direction = [torch.randn(p.shape, generator=g, dtype=p.dtype) for p in phi]
     analytic = sum((e * d).sum() for e, d in zip(extra, direction, strict=True)).item()
-    g_det = aligned.detection_gradients(frames)
+    g_det = aligned.detection_gradients(frames, target.removesuffix("_unshifted"))
+    if target != "all":  # a different direction from the whole loss's gradient
+        cos = aligned.gradient_cosine(g_det, aligned.detection_gradients(frames))
+        assert cos.max().item() < 0.9
+    seen = lambda g: g  # noqa: E731
+    if target.endswith("_unshifted"):
+        shift = aligned.score_shift_gradients(frames)
+        seen = lambda g: aligned.project_out(g, shift)  # noqa: E731
+        g_det = seen(g_det)
+        assert aligned.gradient_cosine(g_det, shift).abs().max().item() < 1e-9
 
     def misalignment(sign: float, eps: float = 1e-6) -> float:
         with torch.no_grad():
             for p, d in zip(phi, direction, strict=True):
                 p += sign * eps * d
         theta = {k: v.detach() for k, v in aligned.theta().items()}
-        cos = aligned.gradient_cosine(aligned.inner_gradients(theta, frames, False), g_det)
+        cos = aligned.gradient_cosine(seen(aligned.inner_gradients(theta, frames, False)), g_det)
         with torch.no_grad():
             for p, d in zip(phi, direction, strict=True):
                 p -= sign * eps * d
@@ -227,11 +245,37 @@ def test_training_phi_on_the_alignment_term_turns_the_learned_gradient_to_the_tr
     assert after.min().item() > 0.7 and (after - before).min().item() > 0.5, (before, after)
 
 
+def test_the_score_shift_direction_raises_every_top_score_and_reads_no_label() -> None:
+    """score_shift_gradients: a small step against it raises the sum of frame 0's top class
+    scores of every task; it is the same without labels and under an evaluator's no_grad."""
+    from interactron.methods.base import first_frame, frame
+
+    method, frames = tiny_method("interactron-rand")
+    g = method.score_shift_gradients(frames)
+    unlabelled = TaskFrames(frames.memory, frames.ref, [], moves=frames.moves)  # as the agent
+    with torch.no_grad():
+        same = method.score_shift_gradients(unlabelled)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+
+    def top_scores(params):
+        with torch.no_grad():
+            out = frame(method.decode(params, first_frame(frames), per_task=True), 0)
+            return sum(o["logits"].sigmoid().amax(-1).sum(-1) for o in [out, *out["aux"]])
+
+    before = top_scores({k: v.expand(B, *v.shape) for k, v in theta.items()})
+    after = top_scores({k: theta[k] - 1e-3 * g[k] for k in theta})
+    assert (after > before).all(), (before, after)
+    for k in g:
+        torch.testing.assert_close(g[k], same[k])
+
+
 def test_the_alignment_term_needs_second_order() -> None:
     from interactron.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"keep train\.second_order=true"):
         smoke_config("train.align_loss=1", "train.second_order=false")
+    with pytest.raises(ConfigError, match=r"set train\.align_loss > 0"):
+        smoke_config("train.align_target=class_matched")
 
 
 def test_first_order_drops_the_second_order_term() -> None:

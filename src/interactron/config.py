@@ -171,6 +171,11 @@ class TrainConfig:
     # mean over tasks of 1 − cos(∇θ L_ada^φ(θ, Fᵢ), ∇θ L_det(θ, f₀)), which points the learned
     # loss's step where the true frame-0 gradient points (IFGA as a training signal, scale-
     # free); 0 = none (paper: IFGA only ranks trajectories for the policy)
+    align_target: Literal["all", "class_matched", "class_matched_unshifted"] = "all"  # the
+    # frame-0 gradient align_loss points at: of all of L_det, or of its class term on the
+    # queries matched to a box alone (where one true step's AP50 lies: benchmarks/
+    # gradient_alignment.py --parts); _unshifted: both gradients without their component
+    # along the label-free direction that raises every score (which AP barely notices)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
@@ -561,6 +566,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (t.align_loss >= 0, "train.align_loss must be >= 0"),
         (t.align_loss == 0 or t.second_order,
          "train.align_loss trains φ through the inner gradient: keep train.second_order=true "
+         "with it"),
+        (t.align_target == "all" or t.align_loss > 0,
+         "train.align_target chooses what train.align_loss aligns to: set train.align_loss > 0 "
          "with it"),
     ]
 

@@ -44,7 +44,8 @@ ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
          "train.scenes": 0, "train.tasks": 0, "adapt.view_prior": 0.0,
          "train.supervisor_init": "", "train.first_order_steps": 0,
          "supervisor.pose_tokens": False, "train.multi_step_loss": 0,
-         "train.extra_stores": [], "train.align_loss": 0.0}
+         "train.extra_stores": [], "train.align_loss": 0.0,
+         "train.align_target": "all"}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")

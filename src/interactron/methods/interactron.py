@@ -225,8 +225,14 @@ class Interactron(SupervisorMethod):
         logs: dict[str, float] = {}
         g_det = None  # ∇θ L_det(θ, f₀), computed once where the alignment term or IFGA needs it
         if self.cfg.train.align_loss > 0:  # a named option: φ also points g_ada at ∇θ L_det(f₀)
-            g_det = self.detection_gradients(frames)
-            misalign = 1 - self.gradient_cosine(g_ada, g_det)
+            part = self.cfg.train.align_target  # or at the gradient of one part of L_det(f₀)
+            g_align = self.detection_gradients(frames, part.removesuffix("_unshifted"))
+            g_det = g_align if part == "all" else None
+            g_ada_seen = g_ada
+            if part.endswith("_unshifted"):  # both without the shift of every score
+                shift = self.score_shift_gradients(frames)
+                g_ada_seen, g_align = (self.project_out(g, shift) for g in (g_ada, g_align))
+            misalign = 1 - self.gradient_cosine(g_ada_seen, g_align)
             loss_phi = loss_phi + self.cfg.train.align_loss * misalign.sum() / total(
                 float(len(misalign)))
             logs["align_cosine"] = 1 - total(misalign.sum().item()) / total(float(len(misalign)))
@@ -271,16 +277,38 @@ class Interactron(SupervisorMethod):
                 "inner_gain": unadapted - loss, **logs}
 
     # --- IFGA, the exploration table, P_exp and the policy loss ----------------------------
-    def detection_gradients(self, frames: TaskFrames) -> Params:
-        """∇θ L_det(θ, [f₀]) of every task (leading dim B), from frame 0's labels."""
+    def detection_gradients(self, frames: TaskFrames, part: str = "all") -> Params:
+        """∇θ L_det(θ, [f₀]) of every task (leading dim B), from frame 0's labels; ``part``
+        (a key of :meth:`SetCriterion.weighted_terms`): of that part of L_det alone."""
         theta = {k: v.detach().expand(len(frames.targets), *v.shape).clone().requires_grad_()
                  for k, v in self.theta().items()}
         out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
-        losses = [self.detection_loss(task_slice(out, i), [f[0]]) for i, f in
-                  enumerate(frames.targets)]
+        losses = [self.detection_loss(task_slice(out, i), [f[0]]) if part == "all" else
+                  self.criterion.weighted_terms(task_slice(out, i), [f[0]])[part]
+                  for i, f in enumerate(frames.targets)]
         grads = torch.autograd.grad(sum(losses), list(theta.values()), allow_unused=True)
         return {k: torch.zeros_like(v) if g is None else g
                 for (k, v), g in zip(theta.items(), grads, strict=True)}
+
+    def score_shift_gradients(self, frames: TaskFrames) -> Params:
+        """∇θ of minus the sum of every frame-0 query's top class score over the decoder layers,
+        per task (leading dim B): a direction that reads no label, along which a step raises
+        every score (and leaves a ranking metric such as AP nearly unchanged)."""
+        with torch.enable_grad():  # also under an evaluator's no_grad
+            theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone()
+                     .requires_grad_() for k, v in self.theta().items()}
+            out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
+            up = -sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
+            grads = torch.autograd.grad(up, list(theta.values()), allow_unused=True)
+        return {k: torch.zeros_like(v) if g is None else g
+                for (k, v), g in zip(theta.items(), grads, strict=True)}
+
+    @staticmethod
+    def project_out(a: Params, d: Params) -> Params:
+        """aᵢ without its component along dᵢ, per task (leading dim B); differentiable in a."""
+        dot = sum((a[k] * d[k]).flatten(1).sum(1) for k in d)
+        c = dot / sum(d[k].pow(2).flatten(1).sum(1) for k in d).clamp_min(1e-24)
+        return {k: a[k] - c.view(-1, *[1] * (d[k].dim() - 1)) * d[k] for k in d}
 
     @staticmethod
     def gradient_cosine(a: Params, b: Params) -> Tensor:
