@@ -4,6 +4,7 @@
         [--split test] [--tasks 200]
     python benchmarks/gradient_alignment.py --run RUN [RUN ...] --decompose [--store S]
     python benchmarks/gradient_alignment.py --curve COS:RATIO [...] [--store S] [--alpha A]
+    python benchmarks/gradient_alignment.py --parts [--run RUN ...] [--store S] [--alpha A]
 
 For each task (its trajectory drawn as the evaluator draws it), the cosine between the
 learned loss's θ-gradient ∇θ L_ada^φ(θ, F) and the true frame-0 gradient ∇θ L_det(θ, f₀)
@@ -20,7 +21,12 @@ direction; 0, a step orthogonal to it.
 and the rest, and scores each alone (AP50 on frame 0, as the evaluator scores it).
 ``--curve`` steps the frozen detector along made gradients of a given cosine with the true one
 and norm ratio to it, their error a random orthogonal direction: what that alignment would be
-worth if the error were unstructured. Both read frame 0's labels: they are diagnostics.
+worth if the error were unstructured. ``--decompose --only PREFIX`` adds the learned step on
+those θ tensors alone and on the rest; ``--decompose --common N``, its part along its own mean
+over N training tasks and the rest. ``--parts`` splits frame 0's loss into the class term of
+the queries matched to a box, that of the others and the box terms, steps the frozen detector
+along each part's true gradient alone, and gives each run's cosine with each part. All read
+frame 0's labels: they are diagnostics.
 """
 
 from __future__ import annotations
@@ -130,11 +136,127 @@ def cosine_curve(detector: str, store: Store, alpha: float, points: list[tuple[f
               f"{interval_text(gain['AP50'])}")
 
 
-def decompose(run: str, store: Store, detector: str) -> None:
+PARTS = ("class_matched", "class_unmatched", "boxes")  # SetCriterion.weighted_terms's
+
+
+def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
+    """Per part of frame 0's loss (the class term of the queries matched to a box, of the
+    others, and the box terms; they add up to L_det): ∇θ of that part of each task's (B, ...).
+    Besides, ``scores_up``: ∇θ of minus the sum of every query's top class score, over the
+    decoder layers, a direction that reads no label (a step along it raises every score)."""
+    from interactron.methods.base import first_frame, frame, task_slice
+
+    b = len(frames.targets)
+    p = {k: v.detach().expand(b, *v.shape).clone().requires_grad_() for k, v in theta.items()}
+    with torch.enable_grad():
+        out = frame(model.decode(p, first_frame(frames), per_task=True), 0)
+        losses = [model.criterion.weighted_terms(task_slice(out, i), [t[0]])
+                  for i, t in enumerate(frames.targets)]
+        up = -sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
+        grads = {}
+        for name in (*PARTS, "scores_up"):
+            total = up if name == "scores_up" else sum(x[name] for x in losses)
+            g = torch.autograd.grad(total, list(p.values()), retain_graph=True,
+                                    allow_unused=True)
+            grads[name] = {k: torch.zeros_like(v) if d is None else d
+                           for (k, v), d in zip(p.items(), g, strict=True)}
+    return grads
+
+
+def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int) -> None:
+    """``--parts``: which part of frame 0's loss holds the AP50 headroom (the frozen detector
+    stepped along each part's true gradient alone), and which part each run's learned step
+    follows (its cosine with each part's gradient, at the run's own θ)."""
+    import json
+
+    from interactron.headroom import frame0_results, scored
+    from interactron.metrics import open_checkpoint
+    from interactron.stats import Matches, interval_text, paired_bootstrap
+
+    method, store, cache = open_checkpoint(detector, store, other_scenes=True)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    gt = json.loads(store.coco_path("test_frame0").read_text())
+    base = scored(frame0_results(method, cache, lambda f: (theta, False)), store)
+    print(f"{store.root.name}: frozen detector AP50 {base['AP50']:.3f}; one step of α {alpha} "
+          "along the true gradient of one part of frame 0's loss:")
+    # and ±scores_up scaled to each task's true-gradient norm: what a shift of every score,
+    # which reads no label, does to AP50 at the size of the oracle's step
+    for name in (*PARTS, "all", "+scores_up", "-scores_up"):
+        def stepped(frames, name=name):
+            g = part_gradients(method, theta, frames)
+            full = {k: sum(g[n][k] for n in PARTS) for k in theta}
+            if name.endswith("scores_up"):
+                d = g["scores_up"]
+                norm = lambda x: sum(x[k].pow(2).flatten(1).sum(1) for k in x).sqrt()  # noqa: E731
+                scale = (float(name[0] + "1") * norm(full) / norm(d).clamp_min(1e-12))
+                g = {k: scale.view(-1, *[1] * (d[k].dim() - 1)) * d[k] for k in d}
+            else:
+                g = g[name] if name != "all" else full
+            b = len(frames.targets)
+            return {k: v.expand(b, *v.shape) - alpha * g[k] for k, v in theta.items()}, True
+        r = scored(frame0_results(method, cache, stepped), store)
+        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        print(f"  {name:16s} AP50 {r['AP50']:.3f}, gain {interval_text(gain['AP50'])}",
+              flush=True)
+    for run in runs:
+        model = load_method(run)
+        model.eval()
+        rcache = build_cache(model.detector, detector_of(run), store, "test",
+                             model.cfg.train.feature_dtype, progress=False)
+        theta = {k: v.detach() for k, v in model.theta().items()}
+        cos: dict[str, list] = {n: [] for n in (*PARTS, "all", "scores_up")}
+        truth: dict[str, list] = {n: [] for n in (*PARTS, "all")}  # each part's with scores_up
+        ids = list(range(min(tasks, rcache.num_tasks)))
+        for start in range(0, len(ids), 16):
+            chunk = ids[start:start + 16]
+            with torch.no_grad():
+                states = [model.rollout(rcache, t, trajectory_rng(model.cfg.seed, t))
+                          for t in chunk]
+            frames = rcache.gather(chunk, states)
+            g_ada = model.inner_gradients(theta, frames, create_graph=False)
+            g = part_gradients(model, theta, frames)
+            g["all"] = {k: sum(g[n][k] for n in PARTS) for k in theta}
+            for name in cos:
+                cos[name].append(model.gradient_cosine(g_ada, g[name]).detach())
+            for name in truth:
+                truth[name].append(model.gradient_cosine(g[name], g["scores_up"]).detach())
+        print(f"{Path(run).name:28s} {store.root.name} ({len(ids)} tasks): cosine of the "
+              "learned gradient with " + ", ".join(
+                  f"{n}: {interval(torch.cat(v).numpy())}" for n, v in cos.items())
+              + "; cosine of each true part with scores_up: " + ", ".join(
+                  f"{n}: {interval(torch.cat(v).numpy())}" for n, v in truth.items()),
+              flush=True)
+
+
+def mean_learned_gradient(model, run: str, tasks: int, batch: int = 16) -> dict:
+    """The learned loss's θ-gradient averaged over the first ``tasks`` of the run's own
+    training tasks (trajectories drawn as the evaluator draws them): its task-independent
+    part, which reads no label."""
+    store = Store(model.cfg.store)
+    cache = build_cache(model.detector, detector_of(run), store, "train",
+                        model.cfg.train.feature_dtype, progress=False)
+    theta = {k: v.detach() for k, v in model.theta().items()}
+    total, ids = None, list(range(min(tasks, cache.num_tasks)))
+    for start in range(0, len(ids), batch):
+        chunk = ids[start:start + batch]
+        with torch.no_grad():
+            states = [model.rollout(cache, t, trajectory_rng(model.cfg.seed, t)) for t in chunk]
+        g = model.inner_gradients(theta, cache.gather(chunk, states), create_graph=False)
+        s = {k: v.sum(0) for k, v in g.items()}
+        total = s if total is None else {k: total[k] + s[k] for k in s}
+    return {k: v / len(ids) for k, v in total.items()}
+
+
+def decompose(run: str, store: Store, detector: str, only: str = "", common: int = 0,
+              shift: bool = False) -> None:
     """``--decompose``: the run's AP50 gain over the frozen detector after its learned step,
     after that step's component along each task's true frame-0 gradient alone, and after the
     rest alone (each with its paired-bootstrap 95 % interval over tasks): whether what the
-    learned step gets wrong is harmless noise or undoes what it gets right."""
+    learned step gets wrong is harmless noise or undoes what it gets right. With ``only``
+    (a θ name prefix), also the learned step on those tensors alone and on all the others.
+    With ``common`` = N, also its part along the mean learned gradient of N training tasks
+    (what every task's step shares) and the rest (what is particular to the task). With
+    ``shift``, its part along the label-free direction that raises every score and the rest."""
     import json
 
     from interactron.metrics import evaluate_method, open_checkpoint
@@ -145,11 +267,27 @@ def decompose(run: str, store: Store, detector: str) -> None:
     gt = json.loads(store.coco_path("test_frame0").read_text())
     base = evaluate_method(frozen, frozen_cache, store, "test", 0, with_results=True)
     learned, part = model.inner_gradients, {"name": "learned step"}
+    mean = mean_learned_gradient(model, run, common) if common else {}
 
     def split(theta, frames, create_graph, per_task=False):
         g = learned(theta, frames, create_graph, per_task)
         if part["name"] == "learned step":
             return g
+        if part["name"].startswith("score shift") or part["name"].startswith("without"):
+            shift = model.score_shift_gradients(frames)
+            rest = model.project_out(g, shift)
+            return rest if part["name"].startswith("without") else {k: g[k] - rest[k]
+                                                                    for k in g}
+        if part["name"].startswith(("shared", "particular")):
+            dot = sum((g[k] * mean[k]).flatten(1).sum(1) for k in g)
+            c = dot / sum(mean[k].pow(2).sum() for k in g).clamp_min(1e-24)
+            shared = {k: c.view(-1, *[1] * mean[k].dim()) * mean[k] for k in g}
+            return shared if part["name"].startswith("shared") else {k: g[k] - shared[k]
+                                                                     for k in g}
+        if part["name"].startswith("learned step on"):  # keep one group of tensors
+            inside = part["name"].endswith("alone")
+            return {k: v if k.startswith(only) == inside else torch.zeros_like(v)
+                    for k, v in g.items()}
         with torch.enable_grad():
             t = model.detection_gradients(frames)
         dot = sum((g[k] * t[k]).flatten(1).sum(1) for k in t)
@@ -158,11 +296,18 @@ def decompose(run: str, store: Store, detector: str) -> None:
         return along if part["name"].startswith("along") else {k: g[k] - along[k] for k in t}
 
     model.inner_gradients = split  # type: ignore[method-assign]
-    for name in ("learned step", "along the true gradient", "orthogonal to it"):
+    names = ["learned step", "along the true gradient", "orthogonal to it"]
+    if only:
+        names += [f"learned step on {only}* alone", "learned step on the rest"]
+    if common:
+        names += ["shared: along the training mean", "particular: the rest"]
+    if shift:
+        names += ["score shift: along raising every score", "without the score shift"]
+    for name in names:
         part["name"] = name
         r = evaluate_method(model, cache, store, "test", model.cfg.seed, with_results=True)
         gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
-        print(f"{Path(run).name:28s} {store.root.name}: {name:24s} AP50 {r['AP50']:.3f}, "
+        print(f"{Path(run).name:28s} {store.root.name}: {name:36s} AP50 {r['AP50']:.3f}, "
               f"gain {interval_text(gain['AP50'])}", flush=True)
 
 
@@ -183,11 +328,22 @@ def main() -> None:
     ap.add_argument("--decompose", action="store_true",
                     help="instead: each run's AP50 gain after its learned step, after the "
                          "step's component along the true gradient, and after the rest")
+    ap.add_argument("--parts", action="store_true",
+                    help="instead: the AP50 of a step along each part of frame 0's true "
+                         "gradient (matched queries' class term, the others', boxes), and "
+                         "each run's cosine with each part")
     ap.add_argument("--detector", default="checkpoints/cpu/detector",
                     help="the frozen detector (gains are over it; --curve steps it)")
     ap.add_argument("--alpha", type=float, default=0.03, help="--curve's step size")
     ap.add_argument("--only", default="", metavar="PREFIX",
-                    help="--curve moves the θ tensors of this name prefix alone")
+                    help="--curve moves the θ tensors of this name prefix alone; "
+                         "--decompose adds the learned step on them alone and on the rest")
+    ap.add_argument("--common", type=int, default=0, metavar="N",
+                    help="--decompose adds the step's part along its mean over N training "
+                         "tasks and the rest")
+    ap.add_argument("--shift", action="store_true",
+                    help="--decompose adds the step's part along the label-free direction that "
+                         "raises every score, and the rest")
     ap.add_argument("--store", default=None, help="store (default: each run's own)")
     ap.add_argument("--split", default="test", choices=("train", "test"))
     ap.add_argument("--tasks", type=int, default=200, help="the first N tasks of the split")
@@ -198,11 +354,16 @@ def main() -> None:
         cosine_curve(args.detector, Store(args.store or "data/cpu_val"), args.alpha, points,
                      args.only)
         return
+    if args.parts:
+        parts(args.detector, args.run, Store(args.store or "data/cpu_val"), args.alpha,
+              args.tasks)
+        return
     if not args.run:
         ap.error("give --run RUN ... (or --curve)")
     if args.decompose:
         for run in args.run:
-            decompose(run, Store(args.store or "data/cpu_val"), args.detector)
+            decompose(run, Store(args.store or "data/cpu_val"), args.detector, args.only,
+                      args.common, args.shift)
         return
     for run in args.run:
         model = load_method(run)
