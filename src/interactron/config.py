@@ -175,7 +175,7 @@ class TrainConfig:
     # frame-0 gradient align_loss points at: of all of L_det, or of its class term on the
     # queries matched to a box alone (where one true step's AP50 lies: benchmarks/
     # gradient_alignment.py --parts); _unshifted: both gradients without their component
-    # along the label-free direction that raises every score (which AP barely notices)
+    # along the label-free direction that raises every score (a shortcut φ finds otherwise)
     theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
     # random frame of the trajectory (the authors' code)
     phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)

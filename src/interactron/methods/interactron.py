@@ -291,9 +291,9 @@ class Interactron(SupervisorMethod):
                 for (k, v), g in zip(theta.items(), grads, strict=True)}
 
     def score_shift_gradients(self, frames: TaskFrames) -> Params:
-        """∇θ of minus the sum of every frame-0 query's top class score over the decoder layers,
-        per task (leading dim B): a direction that reads no label, along which a step raises
-        every score (and leaves a ranking metric such as AP nearly unchanged)."""
+        """∇θ of minus the sum of every frame-0 query's top class score (sigmoid, as the focal
+        head scores) over the decoder layers, per task (leading dim B): a direction that reads
+        no label, along which a step raises every score."""
         with torch.enable_grad():  # also under an evaluator's no_grad
             theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone()
                      .requires_grad_() for k, v in self.theta().items()}
