@@ -145,6 +145,7 @@ def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
     Besides, ``scores_up``: ∇θ of minus the sum of every query's top class score, over the
     decoder layers, a direction that reads no label (a step along it raises every score)."""
     from interactron.methods.base import first_frame, frame, task_slice
+    from interactron.methods.interactron import top_scores
 
     b = len(frames.targets)
     p = {k: v.detach().expand(b, *v.shape).clone().requires_grad_() for k, v in theta.items()}
@@ -152,7 +153,7 @@ def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
         out = frame(model.decode(p, first_frame(frames), per_task=True), 0)
         losses = [model.criterion.weighted_terms(task_slice(out, i), [t[0]])
                   for i, t in enumerate(frames.targets)]
-        up = -sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
+        up = -top_scores(out)
         grads = {}
         for name in (*PARTS, "scores_up"):
             total = up if name == "scores_up" else sum(x[name] for x in losses)
@@ -273,27 +274,20 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
         g = learned(theta, frames, create_graph, per_task)
         if part["name"] == "learned step":
             return g
-        if part["name"].startswith("score shift") or part["name"].startswith("without"):
-            shift = model.score_shift_gradients(frames)
-            rest = model.project_out(g, shift)
-            return rest if part["name"].startswith("without") else {k: g[k] - rest[k]
-                                                                    for k in g}
-        if part["name"].startswith(("shared", "particular")):
-            dot = sum((g[k] * mean[k]).flatten(1).sum(1) for k in g)
-            c = dot / sum(mean[k].pow(2).sum() for k in g).clamp_min(1e-24)
-            shared = {k: c.view(-1, *[1] * mean[k].dim()) * mean[k] for k in g}
-            return shared if part["name"].startswith("shared") else {k: g[k] - shared[k]
-                                                                     for k in g}
         if part["name"].startswith("learned step on"):  # keep one group of tensors
             inside = part["name"].endswith("alone")
             return {k: v if k.startswith(only) == inside else torch.zeros_like(v)
                     for k, v in g.items()}
-        with torch.enable_grad():
-            t = model.detection_gradients(frames)
-        dot = sum((g[k] * t[k]).flatten(1).sum(1) for k in t)
-        c = dot / sum(t[k].pow(2).flatten(1).sum(1) for k in t).clamp_min(1e-24)
-        along = {k: c.view(-1, *[1] * (t[k].dim() - 1)) * t[k] for k in t}
-        return along if part["name"].startswith("along") else {k: g[k] - along[k] for k in t}
+        # the rest: g split into its component along a direction d of each task and the rest
+        if part["name"].startswith(("score shift", "without")):
+            d, first = model.score_shift_gradients(frames), "score shift"
+        elif part["name"].startswith(("shared", "particular")):
+            d, first = {k: mean[k].expand_as(g[k]) for k in g}, "shared"
+        else:
+            with torch.enable_grad():
+                d, first = model.detection_gradients(frames), "along"
+        rest = model.project_out(g, d)
+        return {k: g[k] - rest[k] for k in g} if part["name"].startswith(first) else rest
 
     model.inner_gradients = split  # type: ignore[method-assign]
     names = ["learned step", "along the true gradient", "orthogonal to it"]

@@ -42,6 +42,12 @@ from interactron.models.detr.detector import Detector
 EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
 
 
+def top_scores(out: dict[str, Any]) -> Tensor:
+    """The sum of every query's top class score (sigmoid, as the focal head scores) over the
+    decoder layers of one frame's outputs (auxiliary layers included)."""
+    return sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
+
+
 class Interactron(SupervisorMethod):
     """The learned loss adapts θ at test time; the learned policy picks the trajectory."""
 
@@ -298,8 +304,8 @@ class Interactron(SupervisorMethod):
             theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone()
                      .requires_grad_() for k, v in self.theta().items()}
             out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
-            up = -sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
-            grads = torch.autograd.grad(up, list(theta.values()), allow_unused=True)
+            grads = torch.autograd.grad(-top_scores(out), list(theta.values()),
+                                        allow_unused=True)
         return {k: torch.zeros_like(v) if g is None else g
                 for (k, v), g in zip(theta.items(), grads, strict=True)}
 
