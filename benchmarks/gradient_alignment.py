@@ -170,7 +170,7 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
     follows (its cosine with each part's gradient, at the run's own θ)."""
     import json
 
-    from interactron.headroom import frame0_results, scored
+    from interactron.headroom import frame0_results, frame0_results_each, scored
     from interactron.metrics import open_checkpoint
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
@@ -182,20 +182,23 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
           "along the true gradient of one part of frame 0's loss:")
     # and ±scores_up scaled to each task's true-gradient norm: what a shift of every score,
     # which reads no label, does to AP50 at the size of the oracle's step
-    for name in (*PARTS, "all", "+scores_up", "-scores_up"):
-        def stepped(frames, name=name):
-            g = part_gradients(method, theta, frames)
-            full = {k: sum(g[n][k] for n in PARTS) for k in theta}
-            if name.endswith("scores_up"):
-                d = g["scores_up"]
-                norm = lambda x: sum(x[k].pow(2).flatten(1).sum(1) for k in x).sqrt()  # noqa: E731
-                scale = (float(name[0] + "1") * norm(full) / norm(d).clamp_min(1e-12))
-                g = {k: scale.view(-1, *[1] * (d[k].dim() - 1)) * d[k] for k in d}
-            else:
-                g = g[name] if name != "all" else full
-            b = len(frames.targets)
-            return {k: v.expand(b, *v.shape) - alpha * g[k] for k, v in theta.items()}, True
-        r = scored(frame0_results(method, cache, stepped), store)
+    rows = (*PARTS, "all", "+scores_up", "-scores_up")
+
+    def stepped(frames):
+        g = part_gradients(method, theta, frames)
+        g["all"] = {k: sum(g[n][k] for n in PARTS) for k in theta}
+        norm = lambda x: sum(x[k].pow(2).flatten(1).sum(1) for k in x).sqrt()  # noqa: E731
+        scale = norm(g["all"]) / norm(g["scores_up"]).clamp_min(1e-12)
+        d = g.pop("scores_up")
+        up = {k: scale.view(-1, *[1] * (d[k].dim() - 1)) * d[k] for k in d}
+        g["+scores_up"], g["-scores_up"] = up, {k: -v for k, v in up.items()}
+        b = len(frames.targets)
+        return {name: ({k: v.expand(b, *v.shape) - alpha * g[name][k]
+                        for k, v in theta.items()}, True) for name in rows}
+
+    results = frame0_results_each(method, cache, stepped)
+    for name in rows:
+        r = scored(results[name], store)
         gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
         print(f"  {name:16s} AP50 {r['AP50']:.3f}, gain {interval_text(gain['AP50'])}",
               flush=True)

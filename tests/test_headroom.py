@@ -50,6 +50,23 @@ def test_the_oracle_step_descends_every_tasks_own_frame0_loss(smoke_store: Path,
     assert any(not torch.allclose(v[0], v[1]) for v in g.values())
 
 
+def test_frame0_results_each_scores_each_theta_as_alone(smoke_store: Path,
+                                                       smoke_detector: Path) -> None:
+    det, cache = frozen_and_cache(smoke_store, smoke_detector)
+    theta = {k: v.detach() for k, v in det.theta().items()}
+    oracle = hr.oracle_theta(det, 1e-2)
+    both = hr.frame0_results_each(det, cache, lambda f: {"frozen": (theta, False),
+                                                         "oracle": oracle(f)}, batch=2)
+    alone = [hr.frame0_results(det, cache, t, batch=2) for t in ((lambda f: (theta, False)),
+                                                                 oracle)]
+    for name, ref in zip(("frozen", "oracle"), alone, strict=True):
+        got = both[name]
+        assert [r["image_id"] for r in got] == [r["image_id"] for r in ref]
+        assert np.allclose([r["score"] for r in got], [r["score"] for r in ref], atol=1e-6)
+    assert not np.allclose([r["score"] for r in both["frozen"]],  # the two θ differ
+                           [r["score"] for r in both["oracle"]], atol=1e-6)
+
+
 def test_fine_tuning_lowers_the_training_tasks_frame0_loss(smoke_store: Path,
                                                            smoke_detector: Path) -> None:
     det, train_cache = frozen_and_cache(smoke_store, smoke_detector, "train",

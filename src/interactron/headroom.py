@@ -40,14 +40,23 @@ def frame0_results(method: Method, cache: FeatureCache, theta_of: ThetaOf, batch
                    ) -> list[dict[str, Any]]:
     """COCO results of frame 0 of every task of ``cache``, decoded with the θ that
     ``theta_of`` gives each batch (one θ for all, or one per task)."""
-    results = []
+    return frame0_results_each(method, cache, lambda f: {"": theta_of(f)}, batch)[""]
+
+
+def frame0_results_each(method: Method, cache: FeatureCache,
+                        thetas_of: Callable[[TaskFrames], dict[str, tuple[Params, bool]]],
+                        batch: int = 16) -> dict[str, list[dict[str, Any]]]:
+    """:func:`frame0_results` of several θ at once, ``thetas_of`` naming each: one pass
+    over the cache, so that work the θ share (a gradient of each batch) is done once."""
+    results: dict[str, list[dict[str, Any]]] = {}
     for start in range(0, cache.num_tasks, batch):
         tasks = list(range(start, min(cache.num_tasks, start + batch)))
         frames = cache.gather(tasks, [[0]] * len(tasks))
-        params, per_task = theta_of(frames)
-        with torch.no_grad():
-            out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
-        results += to_coco_results(method.detector.detections(out), [t + 1 for t in tasks])
+        for name, (params, per_task) in thetas_of(frames).items():
+            with torch.no_grad():
+                out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
+            results.setdefault(name, []).extend(
+                to_coco_results(method.detector.detections(out), [t + 1 for t in tasks]))
     return results
 
 
