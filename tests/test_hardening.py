@@ -263,11 +263,11 @@ def test_4_a_second_writer_is_refused_naming_the_first(smoke_store: Path, smoke_
 
 def test_4_a_second_builder_of_a_feature_cache_waits_for_the_first(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
-    from interactron.data.features import find_cache
+    from interactron.data.features import cache_lock, find_cache
 
     det = tmp_path / "det"
     shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
-    folder = find_cache(det, Store(smoke_store), "test", "float16").parent
+    folder = cache_lock(find_cache(det, Store(smoke_store), "test", "float16"))
     hold = ("import sys, time; from pathlib import Path; from interactron.locks import "
             "exclusive\nwith exclusive(Path(sys.argv[1]), 'the feature cache'):\n"
             "    (Path(sys.argv[1]) / 'held').touch(); time.sleep(600)")
@@ -283,6 +283,12 @@ def test_4_a_second_builder_of_a_feature_cache_waits_for_the_first(
             wait_for(lambda: f"waiting for pid {holder.pid}" in errors.read_text(),
                      "the second builder to wait")
             assert second.poll() is None and not (tmp_path / "m.json").exists()
+            # while the test split's builder is held, the train split's builds beside it
+            res = cli("cache", "-c", SMOKE, "--detector", det, "--split", "train", "--set",
+                      f"store={smoke_store}")
+            assert res.exit_code == 0, res.output
+            train = find_cache(det, Store(smoke_store), "train", "float16")
+            assert (train / "meta.json").is_file() and second.poll() is None
         finally:
             holder.send_signal(signal.SIGKILL)
             holder.wait()

@@ -300,7 +300,8 @@ def cache(
     store=...`), and for the training split of the stores of train.extra_stores too. A fresh
     cache is left as it is; one that another process is building is waited for; one whose
     build was killed resumes from its last checkpoint (a minute old at most). Caches of
-    different stores build at once in separate commands, one core each.
+    different stores, or of one store's two splits (--split train, --split test), build at
+    once in separate commands, one core each.
     """
     from interactron.train import feature_caches, open_store
 

@@ -248,6 +248,12 @@ def cache_is_fresh(directory: Path, identity: dict[str, Any]) -> bool:
         return True  # FeatureCache names it
 
 
+def cache_lock(directory: Path) -> Path:
+    """The folder whose lock a build of the cache ``directory`` holds: one a split, so that
+    the splits of one store build at once, one core each, and each split has one builder."""
+    return directory.with_name(directory.name + ".lock")
+
+
 def build_cache(detector: Detector, detector_dir: str | Path, store: Store, split: str,
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
                 ) -> FeatureCache:
@@ -257,7 +263,7 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     identity = cache_identity(Path(detector_dir), store, dtype)
     if cache_is_fresh(directory, identity):
         return FeatureCache(directory)
-    with exclusive(directory.parent, "the feature cache", wait=True):
+    with exclusive(cache_lock(directory), "the feature cache", wait=True):
         if cache_is_fresh(directory, identity):  # built by the process waited for
             return FeatureCache(directory)
         return _build(detector, directory, identity, store, split, dtype, batch_size, progress)
