@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -283,31 +283,32 @@ class Interactron(SupervisorMethod):
                 "inner_gain": unadapted - loss, **logs}
 
     # --- IFGA, the exploration table, P_exp and the policy loss ----------------------------
+    def frame0_gradients(self, frames: TaskFrames, loss_of: Callable[[dict], Tensor]
+                         ) -> Params:
+        """∇θ of ``loss_of(frame 0's outputs)`` at θ copied per task (leading dim B), also
+        under an evaluator's no_grad: what the two directions below share."""
+        with torch.enable_grad():
+            theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone()
+                     .requires_grad_() for k, v in self.theta().items()}
+            out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
+            grads = torch.autograd.grad(loss_of(out), list(theta.values()), allow_unused=True)
+        return {k: torch.zeros_like(v) if g is None else g
+                for (k, v), g in zip(theta.items(), grads, strict=True)}
+
     def detection_gradients(self, frames: TaskFrames, part: str = "all") -> Params:
         """∇θ L_det(θ, [f₀]) of every task (leading dim B), from frame 0's labels; ``part``
         (a key of :meth:`SetCriterion.weighted_terms`): of that part of L_det alone."""
-        theta = {k: v.detach().expand(len(frames.targets), *v.shape).clone().requires_grad_()
-                 for k, v in self.theta().items()}
-        out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
-        losses = [self.detection_loss(task_slice(out, i), [f[0]]) if part == "all" else
-                  self.criterion.weighted_terms(task_slice(out, i), [f[0]])[part]
-                  for i, f in enumerate(frames.targets)]
-        grads = torch.autograd.grad(sum(losses), list(theta.values()), allow_unused=True)
-        return {k: torch.zeros_like(v) if g is None else g
-                for (k, v), g in zip(theta.items(), grads, strict=True)}
+        def loss(out: dict) -> Tensor:
+            return sum(self.detection_loss(task_slice(out, i), [f[0]]) if part == "all" else
+                       self.criterion.weighted_terms(task_slice(out, i), [f[0]])[part]
+                       for i, f in enumerate(frames.targets))
+        return self.frame0_gradients(frames, loss)
 
     def score_shift_gradients(self, frames: TaskFrames) -> Params:
         """∇θ of minus the sum of every frame-0 query's top class score (sigmoid, as the focal
         head scores) over the decoder layers, per task (leading dim B): a direction that reads
         no label, along which a step raises every score."""
-        with torch.enable_grad():  # also under an evaluator's no_grad
-            theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone()
-                     .requires_grad_() for k, v in self.theta().items()}
-            out = frame(self.decode(theta, first_frame(frames), per_task=True), 0)
-            grads = torch.autograd.grad(-top_scores(out), list(theta.values()),
-                                        allow_unused=True)
-        return {k: torch.zeros_like(v) if g is None else g
-                for (k, v), g in zip(theta.items(), grads, strict=True)}
+        return self.frame0_gradients(frames, lambda out: -top_scores(out))
 
     @staticmethod
     def project_out(a: Params, d: Params) -> Params:
