@@ -287,8 +287,7 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
         elif part["name"].startswith(("shared", "particular")):
             d, first = {k: mean[k].expand_as(g[k]) for k in g}, "shared"
         else:
-            with torch.enable_grad():
-                d, first = model.detection_gradients(frames), "along"
+            d, first = model.detection_gradients(frames), "along"
         rest = model.project_out(g, d)
         return {k: g[k] - rest[k] for k in g} if part["name"].startswith(first) else rest
 
