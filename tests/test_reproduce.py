@@ -200,3 +200,16 @@ def test_reproduce_refuses_bad_frames_in_one_line(tmp_path: Path, flags: list[st
                                    str(tmp_path / "out"), *flags])
     assert res.exit_code == 2 and says in res.output, res.output
     assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_budget_keeps_the_records_of_stages_run_beside_it(tmp_path: Path) -> None:
+    # two processes' budgets on one study (a stage run by hand beside the study): each save
+    # must keep the other's records, where a save of its own stale copy would drop them
+    a, b = reproduce.Budget(tmp_path), reproduce.Budget(tmp_path)
+    a.run("stage a", "ka", lambda: False, lambda: None, echo=lambda line: None)
+    b.run("stage b", "kb", lambda: False, lambda: None, echo=lambda line: None)
+    a.run("stage c", "kc", lambda: False, lambda: None, echo=lambda line: None)
+    on_disk = read_json(tmp_path / "stages.json", "")
+    assert {n: r["key"] for n, r in on_disk.items()} == {"stage a": "ka", "stage b": "kb",
+                                                         "stage c": "kc"}
+    assert reproduce.Budget(tmp_path).stages["stage b"]["made"] != "before"

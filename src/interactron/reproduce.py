@@ -138,13 +138,18 @@ def run_key(run: Path, method: str, finished: bool = True) -> str | None:
 
 
 class Budget:
-    """``stages.json``: per stage its key, how long it took, and whether this run redid it."""
+    """``stages.json``: per stage its key, how long it took, and whether this run redid it.
+    Each save lays this process's records over the file as it is then, so stages run by hand
+    in other processes beside a study keep theirs."""
 
     def __init__(self, out: Path) -> None:
         self.path = out / "stages.json"
-        self.stages: dict[str, dict[str, Any]] = (read_json(self.path, STAGES_FIX)
-                                                  if self.path.is_file() else {})
+        self.stages: dict[str, dict[str, Any]] = self.read()
         self.now: dict[str, str] = {}  # stage -> "ran" | "cached", this invocation
+        self.mine: set[str] = set()  # the stages whose records this process wrote
+
+    def read(self) -> dict[str, dict[str, Any]]:
+        return read_json(self.path, STAGES_FIX) if self.path.is_file() else {}
 
     def run(self, name: str, key: str, done: Callable[[], bool], work: Callable[[], Any],
             past_seconds: Callable[[], float | None] = lambda: None, echo=print) -> None:
@@ -152,20 +157,22 @@ class Budget:
         if done():
             rec = self.stages.get(name, {})
             if rec.get("key") != key:  # made by an earlier command: adopt it
-                self.stages[name] = {"key": key, "seconds": past_seconds(), "made": "before"}
-                self.save()
+                self.record(name, {"key": key, "seconds": past_seconds(), "made": "before"})
             self.now[name] = "cached"
             echo(f"[cached] {name}")
             return
         echo(f"[run]    {name}")
         t0 = time.perf_counter()
         work()
-        self.stages[name] = {"key": key, "seconds": time.perf_counter() - t0,
-                             "made": time.strftime("%Y-%m-%d %H:%M")}
         self.now[name] = "ran"
-        self.save()
+        self.record(name, {"key": key, "seconds": time.perf_counter() - t0,
+                           "made": time.strftime("%Y-%m-%d %H:%M")})
 
-    def save(self) -> None:
+    def record(self, name: str, rec: dict[str, Any]) -> None:
+        """Write ``name``'s record into ``stages.json``, keeping the other processes' ones."""
+        self.mine.add(name)
+        self.stages[name] = rec
+        self.stages = {**self.read(), **{n: self.stages[n] for n in self.mine}}
         write_json(self.path, self.stages)
 
 
@@ -285,8 +292,7 @@ class Study:
               past: Callable[[], float | None] = lambda: None) -> None:
         self.budget.run(name, key, done, work, past, self.echo)
         if name in self.copied:  # kept with the stage's record: a rerun's report says so too
-            self.budget.stages[name]["copied"] = True
-            self.budget.save()
+            self.budget.record(name, {**self.budget.stages[name], "copied": True})
 
     def add(self, table: str, row: str, metrics: dict[str, Any]) -> None:
         self.rows.setdefault(table, {}).setdefault(row, []).append(metrics)
