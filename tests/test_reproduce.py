@@ -203,9 +203,9 @@ def test_reproduce_refuses_bad_frames_in_one_line(tmp_path: Path, flags: list[st
 
 
 def test_budget_keeps_the_records_of_stages_run_beside_it(tmp_path: Path) -> None:
-    # two processes' budgets on one study (a stage run by hand beside the study): each save
+    # budgets of three processes on one study (a stage run by hand beside the study): each save
     # must keep the other's records, where a save of its own stale copy would drop them
-    a, b = reproduce.Budget(tmp_path), reproduce.Budget(tmp_path)
+    a, b, c = (reproduce.Budget(tmp_path) for _ in range(3))
     a.run("stage a", "ka", lambda: False, lambda: None, echo=lambda line: None)
     b.run("stage b", "kb", lambda: False, lambda: None, echo=lambda line: None)
     a.run("stage c", "kc", lambda: False, lambda: None, echo=lambda line: None)
@@ -213,3 +213,6 @@ def test_budget_keeps_the_records_of_stages_run_beside_it(tmp_path: Path) -> Non
     assert {n: r["key"] for n, r in on_disk.items()} == {"stage a": "ka", "stage b": "kb",
                                                          "stage c": "kc"}
     assert reproduce.Budget(tmp_path).stages["stage b"]["made"] != "before"
+    # a stage another process finished since this budget was read keeps that process's record
+    c.run("stage b", "kb", lambda: True, lambda: None, echo=lambda line: None)
+    assert read_json(tmp_path / "stages.json", "")["stage b"] == on_disk["stage b"]

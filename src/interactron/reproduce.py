@@ -155,6 +155,7 @@ class Budget:
             past_seconds: Callable[[], float | None] = lambda: None, echo=print) -> None:
         """Skip ``work`` when ``done()``; else run it and record its time."""
         if done():
+            self.refresh()  # another process may have recorded it since
             rec = self.stages.get(name, {})
             if rec.get("key") != key:  # made by an earlier command: adopt it
                 self.record(name, {"key": key, "seconds": past_seconds(), "made": "before"})
@@ -172,8 +173,12 @@ class Budget:
         """Write ``name``'s record into ``stages.json``, keeping the other processes' ones."""
         self.mine.add(name)
         self.stages[name] = rec
-        self.stages = {**self.read(), **{n: self.stages[n] for n in self.mine}}
+        self.refresh()
         write_json(self.path, self.stages)
+
+    def refresh(self) -> None:
+        """The records on disk, with this process's own laid over them."""
+        self.stages = {**self.read(), **{n: self.stages[n] for n in self.mine}}
 
 
 def log_seconds(run: Path) -> float | None:
