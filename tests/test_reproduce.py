@@ -204,7 +204,7 @@ def test_reproduce_refuses_bad_frames_in_one_line(tmp_path: Path, flags: list[st
 
 def test_budget_keeps_the_records_of_stages_run_beside_it(tmp_path: Path) -> None:
     # budgets of three processes on one study (a stage run by hand beside the study): each save
-    # must keep the other's records, where a save of its own stale copy would drop them
+    # must keep the others' records, where a save of its own stale copy would drop them
     a, b, c = (reproduce.Budget(tmp_path) for _ in range(3))
     a.run("stage a", "ka", lambda: False, lambda: None, echo=lambda line: None)
     b.run("stage b", "kb", lambda: False, lambda: None, echo=lambda line: None)
