@@ -185,6 +185,29 @@ def test_reproduce_trains_and_scores_every_seed(tmp_path: Path,
                                            "report.md").read_text()
 
 
+def test_reproduce_trains_the_frames_rows_for_every_frames_seed(tmp_path: Path) -> None:
+    """--frames-seeds 2: each row of Table 4 trained and scored for seeds 0 and 1, their
+    gains taken over both, the main rows left at one seed."""
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--ablations", "frames",
+                                   "--frames-seeds", "2", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    results = json.loads((out / "report" / "results.json").read_text())
+    assert {row: s["seeds"] for row, s in results["summary"]["frames"].items()} == {
+        **{f"{m} (3 frames)": 1 for m in ("interactron", "multi-frame")},
+        **{f"{m} ({n} frames, 2 tasks)": 2 for m in ("interactron", "multi-frame")
+           for n in (3, 4)}}
+    for m in ("interactron", "multi-frame"):
+        weights = [(out / "ablations" / "frames4-2tasks" / m / f"seed{s}" /
+                    "model.safetensors").read_bytes() for s in (0, 1)]
+        assert weights[0] != weights[1], m  # two trainings, not one run scored twice
+        assert read_json(out / "ablations" / "frames4-2tasks" / m / "seed1" / "meta.json",
+                         "")["tasks_trained_on"] == 2
+        assert results["frames_gains"]["test"][f"{m} (4 frames, 2 tasks)"]["seeds"] == 2
+    text = (out / "report" / "report.md").read_text()
+    assert "--frames-seeds 2" in text  # the report's command says how to get it again
+
+
 def test_reproduce_help_names_every_ablation() -> None:
     res = CliRunner().invoke(app, ["reproduce", "--help"], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
@@ -192,8 +215,9 @@ def test_reproduce_help_names_every_ablation() -> None:
     assert all(name in text for name in ABLATIONS), [n for n in ABLATIONS if n not in text]
 
 
-@pytest.mark.parametrize("flags, says", [(["--frames", "3"], "must exceed the preset's 3"),
-                                         (["--frames", "5,x"], "as integers")])
+@pytest.mark.parametrize("flags, says", [
+    (["--frames", "3"], "must exceed the preset's 3"), (["--frames", "5,x"], "as integers"),
+    (["--ablations", "frames", "--frames-tasks", "0", "--frames-seeds", "2"], "--seeds 2")])
 def test_reproduce_refuses_bad_frames_in_one_line(tmp_path: Path, flags: list[str],
                                                   says: str) -> None:
     res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--out",

@@ -635,6 +635,10 @@ def reproduce(
              "whose 1000 would take ~4.8x the main store's tree frames at 7 frames and ~21x "
              "at 9; 0 = all). Below the preset's count, the preset's length is trained again "
              "on the same tasks, for as many steps, to compare with.", min=0)] = None,
+    frames_seeds: Annotated[int, typer.Option(
+        help="Seeds of the frames ablation's rows (0..N-1), apart from --seeds: at 200 tasks "
+             "a cpu seed of its 5- and 9-frame rows trains in about 100 min on one thread.",
+        min=1, max=1000)] = 1,
     overrides: StudySet = None,
 ) -> None:
     """Run the whole study: collect, pretrain, train every method, evaluate, ablate, report.
@@ -658,7 +662,7 @@ def reproduce(
             _fail(f"--frames {frames}: give trajectory lengths as integers, e.g. --frames 7,9")
         study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
                       shipped=shipped, echo=typer.echo, data=data, frames=lengths,
-                      frames_tasks=frames_tasks)
+                      frames_tasks=frames_tasks, frames_seeds=frames_seeds)
         path = study.run()
     typer.echo((path / "report.md").read_text())
     typer.echo(f"wrote {path}")

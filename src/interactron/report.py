@@ -624,7 +624,8 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
             steps=("Longer trajectories", pairs))
         lines += ["## Gains with more frames", "",
                   "Table 4's rows as gains over the frozen detector on the test tasks, with "
-                  "their paired-bootstrap 95 % intervals over tasks (the first seed), then "
+                  "their paired-bootstrap 95 % intervals over tasks (the mean over seeds, "
+                  "every seed scored on the same resample), then "
                   "each method's longer trajectories against its shorter ones trained on the "
                   "same tasks.", "", *frame_lines]
         figures.insert(1, plot_frames(data["frames_gains"]["test"], out / "frames.png").name)

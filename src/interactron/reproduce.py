@@ -240,11 +240,12 @@ class Study:
                  overrides: list[str] | None = None, shipped: bool = True,
                  progress: bool = True, echo: Callable[[str], None] = print,
                  data: Path | None = None, frames: tuple[int, ...] | None = None,
-                 frames_tasks: int | None = None) -> None:
+                 frames_tasks: int | None = None, frames_seeds: int = 1) -> None:
         """``data``: where the stores go (default: ``out``/data), as the preset's store name
-        (``--set store=...`` overrides that); ``frames``, ``frames_tasks``: the frames
-        ablation's trajectory lengths and training tasks (:data:`FRAMES`,
-        :data:`FRAMES_TASKS`)."""
+        (``--set store=...`` overrides that); ``frames``, ``frames_tasks``, ``frames_seeds``:
+        the frames ablation's trajectory lengths, training tasks (:data:`FRAMES`,
+        :data:`FRAMES_TASKS`) and seeds (0..N-1, apart from ``seeds``: its deeper stores cost
+        more a seed than the main rows)."""
         if preset not in PRESETS:
             raise ReproduceError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
         bad = sorted(set(ablations) - set(ABLATIONS))
@@ -269,6 +270,13 @@ class Study:
         if self.frames_tasks < 0:
             raise ReproduceError(f"--frames-tasks {self.frames_tasks}: give a count >= 0 (0 = "
                                  "every training task)")
+        self.frames_seeds = list(range(frames_seeds))
+        if not self.frames_seeds:
+            raise ReproduceError(f"--frames-seeds {frames_seeds}: give a count >= 1")
+        if "frames" in self.ablations and not self.frames_fewer and frames_seeds > seeds:
+            raise ReproduceError(f"--frames-seeds {frames_seeds} with every training task: the "
+                                 f"preset's length is the main rows', so pass --seeds "
+                                 f"{frames_seeds} or fewer --frames-tasks")
         self.budget = Budget(self.out)
         self.rows: dict[str, dict[str, list[dict[str, Any]]]] = {}  # table -> row -> seeds
         # split (test, val, holdout) -> row -> seeds' metrics with their detections
@@ -290,6 +298,8 @@ class Study:
             flags.append(("frames", ",".join(map(str, self.frames))))
         if self.frames_tasks != FRAMES_TASKS[self.preset]:
             flags.append(("frames-tasks", str(self.frames_tasks)))
+        if len(self.frames_seeds) != 1:
+            flags.append(("frames-seeds", str(len(self.frames_seeds))))
         return flags
 
     # --- helpers ---------------------------------------------------------------------------
@@ -556,8 +566,8 @@ class Study:
         n = self.frames_tasks
         return n if 0 < n < self.cfg.collect.n_train_tasks else 0
 
-    def frames_variant(self, frames: int) -> tuple[Config, str]:
-        """The config of the frames ablation's rows of ``frames`` frames (the first seed's)
+    def frames_variant(self, frames: int, seed: int = 0) -> tuple[Config, str]:
+        """The config of the frames ablation's rows of ``frames`` frames and seed ``seed``,
         and their folder under ``ablations/``. Where :attr:`frames_tasks` (N) is below the
         preset's training tasks, the deeper stores hold their first N only (the same tasks,
         see :func:`fewer_tasks`), and the preset's own length is trained on those N too."""
@@ -565,8 +575,8 @@ class Study:
         train = fewer_tasks(cfg, n) if n else {}
         folder = f"frames{frames}" + (f"-{n}tasks" if n else "")
         if frames == cfg.collect.depth + 1:  # the main store, its first n training tasks
-            return variant(cfg, seed=self.seeds[0], train=train), folder
-        return variant(cfg, seed=self.seeds[0], store=f"{cfg.store}-frames{frames}",
+            return variant(cfg, seed=seed, train=train), folder
+        return variant(cfg, seed=seed, store=f"{cfg.store}-frames{frames}",
                        collect={"depth": frames - 1, "n_pretrain_frames": 0,
                                 **({"n_train_tasks": n} if n else {})}, train=train), folder
 
@@ -574,33 +584,39 @@ class Study:
         """Paper Table 4: longer trajectories need deeper trees, in a store of their own
         (:meth:`frames_variant`). With fewer training tasks than the preset's, the preset's
         length is trained again on the same tasks for as many steps, so that the rows
-        compared differ in their frames only. Every row is scored on the test tasks with its
-        detections, for the gains' intervals."""
-        cfg, seed, n = self.cfg, self.seeds[0], self.frames_fewer
+        compared differ in their frames only. Every row is trained for each of
+        :attr:`frames_seeds` and scored on the test tasks with its detections, for the gains'
+        intervals."""
+        cfg, n, count = self.cfg, self.frames_fewer, len(self.frames_seeds)
         base, tag = cfg.collect.depth + 1, f", {n} tasks" if n else ""
         test = self.frames_scenes.setdefault("test", {})
         test["single-frame"] = self.scenes["test"]["single-frame"]
         for method in ("interactron", "multi-frame"):
             row = f"{method} ({base} frames)"
-            self.add("frames", row, self.rows["main"][method][0])
-            test[row] = self.scenes["test"][method][:1]
+            for metrics in self.rows["main"][method][:count]:
+                self.add("frames", row, metrics)
+            test[row] = self.scenes["test"][method][:count]
         for frames in ((base,) if n else ()) + self.frames:
-            cs, folder = self.frames_variant(frames)
             st = self.scene_stores["test"]
             if frames != base:
+                cs, _ = self.frames_variant(frames)
                 st = self.collect(cs, f"collect {frames}-frame trees")
                 self.features(st, f"feature caches, {frames}-frame trees")
             for method in ("multi-frame", "interactron"):
                 row = f"{method} ({frames} frames{tag})"
-                run = self.out / "ablations" / folder / method / f"seed{seed}"
-                self.train(cs, method, run, f"train {row}", digest)
-                metrics = self.evaluation(
-                    f"score {row} seed{seed}", self.out / "evals" / "frames" / slug(row) /
-                    f"seed{seed}.json", self.eval_key("frames", run_key(run, method),
-                                                      store_key(cs), seed, "with results"),
-                    lambda run=run, st=st: self.evaluate(run, st, seed, with_results=True))
-                self.add("frames", row, {k: v for k, v in metrics.items() if k != "results"})
-                test[row] = [metrics]
+                for seed in self.frames_seeds:
+                    cs, folder = self.frames_variant(frames, seed)
+                    run = self.out / "ablations" / folder / method / f"seed{seed}"
+                    self.train(cs, method, run, f"train {row} seed{seed}", digest)
+                    metrics = self.evaluation(
+                        f"score {row} seed{seed}", self.out / "evals" / "frames" / slug(row) /
+                        f"seed{seed}.json", self.eval_key("frames", run_key(run, method),
+                                                          store_key(cs), seed, "with results"),
+                        lambda run=run, st=st, seed=seed: self.evaluate(run, st, seed,
+                                                                        with_results=True))
+                    self.add("frames", row, {k: v for k, v in metrics.items()
+                                             if k != "results"})
+                    test.setdefault(row, []).append(metrics)
 
     def transfer(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
         """Paper Table 2: evaluate in the other appearance domain, next to a detector that
