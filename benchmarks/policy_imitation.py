@@ -26,8 +26,8 @@ from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.methods import load_method
-from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import trajectory_rng
+from interactron.options.reach import reach, task_table, trajectory_counts
 
 
 def main() -> None:

@@ -35,8 +35,8 @@ from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.headroom import reach_interval
 from interactron.methods import load_method
-from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import evaluate_method, trajectory_rng
+from interactron.options.reach import reach, task_table, trajectory_counts
 from interactron.sim.base import ACTION_NAMES, Action
 
 ROOT = Path(__file__).parents[1]

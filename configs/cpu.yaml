@@ -1,6 +1,7 @@
 # CPU preset: the embedded pybullet simulator at 128 px, sized for a 2-core laptop.
 # A full collection (10k pretraining frames, 1000 + 100 tasks with depth-4 trees) takes
 # about 15 minutes on 2 cores; docs/results.md has the measured figures.
+version: 2  # the config layout (interactron migrate upgrades older files)
 seed: 0
 store: data/cpu
 sim:
@@ -90,10 +91,6 @@ train:
   lr_policy: 1.0e-4
   warmup: 50
   grad_clip: 1.0
-  second_order: true
-  theta_frames: first
-  phi_frames: all
-  trajectory_cost: ifga
   explore_per_step: 1
   average_last: 2
   feature_dtype: float16
@@ -105,9 +102,14 @@ train:
 adapt:
   theta: decoder_and_class_head  # see docs/design.md: the box head's curvature caps one step
   alpha: 0.03
-  inner_clip: 0.0
   at_test: true
   repeat_first_frame: false
   pseudo_threshold: 0.5
   pseudo_lr: 0.001
   tent_lr: 0.1
+options:  # departures from the paper's Algorithm 1 (src/interactron/options/): all off here
+  theta_frame: first
+  theta_first_order: false
+  inner_clip: 0.0
+  trajectory_cost: ifga
+  view_prior: 0.0

@@ -1,6 +1,6 @@
-"""The fused attention (models/attention.py) and the fast meta-step built on it: the same
-values as the written-out implementation, derivatives checked numerically, the policy's
-per-episode cache equal to the block-causal pass."""
+"""The fused attention (models/attention.py) and the meta-step built on it: the same values as
+the written-out implementation (tests/reference.py), derivatives checked numerically, the
+policy's per-episode cache equal to the block-causal pass."""
 
 from pathlib import Path
 
@@ -13,6 +13,7 @@ from interactron.data.features import TaskFrames
 from interactron.methods.base import frame
 from interactron.models import attention
 
+from . import reference
 from .test_methods import tiny_method, train_supervisor_a_little
 
 torch.set_num_threads(1)
@@ -83,26 +84,30 @@ def meta_gradients(method, frames):
     return logs, {n: p.grad.clone() for n, p in method.named_parameters() if p.grad is not None}
 
 
-def test_fast_meta_step_equals_todays_and_theta_matches_finite_differences() -> None:
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.05",
+def test_fused_meta_step_equals_the_written_out_one_and_theta_matches_finite_differences(
+        monkeypatch) -> None:
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
                                  "detector.box_refine=false", dtype=torch.float64)
     train_supervisor_a_little(method, frames)
-    with attention.reference():
-        logs_old, old = meta_gradients(method, frames)
     logs_new, new = meta_gradients(method, frames)
+    with monkeypatch.context() as m:
+        m.setattr(method, "inner_gradients",
+                  lambda th, fr, create_graph: reference.inner_gradients(method, th, fr,
+                                                                         create_graph))
+        logs_old, old = meta_gradients(method, frames)
     assert logs_new == pytest.approx(logs_old, rel=1e-12)
     assert old.keys() == new.keys()
     for n, g in new.items():
         if n.startswith("supervisor."):  # φ: the same meta-gradient, to float64 round-off
             torch.testing.assert_close(g, old[n], rtol=1e-8, atol=1e-12)
-    # θ: today's vmap(grad) inner step differs from finite differences by ~1e-4 (relative)
-    # in its second-order term; the fast path's matches them to round-off
+    # θ: the written-out vmap(grad) inner step differs from finite differences by ~1e-4
+    # (relative) in its second-order term; the fused path's matches them to round-off
     theta = method.theta()
     gen = torch.Generator().manual_seed(3)
     direction = {k: torch.randn(v.shape, generator=gen, dtype=v.dtype) for k, v in theta.items()}
 
     def loss_theta(th):
-        th_i = method.inner_step(th, method.inner_gradients(th, frames, create_graph=False))
+        th_i = method.adapt(th, frames, create_graph=False)
         out = method.decode(th_i, frames, per_task=True)
         return method.detection_loss(frame(out, 0), [f[0] for f in frames.targets]).item()
 
@@ -114,43 +119,36 @@ def test_fast_meta_step_equals_todays_and_theta_matches_finite_differences() -> 
     assert analytic == pytest.approx(numeric, rel=1e-7)
 
 
-def test_first_order_inner_step_equals_todays() -> None:
-    method, frames = tiny_method("interactron-rand", "train.alpha=0.05", dtype=torch.float64)
+def test_first_order_inner_step_equals_the_written_out_one() -> None:
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05", dtype=torch.float64)
     theta = {k: v.detach() for k, v in method.theta().items()}
-    with attention.reference():
-        old = method.inner_gradients(theta, frames, create_graph=False)
+    old = reference.inner_gradients(method, theta, frames)
     new = method.inner_gradients(theta, frames, create_graph=False)
     for k in old:
         torch.testing.assert_close(new[k], old[k], rtol=1e-12, atol=1e-14)
 
 
-@pytest.mark.parametrize("poses", [False, True])
-def test_the_policys_episode_cache_equals_the_block_causal_pass(poses: bool) -> None:
-    method, frames = tiny_method("interactron", f"supervisor.pose_tokens={poses}",
-                                 dtype=torch.float64)
+def test_the_policys_episode_cache_equals_the_block_causal_pass() -> None:
+    method, frames = tiny_method("interactron", dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
     with torch.no_grad():  # off the initialisation
         for p in method.supervisor.parameters():
             p.add_(0.1 * torch.randn(p.shape, generator=g, dtype=p.dtype))
     method.eval()
-    one = TaskFrames(frames.memory[:1], frames.ref[:1], [], moves=frames.moves[:1])
+    one = TaskFrames(frames.memory[:1], frames.ref[:1], [])
     for n in range(1, frames.memory.shape[1]):
-        seen = TaskFrames(one.memory[:, :n], one.ref[:, :n], [], moves=one.moves[:, :n])
-        with attention.reference():
-            want = method.policy_logits(seen)[0, -1]
+        seen = TaskFrames(one.memory[:, :n], one.ref[:, :n], [])
+        want = method.policy_logits(seen)[0, -1]
         torch.testing.assert_close(method.episode_policy_logits(seen), want, rtol=1e-10,
                                    atol=1e-12)
         assert method._episode["frames"] == n
     with torch.no_grad():  # a weight changes: the kept keys and values are not used
         method.supervisor.blocks[0].qkv.weight.mul_(1.5)
-    seen = TaskFrames(one.memory[:, :2], one.ref[:, :2], [], moves=one.moves[:, :2])
-    with attention.reference():
-        want = method.policy_logits(seen)[0, -1]
+    seen = TaskFrames(one.memory[:, :2], one.ref[:, :2], [])
+    want = method.policy_logits(seen)[0, -1]
     torch.testing.assert_close(method.episode_policy_logits(seen), want, rtol=1e-10, atol=1e-12)
-    other = TaskFrames(frames.memory[1:, :2], frames.ref[1:, :2], [],  # another episode
-                       moves=frames.moves[1:, :2])
-    with attention.reference():
-        want = method.policy_logits(other)[0, -1]
+    other = TaskFrames(frames.memory[1:, :2], frames.ref[1:, :2], [])  # another episode
+    want = method.policy_logits(other)[0, -1]
     torch.testing.assert_close(method.episode_policy_logits(other), want, rtol=1e-10,
                                atol=1e-12)
 

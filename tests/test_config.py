@@ -103,28 +103,11 @@ def test_the_feature_grid_is_the_detectors() -> None:
         assert feature_grid(cfg) == Detector(cfg.detector, 25, cfg.sim.image_size).grid, name
 
 
-def test_moved_keys_are_read_at_their_new_place(tmp_path: Path) -> None:
-    from interactron.config import MOVED
-
-    old = _write(tmp_path, "extends: " + str(SMOKE) + "\ntrain:\n  alpha: 0.2\n  adapted: "
-                 "decoder_and_heads\n  repeat_first_frame: true\n  epochs: 5\ntest_time:\n"
-                 "  tent_lr: 0.5\n")
-    cfg = load_config(old)
-    assert (cfg.adapt.alpha, cfg.adapt.theta, cfg.adapt.repeat_first_frame,
-            cfg.adapt.tent_lr, cfg.train.epochs) == (0.2, "decoder_and_heads", True, 0.5, 5)
-    assert load_config(SMOKE, ["train.inner_clip=0.01"]).adapt.inner_clip == 0.01
-    assert set(MOVED.values()) <= {f"adapt.{f}" for f in Config().adapt.__dataclass_fields__}
-    with pytest.raises(ConfigError, match=r"both 'train\.alpha' and 'adapt\.alpha' are given"):
-        load_config(_write(tmp_path, "train:\n  alpha: 0.1\nadapt:\n  alpha: 0.2\n"))
-
-
-def test_checkpoints_written_before_the_move_still_load() -> None:
+def test_the_shipped_checkpoints_hold_the_cpu_presets_config() -> None:
     from interactron.checkpoint import SHIPPED, read_checkpoint
 
+    preset = load_config(ROOT / "configs" / "cpu.yaml")
     for method in ("detector", "multi-frame", "interactron-rand", "interactron"):
-        path = SHIPPED / "cpu" / method / "config.yaml"
-        assert "alpha" in path.read_text() and "adapt:" not in path.read_text(), "old layout"
-        cfg = load_config(path)
-        assert cfg.adapt == Config().adapt, method
-        assert dataclasses.replace(cfg.train, detector="runs/cpu/detector") == Config().train
-        assert read_checkpoint(path.parent)[1] == cfg
+        cfg = read_checkpoint(SHIPPED / "cpu" / method)[1]
+        assert dataclasses.replace(cfg, train=dataclasses.replace(
+            cfg.train, detector=preset.train.detector)) == preset, method

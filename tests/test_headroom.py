@@ -14,7 +14,7 @@ from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.methods.reach import trajectory_counts
+from interactron.options.reach import trajectory_counts
 
 
 def frozen_and_cache(store: Path, detector: Path, split: str = "test",

@@ -38,8 +38,7 @@ def tiny_method(name: str, *overrides: str, dtype: torch.dtype = torch.float32):
     targets = [[{"labels": torch.randint(0, 5, (3,), generator=g),
                  "boxes": (torch.rand(3, 4, generator=g, dtype=dtype) * 0.3 + 0.2)}
                 for _ in range(F)] for _ in range(B)]
-    moves = torch.tensor([[-1, 0, 2], [-1, 3, -1]])[:, :F]  # ahead, left; right, blocked
-    return method, TaskFrames(mem, ref, targets, moves=moves)
+    return method, TaskFrames(mem, ref, targets)
 
 
 def train_supervisor_a_little(method, frames, steps: int = 3) -> None:
@@ -74,34 +73,35 @@ def test_no_train_at_test_detects_with_the_unadapted_detector() -> None:
 
 def test_inner_clip_bounds_every_element_of_the_step() -> None:
     free, frames = tiny_method("interactron-rand", "adapt.alpha=1.0", dtype=torch.float64)
-    clipped, _ = tiny_method("interactron-rand", "adapt.alpha=1.0", "adapt.inner_clip=1e-4",
+    clipped, _ = tiny_method("interactron-rand", "adapt.alpha=1.0", "options.inner_clip=1e-4",
                              dtype=torch.float64)
     theta = {k: v.detach() for k, v in free.theta().items()}
     g = free.inner_gradients(theta, frames, create_graph=False)
-    steps = {k: (theta[k] - clipped.inner_step(theta, g)[k]).abs() for k in theta}
+    steps = {k: (theta[k] - clipped.adapt(theta, frames, False, g)[k]).abs() for k in theta}
     assert max(v.max().item() for v in steps.values()) <= 1e-4 * (1 + 1e-9)
-    unclipped = {k: (theta[k] - free.inner_step(theta, g)[k]).abs() for k in theta}
+    unclipped = {k: (theta[k] - free.adapt(theta, frames, False, g)[k]).abs() for k in theta}
     assert max(v.max().item() for v in unclipped.values()) > 1e-3, "the clip must bite"
 
 
-def test_theta_and_phi_frames_pick_the_outer_losses() -> None:
+@pytest.mark.parametrize("option", ["first", "random"])
+def test_theta_frame_picks_the_frame_of_thetas_outer_loss(option: str) -> None:
+    """options.theta_frame=random (the authors' code): θ's outer loss (the logged ``loss``) is
+    L_det of the adapted detector on the frame the step's rng draws; first (paper): frame 0.
+    φ's loss is on every frame either way."""
     from interactron.methods.base import flat, frame
 
-    for option, check in (("train.theta_frames=random", "theta"),
-                          ("train.phi_frames=first", "phi")):
-        method, frames = tiny_method("interactron-rand", "adapt.alpha=0.01", option)
-        theta_i = method.adapt(method.theta(), frames, create_graph=False)
-        out = method.decode(theta_i, frames, per_task=True)
-        rng = np.random.default_rng(5)
-        loss_theta, loss_phi = method.outer_losses(theta_i, frames, rng)
-        if check == "theta":  # the authors' choice: one random frame of the trajectory
-            k = int(np.random.default_rng(5).integers(0, F))
-            want = method.detection_loss(frame(out, k), [f[k] for f in frames.targets])
-            torch.testing.assert_close(loss_theta, want)
-            every = method.detection_loss(flat(out), [f for t in frames.targets for f in t])
-            torch.testing.assert_close(loss_phi, every)
-        else:  # φ's loss on frame 0 only: the same as θ's
-            assert loss_phi is loss_theta
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
+                                 f"options.theta_frame={option}", dtype=torch.float64)
+    logs = method.backward(frames, np.random.default_rng(5))
+    k = int(np.random.default_rng(5).integers(0, F)) if option == "random" else 0
+    assert option == "first" or k != 0, "pick a seed that draws another frame than f0"
+    theta_i = method.adapt(method.theta(), frames, create_graph=False)
+    out = method.decode(theta_i, frames, per_task=True)
+    with torch.no_grad():
+        want = method.detection_loss(frame(out, k), [f[k] for f in frames.targets])
+        every = method.detection_loss(flat(out), [f for t in frames.targets for f in t])
+    assert logs["loss"] == pytest.approx(want.item(), rel=1e-9)
+    assert logs["loss_all_frames"] == pytest.approx(every.item(), rel=1e-9)
 
 
 def test_the_inner_step_changes_theta_only() -> None:
@@ -131,6 +131,8 @@ def test_vmapped_inner_step_equals_a_loop_over_tasks() -> None:
 
 
 def test_meta_gradient_of_phi_matches_finite_differences() -> None:
+    from interactron.methods.base import flat
+
     # box refinement detaches the reference box between decoder layers (a deliberate stop-
     # gradient that finite differences would see through), so it is off here
     method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
@@ -150,7 +152,8 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
             for p, d in zip(phi, direction, strict=True):
                 p += sign * eps * d
         theta_i = method.adapt(method.theta(), frames, create_graph=True)
-        value = method.outer_losses(theta_i, frames, np.random.default_rng(0))[1].item()
+        out = method.decode(theta_i, frames, per_task=True)
+        value = method.detection_loss(flat(out), [f for t in frames.targets for f in t]).item()
         with torch.no_grad():
             for p, d in zip(phi, direction, strict=True):
                 p -= sign * eps * d
@@ -161,126 +164,9 @@ def test_meta_gradient_of_phi_matches_finite_differences() -> None:
     assert abs(analytic) > 1e-8
 
 
-@pytest.mark.parametrize("target", ["all", "class_matched", "class_matched_unshifted"])
-def test_the_alignment_term_adds_the_gradient_of_its_misalignment_to_phis(target: str) -> None:
-    """train.align_loss: φ's gradient is the paper's plus w × ∇φ of the mean over tasks of
-    1 − cos(∇θ L_ada, ∇θ L_det(f₀)) (checked by finite differences); θ's is unchanged.
-    ``train.align_target=class_matched``: the same against the gradient of L_det's class term
-    on the matched queries alone, which differs from the whole loss's; ``_unshifted``: both
-    without their component along the label-free direction that raises every score."""
-    w = 0.7
-    plain, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
-                                "detector.box_refine=false", dtype=torch.float64)
-    aligned, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", f"train.align_loss={w}",
-                             f"train.align_target={target}", "detector.box_refine=false",
-                             dtype=torch.float64)
-    if target != "all":  # the box head starts at zero: move it so that boxes follow θ
-        with torch.no_grad():
-            plain.detector.head.bbox_embed.layers[-1].weight.normal_(
-                0, 0.3, generator=torch.Generator().manual_seed(5))
-    train_supervisor_a_little(plain, frames)
-    aligned.load_state_dict(plain.state_dict())
-    grads = {}
-    for name, m in (("plain", plain), ("aligned", aligned)):
-        for p in m.parameters():
-            p.grad = None
-        logs = m.backward(frames, np.random.default_rng(0))
-        grads[name] = [torch.zeros_like(p) if p.grad is None else p.grad.clone()
-                       for p in [*m.theta().values(), *m.supervisor.parameters()]]
-    assert "align_cosine" in logs and "align_cosine" not in plain.backward(
-        frames, np.random.default_rng(0))
-    n_theta = len(aligned.theta())
-    for a, b in zip(grads["plain"][:n_theta], grads["aligned"][:n_theta], strict=True):
-        torch.testing.assert_close(a, b, rtol=0, atol=0)
-    extra = [b - a for a, b in zip(grads["plain"][n_theta:], grads["aligned"][n_theta:],
-                                   strict=True)]
-    phi = list(aligned.supervisor.parameters())
-    g = torch.Generator().manual_seed(4)
-    direction = [torch.randn(p.shape, generator=g, dtype=p.dtype) for p in phi]
-    analytic = sum((e * d).sum() for e, d in zip(extra, direction, strict=True)).item()
-    g_det = aligned.detection_gradients(frames, target.removesuffix("_unshifted"))
-    if target != "all":  # a different direction from the whole loss's gradient
-        cos = aligned.gradient_cosine(g_det, aligned.detection_gradients(frames))
-        assert cos.max().item() < 0.9
-    seen = lambda g: g  # noqa: E731
-    if target.endswith("_unshifted"):
-        shift = aligned.score_shift_gradients(frames)
-        seen = lambda g: aligned.project_out(g, shift)  # noqa: E731
-        g_det = seen(g_det)
-        assert aligned.gradient_cosine(g_det, shift).abs().max().item() < 1e-9
-
-    def misalignment(sign: float, eps: float = 1e-6) -> float:
-        with torch.no_grad():
-            for p, d in zip(phi, direction, strict=True):
-                p += sign * eps * d
-        theta = {k: v.detach() for k, v in aligned.theta().items()}
-        cos = aligned.gradient_cosine(seen(aligned.inner_gradients(theta, frames, False)), g_det)
-        with torch.no_grad():
-            for p, d in zip(phi, direction, strict=True):
-                p -= sign * eps * d
-        return w * (1 - cos).mean().item()
-
-    numeric = (misalignment(1.0) - misalignment(-1.0)) / 2e-6
-    assert abs(analytic) > 1e-8
-    assert analytic == pytest.approx(numeric, rel=1e-4)
-    assert logs["align_cosine"] == pytest.approx(1 - misalignment(0.0) / w, rel=1e-9)
-
-
-def test_training_phi_on_the_alignment_term_turns_the_learned_gradient_to_the_true_one() -> None:
-    """A few Adam steps of φ on the alignment term alone must raise the cosine between the
-    learned loss's θ-gradient and frame 0's true one by a wide margin."""
-    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
-                                 "train.align_loss=1.0")
-    g_det = method.detection_gradients(frames)
-    theta = {k: v.detach() for k, v in method.theta().items()}
-    opt = torch.optim.Adam(method.supervisor.parameters(), lr=3e-3)
-    before = method.gradient_cosine(method.inner_gradients(theta, frames, False), g_det)
-    for _ in range(40):
-        opt.zero_grad()
-        cos = method.gradient_cosine(method.inner_gradients(method.theta(), frames, True),
-                                     g_det)
-        (1 - cos).mean().backward()
-        opt.step()
-    after = method.gradient_cosine(method.inner_gradients(theta, frames, False), g_det)
-    assert after.min().item() > 0.7 and (after - before).min().item() > 0.5, (before, after)
-
-
-def test_the_score_shift_direction_raises_every_top_score_and_reads_no_label() -> None:
-    """score_shift_gradients: a small step against it raises the sum of frame 0's top class
-    scores of every task; it is the same without labels and under an evaluator's no_grad."""
-    from interactron.methods.base import first_frame, frame
-
-    method, frames = tiny_method("interactron-rand")
-    g = method.score_shift_gradients(frames)
-    unlabelled = TaskFrames(frames.memory, frames.ref, [], moves=frames.moves)  # as the agent
-    with torch.no_grad():
-        same = method.score_shift_gradients(unlabelled)
-    theta = {k: v.detach() for k, v in method.theta().items()}
-
-    def top_scores(params):
-        with torch.no_grad():
-            out = frame(method.decode(params, first_frame(frames), per_task=True), 0)
-            return sum(o["logits"].sigmoid().amax(-1).sum(-1) for o in [out, *out["aux"]])
-
-    before = top_scores({k: v.expand(B, *v.shape) for k, v in theta.items()})
-    after = top_scores({k: theta[k] - 1e-3 * g[k] for k in theta})
-    assert (after > before).all(), (before, after)
-    for k in g:
-        torch.testing.assert_close(g[k], same[k])
-
-
-def test_the_alignment_term_needs_second_order() -> None:
-    from interactron.config import ConfigError
-
-    with pytest.raises(ConfigError, match=r"keep train\.second_order=true"):
-        smoke_config("train.align_loss=1", "train.second_order=false")
-    with pytest.raises(ConfigError, match=r"set train\.align_loss > 0"):
-        smoke_config("train.align_target=class_matched")
-
-
-def test_first_order_drops_the_second_order_term() -> None:
+def test_theta_first_order_drops_the_second_order_term_of_thetas_gradient_only() -> None:
     first, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
-                                "train.second_order=false", dtype=torch.float64)
+                                "options.theta_first_order=true", dtype=torch.float64)
     second, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", dtype=torch.float64)
     second.load_state_dict(first.state_dict())
     train_supervisor_a_little(second, frames)
@@ -289,7 +175,9 @@ def test_first_order_drops_the_second_order_term() -> None:
         for p in m.parameters():
             p.grad = None
         m.backward(frames, np.random.default_rng(0))
-    assert all(p.grad is None for p in first.supervisor.parameters())
+    for a, b in zip(first.supervisor.parameters(), second.supervisor.parameters(),
+                    strict=True):  # φ: the same second-order meta-gradient either way
+        torch.testing.assert_close(a.grad, b.grad)
     # first order: θ's gradient is the plain gradient of L_det at θᵢ (no Hessian term),
     # summed over the tasks' own θᵢ
     from interactron.methods.base import frame
@@ -307,74 +195,6 @@ def test_first_order_drops_the_second_order_term() -> None:
     assert any(differs), "the second-order term must change θ's gradient"
 
 
-def test_first_order_warm_up_switches_to_second_order_at_its_step() -> None:
-    """MAML++'s warm-up: before step K θ's gradient is the first-order one, φ's the second-order
-    one throughout; from step K on both equal the second-order step's."""
-    runs = {name: tiny_method("interactron-rand", "adapt.alpha=0.05", *sets,
-                              dtype=torch.float64)[0]
-            for name, sets in (("warm", ["train.first_order_steps=3"]),
-                               ("first", ["train.second_order=false"]), ("second", []))}
-    _, frames = tiny_method("interactron-rand", dtype=torch.float64)
-    train_supervisor_a_little(runs["second"], frames)
-    for m in runs.values():
-        m.load_state_dict(runs["second"].state_dict())
-
-    def grads(m, step: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        for p in m.parameters():
-            p.grad = None
-        m.backward(frames, np.random.default_rng(0), step=step)
-        return ([p.grad for p in m.theta().values()],
-                [p.grad for p in m.supervisor.parameters() if p.grad is not None])
-
-    first_theta, _ = grads(runs["first"], 2)
-    second_theta, second_phi = grads(runs["second"], 2)
-    assert any(not torch.allclose(a, b) for a, b in zip(first_theta, second_theta, strict=True))
-    for step, theta_want in ((2, first_theta), (3, second_theta)):
-        theta, phi = grads(runs["warm"], step)
-        assert len(phi) == len(second_phi) > 0
-        for a, b in zip([*theta, *phi], [*theta_want, *second_phi], strict=True):
-            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
-
-
-@pytest.mark.parametrize("theta_first", [False, True])
-def test_the_multi_step_loss_weighs_each_inner_steps_outer_loss(theta_first: bool) -> None:
-    """MAML++'s multi-step loss over 2 inner steps, annealed over 4 training steps: at step 0
-    every gradient is the mean of the one-step and the two-step runs' (the outer losses are
-    weighed, nothing else changes), at step 2 a quarter and three quarters, from step 4 on
-    the two-step run's; so too with θ's gradient first order."""
-    warm = ["train.first_order_steps=10"] if theta_first else []
-    runs = {name: tiny_method("interactron-rand", "adapt.alpha=0.05", *warm, *sets,
-                              dtype=torch.float64)[0]
-            for name, sets in (("msl", ["adapt.steps=2", "train.multi_step_loss=4"]),
-                               ("one", []), ("two", ["adapt.steps=2"]))}
-    _, frames = tiny_method("interactron-rand", dtype=torch.float64)
-    train_supervisor_a_little(runs["two"], frames)
-    for m in runs.values():
-        m.load_state_dict(runs["two"].state_dict())
-    assert runs["msl"].step_weights(0) == [0.5, 0.5]
-    assert runs["msl"].step_weights(2) == [0.25, 0.75]
-    assert runs["msl"].step_weights(4) == runs["two"].step_weights(0) == [0.0, 1.0]
-
-    def grads(m, step: int) -> list[torch.Tensor]:
-        for p in m.parameters():
-            p.grad = None
-        m.backward(frames, np.random.default_rng(0), step=step)
-        return [p.grad for p in [*m.theta().values(), *m.supervisor.parameters()]]
-
-    one, two = grads(runs["one"], 0), grads(runs["two"], 0)
-    assert any(not torch.allclose(a, b) for a, b in zip(one, two, strict=True))
-    for step, w in ((0, 0.5), (2, 0.25), (4, 0.0), (9, 0.0)):
-        for got, a, b in zip(grads(runs["msl"], step), one, two, strict=True):
-            torch.testing.assert_close(got, w * a + (1 - w) * b, rtol=1e-9, atol=1e-12)
-
-
-def test_the_multi_step_loss_needs_more_than_one_inner_step() -> None:
-    from interactron.config import ConfigError
-
-    with pytest.raises(ConfigError, match=r"set adapt\.steps > 1 with it"):
-        smoke_config("train.multi_step_loss=10")
-
-
 def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
     method, frames = tiny_method("multi-frame", "train.lr_supervisor=0.003")
     single, _ = tiny_method("single-frame")
@@ -388,36 +208,6 @@ def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
         losses.append(method.backward(frames, np.random.default_rng(0))["loss"])
         opt.step()
     assert losses[-1] < 0.5 * losses[0]
-
-
-@pytest.mark.parametrize("name", ["interactron-rand", "multi-frame"])
-def test_pose_tokens_start_as_the_paper_form_and_learn(name: str) -> None:
-    """``supervisor.pose_tokens``: the same initialisation and outputs as without it (the
-    embedding starts at zero), a gradient for the embedding from the method's own loss (the
-    meta-gradient through the inner step, for Interactron), and outputs that then follow the
-    moves; frames without moves are refused with the fix named."""
-    plain, frames = tiny_method(name)
-    posed, _ = tiny_method(name, "supervisor.pose_tokens=true")
-    own = {k: v for k, v in posed.state_dict().items() if k != "supervisor.pose_embed"}
-    assert own.keys() == plain.state_dict().keys()
-    assert all(torch.equal(v, plain.state_dict()[k]) for k, v in own.items())
-    a, b = plain.predict(frames), posed.predict(frames)
-    assert torch.equal(a["logits"], b["logits"]) and torch.equal(a["boxes"], b["boxes"])
-    gen = torch.Generator().manual_seed(3)
-    with torch.no_grad():  # off the initialisation (the fusion heads start at zero)
-        for n, p in posed.supervisor.named_parameters():
-            if n != "pose_embed":
-                p.add_(0.05 * torch.randn(p.shape, generator=gen))
-    posed.backward(frames, np.random.default_rng(0))
-    g = posed.supervisor.pose_embed.grad
-    assert g is not None and g.abs().sum() > 0
-    with torch.no_grad():
-        posed.supervisor.pose_embed.copy_(torch.randn(g.shape, generator=gen))
-    moved = posed.predict(frames)
-    still = dataclasses.replace(frames, moves=torch.full_like(frames.moves, -1))
-    assert not torch.allclose(moved["logits"], posed.predict(still)["logits"])
-    with pytest.raises(ValueError, match="pose_tokens needs the moves"):
-        posed.predict(dataclasses.replace(frames, moves=None))
 
 
 def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
@@ -478,7 +268,6 @@ def test_feature_cache_matches_the_detector_on_images(smoke_store: Path,
     assert torch.equal(frames.targets[0][1]["labels"],
                        torch.as_tensor(task.frame(states[1]).categories))
     assert np.array_equal(cache.tree(1), task.transitions)
-    assert frames.moves.tolist() == [[-1, 2]]  # what the agent knows of its moves
     again = build_cache(det, smoke_detector, store, "test", "float32", progress=False)
     assert again.dir == cache.dir  # reused, not rebuilt
     half = build_cache(det, smoke_detector, store, "test", "float16", progress=False)
@@ -642,31 +431,6 @@ def test_a_supervisor_holds_only_the_heads_its_method_uses() -> None:
             assert torch.equal(p, b.supervisor.get_parameter(n)), n
 
 
-def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke_detector: Path,
-                                                        tmp_path: Path, monkeypatch) -> None:
-    """A state.pt from before the supervisor held only its method's heads (every method then
-    carried the loss, fusion and policy heads) resumes and ends as a run of today's layout."""
-    from safetensors.torch import load_file
-
-    from interactron.checkpoint import read_state
-    from interactron.methods.interactron_rand import InteractronRand
-    from interactron.models.supervisor import HEADS
-    from interactron.train import train
-
-    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
-                       "train.eval_every=0", "train.epochs=2")
-    old = tmp_path / "old"
-    with monkeypatch.context() as m:
-        m.setattr(InteractronRand, "heads", tuple(HEADS))
-        train(cfg, "interactron-rand", old, max_steps=2, progress=False)
-    assert any("fuse_class" in k for k in read_state(old / "state.pt")["model"])
-    train(cfg, "interactron-rand", old, progress=False)
-    train(cfg, "interactron-rand", tmp_path / "straight", progress=False)
-    a = load_file(str(old / "model.safetensors"))
-    b = load_file(str(tmp_path / "straight" / "model.safetensors"))
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-
 def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     """The seeds of a study share the store their preset collected (with seed 0): a run of
@@ -692,41 +456,3 @@ def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
         weights[seed] = load_file(out / "model.safetensors")
     assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
-
-def test_the_odometry_of_cached_moves_is_the_simulators_pose(smoke_store: Path,
-                                                             smoke_detector: Path) -> None:
-    """What ``supervisor.pose_tokens`` reads: along every walk of a stored tree, the poses the
-    moves give (the cached frames' ``moves``) are the poses the simulator reached, taken
-    relative to the start."""
-    import itertools
-    import math
-
-    from interactron.data.features import build_cache
-    from interactron.data.store import Store
-    from interactron.data.tree import follow
-    from interactron.models.detr.detector import load_detector
-    from interactron.sim.base import odometry
-
-    det, _, _ = load_detector(smoke_detector)
-    store = Store(smoke_store)
-    cache = build_cache(det, smoke_detector, store, "test", "float32", progress=False)
-    cfg = smoke_config().sim
-    checked = 0
-    for t in range(min(cache.num_tasks, 3)):
-        task = store.task("test", t)
-        x0, y0, yaw0 = task.poses[0]
-        c, s = math.cos(math.radians(yaw0)), math.sin(math.radians(yaw0))
-        walks = [follow(cache.tree(t), a)
-                 for a in itertools.product(range(4), repeat=cache.depth)]
-        frames = cache.gather([t] * len(walks), walks)
-        for walk, moves in zip(walks, frames.moves.tolist(), strict=True):
-            for pose, state in zip(odometry(moves, cfg.move_step, cfg.rotate_step_deg), walk,
-                                   strict=True):
-                x, y, yaw = task.poses[state]
-                dx, dy = x - x0, y - y0  # the stored pose in the start's frame
-                assert pose.x == pytest.approx(c * dx + s * dy, abs=1e-4)
-                assert pose.y == pytest.approx(-s * dx + c * dy, abs=1e-4)
-                turn = (yaw - yaw0 - pose.yaw + 180) % 360 - 180
-                assert turn == pytest.approx(0, abs=1e-3)
-                checked += 1
-    assert checked > 0

@@ -1,4 +1,5 @@
-"""The named departures from the paper an Interactron can take: each does what it says."""
+"""The named departures from the paper an Interactron can take (interactron.options), and the
+training-data options of the study: each does what it says."""
 
 import json
 
@@ -6,109 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from interactron.methods.base import first_frame, frame
-from interactron.models import attention
 from interactron.reproduce import identity
 
+from . import reference
 from .conftest import smoke_config
 from .test_methods import tiny_method
 
 torch.set_num_threads(1)
-
-
-def test_learned_alpha_starts_at_alpha_sets_the_step_and_gets_a_meta_gradient() -> None:
-    method, frames = tiny_method("interactron-rand", "adapt.learned_alpha=true",
-                                 "adapt.alpha=0.01")
-    assert torch.allclose(method.log_alpha.exp(), torch.tensor(0.01))
-    assert any(p is method.log_alpha for g in method.param_groups() for p in g["params"]
-               if g["name"] == "supervisor")
-    method.backward(frames, np.random.default_rng(0))
-    assert method.log_alpha.grad is not None and method.log_alpha.grad.abs().sum() > 0
-    theta = {k: v.detach() for k, v in method.theta().items()}
-    g = method.inner_gradients(theta, frames, create_graph=False)
-    k = sorted(theta)[0]
-    with torch.no_grad():
-        method.log_alpha[method.alpha_of[k]] = np.log(0.5)
-    assert torch.allclose(method.inner_step(theta, g)[k], theta[k] - 0.5 * g[k])
-
-
-def test_lr_alpha_gives_the_step_sizes_their_own_rate_and_moves_them_further() -> None:
-    """train.lr_alpha puts log α in a group of its own; one optimiser step at a larger rate
-    moves it further than the supervisor's rate does (Adam: about the rate per step)."""
-    moved = {}
-    for lr in (0.0, 0.05):
-        method, frames = tiny_method("interactron-rand", "adapt.learned_alpha=true",
-                                     f"train.lr_alpha={lr}", "train.lr_supervisor=0.001")
-        groups = {g["name"]: g for g in method.param_groups()}
-        mine = [g for g in groups.values() if any(p is method.log_alpha for p in g["params"])]
-        assert len(mine) == 1
-        assert mine[0]["name"] == ("step sizes" if lr else "supervisor")
-        assert mine[0]["lr"] == (lr or 0.001)
-        opt = torch.optim.Adam(method.param_groups())
-        before = method.log_alpha.detach().clone()
-        method.backward(frames, np.random.default_rng(0))
-        opt.step()
-        moved[lr] = (method.log_alpha.detach() - before).abs().max().item()
-    assert moved[0.05] > 10 * moved[0.0] > 0, moved
-
-
-def test_target_loss_moves_each_detection_along_its_proposed_correction() -> None:
-    method, frames = tiny_method("interactron-rand", "supervisor.loss_form=target")
-    assert hasattr(method.supervisor, "target_class")
-    assert not hasattr(method.supervisor, "loss_head")
-    theta = {k: v.detach() for k, v in method.theta().items()}
-    g = method.inner_gradients(theta, frames, create_graph=False)
-    assert all(v.abs().max() == 0 for v in g.values()), "zero corrections: no step at start"
-    sup = method.supervisor
-    torch.nn.init.normal_(sup.target_class[-1].weight, std=0.1)
-    memory = frames.memory[0]
-    out = method.decode_task(theta, memory, frames.ref[0])
-    logits = out["logits"].detach().requires_grad_()
-    args = (sup.pooled(memory)[None], out["embed"][None], logits[None], out["boxes"][None])
-    (d_logits,) = torch.autograd.grad(sup.target_loss(*args)[0], logits)
-    assert torch.allclose(d_logits, -sup.corrections(*args)[0][0], atol=1e-6)
-    # a small step raises the logits it was told to raise
-    before = frame(method.decode(theta, first_frame(frames), per_task=False), 0)["logits"]
-    adapted = method.adapt(theta, frames, create_graph=False)
-    after = frame(method.decode(adapted, first_frame(frames), per_task=True), 0)["logits"]
-    with torch.no_grad():
-        wanted = sup.corrections(sup.pooled(frames.memory), *[
-            method.decode(theta, frames, per_task=False)[k] for k in ("embed", "logits",
-                                                                       "boxes")])[0][:, 0]
-    agree = ((after - before) * wanted).sum() / (wanted.norm() * (after - before).norm())
-    assert agree > 0.2, f"cosine {agree:.3f}"
-
-
-def test_first_frame_targets_ignore_later_frames_corrections() -> None:
-    method, frames = tiny_method("interactron-rand", "supervisor.loss_form=target",
-                                 "supervisor.target_frames=first")
-    torch.nn.init.normal_(method.supervisor.target_class[-1].weight, std=0.1)
-    theta = {k: v.detach() for k, v in method.theta().items()}
-    memory = frames.memory[0]
-    out = method.decode_task(theta, memory, frames.ref[0])
-    logits = out["logits"].detach().requires_grad_()
-    loss = method.supervisor.target_loss(method.supervisor.pooled(memory)[None],
-                                         out["embed"][None], logits[None], out["boxes"][None])
-    (d_logits,) = torch.autograd.grad(loss[0], logits)
-    assert d_logits[0].abs().sum() > 0 and d_logits[1:].abs().sum() == 0
-
-
-def test_two_inner_steps_take_the_second_from_where_the_first_ended() -> None:
-    one, frames = tiny_method("interactron-rand", "adapt.alpha=0.05")
-    two, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", "adapt.steps=2")
-    theta = {k: v.detach() for k, v in one.theta().items()}
-    a, b = one.adapt(theta, frames, False), two.adapt(theta, frames, False)
-    g2 = one.inner_gradients(a, frames, False, per_task=True)
-    k = next(iter(a))
-    assert torch.allclose(b[k], a[k] - 0.05 * g2[k], atol=1e-6)
-    two.backward(frames, np.random.default_rng(0))  # the meta-step runs through both
-
-
-def test_options_at_paper_values_leave_a_study_identity_as_it_was() -> None:
-    plain = identity(smoke_config())
-    assert "loss_form" not in plain["supervisor"] and "adapt" not in plain
-    changed = identity(smoke_config("supervisor.loss_form=target", "adapt.steps=2"))
-    assert changed["supervisor"]["loss_form"] == "target" and changed["adapt"]["steps"] == 2
 
 
 def test_train_scenes_draws_every_batch_from_the_first_scenes_tasks(
@@ -203,7 +108,6 @@ def test_extra_stores_append_their_training_tasks_to_the_stores(
         part, local = (parts[0], task) if task < 3 else (parts[1], task - 3)
         want = part.gather([local], [st])
         assert torch.equal(got.memory[i], want.memory[0]) and torch.equal(got.ref[i], want.ref[0])
-        assert torch.equal(got.moves[i], want.moves[0])
         assert all(torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["labels"], b["labels"])
                    for a, b in zip(got.targets[i], want.targets[0], strict=True))
         assert np.array_equal(both.tree(task), part.tree(local))
@@ -228,14 +132,14 @@ def test_extra_stores_append_their_training_tasks_to_the_stores(
 
 
 def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
-    """adapt.view_prior = w: ∇θ of the inner loss is the learned loss's plus w × the view
+    """options.view_prior = w: ∇θ of the inner loss is the learned loss's plus w × the view
     teacher's, for every task; φ still gets its meta-gradient; and the identity keeps the
     view teacher's knobs only where training reads them."""
     from interactron.methods.view_teacher import view_loss
 
     knobs = ("adapt.view_threshold=0.0", "adapt.view_floor=0.0")  # every query a label
     plain, frames = tiny_method("interactron-rand", *knobs)
-    prior, _ = tiny_method("interactron-rand", *knobs, "adapt.view_prior=0.5")
+    prior, _ = tiny_method("interactron-rand", *knobs, "options.view_prior=0.5")
     theta = {k: v.detach() for k, v in plain.theta().items()}
     g0 = plain.inner_gradients(theta, frames, create_graph=False)
     g1 = prior.inner_gradients(theta, frames, create_graph=False)
@@ -248,52 +152,13 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
             want = g0[k][i] + 0.5 * (torch.zeros_like(v) if g is None else g)
             assert torch.allclose(g1[k][i], want, rtol=1e-4, atol=1e-6), k
     assert sum((g1[k] - g0[k]).abs().sum() for k in g0) > 0, "the prior must move the step"
-    with attention.reference():  # the per-task (vmapped) path gives the same step
-        g_ref = prior.inner_gradients(theta, frames, create_graph=False)
+    g_ref = reference.inner_gradients(prior, theta, frames)  # the written-out, per-task step
     assert all(torch.allclose(g_ref[k], g1[k], rtol=1e-4, atol=1e-6) for k in g1)
     prior.backward(frames, np.random.default_rng(0))
     assert all(p.grad is not None for p in prior.supervisor.parameters())
     base = identity(smoke_config())
-    assert identity(smoke_config("adapt.view_prior=0.0")) == base
+    assert identity(smoke_config("options.view_prior=0.0")) == base
     assert identity(smoke_config("adapt.view_threshold=0.3")) == base  # test time only
-    on = identity(smoke_config("adapt.view_prior=0.1"))
-    assert on != identity(smoke_config("adapt.view_prior=0.1", "adapt.view_threshold=0.3"))
+    on = identity(smoke_config("options.view_prior=0.1"))
+    assert on != identity(smoke_config("options.view_prior=0.1", "adapt.view_threshold=0.3"))
 
-
-def test_supervisor_init_starts_the_trunk_from_a_trained_run_and_keeps_the_heads(
-        finished_run, smoke_store, smoke_detector, tmp_path) -> None:
-    """train.supervisor_init = RUN: φ's trunk starts as RUN's supervisor (here the fusion
-    model's), the learned-loss head as built; a run without a supervisor is refused."""
-    import pytest
-
-    from interactron import train as training
-    from interactron.checkpoint import CheckpointError, read_weights
-
-    from .conftest import train_overrides
-
-    theirs = read_weights(finished_run / "model.safetensors")
-    base = train_overrides(smoke_store, smoke_detector, tmp_path)
-    frozen = ("train.lr_supervisor=0.0", "train.eval_every=0")  # φ stays where it started
-    cfg = smoke_config(*base, *frozen, f"train.supervisor_init={finished_run}")
-    training.train(cfg, "interactron-rand", tmp_path / "warm", progress=False)
-    cold = smoke_config(*base, *frozen)
-    training.train(cold, "interactron-rand", tmp_path / "cold", progress=False)
-    warm, plain = (read_weights(tmp_path / r / "model.safetensors") for r in ("warm", "cold"))
-    trunk = training.trunk_keys(warm)
-    assert len(trunk) > 10 and all(torch.equal(warm[k], theirs[k]) for k in trunk)
-    assert not any(torch.equal(plain[k], theirs[k]) for k in trunk if k.endswith("weight"))
-    heads = [k for k in warm if k.startswith("supervisor.loss_head")]
-    assert heads and all(torch.equal(warm[k], plain[k]) for k in heads)
-    assert identity(smoke_config('train.supervisor_init=""')) == identity(smoke_config())
-    with pytest.raises(CheckpointError, match="no supervisor trunk"):
-        training.warm_start(training.build_fresh(cfg, "interactron-rand",
-                                                 *_detector_of(smoke_detector),
-                                                 cfg.collect.depth + 1, 3),
-                            smoke_detector)
-
-
-def _detector_of(path) -> tuple:
-    from interactron.models.detr.detector import load_detector
-
-    detector, _, meta = load_detector(path)
-    return detector, len(meta["categories"])

@@ -27,16 +27,22 @@ def test_ifga_is_zero_for_identical_gradients_and_positive_otherwise() -> None:
     assert (method.ifga(frames, g_ada) > 0).all(), "a random supervisor cannot match L_det"
 
 
+def expert_actions(method, task: int, actions: list[int]) -> list[int]:
+    """P_exp's action after each prefix of ``actions`` (-1 where nothing was recorded)."""
+    return [int(p.argmax()) if p.sum() > 0 else -1
+            for p in method.expert_distribution(task, actions)]
+
+
 def test_expert_policy_picks_the_lowest_recorded_completion() -> None:
     method, _ = tiny_method("interactron")  # depth F-1 = 2: 16 trajectories
     method.cost_table = torch.full((1, 16), float("nan"), dtype=torch.float64)
     for actions, cost in (((0, 1), 5.0), ((2, 3), 1.0), ((2, 0), 3.0), ((1, 1), 0.5)):
         method.cost_table[0, method.trajectory_index(list(actions))] = cost
-    assert method.expert_actions(0, [0, 0]) == [1, 1]  # best overall starts with 1; after 0 → 1
-    assert method.expert_actions(0, [2, 1]) == [1, 3]  # after 2, the best completion is 3
-    assert method.expert_actions(0, [3, 0]) == [1, -1]  # nothing recorded after 3
+    assert expert_actions(method, 0, [0, 0]) == [1, 1]  # best overall starts with 1; after 0 → 1
+    assert expert_actions(method, 0, [2, 1]) == [1, 3]  # after 2, the best completion is 3
+    assert expert_actions(method, 0, [3, 0]) == [1, -1]  # nothing recorded after 3
     method.cost_table[0, method.trajectory_index([1, 1])] = 9.0  # revisits overwrite
-    assert method.expert_actions(0, [0, 0]) == [2, 1]
+    assert expert_actions(method, 0, [0, 0]) == [2, 1]
     assert method.expert_distribution(0, [3, 0])[1].sum() == 0  # no target: no loss there
     method.cost_table[0, method.trajectory_index([3, 3])] = 1.0  # ties 2 → 3 exactly
     p = method.expert_distribution(0, [0, 0])
@@ -59,26 +65,6 @@ def test_policy_loss_is_the_cross_entropy_to_p_exp_and_splits_ties() -> None:
     assert torch.allclose(loss, want, rtol=1e-5), (loss, want)
     picks = logp[:, 0].argmax(-1)
     assert logs["policy_agreement"] == pytest.approx(float((picks >= 2).float().mean()))
-
-
-def test_the_alignment_term_and_ifga_share_frame_0s_gradient_and_record_the_same_costs() -> None:
-    """With train.align_loss the IFGA of the walked trajectories reads the frame-0 gradient
-    the alignment term computed; the costs recorded must equal those of the run without it."""
-    runs = {w: tiny_method("interactron", "adapt.alpha=0.05", f"train.align_loss={w}",
-                           dtype=torch.float64) for w in (0.0, 0.5)}
-    _, frames = runs[0.0]
-    b, depth = frames.memory.shape[0], runs[0.0][0].depth
-    frames.tasks, frames.actions = list(range(b)), [[1, 2]] * b
-    for m, _ in runs.values():
-        m.cost_table = torch.full((b, 4 ** depth), float("nan"), dtype=torch.float64)
-    tables = []
-    for m, _ in runs.values():
-        m.load_state_dict(runs[0.0][0].state_dict())
-        m.backward(frames, np.random.default_rng(0))
-        tables.append(m.cost_table.clone())
-    recorded = ~torch.isnan(tables[0])
-    assert int(recorded.sum()) == b
-    torch.testing.assert_close(tables[0], tables[1], rtol=0, atol=0, equal_nan=True)
 
 
 def test_policy_tokens_cannot_see_later_frames() -> None:
@@ -152,40 +138,12 @@ def test_live_agent_follows_the_learned_policy(smoke_store: Path, smoke_detector
     assert {"render", "policy", "adapt_detect", "total"} <= set(episode.seconds)
 
 
-def test_every_trajectory_scores_each_of_a_tasks_trajectories_once_in_table_order(
-        smoke_store: Path, smoke_detector: Path) -> None:
-    """Interactron.every_trajectory: all 4ⁿ trajectories, chunked, in the cost table's order,
-    each with the IFGA that scoring it alone gives (frame 0's gradient shared by all)."""
-    from interactron.data.features import build_cache
-    from interactron.data.store import Store
-    from interactron.data.tree import follow
-    from interactron.models.detr.detector import load_detector
-    from interactron.train import build_fresh
-
-    det, _, meta = load_detector(smoke_detector)
-    cache = build_cache(det, smoke_detector, Store(smoke_store), "test", "float32",
-                        progress=False)
-    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, Path("unused")))
-    model = build_fresh(cfg, "interactron", det, len(meta["categories"]), cache.depth + 1, 1)
-    chunks = list(model.every_trajectory(cache, 1, chunk=3))
-    acts = [a for c in chunks for a in c[0]]
-    ifga = torch.cat([c[3] for c in chunks])
-    assert len(acts) == len(ifga) == model.n_actions ** cache.depth
-    assert [model.trajectory_index(a) for a in acts] == list(range(len(acts)))
-    theta = {k: v.detach() for k, v in model.theta().items()}
-    for i in (0, len(acts) // 2, len(acts) - 1):
-        frames = cache.gather([1], [follow(cache.tree(1), acts[i])])
-        alone = model.ifga(frames, model.inner_gradients(theta, frames, create_graph=False))
-        torch.testing.assert_close(ifga[i:i + 1], alone, rtol=1e-4, atol=1e-5)
-    assert ifga.std() > 0, "trajectories see other frames: their IFGAs differ"
-
-
 def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
     """Reach along a trajectory: a miss counts once however many later states reach it, an
     object found at frame 0 is no miss, and rows are in the cost table's base-A order."""
     import numpy as np
 
-    from interactron.methods.reach import trajectory_counts, trajectory_states
+    from interactron.options.reach import trajectory_counts, trajectory_states
 
     # depth 2, 2 actions: state 0 -a0-> 1, -a1-> 2; from 1: a0 -> 3, a1 -> 0; from 2: a0 -> 2
     # (blocked), a1 -> 4. Objects: 0 and 1 missed, 2 found by the detector at frame 0.
@@ -205,17 +163,17 @@ def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
 
 def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
-    """train.trajectory_cost=reach: every (task, trajectory) cost is known before the first
+    """options.trajectory_cost=reach: every (task, trajectory) cost is known before the first
     step (P_exp exact), minus the misses reached; training does not overwrite it."""
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.methods import load_method
-    from interactron.methods.reach import reach_costs
     from interactron.models.detr.detector import load_detector
+    from interactron.options.reach import reach_costs
     from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0",
-            "train.trajectory_cost=reach"]
+            "options.trajectory_cost=reach"]
     cfg = smoke_config(*over)
     train(cfg, "interactron", tmp_path / "run", progress=False)
     table = load_method(tmp_path / "run").cost_table
@@ -236,8 +194,8 @@ def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detect
     a task; a damaged file, or other detector weights, compute it afresh."""
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.methods import reach
     from interactron.models.detr.detector import load_detector
+    from interactron.options import reach
 
     detector, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from interactron.checkpoint import read_checkpoint
 from interactron.config import load_config
 from interactron.methods import load_method
 from interactron.reproduce import PRESETS, SHIPPED, detector_key
@@ -42,18 +43,18 @@ def test_shipped_files_are_small() -> None:
     assert total < 50e6
 
 
-def test_stage_keys_do_not_move_with_the_config_layout() -> None:
-    """Keys as the code before the `adapt:` section computed them (the values are that code's),
-    so a study made then keeps its finished stages."""
+def test_stage_keys_are_the_shipped_runs_and_move_only_with_what_training_reads() -> None:
+    """The key of a stage (the values are this layout's): the shipped run's is the preset's
+    (where things go is no part of it), a training knob moves it, a test-time knob does not."""
     from interactron.reproduce import train_key
 
-    old_run = load_config(CPU / "interactron" / "config.yaml")  # train.alpha, no adapt:
-    assert train_key(old_run, "interactron", "digest") == "0832aac9dddf4442"
-    assert train_key(load_config(PRESETS["cpu"]), "interactron", "digest") == "0832aac9dddf4442"
+    shipped = read_checkpoint(CPU / "interactron")[1]
+    assert train_key(shipped, "interactron", "digest") == "a382c1cc1478e066"
+    assert train_key(load_config(PRESETS["cpu"]), "interactron", "digest") == "a382c1cc1478e066"
     smoke = PRESETS["smoke"]
     key = train_key(load_config(smoke), "multi-frame", "x")
     assert train_key(load_config(smoke, ["adapt.alpha=0.1"]), "multi-frame", "x") == \
-        "776e8de5ebd0be1b" != key
+        "28ce601358ad902c" != key
     test_only = ["adapt.tent_lr=0.5", "adapt.pseudo_lr=0.5", "adapt.at_test=false"]
     assert train_key(load_config(smoke, test_only), "multi-frame", "x") == key
 

@@ -2,8 +2,8 @@ import itertools
 
 import pytest
 
-from interactron.data.tree import build_tree, moves_along
-from interactron.sim.base import Action, Pose, apply_action, odometry
+from interactron.data.tree import build_tree
+from interactron.sim.base import Action, Pose, apply_action
 
 
 def free_step(pose: Pose, action: Action) -> Pose:
@@ -36,7 +36,6 @@ def test_depth4_tree_has_153_distinct_states() -> None:
     assert tree.follow([2, 3]) == [0, tree.transitions[0, 2], 0]
     assert tree.follow([0, 1])[-1] == 0
     # Every one of the 4^4 trajectories is answerable from the table.
-    import itertools
 
     ends = {tree.follow(list(t))[-1] for t in itertools.product(range(4), repeat=4)}
     assert ends <= set(range(153))
@@ -57,24 +56,3 @@ def test_blocked_moves_loop_back_and_shrink_the_tree() -> None:
     assert not tree.success[s1, Action.MOVE_AHEAD]
     assert all(p.x <= 0.3 for p in tree.poses)
 
-
-def test_the_odometry_of_a_walks_moves_gives_each_states_pose() -> None:
-    def walled(pose: Pose, action: Action) -> Pose | None:
-        nxt = free_step(pose, action)
-        return None if nxt.x > 0.3 or nxt.y < -0.2 else nxt
-
-    tree = build_tree(Pose(0.0, 0.0, 0.0), 4, walled)
-    blocked = 0
-    for acts in itertools.product(range(4), repeat=4):
-        states = tree.follow(list(acts))
-        moves = moves_along(tree.transitions, states)
-        assert moves[0] == -1 and len(moves) == len(states)
-        for m, s0, s1 in zip(moves[1:], states[:-1], states[1:], strict=True):
-            assert (m == -1) if s1 == s0 else (m >= 0 and tree.transitions[s0, m] == s1)
-            blocked += m == -1
-        for pose, s in zip(odometry(moves, 0.25, 30.0), states, strict=True):
-            want = tree.poses[s]
-            assert pose.x == pytest.approx(want.x, abs=1e-9)
-            assert pose.y == pytest.approx(want.y, abs=1e-9)
-            assert pose.yaw % 360 == pytest.approx(want.yaw % 360, abs=1e-9)
-    assert blocked > 0  # the walls block some moves: those count as no move

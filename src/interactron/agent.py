@@ -98,9 +98,7 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
 
         def seen() -> TaskFrames:
             ref = None if encoded[0].ref is None else torch.cat([e.ref for e in encoded], 1)
-            moves = [-1] + [-1 if b else a for a, b in zip(actions, blocked, strict=True)]
-            return TaskFrames(torch.cat([e.memory for e in encoded], 1), ref, [],
-                              moves=torch.tensor([moves]))
+            return TaskFrames(torch.cat([e.memory for e in encoded], 1), ref, [])
 
         t0 = time.perf_counter()
         encode(first.rgb)

@@ -28,7 +28,7 @@ from safetensors import safe_open
 from safetensors.torch import save
 
 from interactron import atomic
-from interactron.config import Config, ConfigError, build, migrate
+from interactron.config import CONFIG_VERSION, Config, ConfigError, build
 from interactron.data.store import sha256
 from interactron.integrity import (
     DamagedFile,
@@ -149,8 +149,8 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
 
 
 def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Config:
-    """A checkpoint's ``config.yaml``, checked against ``meta``'s digest where it has one;
-    written by any version: moved keys are read at their new place."""
+    """A checkpoint's ``config.yaml``, checked against ``meta``'s digest where it has one and
+    against this interactron's layout (``version``; :mod:`interactron.migrate` upgrades)."""
     path = Path(directory) / "config.yaml"
     try:
         data = path.read_bytes()
@@ -167,8 +167,13 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
                               f"{DAMAGED_FIX}") from None
     if not isinstance(raw, dict):
         raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
+    if raw.get("version") != CONFIG_VERSION:
+        raise CheckpointError(f"{path} is of an older config layout (version "
+                              f"{raw.get('version', 1)}, this interactron reads "
+                              f"{CONFIG_VERSION}); upgrade it once with `interactron migrate "
+                              f"{Path(directory)}`")
     try:
-        return build(Config, migrate(raw, str(path)), str(path))
+        return build(Config, raw, str(path))
     except ConfigError as exc:
         raise CheckpointError(f"{exc} (a damaged file, or one of another version); "
                               f"{DAMAGED_FIX}") from None

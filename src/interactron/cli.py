@@ -604,6 +604,25 @@ def verify(
 
 
 @app.command()
+def migrate(
+    paths: Annotated[list[Path], typer.Argument(
+        help="Checkpoints, folders of runs (searched at any depth) or YAML config files.")],
+) -> None:
+    """Upgrade checkpoints and configs of an older config layout to this one, in place.
+
+    A layout-1 file (no ``version`` key) is rewritten once; one that used an option removed
+    since (measured as a tie; docs/findings.md names the commit that has it) is refused.
+    """
+    from interactron.migrate import migrate as run_migrate
+
+    for path in paths:
+        with _errors(path):
+            done = run_migrate(path)
+            typer.echo(f"{path}: {len(done)} file(s) upgraded"
+                       + "".join(f"\n  {p}" for p in done))
+
+
+@app.command()
 def reproduce(
     preset: Annotated[str, typer.Option(
         help="cpu (the study: seed 0 from the shipped runs in about 7 min once the stores "

@@ -3,9 +3,8 @@
 A YAML file may name a parent with ``extends: other.yaml`` (resolved relative to the file);
 its keys are merged over the parent's, then ``--set section.key=value`` overrides over both.
 Unknown keys, values of the wrong type and values out of range fail with one line that names
-the key and where it came from (the file, or the ``--set``). Keys that moved to another
-section (:data:`MOVED`) are read at their new place, so configs written before the move (the
-``config.yaml`` of every checkpoint) still load.
+the key and where it came from (the file, or the ``--set``). ``version`` names the layout of
+the sections; files of an older layout are upgraded once by :mod:`interactron.migrate`.
 """
 
 from __future__ import annotations
@@ -19,6 +18,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+
+CONFIG_VERSION = 2  # raised with each change of layout; interactron.migrate upgrades files
 
 
 class ConfigError(ValueError):
@@ -126,13 +127,6 @@ class SupervisorConfig:
     image_pool: int = 2  # image tokens a frame = image_pool²; 0 = every encoder token
     head_layers: int = 3  # linear layers of each head (loss, fusion, policy)
     loss_dim: int = 256  # outputs a detection token gives the learned loss's L2 norm
-    loss_form: Literal["norm", "target"] = "norm"  # L_ada: the L2 norm of the loss head's
-    # outputs (paper), or "target": the supervisor proposes a correction of each detection
-    # (class logits, box in logit space) and L_ada is half the squared distance to it
-    target_frames: Literal["all", "first"] = "all"  # loss_form target: corrections of every
-    # frame's detections, or of frame 0's only
-    pose_tokens: bool = False  # every token of a frame also gets an embedding of the frame's
-    # pose relative to frame 0, from the agent's own moves (the paper: no such input)
 
 
 @dataclass
@@ -146,8 +140,6 @@ class TrainConfig:
     lr_detector: float = 1e-4  # beta_1 (Adam), for the adapted parameters theta (paper 1e-5)
     lr_supervisor: float = 3e-4  # beta_2 (Adam), for the supervisor phi (paper 1e-4)
     lr_policy: float = 1e-4  # beta_3 (Adam), for the policy tokens and head
-    lr_alpha: float = 0.0  # Adam on Meta-SGD's log step sizes (adapt.learned_alpha); 0 = with
-    # the supervisor at lr_supervisor, which moves them ~1 % in a 6-epoch run
     scenes: int = 0  # train on the tasks of the first K training scenes only; 0 = all (a
     # data-scaling study: how the gain on unseen scenes grows with the scenes trained on)
     tasks: int = 0  # train on the store's first K training tasks only; 0 = all (the frames
@@ -155,34 +147,8 @@ class TrainConfig:
     extra_stores: list[str] = field(default_factory=list)  # more training tasks: the
     # training tasks of these stores (same settings; other scenes or world seeds, e.g.
     # configs/cpu_more.yaml) follow the store's own; [] = the store's alone
-    supervisor_init: str = ""  # a trained run (e.g. checkpoints/cpu/multi-frame) whose
-    # supervisor trunk (embeddings, positions, blocks) starts φ; "" = random (paper)
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
-    second_order: bool = True  # differentiate through the inner step (Algorithm 1)
-    first_order_steps: int = 0  # MAML++'s first-order warm-up: for the first K steps θ's
-    # outer gradient is first order (∂L_det/∂θᵢ, not through the inner step), φ's stays second
-    # order (without it the learned loss gets no gradient); 0 = second order throughout
-    # (paper); K >= the run's steps = the authors' code (θ first order, φ second order)
-    multi_step_loss: int = 0  # MAML++'s multi-step loss (with adapt.steps > 1): for the
-    # first K steps the outer loss weighs the θ after every inner step, from equal weights
-    # annealed linearly to the last step's alone; 0 = the last step's alone (MAML, paper)
-    align_loss: float = 0.0  # weight of a gradient-alignment term in φ's outer loss: the
-    # mean over tasks of 1 − cos(∇θ L_ada^φ(θ, Fᵢ), ∇θ L_det(θ, f₀)), which points the learned
-    # loss's step where the true frame-0 gradient points (IFGA as a training signal, scale-
-    # free); 0 = none (paper: IFGA only ranks trajectories for the policy)
-    align_target: Literal["all", "class_matched", "class_matched_unshifted"] = "all"  # the
-    # frame-0 gradient align_loss points at: of all of L_det, or of its class term on the
-    # queries matched to a box alone (where one true step's AP50 lies: benchmarks/
-    # gradient_alignment.py --parts); _unshifted: both gradients without their component
-    # along the label-free direction that raises every score (a shortcut φ finds otherwise)
-    theta_frames: Literal["first", "random"] = "first"  # theta's outer loss: f0 (paper) or a
-    # random frame of the trajectory (the authors' code)
-    phi_frames: Literal["all", "first"] = "all"  # phi's outer loss: L_det on all of F_i (paper)
-    trajectory_cost: Literal["ifga", "adapted_loss", "reach"] = "ifga"  # the policy's target:
-    # lowest IFGA (paper), lowest post-adaptation frame-0 loss (the authors' code), or most of
-    # the detector's frame-0 misses reached (methods/reach.py; every trajectory's cost known
-    # before training from the trees' labels, so P_exp is exact from the first step)
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs
@@ -203,10 +169,6 @@ class AdaptConfig:
     # θ: the decoder and every head (paper), or without the box head and query / anchor
     # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
     alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
-    inner_clip: float = 0.0  # clip each element of alpha * grad to +-this; 0 = off (paper)
-    learned_alpha: bool = False  # Meta-SGD: one step size per θ tensor, started at alpha and
-    # meta-trained with φ (paper: one fixed alpha)
-    steps: int = 1  # SGD steps of the inner loop (paper: 1)
     at_test: bool = True  # false: Interactron follows its policy but skips the inner step
     # (the paper's "no train at test" ablation, Table 3)
     repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
@@ -220,9 +182,27 @@ class AdaptConfig:
     view_background: float = 0.0  # weight of the push of every other query towards background
     view_lr: float = 0.003  # the view teacher's step: the best of a grid on the validation
     # scenes (configs/cpu_val.yaml; benchmarks/test_time_step.py)
-    view_prior: float = 0.0  # Interactron: weight of the view teacher's loss added to the
-    # learned loss of the inner step, in training and at test; 0 = the learned loss alone
-    # (paper). At view_lr / alpha the step holds the view teacher's own step
+
+
+@dataclass
+class OptionsConfig:
+    """Named departures from the paper's Algorithm 1, each overriding one hook of it
+    (src/interactron/options/); the defaults are the paper's. The authors' code has the first
+    three; the last two measured better than the paper's form on the validation scenes."""
+
+    theta_frame: Literal["first", "random"] = "first"  # θ's outer loss: on f₀ (paper) or on a
+    # random frame of the trajectory (the authors' code)
+    theta_first_order: bool = False  # θ's outer gradient without the term through the inner
+    # step (the authors' code); φ's stays second order, or the learned loss gets none
+    inner_clip: float = 0.0  # clip each element of the inner step α·g to ±this (the authors'
+    # code); 0 = off (paper)
+    trajectory_cost: Literal["ifga", "adapted_loss", "reach"] = "ifga"  # what the policy
+    # imitates: the lowest IFGA (paper), the lowest adapted frame-0 loss (the authors' code),
+    # or the most of the detector's frame-0 misses reached (options/reach.py: every cost is
+    # known from the trees' labels before training)
+    view_prior: float = 0.0  # weight of the view teacher's loss added to the learned loss of
+    # the inner step, in training and at test; 0 = the learned loss alone (paper). At
+    # adapt.view_lr / adapt.alpha the step holds the view teacher's own step
 
 
 @dataclass
@@ -238,6 +218,8 @@ class Config:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     adapt: AdaptConfig = field(default_factory=AdaptConfig)
+    options: OptionsConfig = field(default_factory=OptionsConfig)
+    version: int = CONFIG_VERSION  # the layout of these sections (interactron.migrate)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, suitable for YAML/JSON and for hashing."""
@@ -319,38 +301,6 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-MOVED = {  # old key -> where it lives now; configs that use the old key still load
-    "train.adapted": "adapt.theta",
-    "train.alpha": "adapt.alpha",
-    "train.inner_clip": "adapt.inner_clip",
-    "train.repeat_first_frame": "adapt.repeat_first_frame",
-    "test_time.pseudo_threshold": "adapt.pseudo_threshold",
-    "test_time.pseudo_lr": "adapt.pseudo_lr",
-    "test_time.tent_lr": "adapt.tent_lr",
-}
-
-
-def migrate(data: dict[str, Any], source: str) -> dict[str, Any]:
-    """``data`` (one file's or one override's sections) with every key of :data:`MOVED` at its
-    new place; a section left empty by the move goes. Both places given at once is an error."""
-    out = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
-    for old, new in MOVED.items():
-        (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
-        section = out.get(old_section)
-        if not isinstance(section, dict) or old_key not in section:
-            continue
-        target = out.setdefault(new_section, {})
-        if not isinstance(target, dict):
-            continue  # the wrong type is reported where the config is built
-        if new_key in target:
-            raise ConfigError(f"{source}: both '{old}' and '{new}' are given; '{old}' is the "
-                              f"old name of '{new}': keep '{new}' only")
-        target[new_key] = section.pop(old_key)
-        if not section:
-            del out[old_section]
-    return out
-
-
 def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist; pass an existing YAML file")
@@ -369,7 +319,6 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     parent = data.pop("extends", None)
     if parent is not None and not isinstance(parent, str):
         raise ConfigError(f"{path}: 'extends' must name a YAML file, got {parent!r}")
-    data = migrate(data, str(path))
     if parent is not None:
         base = _read_yaml(path.parent / parent, (*seen, path.resolve()))
         data = _merge(base, data)
@@ -456,8 +405,8 @@ MAX_COUNT = 100_000  # scenes, batch sizes (collect counts: ten times this)
 
 def _checks(cfg: Config) -> list[tuple[bool, str]]:
     """(holds, what to do otherwise) for every range and cross-field rule of every section."""
-    s, c, d, p, u, t, a = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain, cfg.supervisor,
-                           cfg.train, cfg.adapt)
+    s, c, d, p, u, t, a, o = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain,
+                              cfg.supervisor, cfg.train, cfg.adapt, cfg.options)
     grid = feature_grid(cfg) if d.backbone_channels else 0
     return [
         (bool(cfg.store), "store must name a directory"),
@@ -536,40 +485,31 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (t.batch_size <= MAX_COUNT and t.explore_per_step <= 4 ** c.depth,
          f"train.batch_size must be <= {MAX_COUNT} and train.explore_per_step <= "
          f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
-        (min(t.lr_detector, t.lr_supervisor, t.lr_policy, t.lr_alpha) >= 0 and t.grad_clip > 0,
+        (min(t.lr_detector, t.lr_supervisor, t.lr_policy) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
         (not t.extra_stores or t.scenes == t.tasks == 0,
          "train.scenes and train.tasks select tasks of the store alone; set both to 0 to "
          "train with train.extra_stores"),
-        (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks,
-             t.first_order_steps, t.multi_step_loss) >= 0,
-         "train.warmup, average_last, eval_every, scenes, tasks, first_order_steps and "
-         "multi_step_loss must be >= 0"),
+        (min(t.warmup, t.average_last, t.eval_every, t.scenes, t.tasks) >= 0,
+         "train.warmup, average_last, eval_every, scenes and tasks must be >= 0"),
         (min(t.explore_per_step, t.max_bad_steps, t.threads, t.log_every,
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "
          "must be >= 1"),
         # adapt
-        (a.alpha >= 0 and a.inner_clip >= 0, "adapt.alpha and adapt.inner_clip must be >= 0"),
-        (1 <= a.steps <= 10, "adapt.steps must lie in 1..10"),
-        (t.multi_step_loss == 0 or a.steps > 1,
-         "train.multi_step_loss weighs the inner steps: set adapt.steps > 1 with it"),
-        (not a.learned_alpha or a.alpha > 0, "adapt.learned_alpha needs adapt.alpha > 0 (its "
-                                             "start)"),
+        (a.alpha >= 0, "adapt.alpha must be >= 0"),
         (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),
         (a.pseudo_lr >= 0 and a.tent_lr >= 0, "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
         (0 <= a.view_threshold <= 1 and 0 <= a.view_floor <= 1,
          "adapt.view_threshold and adapt.view_floor must lie in [0, 1]"),
         (a.view_background >= 0 and a.view_lr >= 0,
          "adapt.view_background and adapt.view_lr must be >= 0"),
-        (a.view_prior >= 0, "adapt.view_prior must be >= 0"),
-        (t.align_loss >= 0, "train.align_loss must be >= 0"),
-        (t.align_loss == 0 or t.second_order,
-         "train.align_loss trains φ through the inner gradient: keep train.second_order=true "
-         "with it"),
-        (t.align_target == "all" or t.align_loss > 0,
-         "train.align_target chooses what train.align_loss aligns to: set train.align_loss > 0 "
-         "with it"),
+        # options
+        (o.inner_clip >= 0 and o.view_prior >= 0,
+         "options.inner_clip and options.view_prior must be >= 0"),
+        (cfg.version == CONFIG_VERSION,
+         f"version {cfg.version} is not this interactron's config layout ({CONFIG_VERSION}); "
+         "upgrade the file with `interactron migrate PATH`"),
     ]
 
 
@@ -591,7 +531,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     data = _read_yaml(Path(path)) if path is not None else {}
     base = build(Config, data, source)
     for text in overrides or []:
-        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
+        data = _merge(data, parse_override(text))
         build(Config, data, f"--set {text}")
     cfg = build(Config, data, source)
     try:
@@ -601,7 +541,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
             raise
     data = _read_yaml(Path(path)) if path is not None else {}
     for text in overrides:  # blame the first --set after which a rule breaks
-        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
+        data = _merge(data, parse_override(text))
         if _fails(build(Config, data, f"--set {text}")):
             break
     return validate(cfg, f"--set {text}")

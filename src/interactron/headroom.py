@@ -7,7 +7,7 @@ Each ceiling reads labels a method never sees, so none is a method:
 - **fine-tuned θ**: θ trained on the training tasks' frame 0 with L_det and no adaptation
   (how much of a gain is only training on task data);
 - **perfect explorer**: a trained method on each task's trajectory that reaches the most of
-  the frozen detector's misses (:mod:`interactron.methods.reach`);
+  the frozen detector's misses (:mod:`interactron.options.reach`);
 - **policy reach**: the share of those misses that random trajectories, the best trajectory
   and a learned policy reach.
 
@@ -30,8 +30,8 @@ from interactron.data.features import FeatureCache, TaskFrames
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
-from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import coco_metrics, evaluate_method, to_coco_results, trajectory_rng
+from interactron.options.reach import reach, task_table, trajectory_counts
 
 ThetaOf = Callable[[TaskFrames], tuple[Params, bool]]  # frames -> (θ, whether per task)
 
@@ -119,7 +119,7 @@ def finetune_theta(method: Method, train_cache: FeatureCache, epochs: int, lr: f
 
 def reach_tables(store: Store, cache: FeatureCache, detector: Any, progress: bool = False
                  ) -> list[dict[str, Any]]:
-    """Per task of the test split: :func:`~interactron.methods.reach.task_table` (which
+    """Per task of the test split: :func:`~interactron.options.reach.task_table` (which
     frame-0 objects the detector misses, which each state reaches)."""
     was_training = detector.training
     detector.eval()

@@ -21,7 +21,7 @@ from typing import Any
 
 from interactron import atomic
 from interactron.checkpoint import SHIPPED, read_config, read_meta
-from interactron.config import MOVED, WHERE_AND_HOW_OFTEN, Config, load_config
+from interactron.config import WHERE_AND_HOW_OFTEN, Config, load_config
 from interactron.data.store import Store, StoreError, sha256, store_identity
 from interactron.integrity import read_json, sealed_json
 from interactron.locks import exclusive
@@ -32,20 +32,10 @@ ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
              "levers", "transfer", "frames", "headroom")
-LEVERS = {  # the named options of the learned loss, each alone on the preset
-    "learned step sizes (Meta-SGD)": {"adapt": {"learned_alpha": True}},
-    "target loss (corrections of frame 0)": {"supervisor": {"loss_form": "target",
-                                                             "target_frames": "first"}},
+LEVERS = {  # the named options that beat the paper's form on the validation scenes, each alone
+    "view prior (the view teacher's loss added to the learned loss)": {
+        "options": {"view_prior": 0.1}},
 }
-# options added after studies were made: at these (the paper's) values they leave a config's
-# identity as it was, so the stages of a study made before them stay finished
-ADDED = {"supervisor.loss_form": "norm", "supervisor.target_frames": "all",
-         "adapt.learned_alpha": False, "adapt.steps": 1, "train.lr_alpha": 0.0,
-         "train.scenes": 0, "train.tasks": 0, "adapt.view_prior": 0.0,
-         "train.supervisor_init": "", "train.first_order_steps": 0,
-         "supervisor.pose_tokens": False, "train.multi_step_loss": 0,
-         "train.extra_stores": [], "train.align_loss": 0.0,
-         "train.align_target": "all"}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
@@ -55,10 +45,10 @@ FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Tabl
 FRAMES_TASKS = {"cpu": 200, "smoke": 2}
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
-# training never reads them (but the view teacher's under adapt.view_prior, see identity),
+# training never reads them (but the view teacher's under options.view_prior, see identity),
 # evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
-VOLATILE = {*WHERE_AND_HOW_OFTEN, "test_time"}  # test_time: the baselines' steps (BASELINE_STEPS)
+VOLATILE = set(WHERE_AND_HOW_OFTEN)
 
 
 class ReproduceError(RuntimeError):
@@ -72,26 +62,16 @@ CACHE_FIX = "delete the cache's folder and rerun: it is built again"
 
 
 def identity(cfg: Config) -> dict[str, Any]:
-    """The config without its volatile parts (paths, cadence, threads), hashed in the layout
-    it had before keys moved (:data:`~interactron.config.MOVED`, put back): a study made
-    before a move keeps its keys, so its finished stages stay finished."""
+    """The config without its volatile parts (paths, cadence, threads) and without what only
+    evaluation reads (``adapt.at_test`` and the test-time baselines' knobs, but the view
+    teacher's where the view prior trains with them)."""
     out = cfg.to_dict()
-    for old, new in MOVED.items():
-        (old_section, old_key), (new_section, new_key) = old.split("."), new.split(".")
-        out.setdefault(old_section, {})[old_key] = out[new_section].pop(new_key)
-    adapt = out.pop("adapt")
-    trained_on = {"view_threshold", "view_floor", "view_background"} if adapt.get(
-        "view_prior") else set()  # the view teacher's knobs, where training reads them
+    adapt = out["adapt"]
+    trained_on = ({"view_threshold", "view_floor", "view_background"}
+                  if cfg.options.view_prior else set())
     for key in ("at_test", *BASELINE_STEPS):  # read at test time only
         if key not in trained_on:
             adapt.pop(key, None)
-    for dotted, default in ADDED.items():  # an option added since, at its paper default
-        section, key = dotted.split(".")
-        where = adapt if section == "adapt" else out[section]
-        if where.get(key) == default:
-            del where[key]
-    if adapt:  # keys added to the section since: part of the identity
-        out["adapt"] = adapt
     for dotted in VOLATILE:
         *parents, leaf = dotted.split(".")
         d = out

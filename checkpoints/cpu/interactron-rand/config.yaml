@@ -91,14 +91,6 @@ train:
   lr_policy: 0.0001
   warmup: 50
   grad_clip: 1.0
-  adapted: decoder_and_class_head
-  alpha: 0.03
-  inner_clip: 0.0
-  second_order: true
-  theta_frames: first
-  phi_frames: all
-  trajectory_cost: ifga
-  repeat_first_frame: false
   explore_per_step: 1
   average_last: 2
   feature_dtype: float16
@@ -107,7 +99,15 @@ train:
   log_every: 10
   eval_every: 2
   checkpoint_every: 50
-test_time:
+adapt:
+  theta: decoder_and_class_head
+  alpha: 0.03
+  repeat_first_frame: false
   pseudo_threshold: 0.5
   pseudo_lr: 0.001
   tent_lr: 0.1
+options:
+  inner_clip: 0.0
+  theta_frame: first
+  trajectory_cost: ifga
+version: 2

@@ -34,7 +34,6 @@ from interactron.allocator import release_freed_memory
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
 from interactron.data.store import Store, StoreError, sha256
-from interactron.data.tree import moves_along
 from interactron.integrity import DamagedFile, read_json, sealed_json
 from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
@@ -49,9 +48,7 @@ PROGRESS = "progress.npz"  # in the build's .partial folder: how far it got
 class TaskFrames:
     """Frames of B tasks: memory (B, F, L, d), refs (B, F, Q, 4) or None, targets (B lists of
     F dicts with ``labels`` and normalised cxcywh ``boxes``; empty at test time), and, in
-    training, the task indices and the actions that led to the frames. ``moves`` (B, F):
-    the move that led to each frame as the agent knows it (-1: frame 0 or a blocked move),
-    where known (the supervisor's ``pose_tokens`` read it)."""
+    training, the task indices and the actions that led to the frames."""
 
     memory: Tensor
     ref: Tensor | None
@@ -59,13 +56,12 @@ class TaskFrames:
     tasks: list[int] | None = None
     actions: list[list[int]] | None = None
     explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
-    moves: Tensor | None = None
 
     def span(self, start: int, stop: int) -> TaskFrames:
-        """Frames ``start``..``stop - 1`` of every task: memory, refs, targets and moves."""
-        cut = lambda t: None if t is None else t[:, start:stop]  # noqa: E731
-        return TaskFrames(self.memory[:, start:stop], cut(self.ref),
-                          [t[start:stop] for t in self.targets], moves=cut(self.moves))
+        """Frames ``start``..``stop - 1`` of every task: memory, refs and targets."""
+        return TaskFrames(self.memory[:, start:stop],
+                          None if self.ref is None else self.ref[:, start:stop],
+                          [t[start:stop] for t in self.targets])
 
     def to(self, device: torch.device | str) -> TaskFrames:
         """The same frames (and targets, and explored frames) on ``device``."""
@@ -73,8 +69,7 @@ class TaskFrames:
         return TaskFrames(self.memory.to(device), None if self.ref is None else
                           self.ref.to(device), [[move(t) for t in task] for task in self.targets],
                           self.tasks, self.actions,
-                          None if self.explored is None else self.explored.to(device),
-                          self.moves)
+                          None if self.explored is None else self.explored.to(device))
 
 
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:
@@ -157,9 +152,7 @@ class FeatureCache:
             out[order] = r
             ref = torch.from_numpy(out).reshape(*rows.shape, *self.ref.shape[1:])
         targets = [[self.target(int(r)) for r in task_rows] for task_rows in rows]
-        moves = torch.tensor([moves_along(self.tree(t), s) for t, s in zip(tasks, states,
-                                                                          strict=True)])
-        return TaskFrames(memory, ref, targets, moves=moves)
+        return TaskFrames(memory, ref, targets)
 
 
 class ConcatCache:
@@ -202,7 +195,7 @@ class ConcatCache:
         cat = lambda ts: None if ts[0] is None else torch.cat(ts)[back]  # noqa: E731
         targets = [t for p in pieces for t in p.targets]
         return TaskFrames(cat([p.memory for p in pieces]), cat([p.ref for p in pieces]),
-                          [targets[int(j)] for j in back], moves=cat([p.moves for p in pieces]))
+                          [targets[int(j)] for j in back])
 
 
 def cache_root(detector_dir: str | Path) -> Path:

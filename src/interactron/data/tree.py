@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -44,17 +43,6 @@ def follow(transitions: np.ndarray, actions: list[int] | tuple[int, ...]) -> lis
             raise ValueError(f"trajectory {list(actions)} is longer than the tree's depth")
         states.append(nxt)
     return states
-
-
-def moves_along(transitions: np.ndarray, states: list[int] | np.ndarray) -> list[int]:
-    """The action that led to each state of a walk in a transition table: what the agent
-    knows of its own moves. -1 for frame 0 and for a move that left the pose as it was (a
-    blocked one)."""
-    moves = [-1]
-    for a, b in itertools.pairwise(states):
-        hit = np.flatnonzero(transitions[a] == b) if a != b else ()
-        moves.append(int(hit[0]) if len(hit) else -1)
-    return moves
 
 
 def build_tree(start: Pose, depth: int, step: Callable[[Pose, Action], Pose | None]) -> ActionTree:

@@ -65,7 +65,7 @@ def load_method(directory: str | Path, as_method: str | None = None,
     method = build_method(name, cfg, detector, build_criterion(cfg.detector,
                                                                len(meta["categories"])),
                           meta.get("frames", 1), meta.get("train_tasks", 0))
-    load_weights(method if stored in TRAINABLE else detector, method.own_weights(weights),
+    load_weights(method if stored in TRAINABLE else detector, weights,
                  str(d), meta.get("not_shipped", ()))
     method.categories = meta["categories"]
     return method.eval()

@@ -9,7 +9,6 @@ tasks, so a batch of tasks is one batched computation rather than a Python loop.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -21,11 +20,10 @@ from torch.func import functional_call, grad, vmap
 
 from interactron.config import Config
 from interactron.data.features import FeatureCache, TaskFrames
-from interactron.models import attention
 from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
-from interactron.models.supervisor import HEADS, Supervisor
-from interactron.sim.base import odometry
+from interactron.models.supervisor import Supervisor
+from interactron.options.inner import sgd_step
 
 Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
@@ -123,7 +121,7 @@ class Method(nn.Module):
                ) -> dict[str, Any]:
         """Outputs (B, F, Q, ·) for every frame; ``per_task``: params carry a leading B dim;
         ``params`` None: the detector's own weights."""
-        if frames.memory.shape[0] == 1 and attention.fast_enabled():  # one task: no vmap
+        if frames.memory.shape[0] == 1:  # one task: no vmap
             one = {k: v[0] for k, v in params.items()} if per_task else params
             return _lead(self.decode_task(one, frames.memory[0], None if frames.ref is None
                                           else frames.ref[0]))
@@ -170,14 +168,6 @@ class Method(nn.Module):
         log, for the whole batch."""
         raise NotImplementedError(f"{self.name} is not trained")
 
-    def own_weights(self, weights: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The entries of a checkpoint's ``weights`` this method holds (all, here)."""
-        return weights
-
-    def upgrade_state(self, state: dict[str, Any]) -> dict[str, Any]:
-        """A training state (``state.pt``) of an older layout made to fit (as it is, here)."""
-        return state
-
     def param_groups(self) -> list[dict[str, Any]]:
         """Optimiser groups: θ at the detector rate (β₁)."""
         return [{"name": "detector", "lr": self.cfg.train.lr_detector,
@@ -216,15 +206,15 @@ def episode_array(images: list[np.ndarray] | np.ndarray, size: int, max_frames: 
     return np.ascontiguousarray(np.stack(frames))
 
 
-def sgd_step(loss: Callable[[Params, Tensor, Tensor | None], Tensor], params: Params,
-             frames: TaskFrames, lr: float) -> Params:
+def loss_step(loss: Callable[[Params, Tensor, Tensor | None], Tensor], params: Params,
+              frames: TaskFrames, lr: float) -> Params:
     """One SGD step of ``params`` on ``loss(params, memory, ref)`` for every task at once:
     the adapted parameters of each task (leading dim B). For hand-designed test-time losses."""
     params = {k: v.detach() for k, v in params.items()}
     ref_dim = 0 if frames.ref is not None else None
     with torch.enable_grad():
         grads = vmap(grad(loss), in_dims=(None, 0, ref_dim))(params, frames.memory, frames.ref)
-    return {k: v - lr * grads[k].detach() for k, v in params.items()}
+    return sgd_step(params, {k: g.detach() for k, g in grads.items()}, lr)
 
 
 def _lead(out: dict[str, Any]) -> dict[str, Any]:
@@ -279,45 +269,6 @@ class SupervisorMethod(Method):
                                      detector.cfg.num_queries, detector.grid, self.n_actions,
                                      self.heads)
 
-    def own_weights(self, weights: dict[str, Tensor]) -> dict[str, Tensor]:
-        """``weights`` without the supervisor heads this method does not hold: checkpoints
-        written when every method's supervisor held every head load as they are."""
-        absent = tuple(f"supervisor.{name}." for h in HEADS if h not in self.heads
-                       for name in HEADS[h])
-        return {k: v for k, v in weights.items() if not (k + ".").startswith(absent)}
-
-    def upgrade_state(self, state: dict[str, Any]) -> dict[str, Any]:
-        """A training state (``state.pt``) written when the supervisor held every head, made
-        to fit this method: the unused heads' weights dropped (also from the weight average),
-        the optimiser's entries (by position in its groups θ, supervisor, policy) renumbered;
-        a state of today's layout is returned as it is."""
-        model = state["model"]
-        own = self.own_weights(model)
-        if own.keys() == model.keys():
-            return state
-        opt = state["optimizer"]
-        policy = ("supervisor.policy_tokens", "supervisor.policy_head.")
-        named = [k for k in model if k.startswith("supervisor.")]  # parameters, in order
-        old = [[k for k in named if not k.startswith(policy)],
-               [k for k in named if k.startswith(policy)]]
-        theta = opt["param_groups"][0]
-        states = {i: opt["state"][i] for i in theta["params"] if i in opt["state"]}
-        groups, position = [theta], len(theta["params"])
-        for names, group in zip(old, opt["param_groups"][1:], strict=True):
-            kept = [i for i, n in zip(group["params"], names, strict=True) if n in own]
-            if not kept and group["name"] == "policy":
-                continue  # a method without a policy has no policy group
-            ids = list(range(position, position + len(kept)))
-            states.update({j: opt["state"][i] for j, i in zip(ids, kept, strict=True)
-                           if i in opt["state"]})
-            groups.append({**group, "params": ids})
-            position += len(kept)
-        average = state.get("average")  # the running weight average, where one was begun
-        if average and average["mean"]:
-            average = {**average, "mean": self.own_weights(average["mean"])}
-        return {**state, "model": own, "optimizer": {"state": states, "param_groups": groups},
-                "average": average}
-
     @property
     def max_frames(self) -> int | None:
         return self.supervisor.frames
@@ -326,41 +277,18 @@ class SupervisorMethod(Method):
         return int(rng.integers(0, self.n_actions))
 
     def param_groups(self) -> list[dict[str, Any]]:
-        """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃; Meta-SGD's step
-        sizes at train.lr_alpha where that is set)."""
+        """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃)."""
         t = self.cfg.train
         policy = {n for n, _ in self.supervisor.named_parameters()
                   if n.startswith(("policy_tokens", "policy_head"))}
         own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
-        steps = list(self.parameters(recurse=False))  # learned step sizes
-        if t.lr_alpha == 0:
-            own, steps = own + steps, []
         groups = [*super().param_groups(),
                   {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]
         pol = [p for n, p in self.supervisor.named_parameters() if n in policy]
         if pol:
             groups.append({"name": "policy", "lr": t.lr_policy, "params": pol})
-        if steps:
-            groups.append({"name": "step sizes", "lr": t.lr_alpha, "params": steps})
         return groups
 
     def image_tokens(self, frames: TaskFrames) -> Tensor:
         """Pooled encoder memory (B, F, P, d): the supervisor's image tokens."""
         return self.supervisor.pooled(frames.memory)
-
-    def poses(self, frames: TaskFrames) -> Tensor | None:
-        """The supervisor's pose input (B, F, 4) where ``supervisor.pose_tokens`` is set (else
-        None): each frame's pose relative to frame 0 by the odometry of the frames' moves,
-        forward and left in units of the farthest a walk can go, and the turn's cos and sin."""
-        if not self.cfg.supervisor.pose_tokens:
-            return None
-        if frames.moves is None:
-            raise ValueError("supervisor.pose_tokens needs the moves that led to the frames "
-                             "(TaskFrames.moves): the feature cache and the agent give them")
-        sim = self.cfg.sim
-        reach = sim.move_step * max(self.supervisor.frames - 1, 1)
-        rows = [[(p.x / reach, p.y / reach, math.cos(math.radians(p.yaw)),
-                  math.sin(math.radians(p.yaw)))
-                 for p in odometry(m, sim.move_step, sim.rotate_step_deg)]
-                for m in frames.moves.tolist()]
-        return torch.tensor(rows, dtype=frames.memory.dtype, device=frames.memory.device)

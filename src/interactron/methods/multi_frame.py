@@ -28,7 +28,7 @@ class MultiFrame(SupervisorMethod):
         out = self.decode(theta, frames, per_task=per_task)
         images = self.image_tokens(frames)
         d_logits, d_boxes = self.supervisor.fuse(images, out["embed"], out["logits"],
-                                                 out["boxes"], self.poses(frames))
+                                                 out["boxes"])
         f0 = frame(out, 0)
         return {"logits": f0["logits"] + d_logits, "embed": f0["embed"],
                 "boxes": (inverse_sigmoid(f0["boxes"]) + d_boxes).sigmoid()}

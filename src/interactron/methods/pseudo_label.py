@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from interactron.data.features import TaskFrames
-from interactron.methods.base import Params, sgd_step
+from interactron.methods.base import Params, loss_step
 from interactron.methods.multi_frame import MultiFrame
 
 
@@ -40,5 +40,5 @@ class PseudoLabel(MultiFrame):
         return (conf * per_query).sum() / conf.sum().clamp_min(1e-6)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = sgd_step(self.pseudo_loss, self.theta(), frames, self.cfg.adapt.pseudo_lr)
+        adapted = loss_step(self.pseudo_loss, self.theta(), frames, self.cfg.adapt.pseudo_lr)
         return self.predict_with(adapted, frames, per_task=True)

@@ -11,7 +11,7 @@ import numpy as np
 from torch import Tensor
 
 from interactron.data.features import TaskFrames
-from interactron.methods.base import Method, Params, first_frame, frame, sgd_step
+from interactron.methods.base import Method, Params, first_frame, frame, loss_step
 
 
 def query_entropy(logits: Tensor) -> Tensor:
@@ -40,5 +40,5 @@ class Tent(Method):
         return query_entropy(self.decode_task(norms, memory, ref)["logits"])
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = sgd_step(self.entropy, self.norms(), frames, self.cfg.adapt.tent_lr)
+        adapted = loss_step(self.entropy, self.norms(), frames, self.cfg.adapt.tent_lr)
         return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)

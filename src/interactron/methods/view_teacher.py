@@ -19,7 +19,7 @@ from torch import Tensor
 
 from interactron.config import AdaptConfig
 from interactron.data.features import TaskFrames
-from interactron.methods.base import Method, Params, first_frame, frame, sgd_step
+from interactron.methods.base import Method, Params, first_frame, frame, loss_step
 
 
 def view_targets(logits: Tensor, threshold: float, floor: float) -> tuple[Tensor, Tensor]:
@@ -63,5 +63,5 @@ class ViewTeacher(Method):
         return view_loss(self.decode_task(theta, memory, ref)["logits"], self.cfg.adapt)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = sgd_step(self.view_loss, self.theta(), frames, self.cfg.adapt.view_lr)
+        adapted = loss_step(self.view_loss, self.theta(), frames, self.cfg.adapt.view_lr)
         return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)

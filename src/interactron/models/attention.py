@@ -14,39 +14,16 @@ The forward is the written-out attention, op for op (same values, same random dr
 first derivatives are autograd's, op for op (so a first-order step, e.g. at test time, gives
 the same numbers); only the second derivatives are computed differently, equal to round-off.
 
-``reference()`` switches back to today's written-out implementation (benchmarks compare the
-two in one process). Under ``torch.func`` transforms (vmap, grad) the written-out version is
-used as well: these kernels are for plain autograd.
+Under ``torch.func`` transforms (vmap, grad) the written-out version (:func:`written_out`) is
+used: these kernels are for plain autograd. The tests check the two against each other.
 """
 
 from __future__ import annotations
-
-import contextlib
-from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 from torch.autograd.function import once_differentiable
-
-_fast = True
-
-
-def fast_enabled() -> bool:
-    """Whether the fused kernels (and the un-vmapped inner step that uses them) are on."""
-    return _fast
-
-
-@contextlib.contextmanager
-def reference() -> Iterator[None]:
-    """Run the written-out (pre-fusion) implementation inside the block: for benchmarks and
-    equality tests against today's numbers."""
-    global _fast
-    old, _fast = _fast, False
-    try:
-        yield
-    finally:
-        _fast = old
 
 
 def _under_functorch(x: Tensor) -> bool:
@@ -69,7 +46,7 @@ def attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None,
     ``q`` (..., T, d), ``k``/``v`` (..., S, d); ``mask`` (T, S) bool, True = may attend.
     Values, random draws and first derivatives are those of :func:`written_out`.
     """
-    if not _fast or _under_functorch(q):
+    if _under_functorch(q):
         return written_out(q, k, v, mask, dropout, training)
     p = dropout if training else 0.0
     blocked = None if mask is None else ~mask
@@ -231,7 +208,7 @@ _INV_SQRT_2PI = (2 * torch.pi) ** -0.5
 def gelu(x: Tensor) -> Tensor:
     """Exact (erf) GELU, ``F.gelu``'s values and first derivative, with a hand-written second
     derivative (gelu''(x) = φ(x)(2 − x²)) in a few in-place passes instead of autograd's."""
-    if not _fast or _under_functorch(x) or not (torch.is_grad_enabled() and x.requires_grad):
+    if _under_functorch(x) or not (torch.is_grad_enabled() and x.requires_grad):
         return F.gelu(x)
     return _Gelu.apply(x)
 

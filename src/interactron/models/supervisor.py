@@ -2,9 +2,7 @@
 
 Tokens are frame-major: each frame contributes its image tokens (the frozen encoder memory,
 average-pooled to ``image_pool``² cells and projected) followed by its detection tokens (query
-embedding ‖ class logits ‖ box, projected). Every slot has a learned positional embedding;
-with ``pose_tokens`` every token of a frame also gets a linear embedding of the frame's pose
-relative to frame 0 (:data:`POSE_FEATURES` numbers, from the agent's own moves).
+embedding ‖ class logits ‖ box, projected). Every slot has a learned positional embedding.
 Heads read the outputs: ``loss_head`` gives one vector per detection token (the learned loss
 is the L2 norm of all of them), ``fuse_*`` decode frame 0's detection tokens into class and box
 corrections (the multi-frame baseline), and ``policy_head`` maps policy tokens to action logits.
@@ -18,13 +16,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from interactron.config import SupervisorConfig
-from interactron.models.attention import GELU, attention, fast_enabled
+from interactron.models.attention import GELU, attention
 
-POSE_FEATURES = 4  # a frame's pose relative to frame 0: forward, left, cos and sin of the turn
 HEADS = {  # a head -> the supervisor's modules and parameters it consists of
     "loss": ("loss_head",),
     "fuse": ("fuse_class", "fuse_box"),
-    "target": ("target_class", "target_box"),  # loss_form target: proposed corrections
     "policy": ("policy_tokens", "policy_head"),
 }
 
@@ -129,17 +125,12 @@ class Supervisor(nn.Module):
                 "fuse_class": head(w, class_dim, cfg.head_layers),
                 "fuse_box": head(w, 4, cfg.head_layers),
                 "policy_head": head(w, n_actions, cfg.head_layers)}
-        made |= {"target_class": head(w, class_dim, cfg.head_layers),  # after the others:
-                 "target_box": head(w, 4, cfg.head_layers)}  # their initialisation is as it was
-        for name in ("fuse_class", "fuse_box", "target_class", "target_box"):  # they start as
-            nn.init.zeros_(made[name][-1].weight)  # the identity correction: no step
+        for name in ("fuse_class", "fuse_box"):  # they start as the identity correction
+            nn.init.zeros_(made[name][-1].weight)
             nn.init.zeros_(made[name][-1].bias)
         for name, module in made.items():
             if any(name in HEADS[h] for h in heads):
                 setattr(self, name, module)
-        if cfg.pose_tokens:  # zero: training starts from the paper's form (and no random draw,
-            # so every other part's initialisation is as without it)
-            self.pose_embed = nn.Parameter(torch.zeros(POSE_FEATURES, w))
 
     def pooled(self, memory: Tensor) -> Tensor:
         """(..., grid², d) encoder memory -> (..., pool², d) average-pooled image tokens."""
@@ -151,22 +142,16 @@ class Supervisor(nn.Module):
         return m.reshape(*lead, self.image_tokens, d)
 
     def tokens(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-               first: int = 0, poses: Tensor | None = None) -> Tensor:
+               first: int = 0) -> Tensor:
         """Frame-major input sequence (B, F·(P+Q), width) with positions added.
 
         ``images`` (B, F, P, d) pooled memory; ``embed``/``logits``/``boxes`` (B, F, Q, ·);
-        ``first``: the index of the first of these frames in the task; ``poses`` (B, F,
-        :data:`POSE_FEATURES`): the frames' poses, read where ``pose_tokens`` is set.
+        ``first``: the index of the first of these frames in the task.
         """
         b, f = images.shape[:2]
         img = self.image_embed(images)  # (B, F, P, width)
         det = self.det_embed(torch.cat([embed, logits, boxes], -1))  # (B, F, Q, width)
         x = torch.cat([img, det], 2)  # (B, F, P+Q, width)
-        if self.cfg.pose_tokens:
-            if poses is None:
-                raise ValueError("supervisor.pose_tokens needs the frames' poses (TaskFrames"
-                                 ".moves): frames from the feature cache or the agent have them")
-            x = x + (poses.to(x.dtype) @ self.pose_embed)[:, :, None]  # the frame's tokens
         x = x.reshape(b, f * self.frame_tokens, -1)  # frame-major
         start = first * self.frame_tokens
         return self.drop(x + self.pos[start:start + x.shape[1]])
@@ -176,55 +161,25 @@ class Supervisor(nn.Module):
             x = block(x, mask)
         return self.ln_f(x)
 
-    def forward(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-                poses: Tensor | None = None) -> Tensor:
+    def forward(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """Bidirectional pass over all frames: output tokens (B, F, P+Q, width)."""
         b, f = images.shape[:2]
-        out = self.encode(self.tokens(images, embed, logits, boxes, poses=poses))
+        out = self.encode(self.tokens(images, embed, logits, boxes))
         return out.reshape(b, f, self.frame_tokens, -1)
 
-    def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-                     poses: Tensor | None = None) -> Tensor:
-        """L_ada per task (B,): the L2 norm of the loss head over every detection token
-        (``loss_form: target``: :meth:`target_loss`)."""
-        if self.cfg.loss_form == "target":
-            return self.target_loss(images, embed, logits, boxes, poses)
-        if not fast_enabled():  # today's: every token through every block
-            out = self.forward(images, embed, logits, boxes, poses)[:, :, self.image_tokens:]
-            return self.loss_head(out).flatten(1).norm(dim=1)
-        # the last block's image-token outputs are never read: run it for detection tokens only
+    def learned_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+                     ) -> Tensor:
+        """L_ada per task (B,): the L2 norm of the loss head over every detection token. The
+        last block's image-token outputs are never read, so it runs for detection tokens only
+        (:meth:`Block.rows_forward`)."""
         b, f = images.shape[:2]
-        x = self.tokens(images, embed, logits, boxes, poses=poses)
+        x = self.tokens(images, embed, logits, boxes)
         for block in self.blocks[:-1]:
             x = block(x)
         det = (torch.arange(f, device=x.device)[:, None] * self.frame_tokens + self.image_tokens
                + torch.arange(self.det_tokens, device=x.device)).flatten()
         out = self.ln_f(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
         return self.loss_head(out).flatten(1).norm(dim=1)  # (B, F·Q·loss_dim) -> (B,)
-
-    def corrections(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-                    poses: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """The corrections the supervisor proposes for every detection, from the detections
-        themselves (detached): class logits (B, F, Q, C) and boxes in logit space (B, F, Q, 4)."""
-        out = self.forward(images.detach(), embed.detach(), logits.detach(), boxes.detach(),
-                           poses)
-        det = out[:, :, self.image_tokens:]  # (B, F, Q, width)
-        return self.target_class(det), self.target_box(det)
-
-    def target_loss(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-                    poses: Tensor | None = None) -> Tensor:
-        """``loss_form: target`` per task (B,): half the squared distance of the detections
-        to their corrected selves, so that ∇ L_ada w.r.t. a detection is minus its proposed
-        correction and the inner step moves each detection along it. The supervisor reads
-        the detections without a gradient: no second derivative runs through it."""
-        d_logits, d_boxes = self.corrections(images, embed, logits, boxes, poses)
-        box_logits = torch.logit(boxes.clamp(1e-4, 1 - 1e-4))
-        if self.cfg.target_frames == "first":
-            logits, box_logits = logits[:, :1], box_logits[:, :1]
-            d_logits, d_boxes = d_logits[:, :1], d_boxes[:, :1]
-        loss = (logits - (logits.detach() + d_logits)).pow(2).sum((1, 2, 3)) + (
-            box_logits - (box_logits.detach() + d_boxes)).pow(2).sum((1, 2, 3))
-        return 0.5 * loss
 
     def policy_mask(self, frames: int) -> Tensor:
         """Block-causal mask (True = may attend) of the policy sequence of ``frames`` frames.
@@ -237,8 +192,7 @@ class Supervisor(nn.Module):
                              + [torch.arange(frames)])
         return frame_of[None, :] <= frame_of[:, None]
 
-    def policy(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-               poses: Tensor | None = None) -> Tensor:
+    def policy(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """Action logits (B, F, A): one policy token after each of the F frames given.
 
         The logits after frame t depend on frames ≤ t only (see :meth:`policy_mask`).
@@ -247,13 +201,13 @@ class Supervisor(nn.Module):
         if f > len(self.policy_tokens):
             raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got {f} "
                              "frames to decide after")
-        x = self.tokens(images, embed, logits, boxes, poses=poses)  # (B, F·(P+Q), width)
+        x = self.tokens(images, embed, logits, boxes)  # (B, F·(P+Q), width)
         x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)  # + F tokens
         out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
         return self.policy_head(out)  # (B, F, width) -> (B, F, A)
 
     def policy_step(self, past: list[tuple[Tensor, Tensor]] | None, frame: int, images: Tensor,
-                    embed: Tensor, logits: Tensor, boxes: Tensor, poses: Tensor | None = None
+                    embed: Tensor, logits: Tensor, boxes: Tensor
                     ) -> tuple[Tensor, list[tuple[Tensor, Tensor]]]:
         """:meth:`policy`'s logits (B, A) after frame ``frame`` from that frame alone (inputs
         (B, 1, ·, ·)) and ``past``, every block's keys and values of the frames before it (None
@@ -265,7 +219,7 @@ class Supervisor(nn.Module):
         if frame >= len(self.policy_tokens):
             raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got frame "
                              f"{frame}")
-        x = self.tokens(images, embed, logits, boxes, first=frame, poses=poses)
+        x = self.tokens(images, embed, logits, boxes, first=frame)
         x = torch.cat([x, self.policy_tokens[frame:frame + 1][None].expand(b, -1, -1)], 1)
         kv = []
         for i, block in enumerate(self.blocks):  # the last block: the policy token's row only
@@ -274,8 +228,8 @@ class Supervisor(nn.Module):
             kv.append(new)
         return self.policy_head(self.ln_f(x[:, -1])), kv
 
-    def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor,
-             poses: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
+             ) -> tuple[Tensor, Tensor]:
         """Multi-frame fusion: (logit, box-in-logit-space) corrections for frame 0's queries."""
-        out = self.forward(images, embed, logits, boxes, poses)[:, 0, self.image_tokens:]
+        out = self.forward(images, embed, logits, boxes)[:, 0, self.image_tokens:]
         return self.fuse_class(out), self.fuse_box(out)  # (B, Q, C), (B, Q, 4)

@@ -60,16 +60,6 @@ def apply_action(pose: Pose, action: Action, move_step: float, rotate_step_deg: 
     return Pose(pose.x, pose.y, (pose.yaw + turn) % 360.0)
 
 
-def odometry(moves: list[int], move_step: float, rotate_step_deg: float) -> list[Pose]:
-    """The pose after each move relative to the first (which is at the origin, heading 0),
-    as the agent's own actions give it; a move of -1 left the pose as it was."""
-    poses = [Pose(0.0, 0.0, 0.0)]
-    for m in moves[1:]:
-        poses.append(poses[-1] if m < 0 else
-                     apply_action(poses[-1], Action(m), move_step, rotate_step_deg))
-    return poses
-
-
 @dataclass
 class Observation:
     """One egocentric frame and its ground truth.

@@ -4,7 +4,7 @@ A frame-0 object is *missed* when the detector has no same-class detection of it
 and score ≥ 0.3; a trajectory *reaches* it when a later frame shows it at least 1.5× larger
 (visible pixels) than frame 0 does, or the detector finds it there. It reads the labels of
 every state of the tree, so it is privileged, training-time information, like IFGA (frame 0's
-labels). ``benchmarks/policy_reach.py`` scores policies with it; ``train.trajectory_cost:
+labels). The policy-reach experiment scores policies with it; ``options.trajectory_cost:
 reach`` makes it the cost the learned policy imitates (a named option; the paper: IFGA).
 """
 

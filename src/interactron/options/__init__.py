@@ -1,0 +1,53 @@
+"""Named departures from the paper's Algorithm 1, each a small object overriding one hook.
+
+:class:`~interactron.methods.interactron.Interactron` calls five hooks, one for each place
+where the authors' code or a measured improvement differs from the paper:
+
+=================  ==========================  =============================================
+hook               paper (the default)         options (``options:`` section of the config)
+=================  ==========================  =============================================
+``inner_loss``     the learned loss L_ada^φ    ``view_prior``: + w × the view teacher's loss
+``step``           θᵢ = θ − α g                ``inner_clip``: each element of α g clipped
+``theta_frame``    θ's outer loss on f₀        ``theta_frame: random``: a random frame
+``theta_grad``     second order, through θᵢ    ``theta_first_order``: ∂L/∂θᵢ only
+``trajectory``     IFGA                        ``trajectory_cost``: adapted_loss, reach
+=================  ==========================  =============================================
+
+:func:`hooks` builds them from a config, in this one place.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from interactron.config import Config
+from interactron.options.inner import ElementClip, LearnedLoss, Step, ViewPrior
+from interactron.options.outer import FirstFrame, FirstOrderTheta, RandomFrame, SecondOrderTheta
+from interactron.options.trajectory import COSTS, TrajectoryCost
+
+
+@dataclass(frozen=True)
+class Hooks:
+    """The five hooks of Algorithm 1 that options override."""
+
+    inner_loss: LearnedLoss
+    step: Step
+    theta_frame: FirstFrame
+    theta_grad: SecondOrderTheta
+    trajectory: TrajectoryCost
+
+
+def hooks(cfg: Config, view_loss: Callable[[Tensor], Tensor]) -> Hooks:
+    """The hooks ``cfg.options`` asks for (the paper's where an option is at its default);
+    ``view_loss``: the view teacher's loss of one task's logits, which the view prior adds."""
+    o = cfg.options
+    return Hooks(
+        inner_loss=ViewPrior(o.view_prior, view_loss) if o.view_prior > 0 else LearnedLoss(),
+        step=ElementClip(o.inner_clip) if o.inner_clip > 0 else Step(),
+        theta_frame=RandomFrame() if o.theta_frame == "random" else FirstFrame(),
+        theta_grad=FirstOrderTheta() if o.theta_first_order else SecondOrderTheta(),
+        trajectory=COSTS[o.trajectory_cost](),
+    )

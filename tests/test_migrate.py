@@ -1,0 +1,98 @@
+"""The one migration (interactron.migrate): layout-1 configs and checkpoints read as layout 2,
+options removed as ties refused unless at the paper's value, and a migrated run unchanged."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from safetensors.torch import load_file, save_file
+
+from interactron.checkpoint import CheckpointError, read_checkpoint
+from interactron.config import CONFIG_VERSION, Config, ConfigError, build
+from interactron.integrity import read_json, sealed_json, sha256_bytes
+from interactron.migrate import REMOVED_AT, migrate, upgrade
+
+LAYOUT_1 = {  # the sections of a checkpoint written before the options section existed
+    "seed": 3,
+    "train": {"epochs": 5, "adapted": "decoder_and_heads", "alpha": 0.2, "inner_clip": 0.01,
+              "theta_frames": "random", "trajectory_cost": "reach", "second_order": True,
+              "phi_frames": "all", "align_loss": 0.0, "align_target": "class_matched",
+              "first_order_steps": 0, "lr_alpha": 0.5},
+    "adapt": {"at_test": False, "view_prior": 0.1, "learned_alpha": False, "steps": 1},
+    "test_time": {"tent_lr": 0.5},
+    "supervisor": {"loss_form": "norm", "target_frames": "first", "pose_tokens": False},
+}
+
+
+def test_a_layout_1_config_moves_every_key_to_its_place_and_drops_paper_defaults() -> None:
+    data = upgrade(LAYOUT_1, "old.yaml")
+    cfg = build(Config, data, "new")
+    assert data["version"] == cfg.version == CONFIG_VERSION
+    assert (cfg.seed, cfg.train.epochs, cfg.adapt.theta, cfg.adapt.alpha, cfg.adapt.at_test,
+            cfg.adapt.tent_lr) == (3, 5, "decoder_and_heads", 0.2, False, 0.5)
+    o = cfg.options
+    assert (o.inner_clip, o.theta_frame, o.trajectory_cost, o.view_prior,
+            o.theta_first_order) == (0.01, "random", "reach", 0.1, False)
+    assert "test_time" not in data and "supervisor" not in data  # emptied, so gone
+    assert upgrade(data, "new.yaml") is data  # layout 2 is left as it is
+    assert LAYOUT_1["train"]["adapted"] == "decoder_and_heads", "the input is not changed"
+
+
+@pytest.mark.parametrize("key, value", [("supervisor", {"loss_form": "target"}),
+                                        ("adapt", {"learned_alpha": True}),
+                                        ("adapt", {"steps": 2}),
+                                        ("train", {"align_loss": 1.0}),
+                                        ("train", {"second_order": False}),
+                                        ("train", {"supervisor_init": "runs/x"})])
+def test_an_option_removed_as_a_tie_is_refused_unless_at_the_papers_value(key, value) -> None:
+    with pytest.raises(ConfigError, match=f"removed .*commit {REMOVED_AT}"):
+        upgrade({key: value}, "old.yaml")
+
+
+def test_first_order_steps_become_theta_first_order_only_for_the_whole_run() -> None:
+    data = {"train": {"first_order_steps": 375}}
+    assert build(Config, upgrade(data, "a", total_steps=375), "a").options.theta_first_order
+    with pytest.raises(ConfigError, match="warm-up"):
+        upgrade(data, "a", total_steps=1000)
+    assert not build(Config, upgrade({"train": {"first_order_steps": 0}}, "a"),
+                     "a").options.theta_first_order
+
+
+def test_a_layout_1_checkpoint_is_refused_then_migrated_and_reads_the_same(
+        finished_run: Path, tmp_path: Path) -> None:
+    """A run as layout 1 wrote it (old keys, no version, the heads its method does not use
+    saved too): reading it names the command; after `migrate` it loads, its weights are what
+    its method holds, and they equal the run's own."""
+    old = tmp_path / "old"
+    shutil.copytree(finished_run, old)
+    raw = yaml.safe_load((old / "config.yaml").read_text())
+    raw.pop("version")
+    raw["train"]["alpha"] = raw["adapt"].pop("alpha")
+    raw["adapt"]["inner_clip"] = raw["options"].pop("inner_clip")
+    text = yaml.safe_dump(raw).encode()
+    (old / "config.yaml").write_bytes(text)
+    meta = read_json(old / "meta.json", "")
+    (old / "meta.json").write_bytes(sealed_json({**meta, "config_sha256": sha256_bytes(text)}))
+    meta = (old / "meta.json").read_text()
+    weights = load_file(old / "model.safetensors")
+    extra = {"supervisor.loss_head.0.weight": torch.zeros(2, 2)}  # a head multi-frame lacks
+    save_file({**weights, **extra}, old / "model.safetensors")
+    with pytest.raises(CheckpointError, match="interactron migrate"):
+        read_checkpoint(old)
+    done = migrate(tmp_path)
+    assert old / "config.yaml" in done and migrate(tmp_path) == []  # once only
+    got, cfg, _ = read_checkpoint(old)
+    want, cfg0, _ = read_checkpoint(finished_run)
+    assert cfg == cfg0
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+    assert (old / "meta.json").read_text() != meta  # its digest of config.yaml follows
+
+
+def test_the_shipped_checkpoints_and_configs_are_of_this_layout() -> None:
+    root = Path(__file__).resolve().parents[1]
+    for d in sorted((root / "checkpoints").rglob("config.yaml")):
+        assert yaml.safe_load(d.read_text())["version"] == CONFIG_VERSION, d
+    assert yaml.safe_load((root / "configs" / "cpu.yaml").read_text())["version"] == \
+        CONFIG_VERSION
