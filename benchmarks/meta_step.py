@@ -77,7 +77,7 @@ def authors_way(method, store, tasks, states, n: int, m: int, images=None, targe
                 ) -> list[torch.Tensor]:
     """``n``, ``m``: the batch's frame-0 and total box counts (the loss normalisers).
     ``images``/``targets`` (one (F, H, W, 3) uint8 array and F targets a task): synthetic
-    frames instead of the store's (benchmarks/speed.py, at the paper size)."""
+    frames instead of the store's (benchmarks/cpu_time.py, at the paper size)."""
     from interactron.data.datasets import target_from_frame
 
     total = None

@@ -59,14 +59,14 @@ def test_stage_keys_do_not_move_with_the_config_layout() -> None:
 
 
 def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactron() -> None:
-    """benchmarks/speed.py's goal 3 (one adaptive episode, today's and the fast kernels) runs
+    """benchmarks/cpu_time.py's goal 3 (one adaptive episode, today's and the fast kernels) runs
     end to end and finds both take the same actions (its figures are for the report only)."""
     import os
     import subprocess
     import sys
 
     root = Path(__file__).resolve().parents[1]
-    res = subprocess.run([sys.executable, str(root / "benchmarks" / "speed.py"), "--goals", "3",
+    res = subprocess.run([sys.executable, str(root / "benchmarks" / "cpu_time.py"), "--goals", "3",
                           "--episodes", "1"], capture_output=True, text=True, timeout=300,
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
@@ -74,7 +74,7 @@ def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactro
 
 
 def test_the_meta_step_speed_benchmark_runs_both_forms_at_the_cpu_preset() -> None:
-    """benchmarks/speed.py's goal-2 worker (random weights, synthetic tasks) runs a timed
+    """benchmarks/cpu_time.py's goal-2 worker (random weights, synthetic tasks) runs a timed
     meta-step of each form and prints its figures: the benchmark keeps up with the code."""
     import json
     import os
@@ -83,7 +83,7 @@ def test_the_meta_step_speed_benchmark_runs_both_forms_at_the_cpu_preset() -> No
 
     root = Path(__file__).resolve().parents[1]
     for what in ("meta", "backward"):
-        res = subprocess.run([sys.executable, str(root / "benchmarks" / "speed.py"), "--worker",
+        res = subprocess.run([sys.executable, str(root / "benchmarks" / "cpu_time.py"), "--worker",
                               "2", "fast", "1", "2", "1", what], capture_output=True, text=True,
                              timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
         assert res.returncode == 0, res.stderr[-2000:]

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-from train_step import step_seconds
+SCRIPT = Path(__file__).parents[1] / "benchmarks" / "train_step.py"
+
+
+def step_seconds(log: Path, warmup: int) -> list[float]:
+    """The benchmark's own function, from its script (benchmarks/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("train_step", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.step_seconds(log, warmup)
 
 
 def test_step_seconds_skip_warmup_and_rows_that_are_not_steps(tmp_path: Path) -> None:

@@ -1,10 +1,10 @@
-"""benchmarks/view_ceiling.py's label-free and oracle mappings: the depth sensor replayed from
-a store, the depth band it gives each box, the association through instance ids, and the
-figure of their outputs."""
+"""The multi-view marks of interactron.experiments.views: the depth sensor replayed from a
+store, the depth band it gives each box, the association through instance ids; and the figure
+of view_ceiling's results."""
 
 from __future__ import annotations
 
-import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -12,10 +12,16 @@ import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-from view_ceiling import DEPTHS, associated_marks, depth_allowed, replayer, sensed_depth
-
 from interactron.data.store import Store
+from interactron.experiments import view_ceiling_figure as fig
+from interactron.experiments.results import Result, row, write_result
+from interactron.experiments.views import (
+    DEPTHS,
+    associated_marks,
+    depth_allowed,
+    replayer,
+    sensed_depth,
+)
 from interactron.models.detr.box_ops import xyxy_to_cxcywh
 
 
@@ -73,22 +79,18 @@ def test_perfect_association_marks_frame_0_with_the_detections_own_classes(smoke
 
 
 def test_the_figure_draws_every_mapping_and_names_a_missing_output(tmp_path: Path) -> None:
-    import subprocess
-
-    import view_ceiling_figure as fig
-
-    script = Path(fig.__file__)
-    rows = [{"views": v, "use": u, "AP50_gain": {"gain": 0.01 * i, "lo": 0.0, "hi": 0.02 * i}}
+    rows = [row(f"{v}: {u}", "val", "AP50 gain", 1.0 * i, (0.0, 2.0 * i), views=v, use=u)
             for i, v in enumerate(fig.MAPPINGS.values()) for u in fig.USES.values()]
+    result = Result("view_ceiling", [], "abc1234", None, ["data/cpu_val"], rows)
     for name in list(fig.STORES)[:-1]:
-        (tmp_path / f"{name}.json").write_text(json.dumps({"rows": rows}))
-    res = subprocess.run([sys.executable, str(script), "--dir", str(tmp_path)],
-                         capture_output=True, text=True)
+        write_result(result, tmp_path / f"{name}.json")
+    command = [sys.executable, "-m", "interactron.experiments", "view_ceiling_figure", "--dir",
+               str(tmp_path)]
+    res = subprocess.run(command, capture_output=True, text=True)
     assert res.returncode == 2 and "test.json is missing" in res.stderr
-    assert "view_ceiling.py --depth-sensor 0.3 --out" in res.stderr
-    (tmp_path / "test.json").write_text(json.dumps({"rows": rows}))
-    res = subprocess.run([sys.executable, str(script), "--dir", str(tmp_path)],
-                         capture_output=True, text=True)
+    assert "view_ceiling --depth-sensor 0.3 --out" in res.stderr
+    write_result(result, tmp_path / "test.json")
+    res = subprocess.run(command, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "ceiling.png").stat().st_size > 10_000
     assert fig.gains(rows, rows[2]["views"], rows[2]["use"]) == (1.0, 0.0, 2.0)

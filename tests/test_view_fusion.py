@@ -1,17 +1,13 @@
-"""benchmarks/view_fusion.py's network: it starts at the frozen detector, sees the later views
+"""The view_fusion experiment's network: it starts at the frozen detector, sees the later views
 only through its attention, and reads poses in frame 0's camera frame."""
 
 from __future__ import annotations
-
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-from view_fusion import (
+from interactron.experiments.view_fusion import (
     PAIR,
     Fusion,
     auc,

@@ -452,8 +452,9 @@ def gain_tables(scenes: dict[str, dict[str, list[dict[str, Any]]]],
 
 
 HEADROOM_TEXT = (
-    "Ceilings that read labels no method sees (`interactron.headroom`), with the first seed's "
-    "runs: θ stepped along each task's *true* frame-0 gradient at the test-time α (one step, "
+    "Ceilings that read labels no method sees (`interactron.experiments.ceilings`), with the "
+    "first seed's runs: θ stepped along each task's *true* frame-0 gradient at the test-time α "
+    "(one step, "
     "and three of α/3); θ fine-tuned on the training tasks' frame 0 with no adaptation (what "
     "training on task data alone gives); each trained method after a perfect explorer (each "
     "task's trajectory that reaches the most of the frozen detector's misses). A frame-0 "

@@ -661,10 +661,11 @@ class Study:
                 lambda run=run, seed=seed: self.evaluate(run, store, seed, with_results=True)))
 
     def headroom(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
-        """The ceilings of :mod:`interactron.headroom` on every split (the first seed's runs):
-        the oracle step, θ fine-tuned on task data, a perfect explorer, policy reach."""
-        from interactron import headroom as hr
+        """The ceilings of :mod:`interactron.experiments.ceilings` on every split (the first
+        seed's runs): the oracle step, θ fine-tuned on task data, a perfect explorer, policy
+        reach."""
         from interactron.data.features import build_cache
+        from interactron.experiments import ceilings as hr
         from interactron.methods import load_method
         from interactron.metrics import open_checkpoint
 

@@ -11,8 +11,9 @@ Each ceiling reads labels a method never sees, so none is a method:
 - **policy reach**: the share of those misses that random trajectories, the best trajectory
   and a learned policy reach.
 
-``interactron reproduce --ablations headroom`` puts them in its report; the benchmarks under
-``benchmarks/`` (headroom.py, policy_reach.py) print longer sweeps of the same measures.
+``interactron reproduce --ablations headroom`` puts them in its report; the experiments
+``headroom`` and ``policy_reach`` (``python -m interactron.experiments NAME``) sweep the same
+measures more widely.
 """
 
 from __future__ import annotations
@@ -29,35 +30,10 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.experiments.scoring import Scorer, ThetaOf
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
 from interactron.methods.reach import reach, task_table, trajectory_counts
-from interactron.metrics import coco_metrics, evaluate_method, to_coco_results, trajectory_rng
-
-ThetaOf = Callable[[TaskFrames], tuple[Params, bool]]  # frames -> (θ, whether per task)
-
-
-def frame0_results(method: Method, cache: FeatureCache, theta_of: ThetaOf, batch: int = 16
-                   ) -> list[dict[str, Any]]:
-    """COCO results of frame 0 of every task of ``cache``, decoded with the θ that
-    ``theta_of`` gives each batch (one θ for all, or one per task)."""
-    return frame0_results_each(method, cache, lambda f: {"": theta_of(f)}, batch)[""]
-
-
-def frame0_results_each(method: Method, cache: FeatureCache,
-                        thetas_of: Callable[[TaskFrames], dict[str, tuple[Params, bool]]],
-                        batch: int = 16) -> dict[str, list[dict[str, Any]]]:
-    """:func:`frame0_results` of several θ at once, ``thetas_of`` naming each: one pass
-    over the cache, so that work the θ share (a gradient of each batch) is done once."""
-    results: dict[str, list[dict[str, Any]]] = {}
-    for start in range(0, cache.num_tasks, batch):
-        tasks = list(range(start, min(cache.num_tasks, start + batch)))
-        frames = cache.gather(tasks, [[0]] * len(tasks))
-        for name, (params, per_task) in thetas_of(frames).items():
-            with torch.no_grad():
-                out = frame(method.decode(params, first_frame(frames), per_task=per_task), 0)
-            results.setdefault(name, []).extend(
-                to_coco_results(method.detector.detections(out), [t + 1 for t in tasks]))
-    return results
+from interactron.metrics import trajectory_rng
 
 
 def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
@@ -183,12 +159,6 @@ def policy_reach(tables: list[dict[str, Any]], depth: int,
     return {"objects": objects, "missed": int(missed.sum()), "rows": rows}
 
 
-def scored(results: list[dict[str, Any]], store: Store) -> dict[str, Any]:
-    """COCO metrics of frame-0 ``results`` on the store's test tasks, the results kept."""
-    return {**coco_metrics(store.coco_path("test_frame0"), results, store.image_size),
-            "results": results}
-
-
 def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
             runs: dict[str, tuple[Method, FeatureCache]], finetuned: Params | None,
             seed: int, progress: bool = False) -> dict[str, Any]:
@@ -199,14 +169,14 @@ def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
     reach is reported); ``finetuned``: θ from :func:`finetune_theta` (None: that row is left
     out); ``seed``: of the methods' random episodes."""
     rows: dict[str, dict[str, Any]] = {}
+    scorer = Scorer(store)
     for steps in (1, 3):
         name = (f"oracle: {steps} step{'s' * (steps > 1)} of α {alpha / steps:g} along the "
                 "true frame-0 gradient")
-        rows[name] = scored(frame0_results(detector, cache, oracle_theta(
-            detector, alpha / steps, steps)), store)
+        rows[name] = scorer.theta(detector, cache, oracle_theta(detector, alpha / steps, steps))
     if finetuned is not None:
-        rows["θ fine-tuned on the training tasks' frame 0, no adaptation"] = scored(
-            frame0_results(detector, cache, lambda f: (finetuned, False)), store)
+        rows["θ fine-tuned on the training tasks' frame 0, no adaptation"] = scorer.theta(
+            detector, cache, lambda f: (finetuned, False))
     tables = reach_tables(store, cache, detector.detector, progress)
     best = most_reaching(tables, cache.depth)
     policies = {}
@@ -220,7 +190,7 @@ def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
         method.rollout = lambda c, task, rng: best[task]  # type: ignore[method-assign]
         try:
             rows[f"{name}, a perfect explorer (the most-reaching trajectory)"] = \
-                evaluate_method(method, run_cache, store, "test", seed, with_results=True)
+                scorer.method(method, run_cache, seed)
         finally:
             method.rollout = rollout  # type: ignore[method-assign]
     return {"rows": [{"row": name, **m} for name, m in rows.items()],  # a list keeps the order

@@ -1,25 +1,25 @@
 """Headroom: what could adaptation gain at most, and how much is just training on task data?
 
-    python benchmarks/headroom.py [--config configs/cpu.yaml] [--eval-config configs/cpu_val.yaml]
-        [--parts oracle,finetune,policy] [--runs RUN ...] [--out headroom.json]
+    python -m interactron.experiments headroom [--config configs/cpu.yaml]
+        [--store data/cpu_val] [--parts oracle,finetune,policy] [--run RUN ...] [--out FILE]
 
-Scored on the validation scenes by default (``--eval-config``), each row with its paired-
+The ceilings themselves are :mod:`interactron.experiments.ceilings` (the study's
+``--ablations headroom`` scores the same ones); this sweeps them more widely. Scored on the
+validation scenes by default (``--store``), each row with its paired-
 bootstrap 95 % interval of the AP50 gain over the frozen detector (in points):
 (a) oracle: θ stepped along the *true* frame-0 gradient ∇θ L_det(θ, f₀) — the labels of the
     task being evaluated, a ceiling rather than a method — for several α and 1 or 3 steps,
     for both choices of θ (``adapt.theta``); also the gradient of the class term alone.
 (b) finetune: θ trained on the training tasks with the detection loss and no adaptation, on
     frame 0 only or on any stored state (how much of a method's gain is in-domain data).
-(c) policy: each trained run (``--runs``) on its own policy's trajectories, on the best and
+(c) policy: each trained run (``--run``) on its own policy's trajectories, on the best and
     on the worst of each task's 4ⁿ trajectories (chosen with frame 0's labels, by the run's
     frame-0 loss: what a perfect policy would give that model).
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -31,15 +31,17 @@ from interactron.config import load_config
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
-from interactron.headroom import finetune_theta, frame0_results, oracle_theta
+from interactron.experiments.ceilings import finetune_theta, oracle_theta
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import Result, gain_rows, new_result, row, write_result
+from interactron.experiments.scoring import Scorer, task_results
 from interactron.methods import load_method
 from interactron.methods.base import Method, Params, task_slice
-from interactron.metrics import to_coco_results, trajectory_rng
+from interactron.metrics import trajectory_rng
 from interactron.models.detr.detector import load_detector
-from interactron.stats import Matches, interval_text, paired_bootstrap
+from interactron.stats import interval_text
 from interactron.train import build_fresh, prepare
 
-ROOT = Path(__file__).parents[1]
 ALPHAS = (3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1)
 
 
@@ -54,17 +56,17 @@ def bare_method(cfg: Any) -> Method:
 class Table:
     """Rows scored against the frozen detector on one store, printed as they come."""
 
-    def __init__(self, gt: dict[str, Any], frozen: list[dict[str, Any]], resamples: int
-                 ) -> None:
-        self.gt, self.frozen, self.resamples = gt, Matches(gt, frozen), resamples
-        self.rows: list[dict[str, Any]] = []
+    def __init__(self, scorer: Scorer, frozen: list[dict[str, Any]], result: Result) -> None:
+        self.scorer, self.frozen, self.result = scorer, scorer.matches(frozen), result
 
     def add(self, group: str, name: str, results: list[dict[str, Any]], seconds: float) -> None:
-        m = Matches(self.gt, results)
-        ci = paired_bootstrap(m, self.frozen, self.resamples)
+        m = self.scorer.matches(results)
+        ci = self.scorer.gain(m, self.frozen)
         ap = m.ap()
-        self.rows.append({"group": group, "row": name, **{k: float(v[0]) for k, v in ap.items()},
-                          **{f"{k}_gain": v for k, v in ci.items()}, "seconds": seconds})
+        scenes = self.scorer.store.root.name
+        self.result.rows.extend([row(f"{group}: {name}", scenes, k, float(v[0]), group=group,
+                                     seconds=seconds) for k, v in ap.items()])
+        self.result.rows.extend(gain_rows(f"{group}: {name}", scenes, ci, group=group))
         print(f"{group:24s} {name:44s} AP50 {ap['AP50'][0]:.3f} {interval_text(ci['AP50'])}"
               f"  AP {ap['AP'][0]:.3f}  AP75 {ap['AP75'][0]:.3f}  {seconds:.0f} s", flush=True)
 
@@ -82,7 +84,8 @@ def oracle(method: Method, cache: FeatureCache, table: Table, group: str) -> Non
             stepped = oracle_theta(method, alpha, steps)
             t0 = time.perf_counter()
             table.add(group, f"oracle, {terms}, {steps} step(s) of alpha {alpha:g}",
-                      frame0_results(method, cache, stepped), time.perf_counter() - t0)
+                      table.scorer.theta(method, cache, stepped)["results"],
+                      time.perf_counter() - t0)
     crit.w_bbox, crit.w_giou = weights
 
 
@@ -95,7 +98,7 @@ def finetune(method: Method, train_cache: FeatureCache, cache: FeatureCache, tab
 
         def score(epoch: int, theta: Params, states: str = states, t0: float = t0) -> None:
             table.add(group, f"fine-tuned on {states}, epoch {epoch}",
-                      frame0_results(method, cache, lambda f: (theta, False)),
+                      table.scorer.theta(method, cache, lambda f: (theta, False))["results"],
                       time.perf_counter() - t0)
 
         finetune_theta(method, train_cache, epochs, lr, batch, clip, seed,
@@ -118,7 +121,7 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
         with torch.no_grad():
             states = model.rollout(cache, task, trajectory_rng(model.cfg.seed, task))
             own = model.predict(cache.gather([task], [states]))
-        picks["own policy"] += to_coco_results(model.detector.detections(own), [task + 1])
+        picks["own policy"] += task_results(model.detector, own, [task])
         losses, outs = [], []
         for start in range(0, len(every), 64):
             chunk = every[start:start + 64]
@@ -132,7 +135,7 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
         for name, k in (("best trajectory", int(np.argmin(losses))),
                         ("worst trajectory", int(np.argmax(losses)))):
             out = task_slice(outs[k // 64], k % 64)
-            picks[name] += to_coco_results(model.detector.detections(out), [task + 1])
+            picks[name] += task_results(model.detector, out, [task])
     for name, results in picks.items():
         table.add(f"policy: {Path(run).name}", f"{model.name}, {name} ({len(every)} "
                   "trajectories a task)" if name != "own policy" else f"{model.name}, {name}",
@@ -141,23 +144,18 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(ROOT / "configs" / "cpu.yaml"))
-    ap.add_argument("--eval-config", default=str(ROOT / "configs" / "cpu_val.yaml"),
-                    help="the store scored on (its test split): the validation scenes")
-    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
+    ap = parser("headroom", __doc__, "config", "store", "detector", "run", "resamples", "out",
+                "threads")
     ap.add_argument("--parts", default="oracle,finetune", help="oracle, finetune, policy")
-    ap.add_argument("--runs", nargs="*", default=[], help="trained runs for --parts policy")
     ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
     ap.add_argument("--trajectories", type=int, default=256,
                     help="policy: trajectories a task to choose the best of (random subset)")
-    ap.add_argument("--resamples", type=int, default=1000)
-    ap.add_argument("--out", default=None, help="JSON of every row")
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    args = setup(ap.parse_args())
     parts = set(args.parts.split(","))
-    store = Store(load_config(args.eval_config).store)
-    gt = json.loads(store.coco_path("test_frame0").read_text())
+    store = Store(args.store)
+    scorer = Scorer(store, resamples=args.resamples)
+    result = new_result("headroom", [args.store, args.detector, *args.run],
+                        load_config(args.config).to_dict())
     table: Table | None = None
     for theta in ("decoder_and_class_head", "decoder_and_heads"):
         if not parts & {"oracle", "finetune"}:
@@ -172,8 +170,8 @@ def main() -> None:
         cache = build_cache(method.detector, args.detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in method.theta().items()}
-            table = Table(gt, frame0_results(method, cache, lambda f, p=fixed: (p, False)),
-                          args.resamples)
+            table = Table(scorer, scorer.theta(method, cache, lambda f, p=fixed: (p, False))
+                          ["results"], result)
             base = table.frozen.ap()
             print(f"{store.root}: {cache.num_tasks} tasks; frozen detector AP50 "
                   f"{base['AP50'][0]:.3f} AP {base['AP'][0]:.3f} AP75 {base['AP75'][0]:.3f}")
@@ -188,12 +186,11 @@ def main() -> None:
         cache = build_cache(det.detector, args.detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in det.theta().items()}
-            table = Table(gt, frame0_results(det, cache, lambda f: (fixed, False)),
-                          args.resamples)
-        for run in args.runs:
+            table = Table(scorer, scorer.theta(det, cache, lambda f: (fixed, False))["results"],
+                          result)
+        for run in args.run:
             policy_ceiling(run, cache, table, args.trajectories)
-    if args.out and table is not None:
-        Path(args.out).write_text(json.dumps(table.rows, indent=1))
+    print(f"wrote {write_result(result, out_path(args, args.store))}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Policy reach: how many of the frozen detector's frame-0 misses does a trajectory reach?
 
-    python benchmarks/policy_reach.py [--store data/cpu_val] [--policy RUN ...]
+    python -m interactron.experiments policy_reach [--store data/cpu_val] [--policy RUN ...]
 
 A frame-0 object is *missed* when the frozen detector has no same-class detection with
 IoU ≥ 0.5 and score ≥ 0.3 on it. A trajectory *reaches* a missed object when a later frame
@@ -21,9 +21,7 @@ paired-bootstrap 95 % interval over tasks. What a perfect exploration policy wou
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +31,16 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
-from interactron.headroom import reach_interval
+from interactron.experiments.ceilings import reach_interval
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.gradients import every_trajectory
+from interactron.experiments.results import Row, gain_rows, new_result, row, write_result
+from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.methods.reach import reach, task_table, trajectory_counts
-from interactron.metrics import evaluate_method, trajectory_rng
+from interactron.metrics import trajectory_rng
 from interactron.sim.base import ACTION_NAMES, Action
-
-ROOT = Path(__file__).parents[1]
+from interactron.stats import interval_text
 
 
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
@@ -47,17 +48,15 @@ def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) 
     ``run``'s learned loss."""
     model = load_method(run)
     assert len(every) == model.n_actions ** cache.depth
-    return [int(torch.cat([c for *_, c in model.every_trajectory(cache, task, chunk)]).argmin())
+    return [int(torch.cat([c for *_, c in every_trajectory(model, cache, task, chunk)]).argmin())
             for task in tqdm(range(cache.num_tasks), desc=f"IFGA of {Path(run).name}")]
 
 
 def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[dict],
-                   every: list[tuple[int, ...]], per_traj: list[np.ndarray]) -> list[dict]:
+                   every: list[tuple[int, ...]], per_traj: list[np.ndarray]) -> list[Row]:
     """``--score``: each run's AP50 gain over the frozen detector on its own rollouts, on each
     task's most-reaching and on its least-reaching trajectory (``per_traj``: each task's
     (misses reached, objects seen larger) of every trajectory, rows first)."""
-    from interactron.stats import Matches, interval_text, paired_bootstrap
-
     picks: dict[str, list[list[int]]] = {"most misses reached": [],
                                          "fewest misses reached": []}
     for t, counts in zip(tables, per_traj, strict=True):
@@ -65,35 +64,32 @@ def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[di
         for name, k in (("most misses reached", key.argmax()),
                         ("fewest misses reached", key.argmin())):
             picks[name].append(follow(t["transitions"], every[int(k)]))
-    gt = json.loads(store.coco_path("test_frame0").read_text())
-    base = evaluate_method(frozen, cache, store, "test", 0, with_results=True)["results"]
-    rows = []
+    scorer = Scorer(store)
+    base = scorer.matches(scorer.method(frozen, cache, 0)["results"])
+    rows: list[Row] = []
     for spec in runs:
         run, _, baseline = spec.partition("@")
         m = load_method(run, baseline or None)
         for name, chosen in (("own rollouts", None), *picks.items()):
             if chosen is not None:
                 m.rollout = lambda cache, task, rng, chosen=chosen: chosen[task]
-            r = evaluate_method(m, cache, store, "test", m.cfg.seed, with_results=True)
-            gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base))["AP50"]
-            rows.append({"run": spec, "trajectory": name, "AP50": r["AP50"], "gain": gain})
+            r = scorer.method(m, cache, m.cfg.seed)
+            gain = scorer.gain(scorer.matches(r["results"]), base)["AP50"]
+            rows.append(row(f"{spec}, {name}", store.root.name, "AP50", r["AP50"]))
+            rows.extend(gain_rows(f"{spec}, {name}", store.root.name, {"AP50": gain}))
             print(f"  {spec:40s} {name:22s} AP50 {r['AP50']:.3f}  gain "
                   f"{interval_text(gain)}", flush=True)
     return rows
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", default="data/cpu_val")
-    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
+def main(argv: list[str] | None = None) -> None:
+    ap = parser("policy_reach", __doc__, "store", "detector", "out", "threads")
     ap.add_argument("--policy", nargs="*", default=[], help="trained runs to roll out")
     ap.add_argument("--ifga", nargs="*", default=[],
                     help="Interactron runs: also the reach of each task's lowest-IFGA trajectory")
     ap.add_argument("--score", nargs="*", default=[], metavar="RUN[@BASELINE]",
                     help="methods to score on each task's most / least reaching trajectory")
-    ap.add_argument("--out", default=None)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    args = setup(ap.parse_args(argv))
     store = Store(args.store)
     model = load_method(args.detector)
     detector = model.detector.eval()
@@ -106,11 +102,13 @@ def main() -> None:
           f"{n_missed} missed by the frozen detector ({100 * n_missed / n_objects:.0f} %)")
     every = list(itertools.product(range(4), repeat=depth))
     per_traj = [trajectory_counts(t, depth).T for t in tables]  # (missed reached, seen larger)
-    rows = []
+    result = new_result("policy_reach", [args.store, args.detector], objects=n_objects,
+                        missed=n_missed)
+    scenes = store.root.name
 
     def line(name: str, missed_reached: float, seen_larger: float) -> None:
-        rows.append({"policy": name, "missed_reached": missed_reached,
-                     "seen_larger": seen_larger})
+        result.rows.append(row(name, scenes, "misses reached", missed_reached))
+        result.rows.append(row(name, scenes, "objects seen 1.5x larger", seen_larger))
         print(f"  {name:34s} misses reached {100 * missed_reached:5.1f} %   objects seen "
               f"1.5x larger {100 * seen_larger:5.1f} %", flush=True)
 
@@ -136,16 +134,17 @@ def main() -> None:
         line(f"{run}", got_m.sum() / n_missed, got_l / n_objects)
         lo, hi = reach_interval(got_m - random_mean, missed)
         over = (got_m - random_mean).sum() / n_missed
+        result.rows.append(row(f"{run}", scenes, "misses reached over random", over, (lo, hi)))
         print(f"  {'':34s} over random {100 * over:+.1f} points [{100 * lo:+.1f}, "
               f"{100 * hi:+.1f}] (95 %, bootstrap over tasks)")
     for run in args.ifga:
         ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
              / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
-    scored = (score_on_reach(args.score, store, cache, model, tables, every, per_traj)
-              if args.score else [])
-    if args.out:
-        Path(args.out).write_text(json.dumps({"reach": rows, "scored": scored}, indent=1))
+    if args.score:
+        result.rows.extend(score_on_reach(args.score, store, cache, model, tables, every,
+                                          per_traj))
+    print(f"wrote {write_result(result, out_path(args, args.store))}")
 
 
 if __name__ == "__main__":

@@ -1,10 +1,13 @@
 """Gradient alignment: does a learned loss's step point where frame 0's true gradient points?
 
-    python benchmarks/gradient_alignment.py --run RUN [RUN ...] [--store data/cpu_val]
-        [--split test] [--tasks 200]
-    python benchmarks/gradient_alignment.py --run RUN [RUN ...] --decompose [--store S]
-    python benchmarks/gradient_alignment.py --curve COS:RATIO [...] [--store S] [--alpha A]
-    python benchmarks/gradient_alignment.py --parts [--run RUN ...] [--store S] [--alpha A]
+    python -m interactron.experiments gradient_alignment --run RUN [RUN ...]
+        [--store data/cpu_val] [--split test] [--tasks 200]
+    python -m interactron.experiments gradient_alignment --run RUN [RUN ...] --decompose
+        [--store S]
+    python -m interactron.experiments gradient_alignment --curve COS:RATIO [...] [--store S]
+        [--alpha A]
+    python -m interactron.experiments gradient_alignment --parts [--run RUN ...] [--store S]
+        [--alpha A]
 
 For each task (its trajectory drawn as the evaluator draws it), the cosine between the
 learned loss's θ-gradient ∇θ L_ada^φ(θ, F) and the true frame-0 gradient ∇θ L_det(θ, f₀)
@@ -26,12 +29,13 @@ those θ tensors alone and on the rest; ``--decompose --common N``, its part alo
 over N training tasks and the rest. ``--parts`` splits frame 0's loss into the class term of
 the queries matched to a box, that of the others and the box terms, steps the frozen detector
 along each part's true gradient alone, and gives each run's cosine with each part. All read
-frame 0's labels: they are diagnostics.
+frame 0's labels: they are diagnostics. Every figure printed is also a row of the result
+(``--out``; the mean over tasks of a cosine or a loss gain with its bootstrap interval, or an
+AP50 gain in points with its paired-bootstrap interval).
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -40,14 +44,25 @@ import torch
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.experiments.ceilings import true_gradients
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.gradients import (
+    PARTS,
+    gradient_cosine,
+    project_out,
+    score_shift_gradients,
+    top_scores,
+)
+from interactron.experiments.results import Result, gain_rows, new_result, row, write_result
+from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
-from interactron.metrics import trajectory_rng
+from interactron.methods.base import first_frame, frame, task_slice
+from interactron.metrics import open_checkpoint, trajectory_rng
+from interactron.stats import interval_text
 
 
 def frame0_losses(model, theta: dict, frames) -> torch.Tensor:
     """L_det on frame 0 of each task (B,) of the detectors ``theta`` (leading dim B)."""
-    from interactron.methods.base import first_frame, frame, task_slice
-
     with torch.no_grad():
         out = frame(model.decode(theta, first_frame(frames), per_task=True), 0)
         return torch.stack([model.detection_loss(task_slice(out, i), [f[0]])
@@ -68,14 +83,14 @@ def cosines(model, cache, tasks: list[int], seed: int, batch: int = 16
         frames = cache.gather(ids, states)
         g_ada = model.inner_gradients(theta, frames, create_graph=False)
         g_det = model.detection_gradients(frames)
-        every.append(model.gradient_cosine(g_ada, g_det).detach())
+        every.append(gradient_cosine(g_ada, g_det).detach())
         b = len(ids)
         base = frame0_losses(model, {k: v.expand(b, *v.shape) for k, v in theta.items()},
                              frames)
         gain.append(base - frame0_losses(model, model.inner_step(theta, g_ada), frames))
         oracle.append(base - frame0_losses(model, model.inner_step(theta, g_det), frames))
-        head.append(model.gradient_cosine({k: g_ada[k] for k in cls},
-                                          {k: g_det[k] for k in cls}).detach())
+        head.append(gradient_cosine({k: g_ada[k] for k in cls},
+                                    {k: g_det[k] for k in cls}).detach())
     return tuple(torch.cat(x).numpy() for x in (every, head, gain, oracle))
 
 
@@ -86,8 +101,6 @@ def blended_theta(method, alpha: float, cos: float, ratio: float, only: str = ""
     orthogonal to it (seeded by the task). What a learned loss of that alignment could give
     if its error were unstructured. ``only``: the step moves the θ tensors of that name prefix
     alone (the gradient made from theirs)."""
-    from interactron.headroom import true_gradients
-
     theta = {k: v.detach() for k, v in method.theta().items()}
     moved = [k for k in theta if k.startswith(only)]
 
@@ -113,30 +126,25 @@ def blended_theta(method, alpha: float, cos: float, ratio: float, only: str = ""
 
 
 def cosine_curve(detector: str, store: Store, alpha: float, points: list[tuple[float, float]],
-                 only: str = "") -> None:
+                 result: Result, only: str = "") -> None:
     """``--curve``: the frozen detector's AP50 gain after a step along made gradients of each
     (cosine, norm ratio), with the paired-bootstrap 95 % interval over tasks."""
-    import json
-
-    from interactron.headroom import frame0_results, scored
-    from interactron.metrics import open_checkpoint
-    from interactron.stats import Matches, interval_text, paired_bootstrap
-
     method, store, cache = open_checkpoint(detector, store, other_scenes=True)
     theta = {k: v.detach() for k, v in method.theta().items()}
-    gt = json.loads(store.coco_path("test_frame0").read_text())
-    base = scored(frame0_results(method, cache, lambda f: (theta, False)), store)
+    scorer = Scorer(store)
+    base = scorer.theta(method, cache, lambda f: (theta, False))
     print(f"{store.root.name}: frozen detector AP50 {base['AP50']:.3f}; one step of α {alpha}"
           + (f" of the θ tensors {only}*" if only else ""))
     for cos, ratio in points:
-        r = scored(frame0_results(method, cache, blended_theta(method, alpha, cos, ratio, only)),
-                   store)
-        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        r = scorer.theta(method, cache, blended_theta(method, alpha, cos, ratio, only))
+        gain = scorer.gain(scorer.matches(r["results"]), scorer.matches(base["results"]))
+        result.rows.extend(gain_rows(f"cosine {cos:g}, norm ratio {ratio:g}"
+                                     + (f", {only}* alone" if only else ""), store.root.name,
+                                     {"AP50": gain["AP50"]}, alpha=alpha))
         print(f"  cosine {cos:.2f}, norm ratio {ratio:.2f}: AP50 {r['AP50']:.3f}, gain "
               f"{interval_text(gain['AP50'])}")
 
 
-PARTS = ("class_matched", "class_unmatched", "boxes")  # SetCriterion.weighted_terms's
 
 
 def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
@@ -144,9 +152,6 @@ def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
     others, and the box terms; they add up to L_det): ∇θ of that part of each task's (B, ...).
     Besides, ``scores_up``: ∇θ of minus the sum of every query's top class score, over the
     decoder layers, a direction that reads no label (a step along it raises every score)."""
-    from interactron.methods.base import first_frame, frame, task_slice
-    from interactron.methods.interactron import top_scores
-
     b = len(frames.targets)
     p = {k: v.detach().expand(b, *v.shape).clone().requires_grad_() for k, v in theta.items()}
     with torch.enable_grad():
@@ -164,20 +169,15 @@ def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
     return grads
 
 
-def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int) -> None:
+def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int,
+          result: Result) -> None:
     """``--parts``: which part of frame 0's loss holds the AP50 headroom (the frozen detector
     stepped along each part's true gradient alone), and which part each run's learned step
     follows (its cosine with each part's gradient, at the run's own θ)."""
-    import json
-
-    from interactron.headroom import frame0_results, frame0_results_each, scored
-    from interactron.metrics import open_checkpoint
-    from interactron.stats import Matches, interval_text, paired_bootstrap
-
     method, store, cache = open_checkpoint(detector, store, other_scenes=True)
     theta = {k: v.detach() for k, v in method.theta().items()}
-    gt = json.loads(store.coco_path("test_frame0").read_text())
-    base = scored(frame0_results(method, cache, lambda f: (theta, False)), store)
+    scorer = Scorer(store)
+    base = scorer.theta(method, cache, lambda f: (theta, False))
     print(f"{store.root.name}: frozen detector AP50 {base['AP50']:.3f}; one step of α {alpha} "
           "along the true gradient of one part of frame 0's loss:")
     # and ±scores_up scaled to each task's true-gradient norm: what a shift of every score,
@@ -196,10 +196,12 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
         return {name: ({k: v.expand(b, *v.shape) - alpha * g[name][k]
                         for k, v in theta.items()}, True) for name in rows}
 
-    results = frame0_results_each(method, cache, stepped)
+    scored = scorer.thetas(method, cache, stepped)
     for name in rows:
-        r = scored(results[name], store)
-        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        r = scored[name]
+        gain = scorer.gain(scorer.matches(r["results"]), scorer.matches(base["results"]))
+        result.rows.extend(gain_rows(f"a step along {name}", store.root.name,
+                                     {"AP50": gain["AP50"]}, alpha=alpha))
         print(f"  {name:16s} AP50 {r['AP50']:.3f}, gain {interval_text(gain['AP50'])}",
               flush=True)
     for run in runs:
@@ -210,7 +212,7 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
         theta = {k: v.detach() for k, v in model.theta().items()}
         cos: dict[str, list] = {n: [] for n in (*PARTS, "all", "scores_up")}
         truth: dict[str, list] = {n: [] for n in (*PARTS, "all")}  # each part's with scores_up
-        ids = list(range(min(tasks, rcache.num_tasks)))
+        ids = list(range(min(tasks or rcache.num_tasks, rcache.num_tasks)))
         for start in range(0, len(ids), 16):
             chunk = ids[start:start + 16]
             with torch.no_grad():
@@ -221,9 +223,13 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
             g = part_gradients(model, theta, frames)
             g["all"] = {k: sum(g[n][k] for n in PARTS) for k in theta}
             for name in cos:
-                cos[name].append(model.gradient_cosine(g_ada, g[name]).detach())
+                cos[name].append(gradient_cosine(g_ada, g[name]).detach())
             for name in truth:
-                truth[name].append(model.gradient_cosine(g[name], g["scores_up"]).detach())
+                truth[name].append(gradient_cosine(g[name], g["scores_up"]).detach())
+        for what, table in (("the learned gradient", cos), ("scores_up", truth)):
+            for n, v in table.items():
+                result.rows.append(mean_row(f"{Path(run).name}: cosine of {what} with {n}",
+                                            store.root.name, torch.cat(v).numpy()))
         print(f"{Path(run).name:28s} {store.root.name} ({len(ids)} tasks): cosine of the "
               "learned gradient with " + ", ".join(
                   f"{n}: {interval(torch.cat(v).numpy())}" for n, v in cos.items())
@@ -251,8 +257,8 @@ def mean_learned_gradient(model, run: str, tasks: int, batch: int = 16) -> dict:
     return {k: v / len(ids) for k, v in total.items()}
 
 
-def decompose(run: str, store: Store, detector: str, only: str = "", common: int = 0,
-              shift: bool = False) -> None:
+def decompose(run: str, store: Store, detector: str, result: Result, only: str = "",
+              common: int = 0, shift: bool = False) -> None:
     """``--decompose``: the run's AP50 gain over the frozen detector after its learned step,
     after that step's component along each task's true frame-0 gradient alone, and after the
     rest alone (each with its paired-bootstrap 95 % interval over tasks): whether what the
@@ -261,15 +267,10 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
     With ``common`` = N, also its part along the mean learned gradient of N training tasks
     (what every task's step shares) and the rest (what is particular to the task). With
     ``shift``, its part along the label-free direction that raises every score and the rest."""
-    import json
-
-    from interactron.metrics import evaluate_method, open_checkpoint
-    from interactron.stats import Matches, interval_text, paired_bootstrap
-
     model, store, cache = open_checkpoint(run, store, other_scenes=True)
     frozen, _, frozen_cache = open_checkpoint(detector, store, other_scenes=True)
-    gt = json.loads(store.coco_path("test_frame0").read_text())
-    base = evaluate_method(frozen, frozen_cache, store, "test", 0, with_results=True)
+    scorer = Scorer(store)
+    base = scorer.method(frozen, frozen_cache, 0)
     learned, part = model.inner_gradients, {"name": "learned step"}
     mean = mean_learned_gradient(model, run, common) if common else {}
 
@@ -283,12 +284,12 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
                     for k, v in g.items()}
         # the rest: g split into its component along a direction d of each task and the rest
         if part["name"].startswith(("score shift", "without")):
-            d, first = model.score_shift_gradients(frames), "score shift"
+            d, first = score_shift_gradients(model, frames), "score shift"
         elif part["name"].startswith(("shared", "particular")):
             d, first = {k: mean[k].expand_as(g[k]) for k in g}, "shared"
         else:
             d, first = model.detection_gradients(frames), "along"
-        rest = model.project_out(g, d)
+        rest = project_out(g, d)
         return {k: g[k] - rest[k] for k in g} if part["name"].startswith(first) else rest
 
     model.inner_gradients = split  # type: ignore[method-assign]
@@ -301,23 +302,37 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
         names += ["score shift: along raising every score", "without the score shift"]
     for name in names:
         part["name"] = name
-        r = evaluate_method(model, cache, store, "test", model.cfg.seed, with_results=True)
-        gain = paired_bootstrap(Matches(gt, r["results"]), Matches(gt, base["results"]))
+        r = scorer.method(model, cache, model.cfg.seed)
+        gain = scorer.gain(scorer.matches(r["results"]), scorer.matches(base["results"]))
+        result.rows.extend(gain_rows(f"{Path(run).name}: {name}", store.root.name,
+                                     {"AP50": gain["AP50"]}))
         print(f"{Path(run).name:28s} {store.root.name}: {name:36s} AP50 {r['AP50']:.3f}, "
               f"gain {interval_text(gain['AP50'])}", flush=True)
 
 
-def interval(x: np.ndarray, n: int = 1000) -> str:
+def mean_interval(x: np.ndarray, n: int = 1000) -> tuple[float, float, float]:
     """Mean with its bootstrap 95 % interval over tasks."""
     rng = np.random.default_rng(0)
     means = x[rng.integers(0, len(x), (n, len(x)))].mean(1)
     lo, hi = np.percentile(means, [2.5, 97.5])
-    return f"{x.mean():+.3f} [{lo:+.3f}, {hi:+.3f}]"
+    return float(x.mean()), float(lo), float(hi)
+
+
+def interval(x: np.ndarray, n: int = 1000) -> str:
+    """:func:`mean_interval` as text."""
+    mean, lo, hi = mean_interval(x, n)
+    return f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+
+
+def mean_row(name: str, scenes: str, x: np.ndarray) -> dict:
+    """A result row of a per-task figure's mean and its bootstrap interval."""
+    mean, lo, hi = mean_interval(x)
+    return row(name, scenes, "mean over tasks", mean, (lo, hi))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", nargs="+", default=[], help="trained learned-loss runs")
+    ap = parser("gradient_alignment", __doc__, "run", "detector", "tasks", "out", "threads",
+                tasks=200)
     ap.add_argument("--curve", nargs="*", metavar="COS:RATIO", default=None,
                     help="instead: the frozen detector stepped along made gradients of these "
                          "cosines with the true one and norm ratios to it (e.g. 1:1 0.4:0.55)")
@@ -328,8 +343,6 @@ def main() -> None:
                     help="instead: the AP50 of a step along each part of frame 0's true "
                          "gradient (matched queries' class term, the others', boxes), and "
                          "each run's cosine with each part")
-    ap.add_argument("--detector", default="checkpoints/cpu/detector",
-                    help="the frozen detector (gains are over it; --curve steps it)")
     ap.add_argument("--alpha", type=float, default=0.03, help="--curve's step size")
     ap.add_argument("--only", default="", metavar="PREFIX",
                     help="--curve moves the θ tensors of this name prefix alone; "
@@ -340,38 +353,44 @@ def main() -> None:
     ap.add_argument("--shift", action="store_true",
                     help="--decompose adds the step's part along the label-free direction that "
                          "raises every score, and the rest")
-    ap.add_argument("--store", default=None, help="store (default: each run's own)")
+    ap.add_argument("--store", default=None,
+                    help="store (default: each run's own; data/cpu_val for --curve, --parts "
+                         "and --decompose)")
     ap.add_argument("--split", default="test", choices=("train", "test"))
-    ap.add_argument("--tasks", type=int, default=200, help="the first N tasks of the split")
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    args = setup(ap.parse_args())
+    if args.curve is None and not args.parts and not args.run:
+        ap.error("give --run RUN ... (or --curve)")
+    store = args.store or "data/cpu_val"
+    result = new_result("gradient_alignment", [args.store or "each run's own", args.detector,
+                                               *args.run])
     if args.curve is not None:
         points = [tuple(float(x) for x in c.split(":")) for c in args.curve]
-        cosine_curve(args.detector, Store(args.store or "data/cpu_val"), args.alpha, points,
-                     args.only)
-        return
-    if args.parts:
-        parts(args.detector, args.run, Store(args.store or "data/cpu_val"), args.alpha,
-              args.tasks)
-        return
-    if not args.run:
-        ap.error("give --run RUN ... (or --curve)")
-    if args.decompose:
+        cosine_curve(args.detector, Store(store), args.alpha, points, result, args.only)
+    elif args.parts:
+        parts(args.detector, args.run, Store(store), args.alpha, args.tasks, result)
+    elif args.decompose:
         for run in args.run:
-            decompose(run, Store(args.store or "data/cpu_val"), args.detector, args.only,
-                      args.common, args.shift)
-        return
-    for run in args.run:
-        model = load_method(run)
-        model.eval()
-        store = Store(args.store or model.cfg.store)
-        cache = build_cache(model.detector, detector_of(run), store, args.split,
-                            model.cfg.train.feature_dtype, progress=False)
-        tasks = list(range(min(args.tasks, cache.num_tasks)))
-        every, head, gain, oracle = cosines(model, cache, tasks, model.cfg.seed)
-        print(f"{Path(run).name:28s} {store.root.name}/{args.split} ({len(tasks)} tasks): "
-              f"cos all θ {interval(every)}, class head {interval(head)}; frame-0 loss "
-              f"gained: learned step {interval(gain)}, true-gradient step {interval(oracle)}")
+            decompose(run, Store(store), args.detector, result, args.only, args.common,
+                      args.shift)
+    else:
+        for run in args.run:
+            model = load_method(run)
+            model.eval()
+            st = Store(args.store or model.cfg.store)
+            cache = build_cache(model.detector, detector_of(run), st, args.split,
+                                model.cfg.train.feature_dtype, progress=False)
+            tasks = list(range(min(args.tasks or cache.num_tasks, cache.num_tasks)))
+            every, head, gain, oracle = cosines(model, cache, tasks, model.cfg.seed)
+            where = f"{st.root.name}/{args.split}"
+            for what, x in (("cosine, all of θ", every), ("cosine, class head", head),
+                            ("frame-0 loss gained by the learned step", gain),
+                            ("frame-0 loss gained by the true-gradient step", oracle)):
+                result.rows.append(mean_row(f"{Path(run).name}: {what}", where, x))
+            print(f"{Path(run).name:28s} {where} ({len(tasks)} tasks): "
+                  f"cos all θ {interval(every)}, class head {interval(head)}; frame-0 loss "
+                  f"gained: learned step {interval(gain)}, true-gradient step "
+                  f"{interval(oracle)}")
+    print(f"wrote {write_result(result, out_path(args, store))}")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
-"""Issue 14's three speed goals, today's implementation and the fast one side by side.
+"""CPU time of a meta-step at the paper's size, of a training step at the CPU preset and of an
+adaptive episode: the three speed goals, the reference implementation and the fast one side by
+side.
 
-    python benchmarks/speed.py --goals 2,3             # CPU preset: a few minutes
-    python benchmarks/speed.py --goals 1 --repeats 1   # paper size: ~5 minutes a repeat, 7 GiB
-    python benchmarks/speed.py --goals 3 --bf16        # goal 3, also under bf16 autocast
+    python benchmarks/cpu_time.py --goals 2,3             # CPU preset: a few minutes
+    python benchmarks/cpu_time.py --goals 1 --repeats 1   # paper size: ~5 min a repeat, 7 GiB
+    python benchmarks/cpu_time.py --goals 3 --bf16        # goal 3, also under bf16 autocast
 
 Weights are random and tasks synthetic (as in device_smoke.py): no data is needed, except the
 shipped checkpoint for goal 3. Every figure is CPU time (user + system) from getrusage, with
@@ -51,7 +53,8 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+# device_smoke and meta_step are imported from this script's folder, which Python puts first
+# on the path of a script (and of the workers, which run this file)
 
 
 def usage() -> dict[str, float]:

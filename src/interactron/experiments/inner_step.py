@@ -1,25 +1,26 @@
 """How much can one SGD step on the detector gain? The oracle ceiling of the inner step.
 
-    python benchmarks/inner_step.py [--config configs/cpu.yaml] [--detector DIR] [--tasks 16]
+    python -m interactron.experiments inner_step [--config configs/cpu.yaml] [--detector DIR]
+        [--tasks 16]
 
 Takes a batch of training tasks and steps θ along the *true* frame-0 gradient
 ∇θ L_det(θ, f₀) (the best a learned loss could emulate) for several step sizes α, with θ
 restricted to different parts of the decoder + heads, and prints the change of the frame-0
-loss. Also the change from the untrained supervisor's gradient (a random learned loss).
+loss (each a row of the result). Also the change from the untrained supervisor's gradient (a
+random learned loss).
 Needs the preset's store; the detector is the shipped one unless ``--detector`` names another
 (the feature cache is built if missing).
 """
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import numpy as np
 import torch
 
 from interactron.config import load_config
 from interactron.data.datasets import batch_indices
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import new_result, row, write_result
 from interactron.methods.base import first_frame, frame
 from interactron.train import batch_frames, prepare
 
@@ -34,17 +35,13 @@ ALPHAS = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(Path(__file__).parents[1] / "configs" / "cpu.yaml"))
-    ap.add_argument("--detector", default=str(Path(__file__).parents[1] / "checkpoints" / "cpu"
-                                              / "detector"), help="the pretrained detector")
-    ap.add_argument("--tasks", type=int, default=16)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    ap = parser("inner_step", __doc__, "config", "detector", "tasks", "out", "threads",
+                tasks=16)
+    args = setup(ap.parse_args())
     cfg = load_config(args.config, ["adapt.theta=decoder_and_heads",
                                     f"train.detector={args.detector}"])
     method, _, cache, _ = prepare(cfg, "interactron-rand", progress=True)
-    tasks = batch_indices(0, args.tasks, cache.num_tasks, cfg.seed)
+    tasks = batch_indices(0, args.tasks or cache.num_tasks, cache.num_tasks, cfg.seed)
     frames = batch_frames(method, cache, tasks, [0] * len(tasks),
                           [np.random.default_rng([cfg.seed, k]) for k in tasks])
     theta = {k: v.detach() for k, v in method.theta().items()}
@@ -60,16 +57,21 @@ def main() -> None:
     base = loss_at(zero)
     true = method.detection_gradients(frames)
     untrained = method.inner_gradients(theta, frames, create_graph=False)
+    result = new_result("inner_step", [cfg.store, args.detector], cfg.to_dict())
     print(f"{args.config}: {len(tasks)} training tasks, frame-0 loss {base:.3f} before the step")
     print("change of the frame-0 loss after θ ← θ − α g, by α:")
     print(f"  {'θ':32s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in ALPHAS))
     for name, keep in SUBSETS.items():
         n = sum(v.numel() for k, v in theta.items() if keep(k))
         for label, g in (("true f0", true), ("random", untrained)):
-            row = [loss_at({k: (a * g[k] if keep(k) else zero[k]) for k in theta}) - base
-                   for a in ALPHAS]
+            changes = [loss_at({k: (a * g[k] if keep(k) else zero[k]) for k in theta}) - base
+                       for a in ALPHAS]
+            result.rows.extend(row(f"{name}, {label} gradient, alpha {a:g}", "train",
+                                   "frame-0 loss change", d) for a, d in zip(ALPHAS, changes,
+                                                                              strict=True))
             print(f"  {name + f' ({n / 1e3:.0f} k)':32s} {label:10s} "
-                  + " ".join(f"{d:+8.3f}" for d in row))
+                  + " ".join(f"{d:+8.3f}" for d in changes))
+    print(f"wrote {write_result(result, out_path(args, 'train'))}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
-"""interactron.headroom's ceilings: the oracle step descends each task's own frame-0 loss,
+"""interactron.experiments.ceilings: the oracle step descends each task's own frame-0 loss,
 fine-tuning lowers the training tasks' loss, and policy reach counts what a trajectory
-reaches (the best one at least random's mean, a policy that follows it exactly the best)."""
+reaches (the best one at least random's mean, a policy that follows it exactly the best);
+the scorer scores several θ in one pass as it scores each alone."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from interactron import headroom as hr
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.experiments import ceilings as hr
+from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
 from interactron.methods.reach import trajectory_counts
@@ -50,15 +52,17 @@ def test_the_oracle_step_descends_every_tasks_own_frame0_loss(smoke_store: Path,
     assert any(not torch.allclose(v[0], v[1]) for v in g.values())
 
 
-def test_frame0_results_each_scores_each_theta_as_alone(smoke_store: Path,
-                                                       smoke_detector: Path) -> None:
+def test_the_scorer_scores_each_theta_of_one_pass_as_alone(smoke_store: Path,
+                                                           smoke_detector: Path) -> None:
     det, cache = frozen_and_cache(smoke_store, smoke_detector)
+    scorer = Scorer(Store(smoke_store))
     theta = {k: v.detach() for k, v in det.theta().items()}
     oracle = hr.oracle_theta(det, 1e-2)
-    both = hr.frame0_results_each(det, cache, lambda f: {"frozen": (theta, False),
-                                                         "oracle": oracle(f)}, batch=2)
-    alone = [hr.frame0_results(det, cache, t, batch=2) for t in ((lambda f: (theta, False)),
-                                                                 oracle)]
+    both = {name: m["results"] for name, m in scorer.thetas(
+        det, cache, lambda f: {"frozen": (theta, False), "oracle": oracle(f)}, batch=2).items()}
+    alone = [scorer.theta(det, cache, t, batch=2) for t in ((lambda f: (theta, False)), oracle)]
+    assert all({"AP", "AP50", "AP75", "per_class"} <= set(m) for m in alone)
+    alone = [m["results"] for m in alone]
     for name, ref in zip(("frozen", "oracle"), alone, strict=True):
         got = both[name]
         assert [r["image_id"] for r in got] == [r["image_id"] for r in ref]

@@ -1,20 +1,21 @@
 """A learned rescoring of frame 0 from the frozen detector's detections in the other views.
 
-    python benchmarks/view_fusion.py [--select data/cpu_val] [--report data/cpu_holdout,data/cpu]
+    python -m interactron.experiments view_fusion [--select data/cpu_val]
+        [--report data/cpu_holdout,data/cpu]
 
-``view_ceiling.py`` finds that the frozen detector's own detections along a random trajectory,
-mapped to frame 0 perfectly and used to rescore it, are worth +5.6 AP50 on the validation
-scenes; a pairwise association (``view_association.py``) learned from the training tasks
-ties the frozen detector. This probe learns the whole use end to end instead of the pairs
+The ``view_ceiling`` experiment finds that the frozen detector's own detections along a random
+trajectory, mapped to frame 0 perfectly and used to rescore it, are worth +5.6 AP50 on the
+validation scenes; a pairwise association (``view_association``) learned from the training
+tasks ties the frozen detector. This probe learns the whole use end to end instead of the pairs
 alone: a small transformer reads every query of every frame of the trajectory (its class
 logits, box and the view's pose relative to frame 0; ``--embeddings`` adds its decoder
 embedding), with an attention bias from each (frame-0 query, later query) pair's features
 (``PAIR``: the geometry through the two camera poses among them), and outputs a correction of
 frame 0's class logits. It is trained with the detector's focal loss towards the labels of the
-frame it rescores (the best-overlapping query of each object, its class: the truth rescoring
-of ``view_ceiling.py``); the detector stays frozen. The training examples are rooted at any
-state of a training task's tree, with views near it (``--anchors any``), or at frame 0 with
-random trajectories (``--anchors frame0``).
+frame it rescores (the best-overlapping query of each object, its class: the truth rescoring of
+``view_ceiling``); the detector stays frozen. The training examples are rooted at any state of
+a training task's tree, with views near it (``--anchors any``), or at frame 0 with random
+trajectories (``--anchors frame0``).
 
 The same network with the later views hidden (``frame 0 only``) measures how much of any gain
 is plain recalibration of frame 0, which needs no views. The epoch is chosen on ``--select``
@@ -25,10 +26,7 @@ tasks, on the evaluation's own random trajectories (those the view teacher sees)
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -39,18 +37,18 @@ from scipy.stats import rankdata
 from torch import nn
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, owners
-
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import gain_rows, new_result, write_result
+from interactron.experiments.scoring import Scorer
+from interactron.experiments.views import depth_overlaps, frame0_marks, owners
 from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.models.detr.criterion import sigmoid_focal_loss
 from interactron.stats import interval_text, paired_bootstrap
 
-ROOT = Path(__file__).parents[1]
 TRAIN_STREAM = 91  # the training tasks' trajectories, apart from the evaluation's
 POSE = ("forward", "left", "sin turn", "cos turn")  # a view's pose in frame 0's camera
 NEAR = (1.0, 120.0)  # a re-rooted example's views: at most this far (m) and turned (°)
@@ -332,13 +330,17 @@ def train(train_rows: list[dict[str, torch.Tensor]], val_rows, score, views: boo
     return curve, states
 
 
+def stores_of(spec: str) -> list[str]:
+    """The stores of a comma list (empty items left out)."""
+    return [s for s in spec.split(",") if s]
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser("view_fusion", __doc__, "detector", "tasks", "resamples", "out", "threads")
     ap.add_argument("--select", default="data/cpu_val", help="the store that picks the epoch")
     ap.add_argument("--report", default="data/cpu_holdout,data/cpu",
                     help="stores scored once at the chosen epoch (comma-separated)")
     ap.add_argument("--train-store", default="data/cpu")
-    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
     ap.add_argument("--train-tasks", type=int, default=1000)
     ap.add_argument("--train-split", default="train")
     ap.add_argument("--anchors", choices=("frame0", "any"), default="any",
@@ -363,22 +365,18 @@ def main() -> None:
     ap.add_argument("--embeddings", action="store_true",
                     help="give the network the decoder embeddings too (default: logits, boxes "
                          "and poses; the pairs' embedding cosine either way)")
-    ap.add_argument("--tasks", type=int, default=0, help="the first N tasks of each store")
     ap.add_argument("--fit-tasks", type=int, default=200,
                     help="also score the first N training tasks' frame 0 (how well the network "
                          "fits what it was trained on; 0: not)")
-    ap.add_argument("--resamples", type=int, default=1000)
     ap.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "interactron"
                     / "view_fusion_train.pt", help="the training examples, made once (rebuilt "
                                                   "when the options above change)")
-    ap.add_argument("--out", type=Path)
-    args = ap.parse_args()
+    args = setup(ap.parse_args())
     if args.assoc and args.anchors == "frame0":
         ap.error("--assoc needs --anchors any (its labels are made with the re-rooted examples)")
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
     stores = {"select": (args.select, "test", args.tasks),
-              **{s: (s, "test", args.tasks) for s in args.report.split(",") if s}}
+              **{s: (s, "test", args.tasks) for s in stores_of(args.report)}}
     if args.fit_tasks:
         stores["fit"] = (args.train_store, args.train_split, args.fit_tasks)
     opened = {}
@@ -415,15 +413,16 @@ def main() -> None:
           f"{int(sum(r['target'].sum() for r in train_rows))} frame-0 objects marked")
     scorers, frozen = {}, {}
     for name, (m, store, rows, split) in opened.items():
-        gt = json.loads(store.coco_path(f"{split}_frame0").read_text())
-        boxes = stack(rows, "boxes")
-        scorers[name] = (lambda lg, gt=gt, boxes=boxes, m=m:
-                         frame0_matches(m.detector, gt, lg, boxes))
+        boxes, scorer = stack(rows, "boxes"), Scorer(store, split)
+        scorers[name] = (lambda lg, scorer=scorer, boxes=boxes, m=m:
+                         scorer.outputs(m.detector, lg, boxes))
         frozen[name] = scorers[name](stack(rows, "logits"))
     select_rows = opened["select"][2]
-    result: dict = {"train_trajectories": len(train_rows), "rows": []}
+    result = new_result("view_fusion", [args.select, *stores_of(args.report), args.train_store,
+                                        args.detector], method.cfg.to_dict(),
+                        train_trajectories=len(train_rows))
     if args.assoc:
-        result["feature_auc"] = feature_auc(train_rows)
+        result.extra["feature_auc"] = feature_auc(train_rows)
     d_token, n_classes = train_rows[0]["tokens"].shape[-1], train_rows[0]["logits"].shape[-1]
     skip = 0 if args.embeddings else d_token - n_classes - 4 - len(POSE)
     for views in (True, False):
@@ -441,14 +440,11 @@ def main() -> None:
                                     frozen[name],
                                     args.resamples)
             where = f"{stores[name][0]} ({split})"
-            result["rows"].append({"inputs": label, "store": where, "epoch": best + 1,
-                                   "curve": curve, **{f"{k}_gain": v for k, v in gain.items()}})
+            result.rows.extend(gain_rows(label, where, gain, epoch=best + 1, curve=curve))
             print(f"  {where:25s} AP50 {interval_text(gain['AP50'])}  AP "
                   f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
     print(f"{time.perf_counter() - t0:.0f} s")
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1))
+    print(f"wrote {write_result(result, out_path(args, args.select))}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Can the learned policy clone an exact expert at all? The policy loss alone, many epochs.
 
-    python benchmarks/policy_imitation.py --run runs/warm/interactron-reach-prior [--epochs 20]
+    python -m interactron.experiments policy_imitation --run runs/warm/interactron-reach-prior
+        [--epochs 20]
 
 Starts from a trained Interactron run whose cost table is full (``train.trajectory_cost:
 reach``: every trajectory's reach of the detector's misses, known from the trees' labels) and
@@ -9,13 +10,12 @@ uniformly random trajectory of each task each epoch) on the run's training tasks
 the learned loss left alone. ``--part policy`` trains the policy tokens and head only,
 ``--part supervisor`` the whole supervisor. After each of ``--at`` epochs, prints the
 fraction of the frozen detector's frame-0 misses the policy's own rollouts reach on the
-validation scenes (benchmarks/policy_reach.py's measure), beside a random policy's (exact
+validation scenes (the ``policy_reach`` experiment's measure), beside a random policy's (exact
 mean) and always-MoveAhead's. Weights are not saved: this measures learnability only.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -25,24 +25,24 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import new_result, row, write_result
 from interactron.methods import load_method
 from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import trajectory_rng
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", required=True)
+    ap = parser("policy_imitation", __doc__, "detector", "out", "threads")
+    ap.add_argument("--run", required=True, help="a trained Interactron run")
     ap.add_argument("--train-store", default="data/cpu")
     ap.add_argument("--val-store", default="data/cpu_val")
-    ap.add_argument("--detector", default="checkpoints/cpu/detector")
     ap.add_argument("--part", choices=("policy", "supervisor"), default="supervisor")
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--at", default="1,2,5,10,20", help="epochs after which to measure reach")
     ap.add_argument("--batch", type=int, default=16)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    args = setup(ap.parse_args())
     torch.manual_seed(0)
     method = load_method(args.run)
     if not getattr(method, "learned_policy", False) or method.cost_table.isnan().any():
@@ -59,6 +59,11 @@ def main() -> None:
     missed = sum(int(t["missed"].sum()) for t in tables)
     counts = [trajectory_counts(t, val_cache.depth) for t in tables]
     ahead = method.trajectory_index([0] * val_cache.depth)  # always MoveAhead
+    result = new_result("policy_imitation", [args.train_store, args.val_store, args.detector,
+                                             args.run], method.cfg.to_dict())
+    scenes = val_store.root.name
+    result.rows.append(row("random policy (exact mean)", scenes, "misses reached",
+                           sum(c[:, 0].mean() for c in counts) / missed))
     print(f"validation: random {100 * sum(c[:, 0].mean() for c in counts) / missed:.1f} %, "
           f"always MoveAhead {100 * sum(c[ahead, 0] for c in counts) / missed:.1f} %, best "
           f"{100 * sum(c[:, 0].max() for c in counts) / missed:.1f} % of {missed} misses")
@@ -73,6 +78,8 @@ def main() -> None:
                 firsts[method.next_action(val_cache.gather([task], [[0]]),
                                           trajectory_rng(0, task))] += 1
         method.train()
+        result.rows.append(row(f"the policy after epoch {epoch}", scenes, "misses reached",
+                               got / missed, first_actions=firsts.tolist()))
         print(f"  after epoch {epoch}: the policy reaches {100 * got / missed:.1f} %; first "
               f"actions (ahead, back, left, right) {firsts.tolist()}", flush=True)
 
@@ -108,6 +115,7 @@ def main() -> None:
               flush=True)
         if epoch in at:
             measure(epoch)
+    print(f"wrote {write_result(result, out_path(args, args.val_store))}")
 
 
 if __name__ == "__main__":

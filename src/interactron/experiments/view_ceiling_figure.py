@@ -1,9 +1,9 @@
-"""The figure of view_ceiling.py's outputs: what each mapping of the views is worth, per store.
+"""The figure of view_ceiling's results: what each mapping of the views is worth, per store.
 
-    python benchmarks/view_ceiling_figure.py [--dir docs/results/view-ceiling]
+    python -m interactron.experiments view_ceiling_figure [--dir docs/results/view-ceiling]
         [--out docs/results/view-ceiling/ceiling.png]
 
-Reads ``val.json``, ``holdout.json`` and ``test.json`` (written by ``view_ceiling.py --out``)
+Reads ``val.json``, ``holdout.json`` and ``test.json`` (written by ``view_ceiling --out``)
 and draws, for each mapping, its AP50 gain over the frozen detector with the paired-bootstrap
 95 % interval: rescored (marked pairs +2 logits) and through the view teacher's step (lr
 0.003), from the perfect mapping (labels) down to the label-free ones.
@@ -11,8 +11,6 @@ and draws, for each mapping, its AP50 gain over the frozen detector with the pai
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 
 import matplotlib
@@ -20,10 +18,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-ROOT = Path(__file__).parents[1]
+from interactron.experiments.flags import parser
+from interactron.experiments.results import RESULTS, Row, read_result
+
 STORES = {"val": "validation (120–139)", "holdout": "held out (140–159)",
           "test": "test split (100–119)"}
-MAPPINGS = {  # label in the figure: the ``views`` field of view_ceiling.py's rows
+MAPPINGS = {  # label in the figure: the ``views`` field of view_ceiling's rows
     "perfect mapping (labels), whole tree": "whole tree",
     "perfect mapping (labels),\nrandom trajectory": "random trajectory",
     "perfect association, own classes,\nwhole tree": ("perfect association, own classes "
@@ -40,25 +40,25 @@ USES = {"rescore": "rescore: marked pairs +2 logits",
         "one step (lr 0.003)": "step: view-teacher loss on the marks, lr 0.003"}
 
 
-def gains(rows: list[dict], views: str, use: str) -> tuple[float, float, float]:
+def gains(rows: list[Row], views: str, use: str) -> tuple[float, float, float]:
     """(gain, lo, hi) in AP50 points of the row of ``views`` and ``use``."""
-    row = next(r for r in rows if r["views"] == views and r["use"] == use)
-    g = row["AP50_gain"]
-    return 100 * g["gain"], 100 * g["lo"], 100 * g["hi"]
+    row = next(r for r in rows if r.get("views") == views and r.get("use") == use
+               and r["metric"] == "AP50 gain")
+    return row["value"], row["ci_low"], row["ci_high"]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dir", type=Path, default=ROOT / "docs" / "results" / "view-ceiling")
+    ap = parser("view_ceiling_figure", __doc__)
+    ap.add_argument("--dir", type=Path, default=RESULTS / "view-ceiling")
     ap.add_argument("--out", type=Path, default=None, help="default: DIR/ceiling.png")
     args = ap.parse_args()
     runs = {}
     for name in STORES:
         path = args.dir / f"{name}.json"
         if not path.is_file():
-            ap.error(f"{path} is missing; write it with `python benchmarks/view_ceiling.py "
-                     f"--depth-sensor 0.3 --out {path}` (and the matching --store)")
-        runs[name] = json.loads(path.read_text())["rows"]
+            ap.error(f"{path} is missing; write it with `python -m interactron.experiments "
+                     f"view_ceiling --depth-sensor 0.3 --out {path}` (and the matching --store)")
+        runs[name] = read_result(path).rows
     fig, axes = plt.subplots(1, len(USES), figsize=(11, 5.2), sharey=True)
     height = 0.8 / len(STORES)
     for ax, (title, use) in zip(axes, USES.items(), strict=True):

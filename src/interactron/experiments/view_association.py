@@ -1,51 +1,45 @@
 """A learned view association: which frame-0 query is the object a later view detects?
 
-    python benchmarks/view_association.py [--store data/cpu_val] [--out FILE.json]
+    python -m interactron.experiments view_association [--store data/cpu_val] [--out FILE.json]
 
-``view_ceiling.py`` shows that the frozen detector's detections along a random trajectory,
-mapped perfectly back to frame 0, are worth +5.6 AP50 as a rescoring and +2.4 as one view
-teacher step on the validation scenes, where the view teacher's class-level mapping gets +0.4.
-This probe learns the mapping. Each confident detection of a later view (score ≥
+The ``view_ceiling`` experiment shows that the frozen detector's detections along a random
+trajectory, mapped perfectly back to frame 0, are worth +5.6 AP50 as a rescoring and +2.4 as
+one view teacher step on the validation scenes, where the view teacher's class-level mapping
+gets +0.4. This probe learns the mapping. Each confident detection of a later view (score ≥
 ``adapt.view_threshold``) and each frame-0 query of its class (score ≥ 0.02) make a candidate
 pair, described by the scores, the geometry through the two camera poses (the best overlap of
-the projected frame-0 box over depths, as in ``view_ceiling.geometric_marks``), the decoder
-embeddings' cosine and the boxes' sizes. A small MLP is trained on the training tasks' random
-trajectories to say whether a pair is the same object (the label: the stored instance ids, as
-the perfect mapping uses; training-time information only, like IFGA). On the evaluation
-store, each detection marks its most likely frame-0 query when that probability is at least
-τ; the marks are used as in ``view_ceiling.py`` (rescore, one view-teacher step), for a grid
-of τ and step sizes, each scored against the frozen detector with the paired-bootstrap 95 %
-interval over tasks. Choose τ and the step on the validation scenes only.
+the projected frame-0 box over depths, as in
+:func:`interactron.experiments.views.geometric_marks`), the decoder embeddings' cosine and the
+boxes' sizes. A small MLP is trained on the training tasks' random trajectories to say whether
+a pair is the same object (the label: the stored instance ids, as the perfect mapping uses;
+training-time information only, like IFGA). On the evaluation store, each detection marks its
+most likely frame-0 query when that probability is at least τ; the marks are used as in
+``view_ceiling`` (rescore, one view-teacher step), for a grid of τ and step sizes, each scored
+against the frozen detector with the paired-bootstrap 95 % interval over tasks. Choose τ and
+the step on the validation scenes only.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).parent))
-from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, view_step
-
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import gain_rows, new_result, write_result
+from interactron.experiments.scoring import Scorer
+from interactron.experiments.views import depth_overlaps, frame0_marks, view_step
 from interactron.methods.view_teacher import view_targets
-from interactron.metrics import (
-    open_checkpoint,
-    trajectory_rng,
-)
+from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
-from interactron.stats import Matches, interval_text, paired_bootstrap
+from interactron.stats import Matches, interval_text
 
-ROOT = Path(__file__).parents[1]
 TRAIN_STREAM = 77  # the training tasks' trajectories, apart from the evaluation's
 CANDIDATE = 0.02  # frame-0 queries of the detection's class at least this confident
 FEATURES = ("frame-0 score", "later score", "top query of the class", "rank in the class",
@@ -175,18 +169,13 @@ def fit(feats: torch.Tensor, labels: torch.Tensor, seed: int, epochs: int = 400
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", default="data/cpu_val")
+    ap = parser("view_association", __doc__, "store", "detector", "tasks", "resamples", "out",
+                "threads")
     ap.add_argument("--train-store", default="data/cpu")
-    ap.add_argument("--detector", default=str(ROOT / "checkpoints" / "cpu" / "detector"))
     ap.add_argument("--train-tasks", type=int, default=1000)
-    ap.add_argument("--tasks", type=int, default=0, help="the first N evaluation tasks (0: all)")
     ap.add_argument("--taus", default="0.5,0.7,0.9")
     ap.add_argument("--lrs", default="0.001,0.003")
-    ap.add_argument("--resamples", type=int, default=1000)
-    ap.add_argument("--out", type=Path)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
+    args = setup(ap.parse_args())
     t0 = time.perf_counter()
     method, store, cache = open_checkpoint(args.detector, args.store, "test", "view-teacher",
                                            other_scenes=True)
@@ -204,16 +193,18 @@ def main() -> None:
     print(f"training: {len(train)} tasks, {len(y)} pairs, {int(y.sum())} the same object; "
           f"train accuracy {acc:.3f}")
     evals = trajectories(method, cache, store, "test", None, args.tasks, True, "evaluation")
-    gt = json.loads(store.coco_path("test_frame0").read_text())
+    scorer = Scorer(store, resamples=args.resamples)
 
     def matches(lg: torch.Tensor, bx: torch.Tensor) -> Matches:
-        return frame0_matches(method.detector, gt, lg, bx)
+        return scorer.outputs(method.detector, lg, bx)
 
     logits = torch.stack([r["logits"] for r in evals])
     boxes = torch.stack([r["boxes"] for r in evals])
     frozen = matches(logits, boxes)
     theta = {k: v.detach() for k, v in method.theta().items()}
-    a, rows = method.cfg.adapt, []
+    a = method.cfg.adapt
+    result = new_result("view_association", [args.store, args.train_store, args.detector],
+                        method.cfg.to_dict(), train_pairs=len(y))
     ex = torch.cat([r["feats"] for r in evals])
     ey = torch.cat([r["labels"] for r in evals])
     with torch.no_grad():
@@ -251,16 +242,13 @@ def main() -> None:
             tried.append((f"step lr {lr:g}", matches(torch.stack([o[0] for o in outs]),
                                                      torch.stack([o[1] for o in outs]))))
         for use, m in tried:
-            gain = paired_bootstrap(m, frozen, args.resamples)
-            rows.append({"tau": tau, "use": use, "marks": int(mk.sum()),
-                         **{f"{k}_gain": v for k, v in gain.items()}})
+            gain = scorer.gain(m, frozen)
+            result.rows.extend(gain_rows(f"tau {tau:g}, {use}", store.root.name, gain, tau=tau,
+                                         use=use, marks=int(mk.sum())))
             print(f"    {use:14s} AP50 {interval_text(gain['AP50'])}  AP "
                   f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
     print(f"{time.perf_counter() - t0:.0f} s")
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"store": args.store, "train_pairs": len(y),
-                                        "rows": rows}, indent=1))
+    print(f"wrote {write_result(result, out_path(args, args.store))}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Compare the two trajectory costs a policy can imitate: IFGA (paper) and the post-adaptation
 frame-0 loss (the authors' code), in hindsight on the test tasks.
 
-    python benchmarks/trajectory_costs.py --checkpoint runs/cpu/interactron/seed0 [--tasks 100]
+    python -m interactron.experiments trajectory_costs --run runs/cpu/interactron/seed0
+        [--tasks 100]
 
 For every test task, every one of the 4ⁿ trajectories is scored with both costs using frame 0's
 labels (an oracle: this is an analysis, not a method). Printed: the rank correlation of the two
@@ -11,7 +12,6 @@ trajectory each cost picks, next to a random trajectory and the model's own poli
 
 from __future__ import annotations
 
-import argparse
 import itertools
 
 import numpy as np
@@ -22,22 +22,22 @@ from tqdm import tqdm
 from interactron.checkpoint import detector_of
 from interactron.data.features import TaskFrames, build_cache
 from interactron.data.store import Store
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.gradients import every_trajectory
+from interactron.experiments.results import Result, new_result, row, write_result
+from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.metrics import coco_metrics, to_coco_results, trajectory_rng
+from interactron.metrics import to_coco_results, trajectory_rng
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--tasks", type=int, default=100)
-    ap.add_argument("--chunk", type=int, default=64)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    model = load_method(args.checkpoint)
+def costs(run: str, tasks: int, chunk: int, result: Result) -> None:
+    """Both costs of every trajectory of ``run``'s first ``tasks`` test tasks, into
+    ``result``'s rows (and printed)."""
+    model = load_method(run)
     cfg = model.cfg
     store = Store(cfg.store)
-    cache = build_cache(model.detector, detector_of(args.checkpoint), store, "test",
+    cache = build_cache(model.detector, detector_of(run), store, "test",
                         cfg.train.feature_dtype)
     depth = cache.depth
     every = [list(a) for a in itertools.product(range(model.n_actions), repeat=depth)]
@@ -45,10 +45,10 @@ def main() -> None:
     picks: dict[str, list] = {"random trajectory": [], "lowest IFGA": [],
                               "lowest adapted loss": [], "the model's policy": []}
     rhos, same = [], 0
-    n = min(args.tasks, cache.num_tasks)
+    n = min(tasks or cache.num_tasks, cache.num_tasks)
     for t in tqdm(range(n), desc="test tasks"):
         ifga, loss, dets = [], [], []
-        for acts, frames, g_ada, cost in model.every_trajectory(cache, t, args.chunk):
+        for acts, frames, g_ada, cost in every_trajectory(model, cache, t, chunk):
             ifga.append(cost)
             with torch.no_grad():
                 adapted = model.inner_step(theta, g_ada)
@@ -69,14 +69,30 @@ def main() -> None:
             own = cache.gather([t], [states])
             picks["the model's policy"].append(model.detector.detections(model.predict(
                 TaskFrames(own.memory, own.ref, own.targets, moves=own.moves)))[0])
-    print(f"{args.checkpoint}: {n} test tasks x {len(every)} trajectories")
+    print(f"{run}: {n} test tasks x {len(every)} trajectories")
     print(f"  Spearman rank correlation of IFGA and adapted loss: mean {np.mean(rhos):.3f}, "
           f"median {np.median(rhos):.3f}; same best trajectory in {same}/{n} tasks")
-    gt = store.coco_path("test_frame0")
+    scorer, scenes = Scorer(store), f"{store.root.name}/test"
+    result.rows.append(row(f"{run}: Spearman correlation of IFGA and adapted loss, mean",
+                           scenes, "rank correlation", float(np.mean(rhos))))
+    result.rows.append(row(f"{run}: tasks whose best trajectories agree", scenes, "share",
+                           same / n))
     print("  frame-0 metrics after adapting along the trajectory picked by:")
     for name, dets in picks.items():
-        m = coco_metrics(gt, to_coco_results(dets, [t + 1 for t in range(n)]), store.image_size)
+        m = scorer.metrics(to_coco_results(dets, [t + 1 for t in range(n)]), n)
+        result.rows.extend(row(f"{run}: {name}", scenes, k, m[k]) for k in ("AP", "AP50", "AP75"))
         print(f"    {name:22s} AP {m['AP']:.3f}  AP50 {m['AP50']:.3f}  AP75 {m['AP75']:.3f}")
+
+
+def main() -> None:
+    ap = parser("trajectory_costs", __doc__, "run", "tasks", "out", "threads", run=...,
+                tasks=100)
+    ap.add_argument("--chunk", type=int, default=64)
+    args = setup(ap.parse_args())
+    result = new_result("trajectory_costs", args.run)
+    for run in args.run:
+        costs(run, args.tasks, args.chunk, result)
+    print(f"wrote {write_result(result, out_path(args, 'test'))}")
 
 
 if __name__ == "__main__":

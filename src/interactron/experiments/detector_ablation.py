@@ -3,17 +3,17 @@
 Trains the detector once per variant (each adding one switch to the one before, from plain
 DETR to the CPU preset) for the same number of steps and prints test frame-0 AP50 / AP.
 
-    python benchmarks/detector_ablation.py [--steps 1200] [--out runs/ablation]
+    python -m interactron.experiments detector_ablation [--steps 1200] [--runs runs/ablation]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
 from interactron.config import load_config
+from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.results import new_result, row, write_result
 from interactron.pretrain import pretrain
 
 PLAIN = ["detector.focal=false", "detector.anchor_queries=false", "detector.box_refine=false",
@@ -30,25 +30,24 @@ VARIANTS = [
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(Path(__file__).parents[1] / "configs" / "cpu.yaml"))
+    ap = parser("detector_ablation", __doc__, "config", "out", "threads")
     ap.add_argument("--steps", type=int, default=1200)
-    ap.add_argument("--out", default="runs/ablation")
-    args = ap.parse_args()
-    rows = []
+    ap.add_argument("--runs", default="runs/ablation", help="where each variant is trained")
+    args = setup(ap.parse_args())
+    cfg = load_config(args.config)
+    result = new_result("detector_ablation", [cfg.store], cfg.to_dict(), steps=args.steps)
     for k, (name, overrides) in enumerate(VARIANTS):
         cfg = load_config(args.config, [*overrides, f"pretrain.iterations={args.steps}",
                                         f"pretrain.eval_every={args.steps}",
                                         "pretrain.warmup=100"])
         t = time.perf_counter()
-        metrics = pretrain(cfg, out=Path(args.out) / f"variant{k}", progress=False)
+        metrics = pretrain(cfg, out=Path(args.runs) / f"variant{k}", progress=False)
         minutes = (time.perf_counter() - t) / 60
-        rows.append({"variant": name, "AP50": metrics["AP50"], "AP": metrics["AP"],
-                     "minutes": minutes})
+        result.rows.extend(row(name, "test", m, metrics[m], minutes=minutes)
+                           for m in ("AP50", "AP"))
         print(f"| {name} | {metrics['AP50']:.3f} | {metrics['AP']:.3f} | {minutes:.1f} |",
               flush=True)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    (Path(args.out) / "ablation.json").write_text(json.dumps(rows, indent=1))
+    print(f"wrote {write_result(result, out_path(args, 'test'))}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,116 @@
+"""The experiments package: one result form that round-trips and refuses what is not one,
+shared flags, one entry point, and the frame-0 gradients only experiments read."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from interactron.experiments import EXPERIMENTS
+from interactron.experiments.__main__ import main as run_experiment
+from interactron.experiments.flags import parser
+from interactron.experiments.gradients import gradient_cosine, project_out
+from interactron.experiments.results import (
+    Result,
+    gain_rows,
+    new_result,
+    read_result,
+    row,
+    write_result,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_result_round_trips_through_its_json(tmp_path: Path) -> None:
+    gains = {"AP50": {"gain": 0.012, "lo": -0.003, "hi": 0.025}}
+    result = new_result("headroom", ["data/cpu_val"], {"seed": 0},
+                        [row("frozen", "cpu_val", "AP50", 0.693), *gain_rows(
+                            "oracle", "cpu_val", gains, seconds=3.5)], objects=1284)
+    path = write_result(result, tmp_path / "deep" / "r.json")
+    back = read_result(path)
+    assert back == result
+    assert back.command[:3] == ["python", "-m", "interactron.experiments.headroom"]
+    assert back.config_digest == new_result("x", [], {"seed": 0}).config_digest != \
+        new_result("x", [], {"seed": 1}).config_digest
+    gain = back.rows[1]
+    assert (gain["metric"], gain["seconds"]) == ("AP50 gain", 3.5)
+    assert gain["value"] == pytest.approx(1.2) and gain["ci_low"] == pytest.approx(-0.3)
+    assert back.rows[0]["ci_low"] is None and back.extra == {"objects": 1284}
+
+
+def test_what_is_not_a_result_is_refused_naming_what_lacks(tmp_path: Path) -> None:
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({"store": "data/cpu_val", "rows": []}))
+    with pytest.raises(ValueError, match="no experiment, command, commit"):
+        read_result(path)
+    good = json.loads(Result("e", [], "c", None, [], [row("a", "val", "AP50", 1.0)]).to_json())
+    del good["rows"][0]["set"]
+    path.write_text(json.dumps(good))
+    with pytest.raises(ValueError, match="row 0 lacks set"):
+        read_result(path)
+
+
+def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
+    ap = parser("view_ceiling", "Title line\ncontinued.\n\nMore.", "store", "tasks", "run",
+                tasks=200, run=...)
+    args = ap.parse_args(["--run", "a", "b"])
+    assert (args.store, args.tasks, args.run, args.experiment) == (
+        "data/cpu_val", 200, ["a", "b"], "view_ceiling")
+    assert ap.description == "Title line continued."
+    with pytest.raises(SystemExit):
+        ap.parse_args([])  # --run was made required
+    with pytest.raises(ValueError, match="does not take: tasks"):
+        parser("x", "Doc.", "store", tasks=200)  # a default for a flag not taken
+
+
+def test_the_entry_point_lists_and_refuses_unknown_experiments(capsys) -> None:
+    assert run_experiment(["--help"]) == 0
+    listing = capsys.readouterr().out
+    assert all(name in listing for name in EXPERIMENTS)
+    assert run_experiment(["no-such"]) == 2
+    assert "no experiment 'no-such'" in capsys.readouterr().err
+    for name in EXPERIMENTS:  # each one is a module of the package with a main
+        assert (ROOT / "src" / "interactron" / "experiments" / f"{name}.py").is_file(), name
+
+
+def test_cosine_and_projection_are_per_task() -> None:
+    a = {"w": torch.tensor([[1.0, 0.0], [1.0, 1.0]]), "b": torch.zeros(2, 1)}
+    d = {"w": torch.tensor([[1.0, 0.0], [0.0, 2.0]]), "b": torch.zeros(2, 1)}
+    torch.testing.assert_close(gradient_cosine(a, d), torch.tensor([1.0, 2 ** -0.5]))
+    rest = project_out(a, d)
+    torch.testing.assert_close(rest["w"], torch.tensor([[0.0, 0.0], [1.0, 0.0]]))
+    torch.testing.assert_close(gradient_cosine(rest, d), torch.tensor([0.0, 0.0]))
+
+
+def test_the_parts_of_the_detection_gradient_add_up_to_it(smoke_store: Path,
+                                                          smoke_detector: Path) -> None:
+    from interactron.data.features import build_cache
+    from interactron.data.store import Store
+    from interactron.experiments.gradients import PARTS, detection_gradients
+    from interactron.methods import load_method
+
+    det = load_method(smoke_detector)
+    cache = build_cache(det.detector, smoke_detector, Store(smoke_store), "test", "float32")
+    frames = cache.gather([0, 1], [[0], [0]])
+    whole = detection_gradients(det, frames)
+    parts = [detection_gradients(det, frames, p) for p in PARTS]
+    for k, v in whole.items():
+        assert v.shape[0] == 2
+        torch.testing.assert_close(sum(p[k] for p in parts), v, atol=1e-5, rtol=1e-4)
+    assert any(p[k].abs().sum() > 0 for p in parts for k in p)
+
+
+def test_a_more_scenes_row_names_its_method_stores_and_options() -> None:
+    from interactron.experiments.more_scenes import parse
+
+    assert parse("ir-300-prior-s1") == ("interactron-rand", ["data/cpu_more", "data/cpu_more2"],
+                                        ["adapt.view_prior=0.1", "seed=1"])
+    assert parse("i-200-reach") == ("interactron", ["data/cpu_more"],
+                                    ["train.trajectory_cost=reach"])
+    for bad in ("mf-200-prior", "ir-200-reach", "x-200", "ir-150", "ir-300-s"):
+        with pytest.raises(ValueError, match="rows are M-K"):
+            parse(bad)
