@@ -2,7 +2,8 @@
 # (world_seed 1), same settings. The detector is pretrained on world 0's scenes 0-99, where it
 # is already better than on new scenes, so a second stage trained on those tasks may learn to
 # correct a detector that is more often right than it will be at test time.
-# benchmarks/view_fusion.py --train-store data/cpu_meta tests this (docs/headroom.md (e)).
+# `python -m interactron.experiments view_fusion --train-store data/cpu_meta` tests this
+# (docs/notebook/headroom.md (e)).
 extends: cpu.yaml
 store: data/cpu_meta
 sim:

@@ -1,6 +1,6 @@
 # More training scenes: 1000 tasks in scenes 0-99 of another world (world_seed 1), same
 # settings. `train.extra_stores=[data/cpu_more]` appends them to the CPU preset's 1000 tasks
-# of world 0, so a run trains on 200 scenes (docs/headroom.md (b′)).
+# of world 0, so a run trains on 200 scenes (docs/notebook/headroom.md (b′)).
 extends: cpu.yaml
 store: data/cpu_more
 sim:

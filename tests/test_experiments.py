@@ -1,15 +1,18 @@
 """The experiments package: one result form that round-trips and refuses what is not one,
-shared flags, one entry point, and the frame-0 gradients only experiments read."""
+shared flags, one entry point, the levers table of the findings page made from its result,
+and the frame-0 gradients only experiments read."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-from interactron.experiments import EXPERIMENTS
+from interactron.experiments import EXPERIMENTS, levers
 from interactron.experiments.__main__ import main as run_experiment
 from interactron.experiments.flags import parser
 from interactron.experiments.gradients import gradient_cosine, project_out
@@ -75,6 +78,42 @@ def test_the_entry_point_lists_and_refuses_unknown_experiments(capsys) -> None:
     assert "no experiment 'no-such'" in capsys.readouterr().err
     for name in EXPERIMENTS:  # each one is a module of the package with a main
         assert (ROOT / "src" / "interactron" / "experiments" / f"{name}.py").is_file(), name
+
+
+def test_the_findings_levers_table_is_made_from_its_result() -> None:
+    result = read_result(levers.LEVERS if levers.LEVERS.is_absolute()
+                         else ROOT / levers.LEVERS)
+    made = levers.table(result)
+    page = (ROOT / "docs" / "findings.md").read_text()
+    assert levers.page_table(page) == made, \
+        "run `python -m interactron.experiments levers --write docs/findings.md`"
+    names = list(dict.fromkeys(r["name"] for r in result.rows))
+    assert len(made.splitlines()) == 2 + len(names) and len(names) >= 30
+    for r in result.rows:  # every lever on every set, with the commit it was measured at
+        assert len(r["commit"]) == 7 and r["set"] in levers.SETS
+    assert len(result.rows) == 2 * len(levers.SETS) * len(names)
+    assert "| the paper's form (shipped) | 0.696, +0.3 [−0.3, +1.0] |" in made
+    assert "**+0.8 [+0.1, +1.6]**" in made  # the view prior's three seeds: clear of 0
+
+
+def test_the_table_is_written_between_the_markers_and_nowhere_else() -> None:
+    page = f"# T\n\nbefore\n\n{levers.BEGIN}\nold table\n{levers.END}\n\nafter\n"
+    new = levers.with_table(page, "| new |\n")
+    assert new == f"# T\n\nbefore\n\n{levers.BEGIN}\n| new |\n{levers.END}\n\nafter\n"
+    assert levers.page_table(new) == "| new |\n"
+    with pytest.raises(ValueError, match="no levers table"):
+        levers.with_table("# no markers\n", "| new |\n")
+
+
+def test_the_levers_command_writes_the_page_it_is_given(tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    page.write_text(f"x\n{levers.BEGIN}\n{levers.END}\ny\n")
+    res = subprocess.run([sys.executable, "-m", "interactron.experiments", "levers", "--result",
+                          str(ROOT / "docs" / "results" / "levers" / "levers.json"), "--write",
+                          str(page)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert levers.page_table(page.read_text()) == levers.page_table(
+        (ROOT / "docs" / "findings.md").read_text())
 
 
 def test_cosine_and_projection_are_per_task() -> None:

@@ -7,8 +7,9 @@ They share their flags (:mod:`.flags`), write one form of result (:mod:`.results
 docs/results/NAME/), score frame 0 through the project's evaluator (:mod:`.scoring`) and
 keep the code only they call beside them: the ceilings (:mod:`.ceilings`, also scored by
 ``interactron reproduce --ablations headroom``), the gradients of frame 0 they compare
-(:mod:`.gradients`), the multi-view marks (:mod:`.views`), and the sets of scenes and the
-command line that drives whole runs (:mod:`.scenes`).
+(:mod:`.gradients`), the multi-view marks (:mod:`.views`), the sets of scenes and the
+command line that drives whole runs (:mod:`.scenes`) and the levers table of the findings
+page (:mod:`.levers`, docs/findings.md).
 """
 
 EXPERIMENTS = {
@@ -28,4 +29,5 @@ EXPERIMENTS = {
     "lever": "train one method with some options and score it on the three sets of scenes",
     "unseen_scenes": "the shipped checkpoints on scenes nobody trained on",
     "more_scenes": "the runs on 200 and 300 training scenes, from nothing to their scores",
+    "levers": "the levers table of docs/findings.md, made from its result",
 }
