@@ -14,7 +14,7 @@ import torch
 
 from interactron.experiments import EXPERIMENTS, levers
 from interactron.experiments.__main__ import main as run_experiment
-from interactron.experiments.flags import parser
+from interactron.experiments.flags import out_path, parser
 from interactron.experiments.gradients import gradient_cosine, project_out
 from interactron.experiments.results import (
     Result,
@@ -59,7 +59,7 @@ def test_what_is_not_a_result_is_refused_naming_what_lacks(tmp_path: Path) -> No
 
 def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
     ap = parser("view_ceiling", "Title line\ncontinued.\n\nMore.", "store", "tasks", "run",
-                tasks=200, run=...)
+                "out", tasks=200, run=...)
     args = ap.parse_args(["--run", "a", "b"])
     assert (args.store, args.tasks, args.run, args.experiment) == (
         "data/cpu_val", 200, ["a", "b"], "view_ceiling")
@@ -68,6 +68,8 @@ def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
         ap.parse_args([])  # --run was made required
     with pytest.raises(ValueError, match="does not take: tasks"):
         parser("x", "Doc.", "store", tasks=200)  # a default for a flag not taken
+    assert out_path(args, "data/cpu_val") == Path("docs/results/view-ceiling/cpu_val.json")
+    assert out_path(ap.parse_args(["--run", "a", "--out", "x/y.json"]), "s") == Path("x/y.json")
 
 
 def test_the_entry_point_lists_and_refuses_unknown_experiments(capsys) -> None:
@@ -153,3 +155,20 @@ def test_a_more_scenes_row_names_its_method_stores_and_options() -> None:
     for bad in ("mf-200-prior", "ir-200-reach", "x-200", "ir-150", "ir-300-s"):
         with pytest.raises(ValueError, match="rows are M-K"):
             parse(bad)
+
+
+def test_a_kept_evaluation_is_read_into_rows_not_rescored(tmp_path: Path) -> None:
+    from interactron.experiments.scenes import evaluate_against, scene_store
+
+    kept = tmp_path / "run.test.json"
+    gain = {m: {"gain": 0.01, "lo": -0.002, "hi": 0.02} for m in ("AP", "AP50", "AP75")}
+    kept.write_text(json.dumps({"AP50": 0.7, "against": {"method": "single-frame",
+                                                          "gain": gain}}))
+    metrics, rows = evaluate_against("runs/x/run", "test", "checkpoints/cpu/detector", kept,
+                                     name="lever")
+    assert metrics["AP50"] == 0.7 and [r["metric"] for r in rows] == [
+        "AP50", "AP gain", "AP50 gain", "AP75 gain"]
+    assert rows[0]["name"] == "lever" and rows[2]["value"] == pytest.approx(1.0)
+    assert rows[2]["name"].startswith("lever over single-frame")
+    with pytest.raises(SystemExit, match="val, holdout or test"):
+        scene_store("train")

@@ -30,8 +30,9 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.experiments.gradients import detection_gradients
 from interactron.experiments.scoring import Scorer, ThetaOf
-from interactron.methods.base import Method, Params, first_frame, frame, task_slice
+from interactron.methods.base import Method, Params, frame
 from interactron.methods.reach import reach, task_table, trajectory_counts
 from interactron.metrics import trajectory_rng
 
@@ -39,13 +40,7 @@ from interactron.metrics import trajectory_rng
 def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
     """∇θ L_det(θᵢ, f₀) of every task, each against its own boxes, at per-task ``params``
     (a leading task dimension)."""
-    p = {k: v.detach().clone().requires_grad_() for k, v in params.items()}
-    out = frame(method.decode(p, first_frame(frames), per_task=True), 0)
-    loss = sum(method.detection_loss(task_slice(out, i), [t[0]])
-               for i, t in enumerate(frames.targets))
-    grads = torch.autograd.grad(loss, list(p.values()), allow_unused=True)
-    return {k: torch.zeros_like(v) if g is None else g for (k, v), g in
-            zip(p.items(), grads, strict=True)}
+    return detection_gradients(method, frames, params=params)
 
 
 def oracle_theta(method: Method, alpha: float, steps: int = 1) -> ThetaOf:

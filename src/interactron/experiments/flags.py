@@ -74,4 +74,4 @@ def out_path(args: argparse.Namespace, name: str | Path) -> Path:
     taken from a store path)."""
     if getattr(args, "out", None) is not None:
         return Path(args.out)
-    return result_path(args.experiment.replace("_", "-"), Path(name).name)
+    return result_path(args.experiment, Path(name).name)

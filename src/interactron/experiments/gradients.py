@@ -28,28 +28,30 @@ def top_scores(out: dict[str, Any]) -> Tensor:
     return sum(o["logits"].sigmoid().amax(-1).sum() for o in [out, *out.get("aux", [])])
 
 
-def frame0_gradients(method: Method, frames: TaskFrames, loss_of: Callable[[dict], Tensor]
-                     ) -> Params:
-    """∇θ of ``loss_of(frame 0's outputs)`` at the method's θ copied per task, also under an
-    evaluator's no_grad."""
+def frame0_gradients(method: Method, frames: TaskFrames, loss_of: Callable[[dict], Tensor],
+                     params: Params | None = None) -> Params:
+    """∇θ of ``loss_of(frame 0's outputs)`` at ``params`` (per task; default: the method's θ
+    copied per task), also under an evaluator's no_grad."""
+    if params is None:
+        params = {k: v.expand(len(frames.memory), *v.shape) for k, v in method.theta().items()}
     with torch.enable_grad():
-        theta = {k: v.detach().expand(len(frames.memory), *v.shape).clone().requires_grad_()
-                 for k, v in method.theta().items()}
+        theta = {k: v.detach().clone().requires_grad_() for k, v in params.items()}
         out = frame(method.decode(theta, first_frame(frames), per_task=True), 0)
         grads = torch.autograd.grad(loss_of(out), list(theta.values()), allow_unused=True)
     return {k: torch.zeros_like(v) if g is None else g
             for (k, v), g in zip(theta.items(), grads, strict=True)}
 
 
-def detection_gradients(method: Method, frames: TaskFrames, part: str = "all") -> Params:
-    """∇θ L_det(θ, [f₀]) of every task, from frame 0's labels; ``part`` (a key of
-    :meth:`SetCriterion.weighted_terms`: ``class_matched``, ``class_unmatched``, ``boxes``):
-    of that part of L_det alone."""
+def detection_gradients(method: Method, frames: TaskFrames, part: str = "all",
+                        params: Params | None = None) -> Params:
+    """∇θ L_det(θ, [f₀]) of every task, each against its own boxes (at ``params``, per task;
+    default: the method's θ); ``part`` (one of :data:`PARTS`, the keys of
+    :meth:`SetCriterion.weighted_terms`): of that part of L_det alone."""
     def loss(out: dict) -> Tensor:
         return sum(method.detection_loss(task_slice(out, i), [f[0]]) if part == "all" else
                    method.criterion.weighted_terms(task_slice(out, i), [f[0]])[part]
                    for i, f in enumerate(frames.targets))
-    return frame0_gradients(method, frames, loss)
+    return frame0_gradients(method, frames, loss, params)
 
 
 def score_shift_gradients(method: Method, frames: TaskFrames) -> Params:

@@ -4,7 +4,7 @@ A result names what produced it (the experiment, its command line, the git commi
 digest of the config it ran with), the stores it read, and its rows: one measured figure
 each, a gain with its interval where there is one. Extra keys of a row (``seeds``, ``option``,
 ``commit``: the commit a row was measured at when it differs from the result's) are kept as
-they are. Results go to ``docs/results/<experiment>/<name>.json``.
+they are. Results go to ``docs/results/<experiment>/<name>.json`` (:func:`result_path`).
 """
 
 from __future__ import annotations
@@ -113,8 +113,9 @@ def new_result(experiment: str, stores: list[str | Path], config: dict[str, Any]
 
 
 def result_path(experiment: str, name: str) -> Path:
-    """Where the result ``name`` of ``experiment`` lives: docs/results/EXPERIMENT/NAME.json."""
-    return RESULTS / experiment / f"{name}.json"
+    """Where the result ``name`` of ``experiment`` lives: docs/results/EXPERIMENT/NAME.json
+    (the folder spelt with dashes, as the pages link it: view_ceiling -> view-ceiling)."""
+    return RESULTS / experiment.replace("_", "-") / f"{name}.json"
 
 
 def write_result(result: Result, out: str | Path | None = None, name: str = "result") -> Path:
