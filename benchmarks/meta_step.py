@@ -49,9 +49,14 @@ def box_weights(targets: list[list[dict]], n: int, m: int) -> tuple[float, float
 
 
 def outer_losses(method, frames) -> tuple[torch.Tensor, torch.Tensor]:
-    """Lines 12-15 of Algorithm 1: the inner step (second order), then θ's and φ's losses."""
+    """Lines 12-15 of Algorithm 1: the inner step (second order), then θ's loss on f₀ and φ's
+    on every frame."""
+    from interactron.methods.base import flat, frame
+
     theta_i = method.adapt(method.theta(), frames, create_graph=True)
-    return method.outer_losses(theta_i, frames, np.random.default_rng(0))
+    out = method.decode(theta_i, frames, per_task=True)
+    return (method.detection_loss(frame(out, 0), [f[0] for f in frames.targets]),
+            method.detection_loss(flat(out), [f for t in frames.targets for f in t]))
 
 
 def ours(method, cache, tasks, states) -> list[torch.Tensor]:
@@ -77,7 +82,7 @@ def authors_way(method, store, tasks, states, n: int, m: int, images=None, targe
                 ) -> list[torch.Tensor]:
     """``n``, ``m``: the batch's frame-0 and total box counts (the loss normalisers).
     ``images``/``targets`` (one (F, H, W, 3) uint8 array and F targets a task): synthetic
-    frames instead of the store's (benchmarks/speed.py, at the paper size)."""
+    frames instead of the store's (benchmarks/cpu_time.py, at the paper size)."""
     from interactron.data.datasets import target_from_frame
 
     total = None

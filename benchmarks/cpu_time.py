@@ -1,8 +1,9 @@
-"""Issue 14's three speed goals, today's implementation and the fast one side by side.
+"""CPU time of a meta-step at the paper's size, of a training step at the CPU preset and of an
+adaptive episode: the three speed goals, the authors' way and this project's side by side.
 
-    python benchmarks/speed.py --goals 2,3             # CPU preset: a few minutes
-    python benchmarks/speed.py --goals 1 --repeats 1   # paper size: ~5 minutes a repeat, 7 GiB
-    python benchmarks/speed.py --goals 3 --bf16        # goal 3, also under bf16 autocast
+    python benchmarks/cpu_time.py --goals 2,3             # CPU preset: a few minutes
+    python benchmarks/cpu_time.py --goals 1 --repeats 1   # paper size: ~5 min a repeat, 7 GiB
+    python benchmarks/cpu_time.py --goals 3 --bf16        # goal 3, also under bf16 autocast
 
 Weights are random and tasks synthetic (as in device_smoke.py): no data is needed, except the
 shipped checkpoint for goal 3. Every figure is CPU time (user + system) from getrusage, with
@@ -15,15 +16,15 @@ ones; repeats alternate between the implementations.
    DETR-R50 DC5 at 300 px, 1235 classes), interactron-rand meta-step of one task:
    ``authors``  the in-repo emulation of the authors' step (benchmarks/meta_step.py's
                 authors_way): each pass (learned loss, θ's loss, φ's loss) runs the frozen
-                backbone + encoder on the frames again, tasks in a Python loop, today's kernels;
-   ``today``    this project before issue 14 (attention.reference(): written-out attention,
-                vmap(grad) inner step, glibc's default allocator);
-   ``fast``     the fused attention, plain-autograd inner step, allocator.keep_freed_memory.
+                backbone + encoder on the frames again, tasks in a Python loop;
+   ``fast``     this project's: the fused attention, the plain-autograd inner step,
+                allocator.keep_freed_memory. (The written-out implementation it replaced was
+                measured beside it at commit 1da0170: docs/speed.md.)
 2. CPU preset (configs/cpu.yaml), 16 tasks a step: meta_step.py's "ours" (the inner step, the
    outer losses and the gradients of θ and φ, interactron-rand), and Interactron.backward
-   (with the policy), on 1 and 2 threads: tasks/s. ``first-order`` is the fast path's
-   Interactron.backward during MAML++'s warm-up (train.first_order_steps: θ first order, φ
-   second order).
+   (with the policy), on 1 and 2 threads: tasks/s. ``first-order`` is Interactron.backward
+   with θ's outer gradient first order and φ's second order (options.theta_first_order, the
+   authors' form).
 3. CPU preset, adaptive inference of one episode of the shipped interactron checkpoint without
    rendering: encode each frame as it arrives, 4 policy steps, the inner step, frame-0
    detection (one thread).
@@ -51,7 +52,8 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+# device_smoke and meta_step are imported from this script's folder, which Python puts first
+# on the path of a script (and of the workers, which run this file)
 
 
 def usage() -> dict[str, float]:
@@ -87,17 +89,15 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
     from meta_step import grads_of, outer_losses
 
     from interactron.allocator import keep_freed_memory
-    from interactron.models import attention
 
     torch.set_num_threads(threads)
     if impl in ("fast", "first-order"):
         keep_freed_memory()
     preset = "paper" if goal == "1" else "cpu"
     method_name = "interactron" if what == "backward" else "interactron-rand"
-    # first-order: the fast path during train.first_order_steps (θ first order, φ second)
-    warm = [f"train.first_order_steps={steps + 1}"] if impl == "first-order" else None
-    cfg, method, frames = build(preset, method_name, tasks, warm)
-    ctx = attention.reference if impl == "today" else contextlib.nullcontext
+    # first-order: θ's outer gradient first order, φ's second (the authors' form)
+    first = ["options.theta_first_order=true"] if impl == "first-order" else None
+    cfg, method, frames = build(preset, method_name, tasks, first)
     rng = np.random.default_rng(0)
     if impl == "authors":
         from meta_step import authors_way, totals
@@ -119,16 +119,14 @@ def worker(goal: str, impl: str, threads: int, tasks: int, steps: int, what: str
         def step() -> None:
             grads_of(method, *outer_losses(method, frames))
     runs = []
-    with ctx():
-        for i in range(steps + 1):
-            a = usage()
-            step()
-            if i:  # the first is warm-up
-                runs.append(delta(a, usage(), tasks))
+    for i in range(steps + 1):
+        a = usage()
+        step()
+        if i:  # the first is warm-up
+            runs.append(delta(a, usage(), tasks))
     out = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
     out["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    with ctx():  # one more step, untimed: the products it runs (GFLOP a task)
-        out["gflop"] = products(step) / tasks / 1e9
+    out["gflop"] = products(step) / tasks / 1e9  # one more step, untimed: its products
     print("RESULT " + json.dumps(out), flush=True)
 
 
@@ -198,7 +196,7 @@ def median_runs(results: list[dict[str, float]]) -> dict[str, float]:
 def goal1(args: argparse.Namespace) -> None:
     print(f"goal 1: paper size, interactron-rand meta-step of {args.paper_tasks} task(s), "
           f"{args.threads} thread(s), {args.paper_steps} timed step(s) after a warm-up")
-    impls = ("authors", "today", "fast")
+    impls = ("authors", "fast")
     res: dict[str, list] = {k: [] for k in impls}
     for _ in range(args.repeats):
         for impl in impls:
@@ -209,8 +207,6 @@ def goal1(args: argparse.Namespace) -> None:
     print(HEADER)
     for impl in impls:
         print(row(impl, med[impl], med["authors"] if impl != "authors" else None))
-    print(f"  fast vs today: {med['today']['cpu'] / med['fast']['cpu']:.2f}x CPU time, "
-          f"{med['today']['wall'] / med['fast']['wall']:.2f}x wall", flush=True)
     print(bound("5x the authors'", med["fast"]["gflop"], med["authors"]["cpu"] / 5,
                 product_peak(args.threads)), flush=True)
 
@@ -220,8 +216,8 @@ def goal2(args: argparse.Namespace) -> None:
     peak = product_peak(1)
     for what in ("meta", "backward"):
         for threads in (1, 2):
-            res: dict[str, list] = {"today": [], "fast": []}
-            if what == "backward":  # the step of MAML++'s warm-up (train.first_order_steps)
+            res: dict[str, list] = {"fast": []}
+            if what == "backward":  # θ first order (options.theta_first_order)
                 res["first-order"] = []
             for _ in range(args.repeats):
                 for impl in res:
@@ -232,19 +228,16 @@ def goal2(args: argparse.Namespace) -> None:
             print(f" {label}, {threads} thread(s):")
             print(HEADER)
             for impl in res:
-                print(row(impl, med[impl], med["today"] if impl != "today" else None))
-            print(f"  wall speed-up: {med['today']['wall'] / med['fast']['wall']:.2f}x",
-                  flush=True)
-            if threads == 1:  # the goal is one thread's: 4x today's CPU time a task
-                for impl in [k for k in res if k != "today"]:
-                    print(bound(f"4x today's, {impl}'s products", med[impl]["gflop"],
-                                med["today"]["cpu"] / 4, peak), flush=True)
+                print(row(impl, med[impl], med["fast"] if impl != "fast" else None))
+            if threads == 1:
+                for impl in res:
+                    print(bound(f"{impl}'s own time", med[impl]["gflop"], med[impl]["cpu"],
+                                peak), flush=True)
 
 
 def goal3(args: argparse.Namespace) -> None:
     from interactron.data.features import TaskFrames
     from interactron.methods import load_method
-    from interactron.models import attention
 
     torch.set_num_threads(1)
     model = load_method(ROOT / "checkpoints" / "cpu" / "interactron").eval()
@@ -274,7 +267,7 @@ def goal3(args: argparse.Namespace) -> None:
         t["total"] = sum(t.values())
         return t, actions, det["scores"]
 
-    impls = [("today", attention.reference), ("fast", contextlib.nullcontext)]
+    impls = [("fast", contextlib.nullcontext)]
     if args.bf16:  # the fast path under CPU autocast: bf16 products where the CPU has them
         impls.append(("fast+bf16", lambda: torch.autocast("cpu", dtype=torch.bfloat16)))
     res: dict[str, list] = {name: [] for name, _ in impls}
@@ -294,10 +287,7 @@ def goal3(args: argparse.Namespace) -> None:
     for impl, m in med.items():
         print(f"  {impl:8s} {m['encode']:8.1f} {m['policy']:8.1f} {m['adapt+detect']:13.1f} "
               f"{m['total']:8.1f}")
-    print(f"  speed-up: policy {med['today']['policy'] / med['fast']['policy']:.2f}x, "
-          f"total {med['today']['total'] / med['fast']['total']:.2f}x; same actions: "
-          f"{outs['today'][0] == outs['fast'][0]}; frame-0 scores differ by "
-          f"{float((outs['today'][1] - outs['fast'][1]).abs().max()):.1e}")
+    print(f"  actions: {outs['fast'][0]}")
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:  # the fast path's products, by part
