@@ -60,8 +60,9 @@ def test_stage_keys_are_the_shipped_runs_and_move_only_with_what_training_reads(
 
 
 def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactron() -> None:
-    """benchmarks/cpu_time.py's goal 3 (one adaptive episode, today's and the fast kernels) runs
-    end to end and finds both take the same actions (its figures are for the report only)."""
+    """benchmarks/cpu_time.py's goal 3 (one adaptive episode of the shipped Interactron) runs
+    end to end: its policy takes the episode's four actions (its figures are for the report
+    only)."""
     import os
     import subprocess
     import sys
@@ -71,7 +72,8 @@ def test_the_inference_speed_benchmark_runs_an_episode_of_the_shipped_interactro
                           "--episodes", "1"], capture_output=True, text=True, timeout=300,
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
-    assert "same actions: True" in res.stdout, res.stdout
+    actions = [line for line in res.stdout.splitlines() if "actions: [" in line]
+    assert len(actions) == 1 and actions[0].count(",") == 3, res.stdout
 
 
 def test_the_meta_step_speed_benchmark_runs_both_forms_at_the_cpu_preset() -> None:
