@@ -44,9 +44,9 @@ def main() -> None:
         import torch
 
         torch.set_num_threads(1)
+        from interactron.checkpoint import load_detector
         from interactron.data import features
         from interactron.data.store import Store
-        from interactron.models.detr.detector import load_detector
 
         if args.no_release:
             features.release_freed_memory = lambda: False

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from interactron.checkpoint import load_detector
 from interactron.config import load_config
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
@@ -35,7 +36,6 @@ from interactron.headroom import finetune_theta, frame0_results, oracle_theta
 from interactron.methods import load_method
 from interactron.methods.base import Method, Params, task_slice
 from interactron.metrics import to_coco_results, trajectory_rng
-from interactron.models.detr.detector import load_detector
 from interactron.stats import Matches, interval_text, paired_bootstrap
 from interactron.train import build_fresh, prepare
 

@@ -113,9 +113,9 @@ def test_a_live_episode_gives_pose_tokens_the_poses_the_agent_reached(smoke_dete
 
     import torch
 
+    from interactron.checkpoint import load_detector
     from interactron.methods import build_method
     from interactron.models.detr.criterion import build_criterion
-    from interactron.models.detr.detector import load_detector
 
     det, _, meta = load_detector(smoke_detector)
     cfg = smoke_config("supervisor.pose_tokens=true")

@@ -11,13 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from interactron import cache_home
-from interactron.checkpoint import SHIPPED, detector_of
+from interactron.checkpoint import SHIPPED, detector_of, load_detector
 from interactron.cli import app
 from interactron.data.collect import collect
 from interactron.data.features import build_cache, cache_root, find_cache
-from interactron.data.store import Store, sha256
+from interactron.data.store import Store
+from interactron.integrity import sha256
 from interactron.metrics import evaluate_checkpoint
-from interactron.models.detr.detector import load_detector
 
 from .conftest import ROOT, smoke_config
 
@@ -123,6 +123,39 @@ def test_the_stages_stand_side_by_side() -> None:
     for path in below:  # the layers below know nothing of the stages or of processes
         assert not _imports(path) & {f"interactron.{s}" for s in (*stages, "reproduce", "cli",
                                                                   "distributed")}, path
+
+
+def test_models_know_only_torch_and_no_module_imports_itself_in_a_circle() -> None:
+    """models/ imports none of checkpoints, data formats or stages (the config aside); and the
+    module graph of every import (lazy ones too) has no circle."""
+    for path in SRC.glob("models/**/*.py"):
+        outside = {m for m in _imports(path) if not m.startswith("interactron.models")}
+        assert outside <= {"interactron.config"}, path
+    modules = {".".join(p.relative_to(SRC.parent).with_suffix("").parts).removesuffix(
+        ".__init__"): p for p in SRC.rglob("*.py")}
+
+    def module_of(name: str) -> str:  # `from interactron import train`: the module train
+        return name if name in modules else module_of(name.rpartition(".")[0])
+
+    def targets(path: Path) -> set[str]:  # what it imports: modules and names in them
+        nodes = [n for n in ast.walk(ast.parse(path.read_text()))
+                 if isinstance(n, ast.ImportFrom | ast.Import)]
+        names = {f"{n.module}.{a.name}" if isinstance(n, ast.ImportFrom) else a.name
+                 for n in nodes for a in n.names}
+        return {module_of(i) for i in names if i.startswith("interactron")}
+
+    graph = {m: targets(p) - {m} for m, p in modules.items()}
+    done: set[str] = set()
+
+    def visit(m: str, path: tuple[str, ...]) -> None:
+        assert m not in path, f"import circle: {' -> '.join((*path[path.index(m):], m))}"
+        if m not in done:
+            for n in graph[m]:
+                visit(n, (*path, m))
+            done.add(m)
+
+    for m in graph:
+        visit(m, ())
 
 
 @pytest.mark.parametrize("name", ["multi-frame", "interactron"])

@@ -460,9 +460,9 @@ def test_weight_average_is_the_exact_mean() -> None:
 
 def test_feature_cache_matches_the_detector_on_images(smoke_store: Path,
                                                       smoke_detector: Path) -> None:
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.models.detr.detector import load_detector
 
     det, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)
@@ -596,10 +596,10 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     import shutil
 
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.integrity import read_json, sealed_json, sha256
-    from interactron.models.detr.detector import load_detector
     from interactron.train import TrainingError, train
 
     detector = tmp_path / "detector"  # a private copy whose cached features get corrupted
@@ -701,10 +701,10 @@ def test_the_odometry_of_cached_moves_is_the_simulators_pose(smoke_store: Path,
     import itertools
     import math
 
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.data.tree import follow
-    from interactron.models.detr.detector import load_detector
     from interactron.sim.base import odometry
 
     det, _, _ = load_detector(smoke_detector)

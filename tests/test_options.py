@@ -180,11 +180,11 @@ def test_extra_stores_append_their_training_tasks_to_the_stores(
     its cache reads each task's frames from the right part, in the order asked; a run draws
     from every task of both; a store named twice and a scene filter beside it are refused."""
     from interactron import train as training
+    from interactron.checkpoint import load_detector
     from interactron.config import ConfigError
     from interactron.data.collect import collect
     from interactron.data.features import ConcatCache, build_cache
     from interactron.data.store import Store, StoreError
-    from interactron.models.detr.detector import load_detector
 
     from .conftest import train_overrides
 
@@ -293,7 +293,7 @@ def test_supervisor_init_starts_the_trunk_from_a_trained_run_and_keeps_the_heads
 
 
 def _detector_of(path) -> tuple:
-    from interactron.models.detr.detector import load_detector
+    from interactron.checkpoint import load_detector
 
     detector, _, meta = load_detector(path)
     return detector, len(meta["categories"])

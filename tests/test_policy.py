@@ -156,10 +156,10 @@ def test_every_trajectory_scores_each_of_a_tasks_trajectories_once_in_table_orde
         smoke_store: Path, smoke_detector: Path) -> None:
     """Interactron.every_trajectory: all 4ⁿ trajectories, chunked, in the cost table's order,
     each with the IFGA that scoring it alone gives (frame 0's gradient shared by all)."""
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.data.tree import follow
-    from interactron.models.detr.detector import load_detector
     from interactron.train import build_fresh
 
     det, _, meta = load_detector(smoke_detector)
@@ -207,11 +207,11 @@ def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     """train.trajectory_cost=reach: every (task, trajectory) cost is known before the first
     step (P_exp exact), minus the misses reached; training does not overwrite it."""
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.methods import load_method
     from interactron.methods.reach import reach_costs
-    from interactron.models.detr.detector import load_detector
     from interactron.train import train
 
     over = [*train_overrides(smoke_store, smoke_detector, tmp_path), "train.eval_every=0",
@@ -234,10 +234,10 @@ def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detect
         smoke_store: Path, smoke_detector: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The table is computed once a (detector, store): a second call reads it without scoring
     a task; a damaged file, or other detector weights, compute it afresh."""
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.methods import reach
-    from interactron.models.detr.detector import load_detector
 
     detector, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)

@@ -29,16 +29,17 @@ from safetensors.torch import save
 
 from interactron import atomic
 from interactron.config import Config, ConfigError, build, migrate
-from interactron.data.store import sha256
 from interactron.integrity import (
     DamagedFile,
     read_json,
     seal_bytes,
     sealed_json,
+    sha256,
     sha256_bytes,
     unseal_bytes,
 )
 from interactron.locks import exclusive
+from interactron.models.detr.detector import Detector
 
 WEIGHTS_SEAL = "interactron_sha256"  # safetensors metadata: the digest of the tensors
 TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt as written before seals)
@@ -197,6 +198,14 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
         full = {f"detector.{k}": v for k, v in read_weights(base / "model.safetensors").items()}
         weights = {**full, **weights}
     return weights, cfg, meta
+
+
+def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, Any]]:
+    """(frozen-in-eval-mode detector, its config, its meta) from a checkpoint directory."""
+    weights, cfg, meta = read_checkpoint(directory)
+    model = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
+    load_weights(model, weights, str(directory))
+    return model.eval(), cfg, meta
 
 
 def total_steps(meta: dict[str, Any], cfg: Config) -> int:

@@ -508,9 +508,8 @@ def run_agent(
     import torch
 
     from interactron.agent import episode_lines, episodes_sheet, run_episode, test_scenes
-    from interactron.checkpoint import CheckpointError, detector_of, require_finished
+    from interactron.checkpoint import CheckpointError, detector_of, load_detector, require_finished
     from interactron.methods import load_method
-    from interactron.models.detr.detector import load_detector
     from interactron.sim import make_simulator
 
     torch.set_num_threads(1)

@@ -22,8 +22,8 @@ from typing import Any
 from interactron import atomic
 from interactron.checkpoint import SHIPPED, read_config, read_meta
 from interactron.config import MOVED, WHERE_AND_HOW_OFTEN, Config, load_config
-from interactron.data.store import Store, StoreError, sha256, store_identity
-from interactron.integrity import read_json, sealed_json
+from interactron.data.store import Store, StoreError, store_identity
+from interactron.integrity import read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.methods import TRAINABLE
 from interactron.runlog import read_log
@@ -368,13 +368,13 @@ class Study:
 
     def features(self, store: Store, name: str, splits: tuple[str, ...] = ("train", "test")
                  ) -> None:
+        from interactron.checkpoint import load_detector
         from interactron.data.features import (
             build_cache,
             cache_identity,
             cache_is_fresh,
             find_cache,
         )
-        from interactron.models.detr.detector import load_detector
 
         det_dir = Path(self.cfg.train.detector)
         dtype = self.cfg.train.feature_dtype
@@ -701,8 +701,8 @@ class Study:
         """Fig. 4-style pictures of live episodes (one a file) of seed 0's Interactron on the
         first test scenes, next to the study's detector alone."""
         from interactron.agent import episodes_sheet, run_episode
+        from interactron.checkpoint import load_detector
         from interactron.methods import load_method
-        from interactron.models.detr.detector import load_detector
         from interactron.sim import make_simulator, scene_ids
 
         model = load_method(self.out / "interactron" / f"seed{self.seeds[0]}")

@@ -20,19 +20,24 @@ import numpy as np
 import torch
 
 from interactron import atomic, distributed
-from interactron.checkpoint import CheckpointError, read_weights, relative_detector
+from interactron.checkpoint import (
+    CheckpointError,
+    load_detector,
+    read_weights,
+    relative_detector,
+)
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
-from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError, sha256
+from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError
 from interactron.data.tree import follow
-from interactron.integrity import sealed_json
+from interactron.integrity import sealed_json, sha256
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.methods.reach import reach_costs
 from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
-from interactron.models.detr.detector import Detector, load_detector
+from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import HEADS
 from interactron.trainer import Run, check_run, owned, set_lr
 

@@ -33,9 +33,9 @@ from interactron import atomic, cache_home
 from interactron.allocator import release_freed_memory
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
-from interactron.data.store import Store, StoreError, sha256
+from interactron.data.store import Store, StoreError
 from interactron.data.tree import moves_along
-from interactron.integrity import DamagedFile, read_json, sealed_json
+from interactron.integrity import DamagedFile, read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
 

@@ -9,15 +9,13 @@ refinement, a dense Hungarian loss on the encoder tokens, and two-stage query se
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch.func import functional_call
 
-from interactron.checkpoint import load_weights, read_checkpoint
-from interactron.config import Config, DetectorConfig
+from interactron.config import DetectorConfig
 from interactron.models.detr.backbone import ResNet50, SmallBackbone
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, inverse_sigmoid
 from interactron.models.detr.position import grid_position, sine_embed
@@ -222,14 +220,6 @@ class Detector(nn.Module):
             xyxy = cxcywh_to_xyxy(bx[query]).clamp(0, 1) * self.image_size
             results.append({"boxes": xyxy, "scores": scores, "labels": labels})
         return results
-
-
-def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, Any]]:
-    """(frozen-in-eval-mode detector, its config, its meta) from a checkpoint directory."""
-    weights, cfg, meta = read_checkpoint(directory)
-    model = Detector(cfg.detector, len(meta["categories"]), meta["image_size"])
-    load_weights(model, weights, str(directory))
-    return model.eval(), cfg, meta
 
 
 DETR_PREFIXES = (
