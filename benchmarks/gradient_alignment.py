@@ -40,8 +40,8 @@ import torch
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.evaluation import trajectory_rng
 from interactron.methods import load_method
-from interactron.metrics import trajectory_rng
 
 
 def frame0_losses(model, theta: dict, frames) -> torch.Tensor:
@@ -118,8 +118,8 @@ def cosine_curve(detector: str, store: Store, alpha: float, points: list[tuple[f
     (cosine, norm ratio), with the paired-bootstrap 95 % interval over tasks."""
     import json
 
+    from interactron.evaluation import open_checkpoint
     from interactron.headroom import frame0_results, scored
-    from interactron.metrics import open_checkpoint
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     method, store, cache = open_checkpoint(detector, store, other_scenes=True)
@@ -170,8 +170,8 @@ def parts(detector: str, runs: list[str], store: Store, alpha: float, tasks: int
     follows (its cosine with each part's gradient, at the run's own θ)."""
     import json
 
+    from interactron.evaluation import open_checkpoint
     from interactron.headroom import frame0_results, frame0_results_each, scored
-    from interactron.metrics import open_checkpoint
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     method, store, cache = open_checkpoint(detector, store, other_scenes=True)
@@ -263,7 +263,7 @@ def decompose(run: str, store: Store, detector: str, only: str = "", common: int
     ``shift``, its part along the label-free direction that raises every score and the rest."""
     import json
 
-    from interactron.metrics import evaluate_method, open_checkpoint
+    from interactron.evaluation import evaluate_method, open_checkpoint
     from interactron.stats import Matches, interval_text, paired_bootstrap
 
     model, store, cache = open_checkpoint(run, store, other_scenes=True)

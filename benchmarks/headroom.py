@@ -28,14 +28,15 @@ import numpy as np
 import torch
 
 from interactron.checkpoint import load_detector
+from interactron.coco import to_coco_results
 from interactron.config import load_config
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import trajectory_rng
 from interactron.headroom import finetune_theta, frame0_results, oracle_theta
 from interactron.methods import load_method
 from interactron.methods.base import Method, Params, task_slice
-from interactron.metrics import to_coco_results, trajectory_rng
 from interactron.stats import Matches, interval_text, paired_bootstrap
 from interactron.train import build_fresh, prepare
 

@@ -25,8 +25,8 @@ import torch
 
 from interactron.config import load_config
 from interactron.data.datasets import batch_indices
+from interactron.evaluation import trajectory_rng
 from interactron.methods.base import flat, frame
-from interactron.metrics import trajectory_rng
 from interactron.train import prepare
 
 

@@ -25,9 +25,9 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import trajectory_rng
 from interactron.methods import load_method
 from interactron.methods.reach import reach, task_table, trajectory_counts
-from interactron.metrics import trajectory_rng
 
 
 def main() -> None:

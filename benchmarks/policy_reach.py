@@ -33,10 +33,10 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import evaluate_method, trajectory_rng
 from interactron.headroom import reach_interval
 from interactron.methods import load_method
 from interactron.methods.reach import reach, task_table, trajectory_counts
-from interactron.metrics import evaluate_method, trajectory_rng
 from interactron.sim.base import ACTION_NAMES, Action
 
 ROOT = Path(__file__).parents[1]

@@ -23,7 +23,7 @@ import json
 import numpy as np
 
 from interactron.data.store import Store
-from interactron.metrics import evaluate_checkpoint
+from interactron.evaluation import evaluate_checkpoint
 from interactron.stats import Matches, interval_text, paired_bootstrap
 
 DET = "checkpoints/cpu/detector"

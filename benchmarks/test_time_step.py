@@ -18,8 +18,8 @@ import torch
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.evaluation import evaluate_method
 from interactron.methods import load_method
-from interactron.metrics import evaluate_method
 
 
 def main() -> None:

@@ -20,11 +20,12 @@ from scipy.stats import spearmanr
 from tqdm import tqdm
 
 from interactron.checkpoint import detector_of
+from interactron.coco import coco_metrics, to_coco_results
 from interactron.data.features import TaskFrames, build_cache
 from interactron.data.store import Store
+from interactron.evaluation import trajectory_rng
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.metrics import coco_metrics, to_coco_results, trajectory_rng
 
 
 def main() -> None:

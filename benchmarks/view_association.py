@@ -37,11 +37,8 @@ from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, view_step
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.methods.view_teacher import view_targets
-from interactron.metrics import (
-    open_checkpoint,
-    trajectory_rng,
-)
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
 from interactron.stats import Matches, interval_text, paired_bootstrap
 

@@ -45,10 +45,11 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from interactron.coco import to_coco_results
 from interactron.config import SimConfig, build
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.methods.reach import SCORE, task_table, trajectory_states
 from interactron.methods.view_teacher import view_targets
-from interactron.metrics import open_checkpoint, to_coco_results, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
 from interactron.sim import make_simulator
 from interactron.sim.base import Pose

@@ -45,7 +45,7 @@ from view_ceiling import depth_overlaps, frame0_marks, frame0_matches, owners
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
-from interactron.metrics import open_checkpoint, trajectory_rng
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.models.detr.criterion import sigmoid_focal_loss
 from interactron.stats import interval_text, paired_bootstrap

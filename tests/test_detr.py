@@ -330,8 +330,8 @@ def test_metrics_agree_with_pycocotools(smoke_store: Path) -> None:
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
+    from interactron.coco import area_ranges, coco_metrics, to_coco_results
     from interactron.data.store import Store
-    from interactron.metrics import area_ranges, coco_metrics, to_coco_results
 
     st = Store(smoke_store)
     gt_path = st.coco_path("test_frame0")

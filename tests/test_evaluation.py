@@ -16,8 +16,8 @@ from interactron.cli import app
 from interactron.data.collect import collect
 from interactron.data.features import build_cache, cache_root, find_cache
 from interactron.data.store import Store
+from interactron.evaluation import evaluate_checkpoint
 from interactron.integrity import sha256
-from interactron.metrics import evaluate_checkpoint
 
 from .conftest import ROOT, smoke_config
 
@@ -119,7 +119,7 @@ def test_the_stages_stand_side_by_side() -> None:
         others = {f"interactron.{s}" for s in stages if s != stage}
         assert not _imports(SRC / f"{stage}.py") & others, stage
     below = [*SRC.glob("methods/*.py"), *SRC.glob("models/**/*.py"), *SRC.glob("data/*.py"),
-             SRC / "metrics.py", SRC / "trainer.py"]
+             SRC / "coco.py", SRC / "evaluation.py", SRC / "trainer.py"]
     for path in below:  # the layers below know nothing of the stages or of processes
         assert not _imports(path) & {f"interactron.{s}" for s in (*stages, "reproduce", "cli",
                                                                   "distributed")}, path
@@ -156,6 +156,16 @@ def test_models_know_only_torch_and_no_module_imports_itself_in_a_circle() -> No
 
     for m in graph:
         visit(m, ())
+
+
+def test_no_train_at_test_needs_a_method_that_adapts_on_a_learned_loss(
+        finished_run: Path, smoke_store: Path) -> None:
+    """adapt.at_test false switches off Interactron's step; a multi-frame model has none."""
+    from interactron.checkpoint import CheckpointError
+    from interactron.evaluation import open_checkpoint
+
+    with pytest.raises(CheckpointError, match=r"needs an Interactron model; .* holds a multi"):
+        open_checkpoint(finished_run, smoke_store, adapt={"at_test": False})
 
 
 @pytest.mark.parametrize("name", ["multi-frame", "interactron"])

@@ -421,7 +421,7 @@ def test_pose_tokens_start_as_the_paper_form_and_learn(name: str) -> None:
 
 
 def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
-    from interactron.metrics import trajectory_rng
+    from interactron.evaluation import trajectory_rng
 
     method, _ = tiny_method("interactron-rand")
 
@@ -579,8 +579,8 @@ def test_cached_single_frame_evaluation_equals_the_image_path(smoke_store: Path,
                                                               smoke_detector: Path) -> None:
     from interactron.data.features import build_cache
     from interactron.data.store import Store
+    from interactron.evaluation import evaluate_method, evaluate_single_frame
     from interactron.methods import load_method
-    from interactron.metrics import evaluate_method, evaluate_single_frame
 
     model = load_method(smoke_detector)
     store = Store(smoke_store)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from interactron.metrics import coco_metrics
+from interactron.coco import coco_metrics
 from interactron.stats import Matches, paired_bootstrap, resample_weights
 
 

@@ -255,7 +255,7 @@ def _print_metrics(title: str, metrics: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from interactron.metrics import METRICS, MINUS_ONE
+    from interactron.coco import METRICS, MINUS_ONE
 
     table = Table(title=title, caption=MINUS_ONE if any(metrics[k] == -1 for k in METRICS)
                   else None)

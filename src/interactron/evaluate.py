@@ -12,7 +12,7 @@ import torch
 from interactron import atomic
 from interactron.checkpoint import is_finished
 from interactron.data.store import Store
-from interactron.metrics import evaluate_method, open_checkpoint, trajectory_rng
+from interactron.evaluation import evaluate_method, open_checkpoint, trajectory_rng
 
 PICTURES = Path("runs") / "evaluate"  # where pictures go without --out
 

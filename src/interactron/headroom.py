@@ -25,13 +25,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from interactron.coco import coco_metrics, to_coco_results
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache, TaskFrames
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import evaluate_method, trajectory_rng
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
 from interactron.methods.reach import reach, task_table, trajectory_counts
-from interactron.metrics import coco_metrics, evaluate_method, to_coco_results, trajectory_rng
 
 ThetaOf = Callable[[TaskFrames], tuple[Params, bool]]  # frames -> (θ, whether per task)
 

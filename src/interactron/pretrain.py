@@ -20,8 +20,8 @@ from interactron.checkpoint import CheckpointError, load_weights, read_checkpoin
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import RUN_SEED, Store, StoreError
+from interactron.evaluation import evaluate_single_frame
 from interactron.integrity import sealed_json
-from interactron.metrics import evaluate_single_frame
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
 from interactron.trainer import Run, check_run, owned, set_lr

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from interactron.coco import METRICS, MINUS_ONE
 from interactron.integrity import read_json
 from interactron.methods import TRAINABLE
-from interactron.metrics import METRICS, MINUS_ONE
 from interactron.runlog import read_log
 
 METRICS_FIX = ("delete it and rerun the run's `interactron train` command: its final "
@@ -52,7 +52,7 @@ def seed_runs(runs: Path, method: str) -> list[Path]:
 def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dict[str, Any]]]:
     """Per method, the test metrics of each seed (evaluating what is not stored); a
     :class:`ReportError` where ``runs`` holds no finished run."""
-    from interactron.metrics import evaluate_checkpoint
+    from interactron.evaluation import evaluate_checkpoint
 
     if not runs.is_dir():
         raise ReportError(f"--runs {runs} does not exist; pass the train.out of your runs "

@@ -411,7 +411,7 @@ class Study:
             shipped = SHIPPED / self.preset / method  # seed 0's run, shipped with the code
             if self.shipped and run_key(shipped, method, finished=False) == key:
                 from interactron.checkpoint import export_checkpoint
-                from interactron.metrics import evaluate_checkpoint
+                from interactron.evaluation import evaluate_checkpoint
 
                 # the same weights, exported against the study's copy of the shipped detector
                 export_checkpoint(shipped, run, base=Path(cfg.train.detector))
@@ -436,8 +436,8 @@ class Study:
                  adapt: bool = True, other_scenes: bool = False, with_results: bool = False
                  ) -> dict[str, Any]:
         """Test metrics (from the cache of the checkpoint's detector) with the preset's
-        test-time settings (see :func:`~interactron.metrics.evaluate_checkpoint`)."""
-        from interactron.metrics import evaluate_checkpoint
+        test-time settings (see :func:`~interactron.evaluation.evaluate_checkpoint`)."""
+        from interactron.evaluation import evaluate_checkpoint
 
         knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
         return evaluate_checkpoint(checkpoint, store, seed, as_method,
@@ -665,8 +665,8 @@ class Study:
         the oracle step, θ fine-tuned on task data, a perfect explorer, policy reach."""
         from interactron import headroom as hr
         from interactron.data.features import build_cache
+        from interactron.evaluation import open_checkpoint
         from interactron.methods import load_method
-        from interactron.metrics import open_checkpoint
 
         cfg, seed = self.cfg, self.seeds[0]
         det_dir, dtype, t = Path(cfg.train.detector), cfg.train.feature_dtype, cfg.train

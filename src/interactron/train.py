@@ -31,11 +31,11 @@ from interactron.data.datasets import batch_indices
 from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
 from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError
 from interactron.data.tree import follow
+from interactron.evaluation import evaluate_method
 from interactron.integrity import sealed_json, sha256
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.methods.reach import reach_costs
-from interactron.metrics import evaluate_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import HEADS

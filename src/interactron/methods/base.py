@@ -53,6 +53,7 @@ class Method(nn.Module):
     does = "the detector on frame 0 alone"  # what its detections are, for pictures
     uses_supervisor = False
     adapts = False  # whether it adapts the detector on each episode before detecting
+    learns_loss = False  # whether it adapts on a learned loss (what adapt.at_test switches off)
 
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion) -> None:
         super().__init__()

@@ -53,6 +53,7 @@ class Interactron(SupervisorMethod):
 
     name = "interactron"
     learned_policy = True
+    learns_loss = True
 
     @property
     def heads(self) -> tuple[str, ...]:  # type: ignore[override]
