@@ -642,31 +642,6 @@ def test_a_supervisor_holds_only_the_heads_its_method_uses() -> None:
             assert torch.equal(p, b.supervisor.get_parameter(n)), n
 
 
-def test_a_run_started_when_every_head_was_held_resumes(smoke_store: Path, smoke_detector: Path,
-                                                        tmp_path: Path, monkeypatch) -> None:
-    """A state.pt from before the supervisor held only its method's heads (every method then
-    carried the loss, fusion and policy heads) resumes and ends as a run of today's layout."""
-    from safetensors.torch import load_file
-
-    from interactron.checkpoint import read_state
-    from interactron.methods.interactron_rand import InteractronRand
-    from interactron.models.supervisor import HEADS
-    from interactron.train import train
-
-    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
-                       "train.eval_every=0", "train.epochs=2")
-    old = tmp_path / "old"
-    with monkeypatch.context() as m:
-        m.setattr(InteractronRand, "heads", tuple(HEADS))
-        train(cfg, "interactron-rand", old, max_steps=2, progress=False)
-    assert any("fuse_class" in k for k in read_state(old / "state.pt")["model"])
-    train(cfg, "interactron-rand", old, progress=False)
-    train(cfg, "interactron-rand", tmp_path / "straight", progress=False)
-    a = load_file(str(old / "model.safetensors"))
-    b = load_file(str(tmp_path / "straight" / "model.safetensors"))
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-
 def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     """The seeds of a study share the store their preset collected (with seed 0): a run of

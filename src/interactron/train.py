@@ -20,12 +20,7 @@ import numpy as np
 import torch
 
 from interactron import atomic, distributed
-from interactron.checkpoint import (
-    CheckpointError,
-    load_detector,
-    read_weights,
-    relative_detector,
-)
+from interactron.checkpoint import CheckpointError, load_detector, relative_detector
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
@@ -38,7 +33,6 @@ from interactron.methods.base import Reduction
 from interactron.methods.reach import reach_costs
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.models.supervisor import HEADS
 from interactron.trainer import Run, check_run, owned, set_lr
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
@@ -167,34 +161,6 @@ def training_stores(cfg: Config, store: Store) -> list[Store]:
     return stores
 
 
-def trunk_keys(state: dict[str, torch.Tensor]) -> list[str]:
-    """The keys of the supervisor's trunk in ``state``: every supervisor tensor but those of
-    the heads (supervisor.HEADS): embeddings, positions, blocks, final norm."""
-    heads = {module for modules in HEADS.values() for module in modules}
-    return [k for k in state if k.startswith("supervisor.") and k.split(".")[1] not in heads]
-
-
-def warm_start(method: Method, run: str | Path) -> list[str]:
-    """Start φ's trunk (:func:`trunk_keys`) from the supervisor of the trained run ``run``
-    (``train.supervisor_init``, e.g. the multi-frame model, which has learned to fuse the
-    views); the heads stay as built. Returns the keys copied."""
-    theirs = read_weights(Path(run) / "model.safetensors")
-    ours = method.state_dict()
-    keys = trunk_keys(ours)
-    missing = [k for k in keys if k not in theirs]
-    if not keys or missing:
-        raise CheckpointError(f"{run} holds no supervisor trunk for {method.name} (missing "
-                              f"{(missing or ['supervisor.*'])[0]}); point "
-                              "train.supervisor_init to a run of a supervisor method")
-    for k in keys:
-        if theirs[k].shape != ours[k].shape:
-            raise CheckpointError(f"{run}'s {k} is {tuple(theirs[k].shape)}, this config's "
-                                  f"{tuple(ours[k].shape)}; train.supervisor_init needs a run "
-                                  "of the same supervisor and detector sizes")
-    method.load_state_dict({**ours, **{k: theirs[k].to(ours[k].dtype) for k in keys}})
-    return keys
-
-
 def training_pool(store: Store, scenes: int, tasks: int = 0) -> list[int]:
     """The training tasks a run draws its batches from: all, or only the store's first
     ``tasks`` (``train.tasks`` > 0), and of those only the ones of the first ``scenes``
@@ -276,8 +242,6 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
         Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
-    if t.supervisor_init:  # before Run: a resumed run's own weights replace these
-        warm_start(method, t.supervisor_init)
     if (t.trajectory_cost == "reach" and getattr(method, "learned_policy", False)
             and not (out / "state.pt").is_file()):  # (a resumed run's table is in its state)
         with torch.no_grad():  # P_exp's every cost, from the trees' labels (methods/reach.py)
@@ -300,7 +264,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
             "detector": t.detector, "detector_relative": relative_detector(out, t.detector),
             "detector_sha256": sha256(weights), "total_steps": total}
     run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev,
-              method.upgrade_state, proceed)
+              proceed)
     skipped, in_row = run.state.get("skipped", 0), 0
     average = WeightAverage(run.state.get("average"))  # of the weights after the last epochs
     average_from = max(0, t.epochs - t.average_last)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,16 +97,13 @@ class Run:
 
     ``writes``: whether this process writes the run (under torchrun, rank 0 only); ``kind``,
     if given, is saved with the state and a run of another kind is refused on resume, as is a
-    state of another config unless ``proceed`` (the change is then logged);
-    ``upgrade`` makes a state of an older layout fit the model.
+    state of another config unless ``proceed`` (the change is then logged).
     """
 
     def __init__(self, out: Path, model: torch.nn.Module, opt: torch.optim.Optimizer,
                  cfg: Config, meta: dict[str, Any], total: int, desc: str,
                  progress: bool = True, writes: bool = True, kind: str | None = None,
-                 device: torch.device | None = None,
-                 upgrade: Callable[[dict[str, Any]], dict[str, Any]] = lambda state: state,
-                 proceed: bool = False) -> None:
+                 device: torch.device | None = None, proceed: bool = False) -> None:
         self.out, self.model, self.opt, self.cfg, self.meta = out, model, opt, cfg, meta
         self.writes, self.kind = writes, kind
         self.step, elapsed = 0, 0.0
@@ -122,7 +118,6 @@ class Run:
             if "config" in self.state:  # states written before held no config
                 changed = refuse_change(out, config_change(self.state.pop("config"), cfg),
                                         False, proceed)
-            self.state = upgrade(self.state)
             load_weights(model, self.state["model"], str(path))
             opt.load_state_dict(self.state["optimizer"])
             self.step, elapsed = self.state["step"], self.state["elapsed_s"]
