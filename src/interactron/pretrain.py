@@ -1,4 +1,5 @@
-"""`interactron pretrain`: supervised DETR training on the store's pretraining frames.
+"""`interactron pretrain`: supervised DETR training on the store's pretraining frames, in the
+loop of :func:`interactron.trainer.fit` (a NaN / inf gradient stops it, nothing applied).
 
 Resumable: the batch order and augmentation of step i are functions of (seed, i), and the
 last checkpoint holds the optimiser, so a killed run continues exactly where it stopped. One
@@ -22,9 +23,9 @@ from interactron.data.datasets import PretrainFrames, augment, batch_indices, co
 from interactron.data.store import RUN_SEED, Store, StoreError
 from interactron.evaluation import evaluate_single_frame
 from interactron.integrity import sealed_json
-from interactron.models.detr.criterion import build_criterion
+from interactron.models.detr.criterion import SetCriterion, build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.trainer import Run, check_run, owned, set_lr
+from interactron.trainer import Run, check_run, fit, owned
 
 
 def lr_factor(step: int, cfg: Config) -> float:
@@ -73,7 +74,6 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
     opt = torch.optim.AdamW([{"params": backbone, "lr": p.lr_backbone},
                              {"params": rest, "lr": p.lr}], weight_decay=p.weight_decay,
                             fused=True)
-    base_lrs = [p.lr_backbone, p.lr]
     data: torch.utils.data.Dataset = PretrainFrames(store)
     if extra_store is not None:
         extra = Store(extra_store)
@@ -83,37 +83,71 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
     meta = {"categories": store.categories, "image_size": store.image_size,
             "total_steps": p.iterations}
     run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress, proceed=proceed)
-    last_eval: dict[str, Any] = {}
     model.train()
-    while run.step < p.iterations and not run.out_of_time(max_minutes):
-        step = run.step
-        items = [data[i] for i in batch_indices(step, p.batch_size, len(data), cfg.seed)]
+    stage = Pretraining(run, model, criterion, data, store)
+    finished = fit(run, stage, max_minutes=max_minutes)
+    if finished and not stage.last_eval:  # resumed after the last step's checkpoint
+        stage.evaluate()
+    run.checkpoint({"finished": finished})
+    if finished:
+        atomic.write_bytes(out / "test_metrics.json", sealed_json(stage.last_eval))
+    run.close()
+    return stage.last_eval if finished else {"stopped_at_step": run.step}
+
+
+class Pretraining:
+    """Supervised DETR training as :func:`~interactron.trainer.fit` runs it: augmented batches
+    of (seed, step), the set loss, and after each step the log, checkpoints and evaluation."""
+
+    max_bad_steps = 1  # no inner step here: a NaN / inf gradient means bad data or rates
+    remedy = "lower pretrain.lr and pretrain.lr_backbone"
+
+    def __init__(self, run: Run, model: Detector, criterion: SetCriterion,
+                 data: torch.utils.data.Dataset, store: Store) -> None:
+        self.run, self.model, self.criterion, self.data, self.store = (
+            run, model, criterion, data, store)
+        self.cfg, self.grad_clip = run.cfg, run.cfg.pretrain.grad_clip
+        self.clip_groups = {"detector": list(model.parameters())}  # one clip over all
+        self.last_eval: dict[str, Any] = {}
+
+    def lr_factor(self, step: int) -> float:
+        """Warm-up, then cosine decay (:func:`lr_factor`)."""
+        return lr_factor(step, self.cfg)
+
+    def batch(self, step: int) -> tuple[torch.Tensor, list[dict[str, torch.Tensor]]]:
+        """The frames of (seed, step), augmented with a generator of (seed, step)."""
+        p = self.cfg.pretrain
+        items = [self.data[i] for i in batch_indices(step, p.batch_size, len(self.data),
+                                                     self.cfg.seed)]
         images, targets = collate(items)
-        gen = torch.Generator().manual_seed(cfg.seed * 7919 + step)
-        x, targets = augment(images, targets, gen, p.hflip, p.scale_jitter, p.colour_jitter)
-        set_lr(opt, base_lrs, lr_factor(step, cfg))
-        loss, parts = criterion(model(model.normalize(x)), targets)
-        opt.zero_grad(set_to_none=True)
+        gen = torch.Generator().manual_seed(self.cfg.seed * 7919 + step)
+        return augment(images, targets, gen, p.hflip, p.scale_jitter, p.colour_jitter)
+
+    def backward(self, batch: tuple[torch.Tensor, list[dict[str, torch.Tensor]]], step: int
+                 ) -> dict[str, Any]:
+        """The DETR set loss's gradients; its value and main terms, for the log."""
+        x, targets = batch
+        loss, parts = self.criterion(self.model(self.model.normalize(x)), targets)
         loss.backward()
-        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), p.grad_clip)
-        opt.step()
-        step = run.advance()
+        return {"loss": loss.detach(),
+                **{f"loss_{k}": v for k, v in parts.items() if "_" not in k}}
+
+    def after_step(self, step: int, logs: dict[str, Any], norms: dict[str, float]) -> None:
+        """The log, checkpoints and the test evaluation of the curve (and of the last step)."""
+        p, run = self.cfg.pretrain, self.run
         if step % p.log_every == 0 or step == 1:
-            run.bar.set_postfix(loss=f"{loss.item():.3f}")
-            run.record({"step": step, "minutes": run.minutes(), "loss": loss.item(),
-                        "grad_norm": float(gnorm), "lr": opt.param_groups[1]["lr"],
-                        **{f"loss_{k}": float(v) for k, v in parts.items() if "_" not in k}})
+            loss = float(logs["loss"])
+            run.bar.set_postfix(loss=f"{loss:.3f}")
+            run.record({"step": step, "minutes": run.minutes(), "loss": loss,
+                        "grad_norm": norms["detector"], "lr": run.opt.param_groups[1]["lr"],
+                        **{k: float(v) for k, v in logs.items() if k != "loss"}})
         if step % p.checkpoint_every == 0:
             run.checkpoint({"finished": False})
         if step % p.eval_every == 0 or step == p.iterations:
-            last_eval = evaluate_single_frame(model, store, "test")
+            self.evaluate()
             run.record({"step": step, "minutes": run.minutes(),
-                        **{f"test_{k}": v for k, v in last_eval.items() if k != "per_class"}})
-    finished = run.step == p.iterations
-    if finished and not last_eval:  # resumed after the last step's checkpoint
-        last_eval = evaluate_single_frame(model, store, "test")
-    run.checkpoint({"finished": finished})
-    if finished:
-        atomic.write_bytes(out / "test_metrics.json", sealed_json(last_eval))
-    run.close()
-    return last_eval if finished else {"stopped_at_step": run.step}
+                        **{f"test_{k}": v for k, v in self.last_eval.items() if k != "per_class"}})
+
+    def evaluate(self) -> None:
+        """The detector's test metrics, kept as :attr:`last_eval`."""
+        self.last_eval = evaluate_single_frame(self.model, self.store, "test")

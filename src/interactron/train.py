@@ -1,4 +1,5 @@
-"""`interactron train`: the one training loop, for every trainable method.
+"""`interactron train`: meta-training of every trainable method, in the loop of
+:func:`interactron.trainer.fit`.
 
 A step takes a batch of training tasks, lets the method's policy choose each task's trajectory
 in the stored action tree, reads those frames from the feature cache, asks the method to fill
@@ -33,16 +34,13 @@ from interactron.methods.base import Reduction
 from interactron.methods.reach import reach_costs
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.trainer import Run, check_run, owned, set_lr
+from interactron.trainer import Processes, Run, TrainingError, check_run, fit, owned
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
 # what a method's slice of the batch needs of the others: totals over the processes, and the
 # cost-table updates of every process in rank order (the identity in one process)
 ACROSS_PROCESSES = Reduction(total=distributed.total, gather=distributed.all_gather)
-
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (e.g. the gradients keep coming out NaN)."""
+TORCHRUN = Processes(distributed.sum_gradients, distributed.any_rank)  # what the loop needs
 
 
 def run_dir(cfg: Config, method: str) -> Path:
@@ -222,15 +220,14 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
         distributed.close(created)
 
 
-def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
-           max_steps: int | None, progress: bool, device: str, proceed: bool
-           ) -> dict[str, Any]:
-    t, lay = cfg.train, distributed.layout()
-    torch.set_num_threads(t.threads)
-    if t.batch_size < lay.world:
-        raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
+def check_start(cfg: Config, name: str, out: Path, proceed: bool) -> dict[str, Any] | None:
+    """Refuse a run that cannot start or go on in ``out`` (too few tasks a step for the
+    processes, another method, config or detector); the final metrics of a run that finished
+    there before with this config, None where training has to run."""
+    t, world = cfg.train, distributed.layout().world
+    if t.batch_size < world:
+        raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {world} "
                             "processes; raise it or start fewer processes")
-    dev = distributed.device_for(device, lay)
     held, final = check_run(out, cfg, name, proceed)
     weights = Path(t.detector) / "model.safetensors"
     if held is not None and weights.is_file() and held.get("detector_sha256") not in (
@@ -238,117 +235,160 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
         raise CheckpointError(f"{out} was trained on another detector than {t.detector} (its "
                               "weights differ); point train.detector to that one, or train "
                               "into another --out")
-    if final is not None:  # finished before, with this config: nothing to do
+    if final is not None:
         Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
+    return final
+
+
+def fill_reach_costs(cfg: Config, method: Method, store: Store,
+                     cache: FeatureCache | ConcatCache, progress: bool) -> None:
+    """With ``train.trajectory_cost`` reach, a learned policy's every trajectory cost from the
+    trees' labels (methods/reach.py), so P_exp is exact from the first step."""
+    if cfg.train.trajectory_cost != "reach" or not getattr(method, "learned_policy", False):
+        return
+    with torch.no_grad():
+        parts = getattr(cache, "parts", [cache])  # one per training store
+        method.cost_table.copy_(torch.cat([
+            reach_costs(s, "train", c, method.detector, progress)
+            for s, c in zip(training_stores(cfg, store), parts, strict=True)]))
+
+
+def run_meta(cfg: Config, name: str, out: Path, store: Store, cache: FeatureCache | ConcatCache,
+             tasks: int, total: int) -> dict[str, Any]:
+    """What ``meta.json`` says of a training run besides its step and time."""
+    return {"method": name, "frames": cache.depth + 1, "train_tasks": cache.num_tasks,
+            "tasks_trained_on": tasks, "categories": store.categories,
+            "image_size": store.image_size, "detector": cfg.train.detector,
+            "detector_relative": relative_detector(out, cfg.train.detector),
+            "detector_sha256": sha256(Path(cfg.train.detector) / "model.safetensors"),
+            "total_steps": total}
+
+
+def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
+           max_steps: int | None, progress: bool, device: str, proceed: bool
+           ) -> dict[str, Any]:
+    t, lay = cfg.train, distributed.layout()
+    torch.set_num_threads(t.threads)
+    dev = distributed.device_for(device, lay)
+    final = check_start(cfg, name, out, proceed)
+    if final is not None:  # finished before, with this config: nothing to do
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
-    if (t.trajectory_cost == "reach" and getattr(method, "learned_policy", False)
-            and not (out / "state.pt").is_file()):  # (a resumed run's table is in its state)
-        with torch.no_grad():  # P_exp's every cost, from the trees' labels (methods/reach.py)
-            parts = getattr(train_cache, "parts", [train_cache])  # one per training store
-            method.cost_table.copy_(torch.cat([
-                reach_costs(s, "train", c, method.detector, progress and lay.main)
-                for s, c in zip(training_stores(cfg, store), parts, strict=True)]))
+    if not (out / "state.pt").is_file():  # a resumed run's cost table is in its state
+        fill_reach_costs(cfg, method, store, train_cache, progress and lay.main)
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
-    base_lrs = [g["lr"] for g in opt.param_groups]
-    params = [p for g in opt.param_groups for p in g["params"]]
     pool = (training_pool(store, t.scenes, t.tasks) if not t.extra_stores  # the config
             else list(range(train_cache.num_tasks)))  # refuses scenes / tasks with extras
-    n, b = len(pool), t.batch_size
-    steps_per_epoch = n / b  # batches run on across epoch boundaries
-    total = math.ceil(t.epochs * n / b)
-    meta = {"method": name, "frames": train_cache.depth + 1,
-            "train_tasks": train_cache.num_tasks, "tasks_trained_on": n,
-            "categories": store.categories, "image_size": store.image_size,
-            "detector": t.detector, "detector_relative": relative_detector(out, t.detector),
-            "detector_sha256": sha256(weights), "total_steps": total}
+    total = math.ceil(t.epochs * len(pool) / t.batch_size)  # batches run on across epochs
+    meta = run_meta(cfg, name, out, store, train_cache, len(pool), total)
     run = Run(out, method, opt, cfg, meta, total, f"train {name}", progress, lay.main, name, dev,
               proceed)
-    skipped, in_row = run.state.get("skipped", 0), 0
-    average = WeightAverage(run.state.get("average"))  # of the weights after the last epochs
-    average_from = max(0, t.epochs - t.average_last)
+    stage = Training(run, method, pool, train_cache, test_cache, store, dev)
+    return stage.finish() if fit(run, stage, TORCHRUN, max_minutes, max_steps) else stage.stop()
 
-    def epoch_at(step: int) -> int:  # completed epochs after ``step`` steps
-        return min(t.epochs, step * b // n)
 
-    def checkpoint(final: bool = False) -> None:
-        run.checkpoint({"averaged_epochs": average.count if final else 0, "finished": final},
-                       {"skipped": skipped, "average": average.state()})
+class Training:
+    """Meta-training as :func:`~interactron.trainer.fit` runs it: batches of (seed, step), the
+    method's backward pass, and after each step the weight average of the last epochs, the
+    log, checkpoints and the test curve; then the final evaluation."""
 
-    def test_metrics(**extra: Any) -> dict[str, Any]:
-        m = evaluate_method(method, test_cache, store, "test", cfg.seed)
-        run.record({"step": run.step, "epoch": run.step / steps_per_epoch,
-                    "minutes": run.minutes(), **extra,
-                    **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
+    remedy = "lower adapt.alpha or the learning rates"
+
+    def __init__(self, run: Run, method: Method, pool: list[int],
+                 cache: FeatureCache | ConcatCache, test_cache: FeatureCache, store: Store,
+                 device: torch.device) -> None:
+        self.run, self.method, self.pool, self.cache = run, method, pool, cache
+        self.test_cache, self.store, self.device = test_cache, store, device
+        self.layout = distributed.layout()
+        self.cfg, t = run.cfg, run.cfg.train
+        self.grad_clip, self.max_bad_steps = t.grad_clip, t.max_bad_steps
+        self.clip_groups = {g["name"]: g["params"] for g in run.opt.param_groups}
+        self.average = WeightAverage(run.state.get("average"))  # of the last epochs' weights
+        self.average_from = max(0, t.epochs - t.average_last)
+
+    def epoch_at(self, step: int) -> int:
+        """Completed epochs after ``step`` steps."""
+        return min(self.cfg.train.epochs, step * self.cfg.train.batch_size // len(self.pool))
+
+    @property
+    def steps_per_epoch(self) -> float:
+        """Steps an epoch (batches run on across epoch boundaries)."""
+        return len(self.pool) / self.cfg.train.batch_size
+
+    def lr_factor(self, step: int) -> float:
+        """The paper's schedule (:func:`lr_factor`)."""
+        return lr_factor(step, self.run.total, self.cfg.train.warmup)
+
+    def batch(self, step: int) -> TaskFrames:
+        """The tasks of (seed, step), this process's slice of them, each task's trajectory."""
+        seed, b, n = self.cfg.seed, self.cfg.train.batch_size, len(self.pool)
+        tasks = [self.pool[j] for j in batch_indices(step, b, n, seed)]
+        epochs = [(step * b + j) // n for j in range(b)]  # each task's own visit count
+        rngs = [np.random.default_rng([seed, TRAIN_STREAM, step, k]) for k in tasks]
+        mine = distributed.local_slice(range(b), self.layout)
+        with torch.no_grad():
+            frames = batch_frames(self.method, self.cache, [tasks[j] for j in mine],
+                                  [epochs[j] for j in mine], [rngs[j] for j in mine])
+        return frames.to(self.device)
+
+    def backward(self, frames: TaskFrames, step: int) -> dict[str, Any]:
+        """The method fills the gradients (Algorithm 1 for Interactron): this process's share
+        of the batch's."""
+        return self.method.backward(frames, np.random.default_rng([self.cfg.seed, step]),
+                                    ACROSS_PROCESSES, step)
+
+    def after_step(self, step: int, logs: dict[str, Any], norms: dict[str, float]) -> None:
+        """The weight average at the end of each of the last epochs, the log, checkpoints and
+        the test curve."""
+        t, run = self.cfg.train, self.run
+        epoch = self.epoch_at(step)
+        ended = epoch > self.epoch_at(step - 1)
+        if ended and epoch > self.average_from:
+            self.average.add(trainable_state(self.method))
+        if step % t.log_every == 0 or step == 1:
+            run.bar.set_postfix(loss=f"{logs['loss']:.3f}")
+            run.record({"step": step, "epoch": step / self.steps_per_epoch,
+                        "minutes": run.minutes(), **logs,
+                        **{f"grad_norm_{k}": v for k, v in norms.items()},
+                        "skipped": run.skipped, "lr": run.opt.param_groups[0]["lr"]})
+        if step % t.checkpoint_every == 0:
+            self.checkpoint()
+        if (run.writes and t.eval_every and ended and epoch % t.eval_every == 0
+                and step < run.total):
+            self.test_metrics()  # logged for the curve, never used to select weights
+
+    def checkpoint(self, final: bool = False) -> None:
+        """The run's checkpoint, with the weight average's state."""
+        self.run.checkpoint({"averaged_epochs": self.average.count if final else 0,
+                             "finished": final}, {"average": self.average.state()})
+
+    def test_metrics(self, **extra: Any) -> dict[str, Any]:
+        """The method's test metrics, logged."""
+        m = evaluate_method(self.method, self.test_cache, self.store, "test", self.cfg.seed)
+        self.run.record({"step": self.run.step, "epoch": self.run.step / self.steps_per_epoch,
+                         "minutes": self.run.minutes(), **extra,
+                         **{f"test_{k}": v for k, v in m.items() if k != "per_class"}})
         return m
 
-    stopped = False
-    try:  # the bar ends its line before any error message
-        while run.step < total:
-            step = run.step
-            if distributed.any_rank(run.out_of_time(max_minutes) or  # every rank stops here
-                                    (max_steps is not None and step >= max_steps)):
-                stopped = True
-                break
-            # the batch: tasks of (seed, step); this process's slice, each task's trajectory
-            tasks = [pool[j] for j in batch_indices(step, b, n, cfg.seed)]
-            epochs = [(step * b + j) // n for j in range(b)]  # each task's own visit count
-            rngs = [np.random.default_rng([cfg.seed, TRAIN_STREAM, step, k]) for k in tasks]
-            mine = distributed.local_slice(range(b), lay)
-            with torch.no_grad():
-                frames = batch_frames(method, train_cache, [tasks[j] for j in mine],
-                                      [epochs[j] for j in mine], [rngs[j] for j in mine])
-            # the update: the method fills the gradients (Algorithm 1 for Interactron), each
-            # process's being its share of the batch's; summed, clipped per group, applied
-            set_lr(opt, base_lrs, lr_factor(step, total, t.warmup))
-            opt.zero_grad(set_to_none=True)
-            logs = method.backward(frames.to(dev), np.random.default_rng([cfg.seed, step]),
-                                   ACROSS_PROCESSES, step)
-            distributed.sum_gradients(params)
-            norms = {g["name"]: float(torch.nn.utils.clip_grad_norm_(g["params"], t.grad_clip))
-                     for g in opt.param_groups}
-            if all(math.isfinite(v) for v in norms.values()):
-                opt.step()
-                in_row = 0
-            else:  # a NaN / inf gradient: skip the update, and give up after too many in a row
-                skipped, in_row = skipped + 1, in_row + 1
-                run.record({"step": step + 1, "skipped_step": step + 1,
-                            **{f"grad_norm_{k}": v for k, v in norms.items()}})
-                if in_row >= t.max_bad_steps:
-                    raise TrainingError(
-                        f"{in_row} steps in a row (to step {step + 1}) had NaN/inf gradients "
-                        "and were skipped; lower adapt.alpha or the learning rates (a rerun "
-                        f"resumes from the last checkpoint in {out})")
-            step = run.advance()
-            if epoch_at(step) > epoch_at(step - 1) and epoch_at(step) > average_from:
-                average.add(trainable_state(method))  # once after each of the last K epochs
-            if step % t.log_every == 0 or step == 1:
-                run.bar.set_postfix(loss=f"{logs['loss']:.3f}")
-                run.record({"step": step, "epoch": step / steps_per_epoch,
-                            "minutes": run.minutes(), **logs,
-                            **{f"grad_norm_{k}": v for k, v in norms.items()},
-                            "skipped": skipped, "lr": opt.param_groups[0]["lr"]})
-            if step % t.checkpoint_every == 0:
-                checkpoint()
-            if (lay.main and t.eval_every and epoch_at(step) > epoch_at(step - 1)
-                    and epoch_at(step) % t.eval_every == 0 and step < total):
-                test_metrics()  # logged for the curve, never used to select weights
-    finally:
-        run.bar.close()
-    if stopped:
-        checkpoint()
-        run.close(curve=False)
+    def stop(self) -> dict[str, Any]:
+        """A run stopped by its time or step limit: checkpointed, to resume."""
+        self.checkpoint()
+        self.run.close(curve=False)
         distributed.barrier()
-        return {"stopped_at_step": run.step}
-    if average.count:  # the final model is the uniform average of the last epochs' weights
-        method.load_state_dict({**method.state_dict(), **average.weights()})
-    if not lay.main:
-        distributed.barrier()  # wait for rank 0's evaluation and checkpoint
-        return {}
-    metrics = test_metrics(averaged_epochs=average.count)
-    checkpoint(final=True)
-    atomic.write_bytes(out / "test_metrics.json", sealed_json(metrics))
-    run.close()
-    distributed.barrier()
-    return metrics
+        return {"stopped_at_step": self.run.step}
+
+    def finish(self) -> dict[str, Any]:
+        """The end of a run: the final weights are the uniform average of the last epochs',
+        evaluated on the test tasks (on rank 0; the other processes return {})."""
+        if self.average.count:
+            self.method.load_state_dict({**self.method.state_dict(), **self.average.weights()})
+        if not self.run.writes:
+            distributed.barrier()  # wait for rank 0's evaluation and checkpoint
+            return {}
+        metrics = self.test_metrics(averaged_epochs=self.average.count)
+        self.checkpoint(final=True)
+        atomic.write_bytes(self.run.out / "test_metrics.json", sealed_json(metrics))
+        self.run.close()
+        distributed.barrier()
+        return metrics

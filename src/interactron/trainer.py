@@ -1,16 +1,21 @@
-"""What both training stages (``pretrain``, ``train``) share around their step: a run directory
-that resumes from ``state.pt``, the run log, the progress bar, the clock, checkpoints and the
-learning curve. Each stage writes its own loop over steps with a :class:`Run` beside it, so the
-training step reads top to bottom in the stage's file (nanoGPT-style).
+"""The training loop both stages (``pretrain``, ``train``) run, nanoGPT-style: :func:`fit`
+takes a batch, lets the stage fill the gradients, sums them over processes, clips, steps and
+hands the step to the stage's hooks (log, evaluation, checkpoints). Around it, a :class:`Run`:
+the run directory that resumes from ``state.pt``, the run log, the progress bar, the clock,
+checkpoints and the learning curve. The processes' collectives come in as :class:`Processes`
+(``train`` passes torchrun's), so this layer knows no process group.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from tqdm import tqdm
@@ -91,13 +96,19 @@ def check_run(out: Path, cfg: Config, kind: str, proceed: bool = False
     return meta, None
 
 
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. the gradients keep coming out NaN)."""
+
+
 class Run:
-    """One training run in ``out``: resumed from ``state.pt`` where one exists (weights,
-    optimiser, step, time and whatever else the stage saved, in :attr:`state`).
+    """One training run of ``total`` steps in ``out``: resumed from ``state.pt`` where one
+    exists (weights, optimiser, step, time, skipped steps and whatever else the stage saved,
+    in :attr:`state`).
 
     ``writes``: whether this process writes the run (under torchrun, rank 0 only); ``kind``,
     if given, is saved with the state and a run of another kind is refused on resume, as is a
-    state of another config unless ``proceed`` (the change is then logged).
+    state of another config unless ``proceed`` (the change is then logged). The optimiser's
+    learning rates as built are the schedule's base rates (:attr:`base_lrs`).
     """
 
     def __init__(self, out: Path, model: torch.nn.Module, opt: torch.optim.Optimizer,
@@ -105,7 +116,8 @@ class Run:
                  progress: bool = True, writes: bool = True, kind: str | None = None,
                  device: torch.device | None = None, proceed: bool = False) -> None:
         self.out, self.model, self.opt, self.cfg, self.meta = out, model, opt, cfg, meta
-        self.writes, self.kind = writes, kind
+        self.total, self.writes, self.kind = total, writes, kind
+        self.base_lrs = [g["lr"] for g in opt.param_groups]  # before a resumed state's
         self.step, elapsed = 0, 0.0
         self.state: dict[str, Any] = {}
         changed = None
@@ -121,6 +133,7 @@ class Run:
             load_weights(model, self.state["model"], str(path))
             opt.load_state_dict(self.state["optimizer"])
             self.step, elapsed = self.state["step"], self.state["elapsed_s"]
+        self.skipped = self.state.get("skipped", 0)  # steps with NaN / inf gradients
         if writes:
             out.mkdir(parents=True, exist_ok=True)
         self.log = RunLog(out) if writes else None
@@ -165,7 +178,7 @@ class Run:
                         {**self.meta, "step": self.step, "elapsed_s": now, **(meta or {})},
                         {**kind, "model": self.model.state_dict(),
                          "optimizer": self.opt.state_dict(), "step": self.step,
-                         "elapsed_s": now, **(state or {})})
+                         "elapsed_s": now, "skipped": self.skipped, **(state or {})})
 
     def close(self, curve: bool = True) -> None:
         """End the progress bar and the log; draw the learning curve (``curve.png``)."""
@@ -184,3 +197,81 @@ def set_lr(opt: torch.optim.Optimizer, base_lrs: list[float], factor: float) -> 
     for group, base in zip(opt.param_groups, base_lrs, strict=True):
         group["lr"] = base * factor
 
+
+def _alone_sum(params: Sequence[torch.nn.Parameter]) -> None:
+    """One process's gradients are the batch's already."""
+
+
+@dataclass(frozen=True)
+class Processes:
+    """How the processes of a run agree in :func:`fit`: their gradients summed, and whether
+    any of them asks to stop. The default is one process alone."""
+
+    sum_gradients: Callable[[Sequence[torch.nn.Parameter]], None] = _alone_sum
+    any_rank: Callable[[bool], bool] = bool
+
+
+ALONE = Processes()
+
+
+class Stage(Protocol):
+    """What a training stage gives :func:`fit`: its batches, how it fills the gradients, its
+    schedule and clip, and what follows each step (log, evaluation, checkpoints)."""
+
+    grad_clip: float  # the gradient-norm clip of each group of clip_groups
+    clip_groups: dict[str, list[torch.nn.Parameter]]  # by name: the parameters clipped together
+    max_bad_steps: int  # steps with NaN / inf gradients in a row (each skipped) before giving up
+    remedy: str  # what the error of too many such steps tells the user to do
+
+    def lr_factor(self, step: int) -> float:
+        """The schedule: step ``step``'s factor on the base learning rates."""
+
+    def batch(self, step: int) -> Any:
+        """Step ``step``'s batch (this process's share of it), a function of (seed, step)."""
+
+    def backward(self, batch: Any, step: int) -> dict[str, Any]:
+        """Fill this process's gradients for ``batch``; returns what to log of the step."""
+
+    def after_step(self, step: int, logs: dict[str, Any], norms: dict[str, float]) -> None:
+        """After ``step`` steps: the step's ``logs`` and clipped groups' gradient ``norms``."""
+
+
+def fit(run: Run, stage: Stage, processes: Processes = ALONE, max_minutes: float | None = None,
+        max_steps: int | None = None) -> bool:
+    """Train ``run`` to its last step: batch, backward, gradients summed over ``processes``,
+    clipped per group, applied, then the stage's hooks. A step with a NaN / inf gradient is
+    skipped (and logged); ``stage.max_bad_steps`` of them in a row raise :class:`TrainingError`.
+    Returns False where ``max_minutes`` of training or ``max_steps`` stopped it first (every
+    process at the same step)."""
+    opt = run.opt
+    params = [p for g in opt.param_groups for p in g["params"]]
+    in_row = 0
+    try:  # the bar ends its line before any error message
+        while run.step < run.total:
+            step = run.step
+            if processes.any_rank(run.out_of_time(max_minutes) or
+                                  (max_steps is not None and step >= max_steps)):
+                return False
+            batch = stage.batch(step)
+            set_lr(opt, run.base_lrs, stage.lr_factor(step))
+            opt.zero_grad(set_to_none=True)
+            logs = stage.backward(batch, step)
+            processes.sum_gradients(params)  # each process's share: the batch's gradient
+            norms = {name: float(torch.nn.utils.clip_grad_norm_(group, stage.grad_clip))
+                     for name, group in stage.clip_groups.items()}
+            if all(math.isfinite(v) for v in norms.values()):
+                opt.step()
+                in_row = 0
+            else:
+                run.skipped, in_row = run.skipped + 1, in_row + 1
+                run.record({"step": step + 1, "skipped_step": step + 1,
+                            **{f"grad_norm_{k}": v for k, v in norms.items()}})
+                if in_row >= stage.max_bad_steps:
+                    raise TrainingError(
+                        f"{in_row} step{'s' if in_row > 1 else ''} in a row (to step "
+                        f"{step + 1}) had NaN/inf gradients, none applied; {stage.remedy} (a "
+                        f"rerun resumes from the last checkpoint in {run.out})")
+            stage.after_step(run.advance(), logs, norms)
+    finally:
+        run.bar.close()
+    return True
