@@ -211,7 +211,7 @@ def test_multi_frame_starts_as_the_single_frame_detector_and_learns() -> None:
 
 
 def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
-    from interactron.metrics import trajectory_rng
+    from interactron.evaluation import trajectory_rng
 
     method, _ = tiny_method("interactron-rand")
 
@@ -250,9 +250,9 @@ def test_weight_average_is_the_exact_mean() -> None:
 
 def test_feature_cache_matches_the_detector_on_images(smoke_store: Path,
                                                       smoke_detector: Path) -> None:
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.models.detr.detector import load_detector
 
     det, _, _ = load_detector(smoke_detector)
     store = Store(smoke_store)
@@ -368,8 +368,8 @@ def test_cached_single_frame_evaluation_equals_the_image_path(smoke_store: Path,
                                                               smoke_detector: Path) -> None:
     from interactron.data.features import build_cache
     from interactron.data.store import Store
+    from interactron.evaluation import evaluate_method, evaluate_single_frame
     from interactron.methods import load_method
-    from interactron.metrics import evaluate_method, evaluate_single_frame
 
     model = load_method(smoke_detector)
     store = Store(smoke_store)
@@ -385,10 +385,10 @@ def test_nan_gradients_are_skipped_then_training_stops_with_a_clear_message(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     import shutil
 
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.integrity import read_json, sealed_json, sha256
-    from interactron.models.detr.detector import load_detector
     from interactron.train import TrainingError, train
 
     detector = tmp_path / "detector"  # a private copy whose cached features get corrupted

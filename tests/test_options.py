@@ -85,11 +85,11 @@ def test_extra_stores_append_their_training_tasks_to_the_stores(
     its cache reads each task's frames from the right part, in the order asked; a run draws
     from every task of both; a store named twice and a scene filter beside it are refused."""
     from interactron import train as training
+    from interactron.checkpoint import load_detector
     from interactron.config import ConfigError
     from interactron.data.collect import collect
     from interactron.data.features import ConcatCache, build_cache
     from interactron.data.store import Store, StoreError
-    from interactron.models.detr.detector import load_detector
 
     from .conftest import train_overrides
 

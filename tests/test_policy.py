@@ -165,10 +165,10 @@ def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     """options.trajectory_cost=reach: every (task, trajectory) cost is known before the first
     step (P_exp exact), minus the misses reached; training does not overwrite it."""
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
     from interactron.methods import load_method
-    from interactron.models.detr.detector import load_detector
     from interactron.options.reach import reach_costs
     from interactron.train import train
 
@@ -192,9 +192,9 @@ def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detect
         smoke_store: Path, smoke_detector: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The table is computed once a (detector, store): a second call reads it without scoring
     a task; a damaged file, or other detector weights, compute it afresh."""
+    from interactron.checkpoint import load_detector
     from interactron.data.features import build_cache
     from interactron.data.store import Store
-    from interactron.models.detr.detector import load_detector
     from interactron.options import reach
 
     detector, _, _ = load_detector(smoke_detector)

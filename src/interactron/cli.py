@@ -255,7 +255,7 @@ def _print_metrics(title: str, metrics: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from interactron.metrics import METRICS, MINUS_ONE
+    from interactron.coco import METRICS, MINUS_ONE
 
     table = Table(title=title, caption=MINUS_ONE if any(metrics[k] == -1 for k in METRICS)
                   else None)
@@ -508,9 +508,8 @@ def run_agent(
     import torch
 
     from interactron.agent import episode_lines, episodes_sheet, run_episode, test_scenes
-    from interactron.checkpoint import CheckpointError, detector_of, require_finished
+    from interactron.checkpoint import CheckpointError, detector_of, load_detector, require_finished
     from interactron.methods import load_method
-    from interactron.models.detr.detector import load_detector
     from interactron.sim import make_simulator
 
     torch.set_num_threads(1)

@@ -22,8 +22,8 @@ from typing import Any
 from interactron import atomic
 from interactron.checkpoint import SHIPPED, read_config, read_meta
 from interactron.config import WHERE_AND_HOW_OFTEN, Config, load_config
-from interactron.data.store import Store, StoreError, sha256, store_identity
-from interactron.integrity import read_json, sealed_json
+from interactron.data.store import Store, StoreError, store_identity
+from interactron.integrity import read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.methods import TRAINABLE
 from interactron.runlog import read_log
@@ -348,13 +348,13 @@ class Study:
 
     def features(self, store: Store, name: str, splits: tuple[str, ...] = ("train", "test")
                  ) -> None:
+        from interactron.checkpoint import load_detector
         from interactron.data.features import (
             build_cache,
             cache_identity,
             cache_is_fresh,
             find_cache,
         )
-        from interactron.models.detr.detector import load_detector
 
         det_dir = Path(self.cfg.train.detector)
         dtype = self.cfg.train.feature_dtype
@@ -391,7 +391,7 @@ class Study:
             shipped = SHIPPED / self.preset / method  # seed 0's run, shipped with the code
             if self.shipped and run_key(shipped, method, finished=False) == key:
                 from interactron.checkpoint import export_checkpoint
-                from interactron.metrics import evaluate_checkpoint
+                from interactron.evaluation import evaluate_checkpoint
 
                 # the same weights, exported against the study's copy of the shipped detector
                 export_checkpoint(shipped, run, base=Path(cfg.train.detector))
@@ -416,8 +416,8 @@ class Study:
                  adapt: bool = True, other_scenes: bool = False, with_results: bool = False
                  ) -> dict[str, Any]:
         """Test metrics (from the cache of the checkpoint's detector) with the preset's
-        test-time settings (see :func:`~interactron.metrics.evaluate_checkpoint`)."""
-        from interactron.metrics import evaluate_checkpoint
+        test-time settings (see :func:`~interactron.evaluation.evaluate_checkpoint`)."""
+        from interactron.evaluation import evaluate_checkpoint
 
         knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
         return evaluate_checkpoint(checkpoint, store, seed, as_method,
@@ -645,9 +645,9 @@ class Study:
         seed's runs): the oracle step, θ fine-tuned on task data, a perfect explorer, policy
         reach."""
         from interactron.data.features import build_cache
+        from interactron.evaluation import open_checkpoint
         from interactron.experiments import ceilings as hr
         from interactron.methods import load_method
-        from interactron.metrics import open_checkpoint
 
         cfg, seed = self.cfg, self.seeds[0]
         det_dir, dtype, t = Path(cfg.train.detector), cfg.train.feature_dtype, cfg.train
@@ -682,8 +682,8 @@ class Study:
         """Fig. 4-style pictures of live episodes (one a file) of seed 0's Interactron on the
         first test scenes, next to the study's detector alone."""
         from interactron.agent import episodes_sheet, run_episode
+        from interactron.checkpoint import load_detector
         from interactron.methods import load_method
-        from interactron.models.detr.detector import load_detector
         from interactron.sim import make_simulator, scene_ids
 
         model = load_method(self.out / "interactron" / f"seed{self.seeds[0]}")

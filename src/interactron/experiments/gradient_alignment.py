@@ -44,6 +44,7 @@ import torch
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.ceilings import true_gradients
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.gradients import (
@@ -57,7 +58,6 @@ from interactron.experiments.results import Result, gain_rows, new_result, row, 
 from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.options.inner import sgd_step
 from interactron.stats import interval_text
 

@@ -27,18 +27,18 @@ from typing import Any
 import numpy as np
 import torch
 
+from interactron.checkpoint import load_detector
 from interactron.config import load_config
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import trajectory_rng
 from interactron.experiments.ceilings import finetune_theta, oracle_theta
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import Result, gain_rows, new_result, row, write_result
 from interactron.experiments.scoring import Scorer, task_results
 from interactron.methods import load_method
 from interactron.methods.base import Method, Params, task_slice
-from interactron.metrics import trajectory_rng
-from interactron.models.detr.detector import load_detector
 from interactron.stats import interval_text
 from interactron.train import build_fresh, prepare
 

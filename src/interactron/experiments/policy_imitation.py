@@ -25,10 +25,10 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import new_result, row, write_result
 from interactron.methods import load_method
-from interactron.metrics import trajectory_rng
 from interactron.options.reach import reach, task_table, trajectory_counts
 
 

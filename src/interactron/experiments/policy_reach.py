@@ -31,13 +31,13 @@ from tqdm import tqdm
 from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
+from interactron.evaluation import trajectory_rng
 from interactron.experiments.ceilings import reach_interval
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.gradients import every_trajectory
 from interactron.experiments.results import Row, gain_rows, new_result, row, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
-from interactron.metrics import trajectory_rng
 from interactron.options.reach import reach, task_table, trajectory_counts
 from interactron.sim.base import ACTION_NAMES, Action
 from interactron.stats import interval_text

@@ -1,9 +1,9 @@
 """How every experiment scores frame 0: through the project's evaluator.
 
 A :class:`Scorer` holds one store split's frame-0 ground truth. Detections become COCO
-records with :func:`interactron.metrics.to_coco_results` (task t is image t + 1, as the
-evaluator numbers them), metrics come from :func:`interactron.metrics.coco_metrics`, a
-method on its own rollouts from :func:`interactron.metrics.evaluate_method`, and gains from
+records with :func:`interactron.coco.to_coco_results` (task t is image t + 1, as the
+evaluator numbers them), metrics come from :func:`interactron.coco.coco_metrics`, a
+method on its own rollouts from :func:`interactron.evaluation.evaluate_method`, and gains from
 :func:`interactron.stats.paired_bootstrap` over the same tasks.
 """
 
@@ -15,10 +15,11 @@ from typing import Any
 
 import torch
 
+from interactron.coco import coco_metrics, to_coco_results
 from interactron.data.features import FeatureCache, TaskFrames
 from interactron.data.store import Store
+from interactron.evaluation import evaluate_method
 from interactron.methods.base import Method, Params, first_frame, frame
-from interactron.metrics import coco_metrics, evaluate_method, to_coco_results
 from interactron.stats import Matches, paired_bootstrap
 
 ThetaOf = Callable[[TaskFrames], tuple[Params, bool]]  # frames -> (θ, whether per task)

@@ -21,11 +21,11 @@ from __future__ import annotations
 import numpy as np
 
 from interactron.data.store import Store
+from interactron.evaluation import evaluate_checkpoint
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import gain_rows, new_result, row, write_result
 from interactron.experiments.scenes import SCENES
 from interactron.experiments.scoring import Scorer
-from interactron.metrics import evaluate_checkpoint
 from interactron.stats import Matches, interval_text
 
 

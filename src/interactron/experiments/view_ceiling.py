@@ -46,6 +46,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import gain_rows, new_result, row, write_result
 from interactron.experiments.scoring import Scorer
@@ -60,7 +61,6 @@ from interactron.experiments.views import (
     view_step,
 )
 from interactron.methods.view_teacher import view_targets
-from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.options.reach import SCORE, task_table, trajectory_states
 from interactron.stats import Matches, interval_text

@@ -40,11 +40,11 @@ from tqdm import tqdm
 from interactron.checkpoint import detector_of
 from interactron.data.features import build_cache
 from interactron.data.store import Store
+from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import gain_rows, new_result, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.experiments.views import depth_overlaps, frame0_marks, owners
-from interactron.metrics import open_checkpoint, trajectory_rng
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.models.detr.criterion import sigmoid_focal_loss
 from interactron.stats import interval_text, paired_bootstrap

@@ -42,6 +42,7 @@ class Interactron(PolicyTable, SupervisorMethod):
 
     name = "interactron"
     learned_policy = True
+    learns_loss = True
 
     @property
     def heads(self) -> tuple[str, ...]:  # type: ignore[override]
