@@ -1,6 +1,7 @@
 """interactron.experiments.ceilings: the oracle step descends each task's own frame-0 loss,
 fine-tuning lowers the training tasks' loss, and policy reach counts what a trajectory
-reaches (the best one at least random's mean, a policy that follows it exactly the best);
+reaches (the best one at least random's mean, a policy that follows it exactly the best),
+the premise (P) steps on the later frames' labels alone;
 the scorer scores several θ in one pass as it scores each alone."""
 
 from __future__ import annotations
@@ -106,3 +107,42 @@ def test_policy_reach_counts_what_each_trajectory_reaches(smoke_store: Path,
     over = rows["stay"]["over_random"]
     assert over["hi"] <= 0 and np.isclose(over["gain"], -rows["random"]["missed_reached"])
     assert rows["best"]["over_random"]["lo"] >= 0
+
+
+def test_the_premise_steps_on_the_later_frames_labels_and_never_reads_frame_0s(
+        smoke_store: Path, smoke_detector: Path, monkeypatch) -> None:
+    """(P): θ moves along the summed true loss of a random walk's later frames, each task's
+    own; no state 0 (frame 0, or a walk back to it) is ever gathered, so changing frame 0's
+    labels changes nothing."""
+    det, cache = frozen_and_cache(smoke_store, smoke_detector)
+    tasks = list(range(cache.num_tasks))
+    frames = cache.gather(tasks, [[0]] * len(tasks))
+    frames.tasks = tasks
+    asked: list[list[int]] = []
+    gather = cache.gather
+    monkeypatch.setattr(cache, "gather", lambda t, s: asked.extend(s) or gather(t, s))
+    params, per_task = hr.premise_theta(det, cache, 1e-3, 2, seed=0)(frames)
+    assert per_task and asked and all(0 not in states for states in asked)
+    theta = {k: v.detach() for k, v in det.theta().items()}
+    walks = [[s for s in hr.random_walk(cache.tree(t), cache.depth,
+                                        hr.trajectory_rng(0, t)) if s != 0] for t in tasks]
+    moved = [i for i, w in enumerate(walks) if w]
+    assert moved, "the smoke store's walks leave frame 0"
+    i = moved[0]
+    later = gather([i], [walks[i]])
+    want = theta
+    for _ in range(2):  # two steps by hand: the sum of the later frames' own losses
+        p = {k: v.clone().requires_grad_() for k, v in want.items()}
+        out = det.decode(p, later, per_task=False)
+        loss = sum(det.detection_loss(frame(out, f), [t]) for f, t in
+                   enumerate(later.targets[0]))
+        g = torch.autograd.grad(loss, list(p.values()), allow_unused=True)
+        want = {k: v - 1e-3 * (0 if gk is None else gk)
+                for (k, v), gk in zip(want.items(), g, strict=True)}
+    for k in theta:
+        torch.testing.assert_close(params[k][i], want[k].detach(), rtol=1e-5, atol=1e-7)
+    assert any(not torch.equal(params[k][i], theta[k]) for k in theta), "θ must move"
+    for t in frames.targets:  # frame 0's labels replaced by nonsense: the same θ
+        t[0] = {"labels": torch.zeros(0, dtype=torch.long), "boxes": torch.zeros(0, 4)}
+    again, _ = hr.premise_theta(det, cache, 1e-3, 2, seed=0)(frames)
+    assert all(torch.equal(again[k], params[k]) for k in params)

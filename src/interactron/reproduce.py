@@ -642,8 +642,8 @@ class Study:
 
     def headroom(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
         """The ceilings of :mod:`interactron.experiments.ceilings` on every split (the first
-        seed's runs): the oracle step, θ fine-tuned on task data, a perfect explorer, policy
-        reach."""
+        seed's runs): the oracle step, the premise (P) (its α chosen on the validation
+        scenes), θ fine-tuned on task data, a perfect explorer, policy reach."""
         from interactron.data.features import build_cache
         from interactron.evaluation import open_checkpoint
         from interactron.experiments import ceilings as hr
@@ -653,9 +653,15 @@ class Study:
         det_dir, dtype, t = Path(cfg.train.detector), cfg.train.feature_dtype, cfg.train
         trained = {m: runs[m, seed] for m in TRAINABLE}
         finetuned: list[Any] = []  # made once, on the first split that needs it
+        premise: list[dict[int, float]] = []  # (P)'s α, chosen once on the validation scenes
 
         def work(split: str, st: Store) -> dict[str, Any]:
             det = load_method(det_dir, adapt={"theta": cfg.adapt.theta})  # the frozen θ
+            if not premise:
+                val = self.scene_stores["val"]
+                premise.append(hr.choose_premise_alphas(
+                    det, val, build_cache(det.detector, det_dir, val, "test", dtype,
+                                          progress=self.progress), seed))
             if not finetuned:
                 train_cache = build_cache(det.detector, det_dir, Store(cfg.store), "train",
                                           dtype, progress=self.progress)
@@ -667,13 +673,13 @@ class Study:
                       for m, run in trained.items()}
             return hr.measure(det, st, cache, cfg.adapt.alpha,
                               {m: (model, c) for m, (model, _, c) in opened.items()},
-                              finetuned[0], seed, self.progress)
+                              finetuned[0], seed, self.progress, premise[0])
 
         for split, st in self.scene_stores.items():
             key = self.eval_key("headroom", digest, [run_key(r, m) for m, r in trained.items()],
                                 stage_key(st.manifest["identity"]), cfg.adapt.alpha,
                                 cfg.adapt.theta, t.epochs, t.lr_detector, t.batch_size,
-                                t.grad_clip, seed)
+                                t.grad_clip, seed, ("premise", hr.PREMISE_ALPHAS))
             self.headrooms[split] = self.evaluation(
                 f"headroom, {split} scenes", self.out / "evals" / "headroom" / f"{split}.json",
                 key, lambda split=split, st=st: work(split, st))

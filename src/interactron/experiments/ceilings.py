@@ -58,6 +58,72 @@ def oracle_theta(method: Method, alpha: float, steps: int = 1) -> ThetaOf:
     return stepped
 
 
+PREMISE_ALPHAS = (1e-3, 3e-3, 0.01, 0.03, 0.1)  # the grid (P)'s step size is chosen from
+
+
+def random_walk(tree: Any, depth: int, rng: np.random.Generator, n_actions: int = 4
+                ) -> list[int]:
+    """States (frame 0 first) of a uniform random trajectory of ``depth`` actions in a task's
+    transition table: the draws P_rand makes (``SupervisorMethod.next_action``)."""
+    states = [0]
+    for _ in range(depth):
+        states.append(int(tree[states[-1], int(rng.integers(0, n_actions))]))
+    return states
+
+
+def later_frames_gradients(method: Method, later: TaskFrames, params: Params) -> Params:
+    """∇θ Σ_f L_det(θ, f) over one task's later frames ``later`` (1 task × F' frames, each
+    frame's loss against its own boxes), at ``params`` (no task dimension)."""
+    with torch.enable_grad():
+        theta = {k: v.detach().clone().requires_grad_() for k, v in params.items()}
+        out = method.decode(theta, later, per_task=False)
+        loss = sum(method.detection_loss(frame(out, f), [t])
+                   for f, t in enumerate(later.targets[0]))
+        grads = torch.autograd.grad(loss, list(theta.values()), allow_unused=True)
+    return {k: torch.zeros_like(v) if g is None else g
+            for (k, v), g in zip(theta.items(), grads, strict=True)}
+
+
+def premise_theta(method: Method, cache: FeatureCache, alpha: float, steps: int, seed: int
+                  ) -> ThetaOf:
+    """(P), the paper's premise with perfect supervision: θ after ``steps`` SGD steps of size
+    ``alpha`` along the true detection-loss gradient of each task's *later* frames only, those
+    of a random trajectory (episodes of ``seed``) with their own labels. A later frame that is
+    frame 0's state again (a blocked move, or a walk back) is left out, so no frame-0 label
+    is read; a task whose walk never leaves frame 0 keeps θ."""
+    theta = {k: v.detach() for k, v in method.theta().items()}
+
+    def stepped(frames: TaskFrames) -> tuple[Params, bool]:
+        if frames.tasks is None:
+            raise ValueError("premise_theta needs the tasks of the frames (Scorer sets them)")
+        per_task = []
+        for t in frames.tasks:
+            later = [s for s in random_walk(cache.tree(t), cache.depth, trajectory_rng(seed, t))
+                     if s != 0]
+            p = theta
+            if later:
+                seen = cache.gather([t], [later])
+                for _ in range(steps):
+                    p = sgd_step(p, later_frames_gradients(method, seen, p), alpha)
+            per_task.append(p)
+        return {k: torch.stack([p[k] for p in per_task]) for k in theta}, True
+
+    return stepped
+
+
+def choose_premise_alphas(detector: Method, store: Store, cache: FeatureCache, seed: int
+                          ) -> dict[int, float]:
+    """(P)'s step size for 1 and 3 steps: the α of :data:`PREMISE_ALPHAS` with the best
+    frame-0 AP50 on ``store``'s tasks (the validation scenes)."""
+    scorer, chosen = Scorer(store), {}
+    for steps in (1, 3):
+        ap50 = {a: scorer.theta(detector, cache, premise_theta(detector, cache, a, steps,
+                                                               seed))["AP50"]
+                for a in PREMISE_ALPHAS}
+        chosen[steps] = max(ap50, key=ap50.get)
+    return chosen
+
+
 def finetune_theta(method: Method, train_cache: FeatureCache, epochs: int, lr: float,
                    batch: int, clip: float, seed: int, any_state: bool = False,
                    progress: bool = False,
@@ -157,19 +223,27 @@ def policy_reach(tables: list[dict[str, Any]], depth: int,
 
 def measure(detector: Method, store: Store, cache: FeatureCache, alpha: float,
             runs: dict[str, tuple[Method, FeatureCache]], finetuned: Params | None,
-            seed: int, progress: bool = False) -> dict[str, Any]:
+            seed: int, progress: bool = False,
+            premise_alphas: dict[int, float] | None = None) -> dict[str, Any]:
     """Every ceiling on the test tasks of ``store``: rows (each its name under ``row`` and its
     metrics with their results, in order) and policy reach. ``detector``: the frozen detector
     as a single-frame method (its θ is the one stepped); ``runs``: trained methods, each with
     its own cache of the store, scored after a perfect explorer (an Interactron's policy's
     reach is reported); ``finetuned``: θ from :func:`finetune_theta` (None: that row is left
-    out); ``seed``: of the methods' random episodes."""
+    out); ``seed``: of the methods' random episodes (and of (P)'s walks); ``premise_alphas``:
+    (P)'s step size for 1 and 3 steps, chosen on the validation scenes
+    (:func:`choose_premise_alphas`; None: no (P) rows)."""
     rows: dict[str, dict[str, Any]] = {}
     scorer = Scorer(store)
     for steps in (1, 3):
         name = (f"oracle: {steps} step{'s' * (steps > 1)} of α {alpha / steps:g} along the "
                 "true frame-0 gradient")
         rows[name] = scorer.theta(detector, cache, oracle_theta(detector, alpha / steps, steps))
+    for steps, a in (premise_alphas or {}).items():
+        name = (f"premise (P): {steps} step{'s' * (steps > 1)} of α {a:g} along the true "
+                "gradient of a random walk's later frames (no frame-0 label)")
+        rows[name] = scorer.theta(detector, cache, premise_theta(detector, cache, a, steps,
+                                                                 seed))
     if finetuned is not None:
         rows["θ fine-tuned on the training tasks' frame 0, no adaptation"] = scorer.theta(
             detector, cache, lambda f: (finetuned, False))

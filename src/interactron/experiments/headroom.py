@@ -10,6 +10,10 @@ bootstrap 95 % interval of the AP50 gain over the frozen detector (in points):
 (a) oracle: θ stepped along the *true* frame-0 gradient ∇θ L_det(θ, f₀) — the labels of the
     task being evaluated, a ceiling rather than a method — for several α and 1 or 3 steps,
     for both choices of θ (``adapt.theta``); also the gradient of the class term alone.
+(P) premise: θ stepped along the true gradient of the detection loss of a random trajectory's
+    *later* frames only, with their own labels (frame 0's are never read): the paper's
+    premise that training on the other frames of a place helps frame 0, with the supervision
+    made perfect — what a learned loss stands in for; 1 and 3 steps over a grid of α.
 (b) finetune: θ trained on the training tasks with the detection loss and no adaptation, on
     frame 0 only or on any stored state (how much of a method's gain is in-domain data).
 (c) policy: each trained run (``--run``) on its own policy's trajectories, on the best and
@@ -33,7 +37,12 @@ from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
-from interactron.experiments.ceilings import finetune_theta, oracle_theta
+from interactron.experiments.ceilings import (
+    PREMISE_ALPHAS,
+    finetune_theta,
+    oracle_theta,
+    premise_theta,
+)
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import Result, gain_rows, new_result, row, write_result
 from interactron.experiments.scoring import Scorer, task_results
@@ -87,6 +96,16 @@ def oracle(method: Method, cache: FeatureCache, table: Table, group: str) -> Non
                       table.scorer.theta(method, cache, stepped)["results"],
                       time.perf_counter() - t0)
     crit.w_bbox, crit.w_giou = weights
+
+
+def premise(method: Method, cache: FeatureCache, table: Table, group: str, seed: int) -> None:
+    """(P) θ stepped along the true gradient of a random trajectory's later frames."""
+    for steps, alpha in itertools.product((1, 3), PREMISE_ALPHAS):
+        t0 = time.perf_counter()
+        table.add(group, f"premise, later frames, {steps} step(s) of alpha {alpha:g}",
+                  table.scorer.theta(method, cache, premise_theta(method, cache, alpha, steps,
+                                                                  seed))["results"],
+                  time.perf_counter() - t0)
 
 
 def finetune(method: Method, train_cache: FeatureCache, cache: FeatureCache, table: Table,
@@ -146,7 +165,8 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
 def main() -> None:
     ap = parser("headroom", __doc__, "config", "store", "detector", "run", "resamples", "out",
                 "threads")
-    ap.add_argument("--parts", default="oracle,finetune", help="oracle, finetune, policy")
+    ap.add_argument("--parts", default="oracle,finetune",
+                    help="oracle, premise, finetune, policy")
     ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
     ap.add_argument("--trajectories", type=int, default=256,
                     help="policy: trajectories a task to choose the best of (random subset)")
@@ -158,7 +178,7 @@ def main() -> None:
                         load_config(args.config).to_dict())
     table: Table | None = None
     for theta in ("decoder_and_class_head", "decoder_and_heads"):
-        if not parts & {"oracle", "finetune"}:
+        if not parts & {"oracle", "premise", "finetune"}:
             break
         cfg = load_config(args.config, [f"train.detector={args.detector}",
                                         f"adapt.theta={theta}"])
@@ -177,6 +197,8 @@ def main() -> None:
                   f"{base['AP50'][0]:.3f} AP {base['AP'][0]:.3f} AP75 {base['AP75'][0]:.3f}")
         if "oracle" in parts:
             oracle(method, cache, table, f"(a) {theta}")
+        if "premise" in parts:
+            premise(method, cache, table, f"(P) {theta}", cfg.seed)
         if "finetune" in parts and theta == "decoder_and_class_head":
             t = cfg.train
             finetune(method, train_cache, cache, table, "(b) fine-tuning", args.epochs,

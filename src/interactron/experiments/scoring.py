@@ -79,6 +79,7 @@ class Scorer:
         for start in range(0, cache.num_tasks, batch):
             tasks = list(range(start, min(cache.num_tasks, start + batch)))
             frames = cache.gather(tasks, [[0]] * len(tasks))
+            frames.tasks = tasks  # a θ may depend on the task (its other states, its walk)
             for name, (params, per_task) in thetas_of(frames).items():
                 with torch.no_grad():
                     out = frame(method.decode(params, first_frame(frames), per_task=per_task),
