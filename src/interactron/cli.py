@@ -106,6 +106,11 @@ def collect(
     shard: Annotated[str | None, typer.Option(
         help="I/N: render only the units with index % N == I into --out; merge the N shard "
              "directories with `interactron merge-stores`.")] = None,
+    test_only: Annotated[bool, typer.Option(
+        "--test-only", help="Only the test tasks (no pretraining frames, no training tasks): "
+                            "all `evaluate` and `report` need to score a checkpoint, e.g. a "
+                            "shipped one (about 3 min for the CPU preset); default --out: "
+                            "the config's store + '-test', e.g. data/cpu-test.")] = False,
     overrides: CollectSet = None,
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
@@ -119,13 +124,18 @@ def collect(
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
 
+    if test_only:
+        taken = [o for o in overrides or [] if o.split("=")[0].strip() in TEST_ONLY]
+        if taken:
+            _fail(f"--test-only sets {' and '.join(TEST_ONLY)} to 0; drop --set {taken[0]}")
+        overrides = [*(overrides or []), *(f"{key}=0" for key in TEST_ONLY)]
     cfg = _load(config, overrides)
-    root = out or Path(cfg.store)
+    root = out or Path(f"{cfg.store}-test" if test_only else cfg.store)
     with _errors(root):
         part = parse_shard(shard) if shard is not None else None
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
-        manifest = run_collect(cfg, out, workers, shard=part)
+        manifest = run_collect(cfg, root, workers, shard=part)
     if part is not None:
         typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
                    "all shards with `interactron merge-stores OUT SHARD_DIR...`")
@@ -135,6 +145,9 @@ def collect(
                f"{c['train_tasks']} train / {c['test_tasks']} test tasks "
                f"({c['train_frames'] + c['test_frames']} tree frames), "
                f"{manifest['bytes'] / 1e6:.1f} MB")
+
+
+TEST_ONLY = ("collect.n_pretrain_frames", "collect.n_train_tasks")  # what --test-only zeroes
 
 
 @app.command("merge-stores")
@@ -446,7 +459,9 @@ def evaluate(
                                               against_method=against_method)
         if not is_finished(checkpoint):
             name += ", unfinished run"
-    _print_metrics(f"{name} ({split}, frame 0)", metrics)
+        # tasks of other scenes are no test split of the checkpoint's: the title says whose
+        where = f"{split} split of {store}, other scenes" if other_scenes else split
+    _print_metrics(f"{name} ({where}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
     if against is not None:
         from interactron.stats import interval_text

@@ -29,6 +29,7 @@ from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store, StoreError
 from interactron.methods import Method, load_method
 from interactron.methods.interactron import Interactron
+from interactron.sim import scene_ids
 
 COCO_REFERENCE_SIZE = 640
 METRICS = ("AP", "AP50", "AP75", "APs", "APm", "APl")
@@ -160,6 +161,12 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
                          "matching store")
     if other_scenes:
         st.check_compatible(model.cfg.to_dict(), "the checkpoint's")
+        own = sorted(set(st.test_scenes()) & set(scene_ids(model.cfg.sim, "test")))
+        if own:
+            raise StoreError(f"--other-scenes: store {st.root} holds tasks in the checkpoint's "
+                             f"own test scenes ({own[0]}..{own[-1]}); drop --other-scenes to "
+                             "score its test split, or pass a store of other scenes (e.g. "
+                             "`interactron collect -c configs/cpu_val.yaml`)")
     else:
         st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
     cache = build_cache(model.detector, detector_of(checkpoint), st, split,

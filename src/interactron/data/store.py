@@ -35,9 +35,10 @@ import numpy as np
 from PIL import Image
 
 from interactron import __version__, atomic
-from interactron.config import first_difference
+from interactron.config import SimConfig, build, first_difference
 from interactron.data.tree import follow
 from interactron.integrity import DamagedFile, read_json, sealed_json, sha256
+from interactron.sim import scene_ids
 from interactron.sim.base import Observation
 
 FORMAT_VERSION = 1
@@ -288,7 +289,12 @@ class Store:
         if diff:
             raise StoreError(f"store {self.root} holds other test tasks than {whose} config: "
                              f"{diff}; use a store collected with that config (only sim.domain "
-                             "may differ; `evaluate --other-scenes` takes a store of other scenes)")
+                             "may differ): `interactron collect --test-only -c CONFIG` collects "
+                             "its test tasks alone")
+
+    def test_scenes(self) -> list[int]:
+        """The scenes of this store's test split, in the world it was collected in."""
+        return scene_ids(build(SimConfig, self.manifest["identity"]["sim"]), "test")
 
     def check_compatible(self, cfg_dict: dict[str, Any], whose: str,
                          other_world: bool = False) -> None:

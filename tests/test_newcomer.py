@@ -1,0 +1,104 @@
+"""What a newcomer meets first: the quick evaluation store, the README's examples, the agent's
+picture, and commands that say what they did."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from interactron.cli import app
+
+from .conftest import SMOKE
+
+runner = CliRunner()
+
+
+def _one_line(result) -> str:
+    """The one error line of a refused command (exit 2, no traceback)."""
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.output
+    return lines[0]
+
+
+def _flat(text: str) -> str:
+    """``text`` with rich's wrapping and table borders folded into single spaces."""
+    return " ".join(text.replace("│", " ").split())
+
+
+@pytest.fixture(scope="module")
+def test_only_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke preset's test tasks alone, as `collect --test-only` writes them by default."""
+    import os
+
+    cwd = tmp_path_factory.mktemp("fresh")
+    here = Path.cwd()
+    os.chdir(cwd)
+    try:
+        result = runner.invoke(app, ["collect", "-c", str(SMOKE), "--test-only",
+                                     "--workers", "0"])
+    finally:
+        os.chdir(here)
+    assert result.exit_code == 0, result.output
+    assert "store data/smoke-test: 0 pretraining frames, 0 train / 2 test tasks" in result.output
+    return cwd / "data" / "smoke-test"
+
+
+def test_test_only_store_evaluates_a_checkpoint(test_only_store: Path, smoke_detector: Path,
+                                                smoke_store: Path) -> None:
+    manifest = json.loads((test_only_store / "manifest.json").read_text())
+    assert not list(test_only_store.glob("pretrain/*")) and not list(
+        test_only_store.glob("train/*"))
+    assert manifest["counts"]["test_tasks"] == 2
+    metrics = {}
+    for store in (test_only_store, smoke_store):  # the same tasks: the same numbers
+        out = test_only_store.parent / f"{store.name}.json"
+        result = runner.invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
+                                     str(store), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        assert "single-frame (test, frame 0)" in _flat(result.output)
+        metrics[store] = {k: v for k, v in json.loads(out.read_text()).items()
+                          if k.startswith("AP")}
+    assert metrics[test_only_store] == metrics[smoke_store]
+
+
+def test_test_only_keeps_its_counts(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["collect", "-c", str(SMOKE), "--test-only", "--out",
+                                 str(tmp_path / "s"), "--set", "collect.n_train_tasks=5"])
+    assert "--test-only sets collect.n_pretrain_frames and collect.n_train_tasks to 0" in (
+        _one_line(result))
+    assert not (tmp_path / "s").exists()
+
+
+def test_fewer_test_tasks_suggest_test_only_not_other_scenes(
+        smoke_detector: Path, tmp_path: Path) -> None:
+    small = tmp_path / "one"
+    result = runner.invoke(app, ["collect", "-c", str(SMOKE), "--test-only", "--out",
+                                 str(small), "--workers", "0", "--set",
+                                 "collect.n_test_tasks=1"])
+    assert result.exit_code == 0, result.output
+    line = _one_line(runner.invoke(app, ["evaluate", "--checkpoint", str(smoke_detector),
+                                         "--store", str(small)]))
+    assert "collect --test-only" in line and "--other-scenes" not in line, line
+    # the same scenes are no other scenes: refused, not titled as the test split
+    line = _one_line(runner.invoke(app, ["evaluate", "--checkpoint", str(smoke_detector),
+                                         "--store", str(small), "--other-scenes"]))
+    assert "own test scenes (3..4)" in line and "drop --other-scenes" in line, line
+
+
+def test_other_scenes_title_names_the_store(smoke_detector: Path, tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # a short store path: the title is not folded mid-word
+    other = Path("val")
+    result = runner.invoke(app, ["collect", "-c", str(SMOKE), "--test-only", "--out",
+                                 str(other), "--workers", "0", "--set", "sim.n_train_scenes=5"])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
+                                 str(other), "--other-scenes"])
+    assert result.exit_code == 0, result.output
+    title = _flat(result.output)
+    assert f"single-frame (test split of {other}, other scenes, frame 0)" in title, title
+
