@@ -102,3 +102,19 @@ def test_other_scenes_title_names_the_store(smoke_detector: Path, tmp_path: Path
     title = _flat(result.output)
     assert f"single-frame (test split of {other}, other scenes, frame 0)" in title, title
 
+
+def test_report_scores_exported_runs(finished_run: Path, smoke_detector: Path,
+                                     smoke_store: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "shipped"  # laid out as checkpoints/cpu: METHOD/ holds the copy itself
+    for source, name in ((smoke_detector, "detector"), (finished_run, "multi-frame")):
+        result = runner.invoke(app, ["export", "--checkpoint", str(source), "--out",
+                                     str(runs / name)])
+        assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--store", str(smoke_store),
+                                 "--out", str(tmp_path / "report")])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "report" / "results.json").read_text())["summary"]
+    assert set(summary) == {"single-frame", "multi-frame"}
+    stored = json.loads((finished_run / "test_metrics.json").read_text())
+    assert summary["multi-frame"]["AP50"] == pytest.approx(stored["AP50"], abs=1e-3)
+

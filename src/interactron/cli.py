@@ -567,15 +567,23 @@ def report(
                    ] = Path("runs/cpu/report"),
     detector: Annotated[Path | None, typer.Option(
         help="Pretrained detector for the single-frame row (default: RUNS/detector).")] = None,
+    store: Annotated[Path | None, typer.Option(
+        help="Store to score the rows evaluated on the spot on (the detector, no train at "
+             "test, exported runs such as checkpoints/cpu), e.g. data/cpu-test from "
+             "`collect --test-only` (default: each checkpoint config's store).")] = None,
 ) -> None:
-    """The results table (mean ± std over seeds, next to the paper) and learning curves."""
+    """The results table (mean ± std over seeds, next to the paper) and learning curves.
+
+    Reads RUNS/METHOD/seed*/ as `train` leaves them, or RUNS/METHOD/ where it is an exported
+    copy, e.g. `interactron report --runs checkpoints/cpu --store data/cpu-test`.
+    """
     import torch
 
     from interactron.report import write_report
 
     torch.set_num_threads(1)
     with _errors(out):
-        path = write_report(runs, out, detector or runs / "detector")
+        path = write_report(runs, out, detector or runs / "detector", store)
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
 

@@ -2,8 +2,9 @@
 learning curves, as markdown, JSON and PNG.
 
 Reads ``{runs}/{method}/seed*/`` (``test_metrics.json`` is the final, weight-averaged model;
-``log.jsonl`` the curve) and evaluates the pretrained detector and the "no train at test"
-ablation on the spot from the feature cache (seconds).
+``log.jsonl`` the curve), or ``{runs}/{method}/`` where it is an exported copy such as a
+shipped checkpoint, and evaluates the pretrained detector, the "no train at test" ablation and
+the exported copies on the spot from the feature cache (seconds).
 """
 
 from __future__ import annotations
@@ -44,14 +45,26 @@ class ReportError(RuntimeError):
     """Nothing to report (no finished runs where the report looks)."""
 
 
+def exported(run: Path) -> bool:
+    """Whether ``run`` is an exported copy (`interactron export`, the shipped checkpoints):
+    final weights without a training state or stored test metrics."""
+    return ((run / "model.safetensors").is_file() and (run / "meta.json").is_file()
+            and not (run / "state.pt").is_file())
+
+
 def seed_runs(runs: Path, method: str) -> list[Path]:
-    """The finished runs (with ``test_metrics.json``) of ``method`` under ``runs``."""
+    """The finished runs of ``method`` under ``runs``: ``seed*/`` with ``test_metrics.json``,
+    or ``{method}/`` itself where it is an exported copy (e.g. ``checkpoints/cpu``)."""
+    if exported(runs / method):
+        return [runs / method]
     return sorted(p for p in (runs / method).glob("seed*") if (p / "test_metrics.json").is_file())
 
 
-def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dict[str, Any]]]:
-    """Per method, the test metrics of each seed (evaluating what is not stored); a
-    :class:`ReportError` where ``runs`` holds no finished run."""
+def collect_rows(runs: Path, detector: Path | None = None, store: Path | None = None
+                 ) -> dict[str, list[dict[str, Any]]]:
+    """Per method, the test metrics of each seed (evaluating what is not stored, on ``store``
+    or else each checkpoint config's); a :class:`ReportError` where ``runs`` holds no
+    finished run."""
     from interactron.metrics import evaluate_checkpoint
 
     if not runs.is_dir():
@@ -59,17 +72,20 @@ def collect_rows(runs: Path, detector: Path | None = None) -> dict[str, list[dic
                           "(e.g. runs/cpu), or train one first with `interactron train`")
     if not any(seed_runs(runs, m) for m in TRAINABLE):
         raise ReportError(f"no finished run in {runs} (looked for {{{','.join(TRAINABLE)}}}"
-                          "/seed*/test_metrics.json); train one with `interactron train` or "
-                          "pass the --runs that holds them")
+                          "/seed*/test_metrics.json or an exported {method}/); train one with "
+                          "`interactron train` or pass the --runs that holds them")
     rows: dict[str, list[dict[str, Any]]] = {}
     for method in TRAINABLE:
         for run in seed_runs(runs, method):
-            rows.setdefault(method, []).append(read_json(run / "test_metrics.json", METRICS_FIX))
+            stored = run / "test_metrics.json"
+            rows.setdefault(method, []).append(
+                read_json(stored, METRICS_FIX) if stored.is_file()
+                else evaluate_checkpoint(run, store))
             if method == "interactron":  # the ablation: policy rollout, no inner step
                 rows.setdefault("interactron (no train at test)", []).append(
-                    evaluate_checkpoint(run, adapt={"at_test": False}))
+                    evaluate_checkpoint(run, store, adapt={"at_test": False}))
     if detector is not None and (detector / "model.safetensors").is_file():
-        rows["single-frame"] = [evaluate_checkpoint(detector)]
+        rows["single-frame"] = [evaluate_checkpoint(detector, store)]
     return rows
 
 
@@ -149,12 +165,14 @@ def plot_curves(runs: Path, png: Path) -> Path:
     return png
 
 
-def write_report(runs: str | Path, out: str | Path, detector: str | Path | None = None
-                 ) -> Path:
-    """results.json, results.md and curves.png under ``out``."""
+def write_report(runs: str | Path, out: str | Path, detector: str | Path | None = None,
+                 store: str | Path | None = None) -> Path:
+    """results.json, results.md and curves.png under ``out`` (``store``: where to score what
+    has no stored metrics; default: each checkpoint config's store)."""
     runs, out = Path(runs), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarise(collect_rows(runs, Path(detector) if detector else None))
+    summary = summarise(collect_rows(runs, Path(detector) if detector else None,
+                                     Path(store) if store else None))
     (out / "results.json").write_text(json.dumps({"summary": summary, "paper": PAPER},
                                                  indent=1))
     plot_curves(runs, out / "curves.png")
@@ -164,7 +182,8 @@ def write_report(runs: str | Path, out: str | Path, detector: str | Path | None 
 
     import torch
 
-    made = (f"`interactron report --runs {runs} --out {out}`, "
+    scored = f" --store {store}" if store else ""
+    made = (f"`interactron report --runs {runs}{scored} --out {out}`, "
             f"{datetime.date.today().isoformat()}, {platform.machine()} with "
             f"{os.cpu_count()} CPUs, torch {torch.__version__}")
     (out / "results.md").write_text("# Results on the test tasks (frame 0)\n\n"
