@@ -118,3 +118,27 @@ def test_report_scores_exported_runs(finished_run: Path, smoke_detector: Path,
     stored = json.loads((finished_run / "test_metrics.json").read_text())
     assert summary["multi-frame"]["AP50"] == pytest.approx(stored["AP50"], abs=1e-3)
 
+
+def test_thor_without_its_unity_build_leaves_nothing(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+    import types
+
+    class Controller:  # ai2thor installed, its Unity build neither here nor downloadable
+        def __init__(self, **_: object) -> None:
+            raise ValueError("Invalid commit_id: 5e4348 - no build exists for arch=Linux "
+                             "platforms=Linux64")
+
+    package, controller = types.ModuleType("ai2thor"), types.ModuleType("ai2thor.controller")
+    controller.Controller = Controller  # type: ignore[attr-defined]
+    package.controller = controller  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "ai2thor", package)
+    monkeypatch.setitem(sys.modules, "ai2thor.controller", controller)
+    root = Path(__file__).resolve().parents[1]
+    for workers in ("0", "2"):
+        out = tmp_path / f"thor{workers}"
+        line = _one_line(runner.invoke(app, ["collect", "-c", str(root / "configs/thor.yaml"),
+                                             "--out", str(out), "--workers", workers]))
+        assert "AI2-THOR is installed but its Unity simulator is not" in line, line
+        assert "commit_id" not in line
+        assert not out.exists()

@@ -264,14 +264,27 @@ def fake_thor(monkeypatch: pytest.MonkeyPatch) -> type[_FakeController]:
     return _FakeController
 
 
-def test_missing_build_says_how_to_get_it(fake_thor: type[_FakeController]) -> None:
-    fake_thor.fail = Exception("No build exists for arch=Linux platforms=Linux64\nmore text")
+@pytest.mark.parametrize("text", [
+    "No build exists for arch=Linux platforms=Linux64\nmore text",
+    "Invalid commit_id: 5e43486351ac6339c399c199e601c9dd18daecc3 - no build exists for "
+    "arch=Linux platforms=CloudRendering"])
+def test_missing_build_says_plainly_what_is_missing(fake_thor: type[_FakeController],
+                                                    text: str) -> None:
+    fake_thor.fail = ValueError(text)
     with pytest.raises(RuntimeError) as exc:
         ThorSimulator(SimConfig(backend="thor"))
     message = _one_line(exc)
-    assert "No build exists for arch=Linux platforms=Linux64" in message
+    assert "installed but its Unity simulator is not" in message
+    assert "commit_id" not in message and "arch=" not in message  # ai2thor's words, not ours
     assert "Controller(download_only=True)" in message and "~/.ai2thor" in message
     assert "sim.thor_executable" in message and "local_executable_path" in message
+
+
+def test_other_start_failures_are_quoted(fake_thor: type[_FakeController]) -> None:
+    fake_thor.fail = RuntimeError("display :0 not found\nmore text")
+    with pytest.raises(RuntimeError) as exc:
+        ThorSimulator(SimConfig(backend="thor"))
+    assert "could not start (RuntimeError: display :0 not found)" in _one_line(exc)
 
 
 def test_simulator_against_fake(fake_thor: type[_FakeController], tmp_path: Any) -> None:

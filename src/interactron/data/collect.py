@@ -306,6 +306,10 @@ def collect(cfg: Config, root: str | Path | None = None, workers: int | None = N
     root = Path(root or cfg.store)
     if shard is not None and not 0 <= shard[0] < shard[1]:
         raise StoreError(f"shard {shard[0]}/{shard[1]} does not exist; use I/N with 0 <= I < N")
+    if not (root / ("manifest.json" if shard is None else SHARD_RECORD)).is_file():
+        # one there is work for: a backend that cannot start (AI2-THOR without its Unity
+        # build) says so before anything is written, leaving no store behind
+        make_simulator(cfg.sim).close()
     with exclusive(root, "store"):
         return _collect(cfg, root, workers, progress, shard)
 
@@ -343,8 +347,8 @@ def _collect(cfg: Config, root: Path, workers: int | None, progress: bool,
     if kept != logged or not (root / UNIT_LOG).is_file():
         write_unit_log(root, identity, kept)
     workers = cfg.collect.workers if workers is None else workers
-    if todo and workers > 0:  # a backend that cannot start fails here, in one line, instead
-        make_simulator(cfg.sim).close()  # of in pool workers that the pool would respawn
+    if todo and workers > 0 and previous is not None:  # a repair: the backend that cannot
+        make_simulator(cfg.sim).close()  # start fails here, not in workers the pool respawns
     t0 = time.perf_counter()
     bar = tqdm(total=len(units), initial=len(units) - len(todo), unit="file", disable=not progress,
                desc=f"collect {root.name}", dynamic_ncols=True)

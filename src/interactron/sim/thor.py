@@ -162,6 +162,13 @@ def _first_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
+def _no_build(exc: Exception) -> bool:
+    """Whether ai2thor failed because no Unity build was found or could be downloaded (it
+    says "Invalid commit_id ... no build exists for arch=..." or "No build exists ...")."""
+    text = str(exc).lower()
+    return "no build exists" in text or "invalid commit_id" in text
+
+
 class ThorSimulator:
     """The :class:`~interactron.sim.base.Simulator` backed by AI2-THOR (iTHOR, default agent).
 
@@ -195,11 +202,17 @@ class ThorSimulator:
                 raise SimulatorUnavailable(
                     f"AI2-THOR could not start sim.thor_executable {str(exe)!r} "
                     f"({_first_line(exc)})") from exc
+            get = ("run `ai2thor.controller.Controller(download_only=True)` on a connected "
+                   "machine and copy ~/.ai2thor to this one, or set sim.thor_executable to a "
+                   "Unity executable (passed as local_executable_path)")
+            if _no_build(exc):
+                raise SimulatorUnavailable(
+                    "AI2-THOR is installed but its Unity simulator is not: ai2thor downloads "
+                    "a build for this platform into ~/.ai2thor when it first starts, and none "
+                    f"could be had here; {get}") from exc
             raise SimulatorUnavailable(
-                f"AI2-THOR could not start ({_first_line(exc)}); if its Unity build is missing "
-                "and cannot be downloaded here, run `ai2thor.controller.Controller("
-                "download_only=True)` on a connected machine and copy ~/.ai2thor to this one, "
-                "or set sim.thor_executable (passed as local_executable_path)") from exc
+                f"AI2-THOR could not start ({_first_line(exc)}); if its Unity build is "
+                f"missing, {get}") from exc
         self._event: Any = self._controller.last_event
         self._scene_id: int | None = None
         self._reachable: dict[int, list[tuple[float, float]]] = {}
