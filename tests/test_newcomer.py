@@ -142,3 +142,14 @@ def test_thor_without_its_unity_build_leaves_nothing(tmp_path: Path,
         assert "AI2-THOR is installed but its Unity simulator is not" in line, line
         assert "commit_id" not in line
         assert not out.exists()
+
+
+def test_every_dependency_is_pinned() -> None:
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    deps = [*project["dependencies"],
+            *(d for extra in project["optional-dependencies"].values() for d in extra)]
+    assert "ai2thor==5.0.0" in deps
+    assert [d for d in deps if "==" not in d] == []
