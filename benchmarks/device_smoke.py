@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import resource
+import sys
 import time
+from typing import NoReturn
 
 import numpy as np
 import torch
@@ -107,16 +109,36 @@ def run(preset: str, device: torch.device, tasks: int, steps: int) -> dict[str, 
             "tokens_per_frame": frames.memory.shape[2]}
 
 
+def fail(message: str) -> NoReturn:
+    """End with one line on stderr (exit code 2), as the interactron commands do."""
+    print(f"device_smoke.py: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--presets", default="cpu,paper")
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
+                    help="cuda (the current GPU) or cpu (default: cuda where torch sees one)")
+    ap.add_argument("--presets", default="cpu,paper",
+                    help=f"comma list of {', '.join(PRESETS)} (default: both)")
     ap.add_argument("--tasks", type=int, default=8, help="tasks a meta-step")
     ap.add_argument("--steps", type=int, default=3, help="timed meta-steps (after 1 warm-up)")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads on the CPU")
     args = ap.parse_args()
+    unknown = sorted(set(args.presets.split(",")) - set(PRESETS))
+    if unknown:
+        fail(f"--presets {args.presets}: no preset {unknown[0]}; choose from "
+                 f"{', '.join(PRESETS)}")
+    try:
+        device = torch.device(args.device)
+    except RuntimeError:
+        fail(f"--device {args.device}: choose cuda or cpu")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        build = "a CPU build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}"
+        fail(f"--device cuda, but torch {torch.__version__} ({build}) sees no GPU; run it "
+                 "where one is, with a CUDA build of torch, or pass --device cpu")
     torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
     print(f"device: {name}; {args.tasks} tasks a step, torch {torch.__version__}")
     print(f"{'preset':>7} {'tokens':>6} {'θ M':>6} {'φ M':>6} {'tasks/s':>8} {'s/task':>7} "

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from interactron.cli import app
 
-from .conftest import SMOKE
+from .conftest import ROOT, SMOKE
 
 runner = CliRunner()
 
@@ -134,10 +134,9 @@ def test_thor_without_its_unity_build_leaves_nothing(tmp_path: Path,
     package.controller = controller  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "ai2thor", package)
     monkeypatch.setitem(sys.modules, "ai2thor.controller", controller)
-    root = Path(__file__).resolve().parents[1]
     for workers in ("0", "2"):
         out = tmp_path / f"thor{workers}"
-        line = _one_line(runner.invoke(app, ["collect", "-c", str(root / "configs/thor.yaml"),
+        line = _one_line(runner.invoke(app, ["collect", "-c", str(ROOT / "configs/thor.yaml"),
                                              "--out", str(out), "--workers", workers]))
         assert "AI2-THOR is installed but its Unity simulator is not" in line, line
         assert "commit_id" not in line
@@ -147,9 +146,35 @@ def test_thor_without_its_unity_build_leaves_nothing(tmp_path: Path,
 def test_every_dependency_is_pinned() -> None:
     import tomllib
 
-    root = Path(__file__).resolve().parents[1]
-    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     deps = [*project["dependencies"],
             *(d for extra in project["optional-dependencies"].values() for d in extra)]
     assert "ai2thor==5.0.0" in deps
     assert [d for d in deps if "==" not in d] == []
+
+
+def _bench(*args: str):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / "device_smoke.py"), *args],
+                          capture_output=True, text=True, env=env, timeout=120)
+
+
+def test_device_smoke_help_is_whole() -> None:
+    res = _bench("--help")
+    assert res.returncode == 0, res.stderr
+    text = " ".join(res.stdout.split())
+    assert "latency at the paper preset next to the CPU preset, and whether bfloat16 autocast " \
+           "is safe for the step." in text
+    assert "--device cuda # on a GPU machine" in text
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="a GPU is visible")
+def test_device_smoke_without_a_gpu_says_so_in_one_line() -> None:
+    res = _bench("--device", "cuda")
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert "--device cuda, but torch" in lines[0] and "--device cpu" in lines[0]
