@@ -178,3 +178,38 @@ def test_device_smoke_without_a_gpu_says_so_in_one_line() -> None:
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert "--device cuda, but torch" in lines[0] and "--device cpu" in lines[0]
+
+
+def test_show_trajectory_has_its_own_picture_and_marks_blocked_moves(
+        smoke_store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from interactron.data.store import Store
+
+    st = Store(smoke_store)
+    # a walk ending in a blocked move: the first one a stored tree holds, breadth first
+    split, index, walk = next(
+        (split, i, [*_path_to(task, s), a]) for split in ("test", "train")
+        for i in range(st.num_tasks(split)) for task in [st.task(split, i)]
+        for s in range(task.num_states) for a in range(4)
+        if task.transitions[s, a] >= 0 and not task.success[s, a])
+    monkeypatch.chdir(tmp_path)
+    where = ["--split", split, "--index", str(index)]
+    plain = runner.invoke(app, ["show", str(smoke_store), *where])
+    along = runner.invoke(app, ["show", str(smoke_store), *where, "--trajectory",
+                                ",".join(map(str, walk))])
+    assert plain.exit_code == 0 and along.exit_code == 0, plain.output + along.output
+    stem = f"runs/show/smoke_{split}_{index}"
+    name = f"{stem}_t{'-'.join(map(str, walk))}.png"
+    assert f"wrote {name}" in along.output and (tmp_path / name).is_file()
+    assert (tmp_path / f"{stem}.png").is_file()  # not written over
+    assert along.output.splitlines()[0].endswith("(blocked)"), along.output
+
+
+def _path_to(task, state: int) -> list[int]:
+    """The actions from the start to ``state`` in ``task``'s tree (breadth first)."""
+    paths = {0: []}
+    for s in range(task.num_states):
+        for a in range(4):
+            nxt = int(task.transitions[s, a])
+            if s in paths and nxt >= 0 and nxt not in paths:
+                paths[nxt] = [*paths[s], a]
+    return paths[state]

@@ -184,16 +184,22 @@ def show(
                                             min=1)] = 20,
     columns: Annotated[int, typer.Option(help="Frames per row.", min=1)] = 5,
     out: Annotated[Path | None, typer.Option(
-        help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png).")] = None,
+        help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png, with --trajectory "
+             "runs/show/STORE_SPLIT_INDEX_t0-2-2-1.png).")] = None,
 ) -> None:
-    """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
+    """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet.
+
+    Along a --trajectory, a move that left the agent in place (into a wall or furniture) is
+    marked '(blocked)'.
+    """
     from interactron.data.store import Store
     from interactron.sim.base import ACTION_NAMES
     from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
-    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
+    walk = f"_t{'-'.join(trajectory.replace(' ', '').split(','))}" if trajectory else ""
+    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}{walk}.png"
     with _errors(path):  # a damaged unit file says so in one line
         st = Store(store)
         tiles = []
@@ -216,10 +222,15 @@ def show(
             if trajectory:
                 try:
                     actions = [int(a) for a in trajectory.split(",")]
+                    if any(a not in range(len(ACTION_NAMES)) for a in actions):
+                        raise ValueError("actions are 0 to 3 (0 MoveAhead, 1 MoveBack, "
+                                         "2 RotateLeft, 3 RotateRight)")
                     states = task.follow(actions)
                 except ValueError as exc:
                     _fail(f"--trajectory {trajectory}: {exc}")
-                names = ["start", *(ACTION_NAMES[a] for a in actions)]
+                names = ["start", *(ACTION_NAMES[a] + ("" if task.success[s, a] else
+                                                        " (blocked)")
+                                    for s, a in zip(states, actions, strict=False))]
             else:
                 states = list(range(min(task.num_states, max_frames)))
                 names = [f"d{task.depth[s]}" for s in states]
@@ -231,6 +242,8 @@ def show(
             title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
                      f"{task.num_states} states)")
         save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+    if split != "pretrain" and trajectory:
+        typer.echo(f"trajectory: {', '.join(names[1:])}")
     typer.echo(f"wrote {path}")
 
 
