@@ -213,3 +213,29 @@ def _path_to(task, state: int) -> list[int]:
             if s in paths and nxt >= 0 and nxt not in paths:
                 paths[nxt] = [*paths[s], a]
     return paths[state]
+
+
+def test_rerun_of_a_finished_run_says_so(smoke_store: Path, smoke_detector: Path,
+                                         finished_run: Path) -> None:
+    from .conftest import train_overrides
+
+    result = runner.invoke(app, ["pretrain", "-c", str(SMOKE), "--store", str(smoke_store),
+                                 "--out", str(smoke_detector)])
+    assert result.exit_code == 0, result.output
+    assert f"{smoke_detector} already finished: nothing trained" in _flat(result.output)
+    sets = [x for o in train_overrides(smoke_store, smoke_detector, finished_run.parents[1])
+            for x in ("--set", o)]
+    result = runner.invoke(app, ["train", "-c", str(SMOKE), "--method", "multi-frame",
+                                 "--out", str(finished_run), *sets])
+    assert result.exit_code == 0, result.output
+    assert f"{finished_run} already finished: nothing trained" in _flat(result.output)
+
+
+def test_evaluate_help_names_every_method() -> None:
+    from interactron.methods import METHODS, TEST_TIME
+
+    result = runner.invoke(app, ["evaluate", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    text = _flat(result.output)
+    method = text[text.index("--method "):text.index("--no-adapt")]  # that option's help
+    assert [m for m in [*METHODS, *TEST_TIME] if m not in method] == []

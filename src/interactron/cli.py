@@ -268,13 +268,27 @@ def pretrain(
     from interactron.pretrain import pretrain as run_pretrain
 
     cfg = _load(config, overrides)
-    with _errors(out or Path(cfg.pretrain.out)):
+    run = out or Path(cfg.pretrain.out)
+    done = _finished_before(run)
+    with _errors(run):
         metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
     if "stopped_at_step" in metrics:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
                    "to continue")
     elif metrics:
+        if done:
+            typer.echo(f"{run} already finished: nothing trained; its final evaluation:")
         _print_metrics("single-frame (test, frame 0)", metrics)
+
+
+def _finished_before(run: Path) -> bool:
+    """Whether ``run`` already holds a finished run, whose rerun only reports it."""
+    from interactron.checkpoint import CheckpointError, is_finished
+
+    try:
+        return (run / "test_metrics.json").is_file() and is_finished(run)
+    except (CheckpointError, OSError):  # damaged or unreadable: the command says so
+        return False
 
 
 def _print_metrics(title: str, metrics: dict) -> None:
@@ -390,11 +404,15 @@ def train(
     if device not in ("cpu", "cuda"):
         _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
-    with _errors(out or run_dir(cfg, method)):
+    run = out or run_dir(cfg, method)
+    done = _finished_before(run)
+    with _errors(run):
         metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
     if "AP50" in metrics:
+        if done:
+            typer.echo(f"{run} already finished: nothing trained; its final evaluation:")
         _print_metrics(f"{method} (test, frame 0)", metrics)
     else:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
@@ -407,8 +425,9 @@ def evaluate(
         help="A run directory: the pretrained detector (pretrain's out) or a trained method.")],
     method: Annotated[str | None, typer.Option(
         help="single-frame, multi-frame, interactron-rand or interactron: checks that the "
-             "checkpoint holds that method; tent (on a detector) or multi-frame-pseudo-label "
-             "(on a multi-frame run): that test-time baseline around it.")] = None,
+             "checkpoint holds that method; tent or view-teacher (on a detector) or "
+             "multi-frame-pseudo-label (on a multi-frame run): that test-time baseline around "
+             "it.")] = None,
     no_adapt: Annotated[bool, typer.Option(
         "--no-adapt", help="Interactron: follow the policy but skip the test-time step "
                            "(the paper's 'no train at test' ablation).")] = False,
