@@ -239,3 +239,58 @@ def test_evaluate_help_names_every_method() -> None:
     text = _flat(result.output)
     method = text[text.index("--method "):text.index("--no-adapt")]  # that option's help
     assert [m for m in [*METHODS, *TEST_TIME] if m not in method] == []
+
+
+def _episode():
+    """A frame of three objects: the frozen detector finds 0 and 1, the adapted one finds 1
+    and 2 and makes one false detection (a box on no object)."""
+    import numpy as np
+    import torch
+
+    from interactron.agent import Episode
+    from interactron.sim import Observation
+
+    truth = np.array([[4, 4, 20, 20], [30, 4, 50, 24], [10, 40, 30, 60]], np.float32)
+    obs = Observation(np.zeros((64, 64, 3), np.uint8), truth, np.array([0, 1, 2]),
+                      np.arange(3), np.full(3, 200))
+
+    def det(rows: list[tuple[int, float, list[float]]]) -> dict:
+        return {"labels": torch.tensor([r[0] for r in rows]),
+                "scores": torch.tensor([r[1] for r in rows]),
+                "boxes": torch.tensor([r[2] for r in rows])}
+
+    frozen = det([(0, 0.9, [4, 4, 20, 21]), (1, 0.8, [30, 5, 50, 24]), (2, 0.3, [10, 40, 30, 60])])
+    adapted = det([(1, 0.9, [31, 4, 50, 24]), (2, 0.7, [10, 41, 30, 60]),
+                   (0, 0.6, [40, 40, 60, 60]), (0, 0.2, [4, 4, 20, 20])])
+    return Episode(7, [obs.rgb], [], obs, adapted, frozen)
+
+
+def test_the_agent_tallies_what_adapting_changed() -> None:
+    from types import SimpleNamespace
+
+    from interactron.agent import change, episode_lines, episode_tiles
+
+    ep = _episode()
+    c = change(ep, 0.5)
+    assert (c.gained, c.lost, c.false_frozen, c.false_adapted) == ([2], [0], 0, 1)
+    method = SimpleNamespace(categories=["a", "b", "c"], name="m", does="adapted")
+    lines = episode_lines(ep, method, 0.5)
+    assert "  m vs frozen: gained c; lost a; false detections 0 -> 1" in lines
+    frozen, adapted, truth = episode_tiles(ep, method, 0.5)
+    assert adapted.size == frozen.size == truth.size == (128, 128)
+    assert change(ep, 0.1).lost == []  # at 0.1 the adapted detector still finds object 0
+
+
+def test_labels_stay_inside_and_apart_in_a_busy_scene() -> None:
+    from interactron.viz import LABEL_H, place_label
+
+    size, taken = (256, 256), [(0.0, 244.0, 120.0, 256.0)]  # a caption at the bottom left
+    boxes = [(200.0 + k, 100.0 + 2 * k, 250.0, 140.0) for k in range(8)]  # one on another
+    boxes += [(5.0, 240.0, 40.0, 256.0), (-3.0, -5.0, 30.0, 8.0)]  # by the caption, the top
+    for box in boxes:
+        rect = place_label(box, 80.0, size, taken)
+        assert rect[0] >= 0 and rect[2] <= size[0] and rect[1] >= 0 and rect[3] <= size[1]
+        assert rect[3] - rect[1] == LABEL_H
+        assert all(min(rect[2], t[2]) <= max(rect[0], t[0])
+                   or min(rect[3], t[3]) <= max(rect[1], t[1]) for t in taken), (box, rect)
+        taken.append(rect)

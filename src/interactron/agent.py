@@ -133,6 +133,64 @@ def run_episode(method: Method, scene: int, seed: int = 0, sim: Simulator | None
             sim.close()
 
 
+MATCH_IOU = 0.5  # a detection finds a true object of its class at this IoU (AP50's rule)
+
+
+def found(det: dict[str, Tensor], truth: Observation, threshold: float) -> dict[int, int]:
+    """Which true objects of ``truth`` the detections of ``det`` reaching ``threshold`` find:
+    detection index -> truth index, by COCO's greedy rule (best score first, each detection
+    takes the unmatched object of its class it overlaps most, at IoU >= 0.5)."""
+    from interactron.stats import box_iou
+
+    keep = torch.nonzero(det["scores"] >= threshold).flatten().tolist()
+    keep.sort(key=lambda d: -float(det["scores"][d]))
+    if not keep or not len(truth.boxes):
+        return {}
+    xywh = lambda b: np.concatenate([b[:, :2], b[:, 2:] - b[:, :2]], 1)  # noqa: E731
+    ious = box_iou(xywh(det["boxes"][keep].double().numpy()),
+                   xywh(np.asarray(truth.boxes, dtype=float)))
+    labels, cats = det["labels"][keep].tolist(), np.asarray(truth.categories).tolist()
+    matched: dict[int, int] = {}
+    for k, d in enumerate(keep):
+        free = [g for g in range(len(cats)) if cats[g] == labels[k]
+                and g not in matched.values() and ious[k, g] >= MATCH_IOU]
+        if free:
+            matched[d] = max(free, key=lambda g: ious[k, g])
+    return matched
+
+
+@dataclass(frozen=True)
+class Change:
+    """What adapting changed on frame 0 against the frozen detector, at a score threshold:
+    the true objects (truth indices) it finds that the frozen detector misses (gained) and
+    those the frozen detector finds that it misses (lost); each one's detections that find
+    no object (false)."""
+
+    gained: list[int]
+    lost: list[int]
+    false_frozen: int
+    false_adapted: int
+
+
+def change(episode: Episode, threshold: float) -> Change | None:
+    """The :class:`Change` of an episode (None without the frozen detector's detections)."""
+    if episode.frozen is None:
+        return None
+    mine = found(episode.adapted, episode.truth, threshold)
+    theirs = found(episode.frozen, episode.truth, threshold)
+    count = lambda det: int((det["scores"] >= threshold).sum())  # noqa: E731
+    return Change(sorted(set(mine.values()) - set(theirs.values())),
+                  sorted(set(theirs.values()) - set(mine.values())),
+                  count(episode.frozen) - len(theirs), count(episode.adapted) - len(mine))
+
+
+def change_text(c: Change, cats: list[str], truth: Observation) -> str:
+    """'gained shape_sorter; lost nothing; false detections 1 -> 0'."""
+    names = lambda idx: ", ".join(cats[truth.categories[g]] for g in idx) or "nothing"  # noqa: E731
+    return (f"gained {names(c.gained)}; lost {names(c.lost)}; false detections "
+            f"{c.false_frozen} -> {c.false_adapted}")
+
+
 def episode_lines(episode: Episode, method: Method, threshold: float) -> list[str]:
     """What an episode did and found, as printed lines: the moves (blocked ones marked) and
     times, the frozen detector's and the method's detections, the truth."""
@@ -143,8 +201,11 @@ def episode_lines(episode: Episode, method: Method, threshold: float) -> list[st
              + ", ".join(f"{n} {1000 * v:.0f} ms" for n, v in episode.seconds.items())]
     for title, det in (("frozen detector", episode.frozen), (method.name, episode.adapted)):
         if det is not None:
-            found = detection_labels(det, cats, threshold)[1]
-            lines.append(f"  {title}: {', '.join(found) or 'nothing'} (>= {threshold})")
+            named = detection_labels(det, cats, threshold)[1]
+            lines.append(f"  {title}: {', '.join(named) or 'nothing'} (>= {threshold})")
+    c = change(episode, threshold)
+    if c is not None:  # true objects at IoU 0.5, as AP50 counts them
+        lines.append(f"  {method.name} vs frozen: {change_text(c, cats, episode.truth)}")
     lines.append(f"  ground truth: {', '.join(sorted(cats[c] for c in episode.truth.categories))}")
     return lines
 
@@ -153,16 +214,33 @@ def episode_tiles(episode: Episode, method: Method, threshold: float) -> list[Im
     """One row of a picture like the paper's Fig. 4: frame 0 with the frozen detector's
     detections, then the method's (labelled by what it does), the truth, and the frame seen
     after each action (blocked moves marked)."""
-    from interactron.viz import draw_boxes, draw_detections, draw_truth
+    from interactron.viz import detection_labels, draw_boxes, draw_detections, draw_truth
 
-    cats, first = method.categories, episode.frames[0]
+    cats, first, truth = method.categories, episode.frames[0], episode.truth
     tiles = []
     if episode.frozen is not None:
         tiles.append(draw_detections(first, episode.frozen, cats, threshold,
                                      f"scene {episode.scene}: frozen detector"))
-    tiles.append(draw_detections(first, episode.adapted, cats, threshold,
-                                 f"{method.name}: {method.does}"))
-    truth = episode.truth
+    c = change(episode, threshold)
+    if c is None:
+        tiles.append(draw_detections(first, episode.adapted, cats, threshold,
+                                     f"{method.name}: {method.does}"))
+    else:  # what adapting gained drawn thick, what it lost dashed where the object is
+        keep, labels = detection_labels(episode.adapted, cats, threshold)
+        index = torch.nonzero(keep).flatten().tolist()
+        gained = {d for d, g in found(episode.adapted, truth, threshold).items()
+                  if g in c.gained}
+        boxes = [episode.adapted["boxes"][index].numpy(), truth.boxes[c.lost]]
+        tiles.append(draw_boxes(
+            first, np.concatenate(boxes).reshape(-1, 4),
+            [f"+{t}" if d in gained else t for d, t in zip(index, labels, strict=True)]
+            + [f"lost {cats[truth.categories[g]]}" for g in c.lost],
+            np.concatenate([episode.adapted["labels"][index].numpy(),
+                            truth.categories[c.lost]]).astype(int),
+            caption=f"{method.name}: {method.does}\nvs frozen: {len(c.gained)} gained (+), "
+                    f"{len(c.lost)} lost, false {c.false_frozen} -> {c.false_adapted}",
+            styles=["thick" if d in gained else "solid" for d in index]
+            + ["dashed"] * len(c.lost)))
     tiles.append(draw_truth(truth.rgb, truth.boxes, truth.categories, cats, "ground truth"))
     for k, (rgb, move) in enumerate(zip(episode.frames[1:], episode.moves(), strict=True)):
         tiles.append(draw_boxes(rgb, np.zeros((0, 4)), [], np.zeros(0, int),
