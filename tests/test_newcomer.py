@@ -294,3 +294,36 @@ def test_labels_stay_inside_and_apart_in_a_busy_scene() -> None:
         assert all(min(rect[2], t[2]) <= max(rect[0], t[0])
                    or min(rect[3], t[3]) <= max(rect[1], t[1]) for t in taken), (box, rect)
         taken.append(rect)
+
+
+README = ROOT / "README.md"
+
+
+def test_readme_python_snippet_runs_as_written() -> None:
+    import os
+    import re
+    import subprocess
+    import sys
+
+    snippet = re.search(r"```python\n(.*?)```", README.read_text(), re.S)[1]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "src")}
+    res = subprocess.run([sys.executable, "-c", snippet], cwd=ROOT, capture_output=True,
+                         text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert lines and all(re.fullmatch(r"\w+ 0\.\d\d \[.*\]", ln) for ln in lines), res.stdout
+
+
+def test_readme_names_every_command_and_the_quick_store() -> None:
+    import re
+
+    import typer
+
+    text = " ".join(README.read_text().split())
+    listed = re.search(r"lists the commands \(([^)]*)\)", text)[1].split(", ")
+    assert sorted(listed) == sorted(typer.main.get_command(app).commands)
+    assert "interactron collect --test-only" in text
+    assert "--checkpoint checkpoints/cpu/interactron --store data/cpu-test" in text
+    assert "interactron report --runs checkpoints/cpu --store data/cpu-test" in text
+    assert "torchrun --standalone --nproc_per_node 2 -m interactron train" in text
+    assert len(README.read_text().splitlines()) <= 205
