@@ -327,3 +327,12 @@ def test_readme_names_every_command_and_the_quick_store() -> None:
     assert "interactron report --runs checkpoints/cpu --store data/cpu-test" in text
     assert "torchrun --standalone --nproc_per_node 2 -m interactron train" in text
     assert len(README.read_text().splitlines()) <= 205
+
+
+def test_evaluate_without_a_store_points_to_test_only(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # a fresh clone: no data/cpu, the shipped config's store
+    line = _one_line(runner.invoke(app, ["evaluate", "--checkpoint",
+                                         str(ROOT / "checkpoints/cpu/detector")]))
+    assert "no store at data/cpu" in line and "--store, e.g. data/cpu-test" in line, line
+    assert "collect --test-only" in line

@@ -95,6 +95,9 @@ def _load(config: Path | None, overrides: list[str] | None):
         return load_config(config, overrides)
 
 
+TEST_ONLY = ("collect.n_pretrain_frames", "collect.n_train_tasks")  # what --test-only zeroes
+
+
 @app.command()
 def collect(
     config: ConfigOpt = None,
@@ -145,9 +148,6 @@ def collect(
                f"{c['train_tasks']} train / {c['test_tasks']} test tasks "
                f"({c['train_frames'] + c['test_frames']} tree frames), "
                f"{manifest['bytes'] / 1e6:.1f} MB")
-
-
-TEST_ONLY = ("collect.n_pretrain_frames", "collect.n_train_tasks")  # what --test-only zeroes
 
 
 @app.command("merge-stores")
@@ -230,7 +230,7 @@ def show(
                     _fail(f"--trajectory {trajectory}: {exc}")
                 names = ["start", *(ACTION_NAMES[a] + ("" if task.success[s, a] else
                                                         " (blocked)")
-                                    for s, a in zip(states, actions, strict=False))]
+                                    for s, a in zip(states[:-1], actions, strict=True))]
             else:
                 states = list(range(min(task.num_states, max_frames)))
                 names = [f"d{task.depth[s]}" for s in states]

@@ -154,6 +154,10 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
     if not model.cfg.adapt.at_test and not isinstance(model, Interactron):
         raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
                               f"{checkpoint} holds {article(model.name)} model")
+    if store is None and not Path(model.cfg.store).exists():
+        raise StoreError(f"no store at {model.cfg.store} (the checkpoint config's); pass "
+                         f"--store, e.g. {model.cfg.store}-test from `interactron collect "
+                         "--test-only` (its test tasks alone)")
     st = store if isinstance(store, Store) else Store(store or model.cfg.store)
     if st.image_size != model.detector.image_size:
         raise StoreError(f"store {st.root} has {st.image_size} px frames but the checkpoint "
