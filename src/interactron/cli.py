@@ -112,7 +112,7 @@ def collect(
     test_only: Annotated[bool, typer.Option(
         "--test-only", help="Only the test tasks (no pretraining frames, no training tasks): "
                             "all `evaluate` and `report` need to score a checkpoint, e.g. a "
-                            "shipped one (about 3 min for the CPU preset); default --out: "
+                            "shipped one (1.5 min for the CPU preset on 2 cores); default --out: "
                             "the config's store + '-test', e.g. data/cpu-test.")] = False,
     overrides: CollectSet = None,
 ) -> None:
