@@ -146,7 +146,9 @@ def found(det: dict[str, Tensor], truth: Observation, threshold: float) -> dict[
     keep.sort(key=lambda d: -float(det["scores"][d]))
     if not keep or not len(truth.boxes):
         return {}
-    xywh = lambda b: np.concatenate([b[:, :2], b[:, 2:] - b[:, :2]], 1)  # noqa: E731
+    def xywh(xyxy: np.ndarray) -> np.ndarray:
+        return np.concatenate([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]], 1)
+
     ious = box_iou(xywh(det["boxes"][keep].double().numpy()),
                    xywh(np.asarray(truth.boxes, dtype=float)))
     labels, cats = det["labels"][keep].tolist(), np.asarray(truth.categories).tolist()
@@ -178,17 +180,18 @@ def change(episode: Episode, threshold: float) -> Change | None:
         return None
     mine = found(episode.adapted, episode.truth, threshold)
     theirs = found(episode.frozen, episode.truth, threshold)
-    count = lambda det: int((det["scores"] >= threshold).sum())  # noqa: E731
+    kept = {name: int((det["scores"] >= threshold).sum())
+            for name, det in (("frozen", episode.frozen), ("adapted", episode.adapted))}
     return Change(sorted(set(mine.values()) - set(theirs.values())),
                   sorted(set(theirs.values()) - set(mine.values())),
-                  count(episode.frozen) - len(theirs), count(episode.adapted) - len(mine))
+                  kept["frozen"] - len(theirs), kept["adapted"] - len(mine))
 
 
 def change_text(c: Change, cats: list[str], truth: Observation) -> str:
     """'gained shape_sorter; lost nothing; false detections 1 -> 0'."""
-    names = lambda idx: ", ".join(cats[truth.categories[g]] for g in idx) or "nothing"  # noqa: E731
-    return (f"gained {names(c.gained)}; lost {names(c.lost)}; false detections "
-            f"{c.false_frozen} -> {c.false_adapted}")
+    gained, lost = (", ".join(cats[truth.categories[g]] for g in idx) or "nothing"
+                    for idx in (c.gained, c.lost))
+    return f"gained {gained}; lost {lost}; false detections {c.false_frozen} -> {c.false_adapted}"
 
 
 def episode_lines(episode: Episode, method: Method, threshold: float) -> list[str]:
