@@ -222,13 +222,13 @@ def test_rerun_of_a_finished_run_says_so(smoke_store: Path, smoke_detector: Path
     result = runner.invoke(app, ["pretrain", "-c", str(SMOKE), "--store", str(smoke_store),
                                  "--out", str(smoke_detector)])
     assert result.exit_code == 0, result.output
-    assert f"{smoke_detector} already finished: nothing trained" in _flat(result.output)
+    assert "already finished: nothing trained" in result.output
     sets = [x for o in train_overrides(smoke_store, smoke_detector, finished_run.parents[1])
             for x in ("--set", o)]
     result = runner.invoke(app, ["train", "-c", str(SMOKE), "--method", "multi-frame",
                                  "--out", str(finished_run), *sets])
     assert result.exit_code == 0, result.output
-    assert f"{finished_run} already finished: nothing trained" in _flat(result.output)
+    assert "already finished: nothing trained" in result.output
 
 
 def test_evaluate_help_names_every_method() -> None:

@@ -277,18 +277,15 @@ def pretrain(
                    "to continue")
     elif metrics:
         if done:
-            typer.echo(f"{run} already finished: nothing trained; its final evaluation:")
+            typer.echo("already finished: nothing trained; its final evaluation:")
         _print_metrics("single-frame (test, frame 0)", metrics)
 
 
 def _finished_before(run: Path) -> bool:
-    """Whether ``run`` already holds a finished run, whose rerun only reports it."""
-    from interactron.checkpoint import CheckpointError, is_finished
-
-    try:
-        return (run / "test_metrics.json").is_file() and is_finished(run)
-    except (CheckpointError, OSError):  # damaged or unreadable: the command says so
-        return False
+    """Whether ``run`` already holds a finished run, whose rerun trains nothing: its final
+    evaluation is written last, once training has finished (read from the file alone, so a
+    damaged meta.json that the rerun repairs from the training state says the same)."""
+    return (run / "test_metrics.json").is_file()
 
 
 def _print_metrics(title: str, metrics: dict) -> None:
@@ -412,7 +409,7 @@ def train(
         return
     if "AP50" in metrics:
         if done:
-            typer.echo(f"{run} already finished: nothing trained; its final evaluation:")
+            typer.echo("already finished: nothing trained; its final evaluation:")
         _print_metrics(f"{method} (test, frame 0)", metrics)
     else:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
