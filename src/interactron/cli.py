@@ -95,6 +95,9 @@ def _load(config: Path | None, overrides: list[str] | None):
         return load_config(config, overrides)
 
 
+TEST_ONLY = ("collect.n_pretrain_frames", "collect.n_train_tasks")  # what --test-only zeroes
+
+
 @app.command()
 def collect(
     config: ConfigOpt = None,
@@ -106,6 +109,11 @@ def collect(
     shard: Annotated[str | None, typer.Option(
         help="I/N: render only the units with index % N == I into --out; merge the N shard "
              "directories with `interactron merge-stores`.")] = None,
+    test_only: Annotated[bool, typer.Option(
+        "--test-only", help="Only the test tasks (no pretraining frames, no training tasks): "
+                            "all `evaluate` and `report` need to score a checkpoint, e.g. a "
+                            "shipped one (1.5 min for the CPU preset on 2 cores); default --out: "
+                            "the config's store + '-test', e.g. data/cpu-test.")] = False,
     overrides: CollectSet = None,
 ) -> None:
     """Render pretraining frames and tasks (start pose + full action tree) into a store.
@@ -119,13 +127,18 @@ def collect(
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
 
+    if test_only:
+        taken = [o for o in overrides or [] if o.split("=")[0].strip() in TEST_ONLY]
+        if taken:
+            _fail(f"--test-only sets {' and '.join(TEST_ONLY)} to 0; drop --set {taken[0]}")
+        overrides = [*(overrides or []), *(f"{key}=0" for key in TEST_ONLY)]
     cfg = _load(config, overrides)
-    root = out or Path(cfg.store)
+    root = out or Path(f"{cfg.store}-test" if test_only else cfg.store)
     with _errors(root):
         part = parse_shard(shard) if shard is not None else None
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
-        manifest = run_collect(cfg, out, workers, shard=part)
+        manifest = run_collect(cfg, root, workers, shard=part)
     if part is not None:
         typer.echo(f"shard {shard} in {root}: {len(manifest['checksums'])} unit files; merge "
                    "all shards with `interactron merge-stores OUT SHARD_DIR...`")
@@ -171,16 +184,22 @@ def show(
                                             min=1)] = 20,
     columns: Annotated[int, typer.Option(help="Frames per row.", min=1)] = 5,
     out: Annotated[Path | None, typer.Option(
-        help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png).")] = None,
+        help="PNG to write (default: runs/show/STORE_SPLIT_INDEX.png, with --trajectory "
+             "runs/show/STORE_SPLIT_INDEX_t0-2-2-1.png).")] = None,
 ) -> None:
-    """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
+    """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet.
+
+    Along a --trajectory, a move that left the agent in place (into a wall or furniture) is
+    marked '(blocked)'.
+    """
     from interactron.data.store import Store
     from interactron.sim.base import ACTION_NAMES
     from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
-    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
+    walk = f"_t{'-'.join(trajectory.replace(' ', '').split(','))}" if trajectory else ""
+    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}{walk}.png"
     with _errors(path):  # a damaged unit file says so in one line
         st = Store(store)
         tiles = []
@@ -203,10 +222,15 @@ def show(
             if trajectory:
                 try:
                     actions = [int(a) for a in trajectory.split(",")]
+                    if any(a not in range(len(ACTION_NAMES)) for a in actions):
+                        raise ValueError("actions are 0 to 3 (0 MoveAhead, 1 MoveBack, "
+                                         "2 RotateLeft, 3 RotateRight)")
                     states = task.follow(actions)
                 except ValueError as exc:
                     _fail(f"--trajectory {trajectory}: {exc}")
-                names = ["start", *(ACTION_NAMES[a] for a in actions)]
+                names = ["start", *(ACTION_NAMES[a] + ("" if task.success[s, a] else
+                                                        " (blocked)")
+                                    for s, a in zip(states[:-1], actions, strict=True))]
             else:
                 states = list(range(min(task.num_states, max_frames)))
                 names = [f"d{task.depth[s]}" for s in states]
@@ -218,6 +242,8 @@ def show(
             title = (f"{store.name}: {split} task {index} (scene {task.attrs['scene']}, "
                      f"{task.num_states} states)")
         save_png(contact_sheet(tiles, min(columns, len(tiles)), title), path)
+    if split != "pretrain" and trajectory:
+        typer.echo(f"trajectory: {', '.join(names[1:])}")
     typer.echo(f"wrote {path}")
 
 
@@ -242,13 +268,24 @@ def pretrain(
     from interactron.pretrain import pretrain as run_pretrain
 
     cfg = _load(config, overrides)
-    with _errors(out or Path(cfg.pretrain.out)):
+    run = out or Path(cfg.pretrain.out)
+    done = _finished_before(run)
+    with _errors(run):
         metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
     if "stopped_at_step" in metrics:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
                    "to continue")
     elif metrics:
+        if done:
+            typer.echo("already finished: nothing trained; its final evaluation:")
         _print_metrics("single-frame (test, frame 0)", metrics)
+
+
+def _finished_before(run: Path) -> bool:
+    """Whether ``run`` already holds a finished run, whose rerun trains nothing: its final
+    evaluation is written last, once training has finished (read from the file alone, so a
+    damaged meta.json that the rerun repairs from the training state says the same)."""
+    return (run / "test_metrics.json").is_file()
 
 
 def _print_metrics(title: str, metrics: dict) -> None:
@@ -364,11 +401,15 @@ def train(
     if device not in ("cpu", "cuda"):
         _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
-    with _errors(out or run_dir(cfg, method)):
+    run = out or run_dir(cfg, method)
+    done = _finished_before(run)
+    with _errors(run):
         metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
     if "AP50" in metrics:
+        if done:
+            typer.echo("already finished: nothing trained; its final evaluation:")
         _print_metrics(f"{method} (test, frame 0)", metrics)
     else:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
@@ -381,8 +422,9 @@ def evaluate(
         help="A run directory: the pretrained detector (pretrain's out) or a trained method.")],
     method: Annotated[str | None, typer.Option(
         help="single-frame, multi-frame, interactron-rand or interactron: checks that the "
-             "checkpoint holds that method; tent (on a detector) or multi-frame-pseudo-label "
-             "(on a multi-frame run): that test-time baseline around it.")] = None,
+             "checkpoint holds that method; tent or view-teacher (on a detector) or "
+             "multi-frame-pseudo-label (on a multi-frame run): that test-time baseline around "
+             "it.")] = None,
     no_adapt: Annotated[bool, typer.Option(
         "--no-adapt", help="Interactron: follow the policy but skip the test-time step "
                            "(the paper's 'no train at test' ablation).")] = False,
@@ -446,7 +488,9 @@ def evaluate(
                                               against_method=against_method)
         if not is_finished(checkpoint):
             name += ", unfinished run"
-    _print_metrics(f"{name} ({split}, frame 0)", metrics)
+        # tasks of other scenes are no test split of the checkpoint's: the title says whose
+        where = f"{split} split of {store}, other scenes" if other_scenes else split
+    _print_metrics(f"{name} ({where}, frame 0)", metrics)
     _print_per_class(metrics["per_class"])
     if against is not None:
         from interactron.stats import interval_text
@@ -551,15 +595,23 @@ def report(
                    ] = Path("runs/cpu/report"),
     detector: Annotated[Path | None, typer.Option(
         help="Pretrained detector for the single-frame row (default: RUNS/detector).")] = None,
+    store: Annotated[Path | None, typer.Option(
+        help="Store to score the rows evaluated on the spot on (the detector, no train at "
+             "test, exported runs such as checkpoints/cpu), e.g. data/cpu-test from "
+             "`collect --test-only` (default: each checkpoint config's store).")] = None,
 ) -> None:
-    """The results table (mean ± std over seeds, next to the paper) and learning curves."""
+    """The results table (mean ± std over seeds, next to the paper) and learning curves.
+
+    Reads RUNS/METHOD/seed*/ as `train` leaves them, or RUNS/METHOD/ where it is an exported
+    copy, e.g. `interactron report --runs checkpoints/cpu --store data/cpu-test`.
+    """
     import torch
 
     from interactron.report import write_report
 
     torch.set_num_threads(1)
     with _errors(out):
-        path = write_report(runs, out, detector or runs / "detector")
+        path = write_report(runs, out, detector or runs / "detector", store)
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
 

@@ -23,6 +23,7 @@ from interactron.data.datasets import FirstFrames, collate
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store, StoreError
 from interactron.methods import Method, load_method
+from interactron.sim import scene_ids
 
 
 @torch.no_grad()
@@ -97,6 +98,10 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
     if not model.cfg.adapt.at_test and not model.learns_loss:
         raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
                               f"{checkpoint} holds {article(model.name)} model")
+    if store is None and not Path(model.cfg.store).exists():
+        raise StoreError(f"no store at {model.cfg.store} (the checkpoint config's); pass "
+                         f"--store, e.g. {model.cfg.store}-test from `interactron collect "
+                         "--test-only` (its test tasks alone)")
     st = store if isinstance(store, Store) else Store(store or model.cfg.store)
     if st.image_size != model.detector.image_size:
         raise StoreError(f"store {st.root} has {st.image_size} px frames but the checkpoint "
@@ -104,6 +109,12 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
                          "matching store")
     if other_scenes:
         st.check_compatible(model.cfg.to_dict(), "the checkpoint's")
+        own = sorted(set(st.test_scenes()) & set(scene_ids(model.cfg.sim, "test")))
+        if own:
+            raise StoreError(f"--other-scenes: store {st.root} holds tasks in the checkpoint's "
+                             f"own test scenes ({own[0]}..{own[-1]}); drop --other-scenes to "
+                             "score its test split, or pass a store of other scenes (e.g. "
+                             "`interactron collect -c configs/cpu_val.yaml`)")
     else:
         st.check_test_tasks(model.cfg.to_dict(), "the checkpoint's")
     cache = build_cache(model.detector, detector_of(checkpoint), st, split,
