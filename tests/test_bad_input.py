@@ -277,6 +277,20 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
         "--method bogus is no method; choose one of single-frame"),
     "unknown --set key (train)": (
         lambda k: k.train("--set", "train.bogus=1"), "--set train.bogus=1: unknown key"),
+    # issue 41: evaluate's --set goes through the validator train's does
+    **{f"evaluate --set {value}": (lambda k, v=value: k.evaluate(k.run, "--set", v), message)
+       for value, message in (
+           ("adapt.alpha=nan", "--set adapt.alpha=nan: adapt.alpha is nan; it must be a finite "
+                               "number"),
+           ("adapt.alpha=inf", "--set adapt.alpha=inf: adapt.alpha is inf; it must be a finite"),
+           ("adapt.alpha=abc", "--set adapt.alpha=abc: 'adapt.alpha' must be float, got str"),
+           ("adapt.alpha=[1,2]", "--set adapt.alpha=[1,2]: 'adapt.alpha' must be float, got "
+                                 "list [1, 2]"),
+           ("adapt.steps=1.5", "--set adapt.steps=1.5: 'adapt.steps' must be int, got float"),
+           ("adapt.at_test=maybe", "--set adapt.at_test=maybe: 'adapt.at_test' must be bool, "
+                                   "got str 'maybe'"),
+           ("adapt.alpha=-1", "--set adapt.alpha=-1: adapt.alpha and adapt.inner_clip must be "
+                              ">= 0"))},
 }
 
 
@@ -293,3 +307,16 @@ def test_no_traceback_for_bad_input(case: str, smoke_store: Path, smoke_detector
     assert message in line, line
     for name, d in (("store", kit.store), ("det", kit.det), ("run", kit.run)):
         assert files_of(d) == written[name], f"{case}: {name} changed"
+
+
+def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) -> None:
+    from interactron.config import ConfigError
+    from interactron.methods import load_method
+
+    for values, message in (({"alpha": "abc"}, "'adapt.alpha' must be float, got str 'abc'"),
+                            ({"at_test": "maybe"}, "'adapt.at_test' must be bool"),
+                            ({"alpha": float("nan")}, "adapt.alpha is nan"),
+                            ({"bogus": 1}, "unknown key 'adapt.bogus'")):
+        with pytest.raises(ConfigError, match=message):
+            load_method(finished_run, adapt=values)
+    assert load_method(finished_run, adapt={"alpha": 1}).cfg.adapt.alpha == 1.0

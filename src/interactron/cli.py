@@ -435,9 +435,9 @@ def evaluate(
               f"{', '.join([*METHODS, *TEST_TIME])}")
     if against_method is not None and (against is None or against_method not in TEST_TIME):
         _fail("--against-method needs --against and one of " + ", ".join(TEST_TIME))
-    values = _adapt_values(overrides or [])
     torch.set_num_threads(1)
     with _errors(out or Path("runs") / "evaluate"):
+        values = _adapt_values(checkpoint, overrides or [])
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
@@ -459,14 +459,16 @@ def evaluate(
         typer.echo(f"wrote {path}")
 
 
-def _adapt_values(overrides: list[str]) -> dict:
-    """``adapt.key=value`` lines as a dict of the adapt section's keys (one-line errors)."""
+def _adapt_values(checkpoint: Path, overrides: list[str]) -> dict:
+    """``adapt.key=value`` lines as a dict of the adapt section's keys, each checked over the
+    checkpoint's config by the validator `train`'s ``--set`` goes through (one-line errors)."""
     import dataclasses
 
-    from interactron.config import AdaptConfig, ConfigError, parse_override
+    from interactron.checkpoint import read_config, read_meta
+    from interactron.config import AdaptConfig, ConfigError, parse_override, with_overrides
 
     keys = [f.name for f in dataclasses.fields(AdaptConfig)]
-    values = {}
+    given = []
     for text in overrides:
         try:
             parsed = parse_override(text)
@@ -480,8 +482,12 @@ def _adapt_values(overrides: list[str]) -> dict:
         key = next(iter(inner))
         if key not in keys:
             _fail(f"--set {text}: adapt has no key '{key}'; choose one of {', '.join(keys)}")
-        values[key] = inner[key]
-    return values
+        given.append(key)
+    if not given:
+        return {}
+    cfg = with_overrides(read_config(checkpoint, read_meta(checkpoint)), overrides,
+                         str(checkpoint))
+    return {key: getattr(cfg.adapt, key) for key in given}
 
 
 @app.command("run-agent")

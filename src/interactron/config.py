@@ -588,21 +588,41 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     """Load a YAML config (defaults when ``path`` is None), then apply ``key=value`` overrides;
     a bad key or value is blamed on the file or on the ``--set`` that brought it."""
     source = str(path) if path is not None else "<defaults>"
-    data = _read_yaml(Path(path)) if path is not None else {}
+    return _overridden(_read_yaml(Path(path)) if path is not None else {}, overrides or [],
+                       source)
+
+
+def with_overrides(cfg: Config, overrides: list[str], source: str) -> Config:
+    """``cfg`` (a checkpoint's, say) with ``--set`` lines applied, checked as
+    :func:`load_config` checks them: a bad key or value is blamed on its ``--set``, a rule
+    ``cfg`` breaks alone on ``source``."""
+    return _overridden(cfg.to_dict(), overrides, source)
+
+
+def with_values(cfg: Config, values: dict[str, Any], source: str) -> Config:
+    """``cfg`` with ``values`` (sections of keys, as a YAML file holds them) merged over it,
+    built and validated as a loaded config is: unknown keys, types, choices and ranges."""
+    return validate(build(Config, _merge(cfg.to_dict(), migrate(values, source)), source),
+                    source)
+
+
+def _overridden(data: dict[str, Any], overrides: list[str], source: str) -> Config:
+    """The config of ``data`` (from ``source``) with ``overrides`` applied, validated."""
     base = build(Config, data, source)
-    for text in overrides or []:
-        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
-        build(Config, data, f"--set {text}")
-    cfg = build(Config, data, source)
+    merged = data
+    for text in overrides:
+        merged = _merge(merged, migrate(parse_override(text), f"--set {text}"))
+        build(Config, merged, f"--set {text}")
+    cfg = build(Config, merged, source)
     try:
         return validate(cfg, source)
     except ConfigError:
         if not overrides or _fails(base):
             raise
-    data = _read_yaml(Path(path)) if path is not None else {}
+    merged = data
     for text in overrides:  # blame the first --set after which a rule breaks
-        data = _merge(data, migrate(parse_override(text), f"--set {text}"))
-        if _fails(build(Config, data, f"--set {text}")):
+        merged = _merge(merged, migrate(parse_override(text), f"--set {text}"))
+        if _fails(build(Config, merged, f"--set {text}")):
             break
     return validate(cfg, f"--set {text}")
 

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
 from interactron.checkpoint import CheckpointError, article, load_weights, read_checkpoint
-from interactron.config import Config, validate
+from interactron.config import Config, with_values
 from interactron.methods.base import Method
 from interactron.methods.interactron import Interactron
 from interactron.methods.interactron_rand import InteractronRand
@@ -49,8 +48,7 @@ def load_method(directory: str | Path, as_method: str | None = None,
     d = Path(directory)
     weights, cfg, meta = read_checkpoint(d)
     if adapt:
-        cfg = validate(dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, **adapt)),
-                       f"{d} with adapt {adapt}")
+        cfg = with_values(cfg, {"adapt": adapt}, f"{d} with adapt {adapt}")
     stored = meta.get("method", "single-frame")
     if stored not in METHODS:
         raise CheckpointError(f"{d}: unknown method '{stored}'")
