@@ -291,6 +291,16 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
                                    "got str 'maybe'"),
            ("adapt.alpha=-1", "--set adapt.alpha=-1: adapt.alpha and adapt.inner_clip must be "
                               ">= 0"))},
+    "show --out without .png": (
+        lambda k: ["show", k.store, "--out", k.tmp / "sheet"],
+        "sheet is no PNG file name; give one that ends in .png"),
+    "run-agent --out without .png": (
+        lambda k: ["run-agent", "--checkpoint", k.run, "--out", k.tmp / "agent.jpg"],
+        "agent.jpg is no PNG file name; give one that ends in .png"),
+    "evaluate --out name too long": (
+        lambda k: k.evaluate(k.det, "--out", k.tmp / ("x" * 250 + ".json")),
+        "its name is too long for the file system (with the hidden temporary written beside "
+        "it); choose a shorter name"),
 }
 
 
@@ -307,6 +317,15 @@ def test_no_traceback_for_bad_input(case: str, smoke_store: Path, smoke_detector
     assert message in line, line
     for name, d in (("store", kit.store), ("det", kit.det), ("run", kit.run)):
         assert files_of(d) == written[name], f"{case}: {name} changed"
+
+
+def test_evaluate_refuses_an_out_name_too_long_before_any_work(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """Refused before the feature cache (the first work) is built."""
+    det = _copy(smoke_detector, tmp_path / "det")
+    _one_error_line(["evaluate", "--checkpoint", det, "--store", smoke_store, "--out",
+                     tmp_path / ("x" * 250 + ".json")])
+    assert not (det / "features").exists()
 
 
 def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) -> None:

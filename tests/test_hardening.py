@@ -454,3 +454,70 @@ def test_a_run_is_evaluated_from_any_directory(smoke_store: Path, smoke_detector
     shutil.rmtree(world / "runs" / "detector")
     assert "was trained on the detector runs/detector, and no detector with the recorded " \
         "weights is there" in fails(*evaluate)
+
+
+# --- issue 41: a command never writes over what it reads, nor into a folder of another kind --
+def test_export_never_writes_over_a_run_or_its_own_input(finished_run: Path,
+                                                         smoke_detector: Path,
+                                                         tmp_path: Path) -> None:
+    run, det = shutil.copytree(finished_run, tmp_path / "run"), tmp_path / "det"
+    shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
+    before = {"run": files_of(run), "det": files_of(det)}
+    line = fails("export", "--checkpoint", run, "--out", det)
+    assert line == f"error: --out {det}: {det} holds a run; export would write a checkpoint " \
+        "into it; choose another --out"
+    line = fails("export", "--checkpoint", run, "--out", run)
+    assert f"--out {run} is export's own input (--checkpoint {run})" in line
+    assert "is export's own input (--base" in fails("export", "--checkpoint", run, "--base",
+                                                    det, "--out", det / "copy")
+    assert {"run": files_of(run), "det": files_of(det)} == before
+    for _ in range(2):  # an exported copy is exported over again
+        assert cli("export", "--checkpoint", run, "--out", tmp_path / "copy").exit_code == 0
+    assert "holds a checkpoint; train would write a run into it" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE, "--out", tmp_path / "copy")
+
+
+def test_evaluate_out_is_a_file_outside_runs_stores_and_checkpoints(
+        smoke_store: Path, finished_run: Path, tmp_path: Path) -> None:
+    run = shutil.copytree(finished_run, tmp_path / "run")
+    other = shutil.copytree(finished_run, tmp_path / "other")
+    before = files_of(tmp_path)
+    evaluate = ["evaluate", "--checkpoint", run, "--store", smoke_store, "--out"]
+    assert f"--out {run / 'meta.json'} is evaluate's own input (--checkpoint {run})" in fails(
+        *evaluate, run / "meta.json")
+    assert f"--out {other / 'meta.json'}: {other} holds a run; evaluate would write its " \
+        "output into it" in fails(*evaluate, other / "meta.json")
+    assert f"--out {smoke_store / 'm.json'} is evaluate's own input (--store" in fails(
+        *evaluate, smoke_store / "m.json")
+    assert f"lies inside a run ({other})" in fails(*evaluate, other / "tb" / "m.json")
+    (tmp_path / "folder").mkdir()
+    assert fails(*evaluate, tmp_path / "folder") == f"error: --out {tmp_path / 'folder'} is a " \
+        "folder; evaluate writes one file: give the file's name"
+    assert files_of(tmp_path) == before
+
+
+def test_collect_pretrain_train_and_report_keep_to_their_own_kind(
+        smoke_store: Path, smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
+    run, store = finished_run, smoke_store
+    before = {"run": files_of(run), "store": files_of(store)}
+    assert f"--out {run}: {run} holds a run; collect would write a store into it" in fails(
+        "collect", "-c", SMOKE, "--out", run, "--workers", 0)
+    other = shutil.copytree(store, tmp_path / "other", ignore=shutil.ignore_patterns(".lock"))
+    before["other"] = files_of(other)
+    assert f"--out {other}: {other} holds a store; train would write a run into it" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", other)
+    assert f"--out {store} is train's own input (store {store})" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", store)
+    assert f"--out {store / 'det'} is pretrain's own input (--store {store})" in fails(
+        "pretrain", "-c", SMOKE, "--store", store, "--out", store / "det")
+    assert f"is train's own input (train.detector {smoke_detector})" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", smoke_detector)
+    assert "holds a run; report would write a report into it" in fails(
+        "report", "--runs", run.parent.parent, "--out", run)
+    assert f"lies inside a run ({run})" in fails("collect", "-c", SMOKE, "--out",
+                                                  run / "store", "--workers", 0)
+    assert {"run": files_of(run), "store": files_of(store), "other": files_of(other)} == before
+

@@ -22,6 +22,14 @@ def commit(tmp: Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def check_writable(path: Path) -> None:
+    """Raise the OSError a write of ``path`` would meet (a name too long, a folder that cannot
+    be made or written), before any work: its temporary is created and removed again."""
+    tmp = temp_path(path)
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+    tmp.unlink()
+
+
 def write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically. A failed write (disk full, file-size limit)
     raises its OSError, leaves the previous ``path`` as it was and no temporary behind."""

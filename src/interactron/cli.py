@@ -45,7 +45,8 @@ USER_ERRORS = {
     "interactron.data.collect": ("CollectionError",), "interactron.sim.base": (
         "SimulatorUnavailable",), "interactron.checkpoint": ("CheckpointError",),
     "interactron.distributed": ("DeviceError",), "interactron.train": ("TrainingError",),
-    "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",)}
+    "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",),
+    "interactron.verify": ("OutputError",)}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -83,12 +84,23 @@ def _os_message(exc: OSError, where: Path) -> str:
     if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
         return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
                 "can be created and written")
+    if exc.errno == errno.ENAMETOOLONG:
+        return (f"cannot write {where}: its name is too long for the file system (with the "
+                "hidden temporary written beside it); choose a shorter name")
     return f"{path}: {what}"
 
 
 def _folder_bytes(path: Path) -> int:
     """The bytes of the files directly in ``path`` (a cache split, an exported checkpoint)."""
     return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+
+
+def _png(path: Path) -> Path:
+    """``path``, refused unless it names a PNG (checked before any work)."""
+    if path.suffix.lower() != ".png":
+        _fail(f"--out {path} is no PNG file name; give one that ends in .png")
+    return path
+
 
 def _load(config: Path | None, overrides: list[str] | None):
     with _errors():
@@ -118,10 +130,12 @@ def collect(
     """
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
+    from interactron.verify import check_output
 
     cfg = _load(config, overrides)
     root = out or Path(cfg.store)
     with _errors(root):
+        check_output(root, "collect", "store")
         part = parse_shard(shard) if shard is not None else None
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
@@ -149,8 +163,11 @@ def merge_stores(
     (or a missing shard) are refused.
     """
     from interactron.data.shards import merge_stores as run_merge
+    from interactron.verify import check_output
 
     with _errors(out):
+        check_output(out, "merge-stores", "store",
+                     {f"SHARD_DIR {i + 1}": s for i, s in enumerate(shards)}, flag="OUT")
         manifest = run_merge(out, shards)
     c = manifest["counts"]
     typer.echo(f"store {out}: {c['pretrain_frames']} pretraining frames, {c['train_tasks']} "
@@ -176,12 +193,14 @@ def show(
     """Draw a task's frames (or pretraining frames) with ground-truth boxes on a PNG sheet."""
     from interactron.data.store import Store
     from interactron.sim.base import ACTION_NAMES
+    from interactron.verify import check_output
     from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
-    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png"
+    path = _png(out or Path("runs") / "show" / f"{store.name}_{split}_{index}.png")
     with _errors(path):  # a damaged unit file says so in one line
+        check_output(path, "show", inputs={"STORE": store})
         st = Store(store)
         tiles = []
         if split == "pretrain":
@@ -240,9 +259,12 @@ def pretrain(
     into a directory.
     """
     from interactron.pretrain import pretrain as run_pretrain
+    from interactron.verify import check_output
 
     cfg = _load(config, overrides)
     with _errors(out or Path(cfg.pretrain.out)):
+        check_output(out or Path(cfg.pretrain.out), "pretrain", "run",
+                     {"--store": store or cfg.store})
         metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
     if "stopped_at_step" in metrics:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
@@ -358,6 +380,7 @@ def train(
     from interactron.methods import TRAINABLE
     from interactron.train import run_dir
     from interactron.train import train as run_train
+    from interactron.verify import check_output
 
     if method not in TRAINABLE:
         _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
@@ -365,6 +388,10 @@ def train(
         _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)
     with _errors(out or run_dir(cfg, method)):
+        check_output(out or run_dir(cfg, method), "train", "run", {
+            "store": cfg.store, "train.detector": cfg.train.detector,
+            "train.supervisor_init": cfg.train.supervisor_init or None,
+            **{f"train.extra_stores[{i}]": s for i, s in enumerate(cfg.train.extra_stores)}})
         metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
@@ -427,6 +454,7 @@ def evaluate(
     from interactron.checkpoint import is_finished
     from interactron.evaluate import evaluate as run_evaluate
     from interactron.methods import METHODS, TEST_TIME
+    from interactron.verify import check_output
 
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
@@ -437,6 +465,9 @@ def evaluate(
         _fail("--against-method needs --against and one of " + ", ".join(TEST_TIME))
     torch.set_num_threads(1)
     with _errors(out or Path("runs") / "evaluate"):
+        if out is not None:
+            check_output(out, "evaluate", inputs={"--checkpoint": checkpoint, "--store": store,
+                                                  "--against": against})
         values = _adapt_values(checkpoint, overrides or [])
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
@@ -518,12 +549,16 @@ def run_agent(
     from interactron.methods import load_method
     from interactron.models.detr.detector import load_detector
     from interactron.sim import make_simulator
+    from interactron.verify import check_output
 
     torch.set_num_threads(1)
     with _errors(out or Path("runs/agent")):
-        (out or Path("runs/agent") / "x").parent.mkdir(parents=True, exist_ok=True)
+        if out is not None:
+            check_output(_png(out), "run-agent", inputs={"--checkpoint": checkpoint})
         require_finished(checkpoint, allow_unfinished, "run")
         model = load_method(checkpoint)
+        if out is None:
+            check_output(Path("runs/agent") / f"{model.name}.png", "run-agent")
         frozen = None
         if model.name != "single-frame":  # the frozen detector beside it, where it is found
             try:
@@ -563,9 +598,11 @@ def report(
     import torch
 
     from interactron.report import write_report
+    from interactron.verify import check_output
 
     torch.set_num_threads(1)
     with _errors(out):
+        check_output(out, "report", "report")
         path = write_report(runs, out, detector or runs / "detector")
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
@@ -586,8 +623,10 @@ def export(
     `evaluate`, `run-agent` and `load_method` read the copy like the original.
     """
     from interactron.checkpoint import export_checkpoint
+    from interactron.verify import check_output
 
     with _errors(out):
+        check_output(out, "export", "checkpoint", {"--checkpoint": checkpoint, "--base": base})
         path = export_checkpoint(checkpoint, out, base, half)
     typer.echo(f"wrote {path} ({_folder_bytes(path) / 1e6:.1f} MB)")
 
@@ -655,12 +694,16 @@ def reproduce(
     import os
 
     from interactron.reproduce import ABLATIONS, Study
+    from interactron.verify import check_output
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     chosen = ablations if ablations is not None else ("all" if preset == "smoke" else "none")
     names = (ABLATIONS if chosen == "all" else () if chosen == "none"
              else tuple(x.strip() for x in chosen.split(",") if x.strip()))
     with _errors(out or Path("runs") / preset):
+        check_output(out or Path("runs") / preset, "reproduce", "study")
+        if data is not None:
+            check_output(data, "reproduce", "folder of stores", flag="--data")
         try:
             lengths = None if frames is None else tuple(
                 int(x) for x in frames.split(",") if x.strip())

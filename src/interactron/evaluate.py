@@ -35,9 +35,10 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks
     (``against_method``: a test-time baseline run around it, e.g. ``view-teacher``).
     ``values``: adapt-section values to use instead of the checkpoint's (e.g. ``alpha``)."""
-    for target in ([Path(out)] if out is not None else []) + ([PICTURES] if pictures and out
-                                                              is None else []):
-        target.parent.mkdir(parents=True, exist_ok=True)  # an unusable one fails before work
+    if out is not None:  # an unusable name (too long, under a file) fails before any work
+        atomic.check_writable(Path(out))
+    if pictures and out is None:
+        PICTURES.mkdir(parents=True, exist_ok=True)
     knobs = {**(values or {}), **({} if adapt else {"at_test": False})}
     model, st, cache = open_checkpoint(checkpoint, store, split, method, knobs or None,
                                        progress=progress, other_scenes=other_scenes,
