@@ -521,3 +521,26 @@ def test_collect_pretrain_train_and_report_keep_to_their_own_kind(
                                                   run / "store", "--workers", 0)
     assert {"run": files_of(run), "store": files_of(store), "other": files_of(other)} == before
 
+
+def test_a_lock_file_that_is_a_link_is_refused_and_its_target_kept(smoke_store: Path,
+                                                                    tmp_path: Path) -> None:
+    from interactron.locks import LockError, exclusive
+
+    outside = tmp_path / "outside.txt"
+    outside.write_text("precious\n")
+    store = shutil.copytree(smoke_store, tmp_path / "store",
+                            ignore=shutil.ignore_patterns(".lock"))
+    before = files_of(store)
+    (store / ".lock").symlink_to(outside)
+    line = fails("collect", "-c", SMOKE, "--out", store, "--workers", 0)
+    assert line == f"error: {store / '.lock'} is a link or no plain file; delete " \
+        f"{store / '.lock'} (the lock file alone) and rerun the same command"
+    (store / ".lock").unlink()
+    os.link(store / "manifest.json", store / ".lock")  # a hard link: the same file
+    with pytest.raises(LockError, match="is a link or no plain file"), exclusive(store, "store"):
+        pass
+    assert outside.read_text() == "precious\n" and files_of(store) == before
+    (store / ".lock").unlink()
+    with exclusive(store, "store"):  # a plain lock file, made afresh
+        assert (store / ".lock").read_text().startswith(f"{os.getpid()} ")
+

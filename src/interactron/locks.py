@@ -7,8 +7,10 @@ anyone; the holder writes its pid and command line into it for the message of th
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
+import stat
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -50,7 +52,7 @@ def exclusive(directory: str | Path, what: str, wait: bool = False,
         finally:
             _HELD[key] -= 1
         return
-    fd = os.open(directory / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = _open_lock(directory / LOCK)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -69,6 +71,24 @@ def exclusive(directory: str | Path, what: str, wait: bool = False,
     finally:
         _HELD.pop(key, None)
         os.close(fd)  # releases the lock
+
+
+def _open_lock(path: Path) -> int:
+    """The lock file, opened for writing without following a link: a ``.lock`` that is a
+    symbolic link, or a hard link to another file, is refused, never truncated."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        fd = None
+    if fd is not None:
+        info = os.fstat(fd)
+        if stat.S_ISREG(info.st_mode) and info.st_nlink == 1:
+            return fd
+        os.close(fd)
+    raise LockError(f"{path} is a link or no plain file; delete {path} (the lock file "
+                    "alone) and rerun the same command")
 
 
 def _command() -> list[str]:
