@@ -101,3 +101,21 @@ def test_a_full_disk_stops_collect_in_one_line_and_the_rerun_finishes_it(
 def _limit(size: int) -> None:
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+
+
+def test_a_full_disk_while_caching_features_names_the_cache_folder(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    import shutil
+
+    det = tmp_path / "det"
+    shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
+    cmd = [sys.executable, "-m", "interactron", "cache", "-c", str(SMOKE), "--detector",
+           str(det), "--split", "test", "--set", f"store={smoke_store}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "src")}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300,
+                         preexec_fn=lambda: _limit(20_000))  # below the test split's memory
+    assert res.returncode == 2, res.stderr[-2000:]
+    line = _one_error_line(res.stderr)
+    folder = next((det / "features").glob("*/test.partial"))
+    assert line.startswith(f"error: cannot write {folder}: File too large; free disk space") \
+        and f"under {folder} " in line, line

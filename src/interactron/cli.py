@@ -79,8 +79,10 @@ def _os_message(exc: OSError, where: Path) -> str:
     what = exc.strerror or str(exc)
     path = exc.filename or where
     if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        place = Path(path).absolute()  # a file outside ``where`` (a feature cache): its folder
+        room = where if where.absolute() in (place, *place.parents) else Path(path).parent
         return (f"cannot write {path}: {what}; free disk space (or raise the file-size limit) "
-                f"under {where} and rerun the same command: finished work is kept")
+                f"under {room} and rerun the same command: finished work is kept")
     if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
         return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
                 "can be created and written")

@@ -254,6 +254,11 @@ def cache_lock(directory: Path) -> Path:
     return directory.with_name(directory.name + ".lock")
 
 
+def partial(directory: Path) -> Path:
+    """Where the cache ``directory`` is built, and renamed to ``directory`` once complete."""
+    return directory.with_name(directory.name + ".partial")
+
+
 def build_cache(detector: Detector, detector_dir: str | Path, store: Store, split: str,
                 dtype: str = "float16", batch_size: int = 64, progress: bool = True
                 ) -> FeatureCache:
@@ -266,7 +271,13 @@ def build_cache(detector: Detector, detector_dir: str | Path, store: Store, spli
     with exclusive(cache_lock(directory), "the feature cache", wait=True):
         if cache_is_fresh(directory, identity):  # built by the process waited for
             return FeatureCache(directory)
-        return _build(detector, directory, identity, store, split, dtype, batch_size, progress)
+        try:
+            return _build(detector, directory, identity, store, split, dtype, batch_size,
+                          progress)
+        except OSError as exc:  # numpy's writes (a full disk) name no file: name the folder
+            if exc.filename is not None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(partial(directory))) from exc
 
 
 @torch.no_grad()
@@ -274,7 +285,7 @@ def _build(detector: Detector, directory: Path, identity: dict[str, Any], store:
            split: str, dtype: str, batch_size: int, progress: bool) -> FeatureCache:
     if directory.exists():
         shutil.rmtree(directory)
-    tmp = directory.with_name(directory.name + ".partial")
+    tmp = partial(directory)
     started = time.perf_counter()
     n_tasks = store.num_tasks(split)
     counts, transitions = [], []  # every task's size and tree, read without its frames
