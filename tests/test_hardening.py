@@ -544,3 +544,47 @@ def test_a_lock_file_that_is_a_link_is_refused_and_its_target_kept(smoke_store: 
     with exclusive(store, "store"):  # a plain lock file, made afresh
         assert (store / ".lock").read_text().startswith(f"{os.getpid()} ")
 
+
+# --- issue 41: provenance ---------------------------------------------------------------------
+def test_train_refuses_a_detector_whose_pretraining_is_unfinished(
+        smoke_store: Path, tmp_path: Path) -> None:
+    from interactron.pretrain import pretrain
+
+    det = tmp_path / "det"
+    assert pretrain(smoke_config(), smoke_store, det, max_minutes=0, progress=False) == {
+        "stopped_at_step": 0}
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, det, tmp_path), "--out", tmp_path / "run")
+    assert f"{det} is an unfinished run (step 0 of 12); finish it by rerunning its pretraining " \
+        "command; a run trained on it would no longer match it" in line
+    assert not (tmp_path / "run" / "meta.json").exists()
+
+
+def test_train_refuses_a_copy_of_its_store_in_extra_stores(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    copy = shutil.copytree(smoke_store, tmp_path / "copy", ignore=shutil.ignore_patterns(".lock"))
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, smoke_detector, tmp_path), "--set",
+                 f"train.extra_stores=[{copy}]", "--out", tmp_path / "run")
+    assert f"store {copy} of train.extra_stores is a copy of store {smoke_store} (the same " \
+        "content digest): its tasks would count twice" in line
+    assert not (tmp_path / "run" / "meta.json").exists()
+
+
+def test_a_finished_run_with_damaged_weights_says_so_instead_of_its_metrics(
+        smoke_store: Path, smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
+    run, det = tmp_path / "run", tmp_path / "det"
+    shutil.copytree(finished_run, run)
+    shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
+    flip(run / "model.safetensors", 0.6, 8)
+    flip(det / "model.safetensors", 0.6, 8)
+    before = files_of(tmp_path)
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, smoke_detector, tmp_path), "--out", run)
+    assert line == f"error: {run / 'model.safetensors'} is damaged (its tensors differ from " \
+        "their SHA-256); restore it from a copy, or delete the run's directory and rerun the " \
+        "same command to train it again"
+    line = fails("pretrain", "-c", SMOKE, "--store", smoke_store, "--out", det)
+    assert f"{det / 'model.safetensors'} is damaged (its tensors differ" in line
+    assert files_of(tmp_path) == before
+

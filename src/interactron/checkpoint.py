@@ -58,6 +58,8 @@ def article(word: str | None) -> str:
 DAMAGED_FIX = ("restore it, or train it again (a stopped run: rerun its training command, which "
                "rewrites it from state.pt)")
 STATE_FIX = "delete it to train the run from its start, or train into another --out"
+FINISHED_FIX = ("restore it from a copy, or delete the run's directory and rerun the same command "
+                "to train it again")
 
 
 def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: Config,
@@ -97,23 +99,30 @@ def write_weights_config_meta(d: Path, tensors: dict[str, torch.Tensor], cfg: Co
                                                      "config_sha256": sha256_bytes(config)}))
 
 
-def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
+def read_weights(path: str | Path, fix: str = DAMAGED_FIX) -> dict[str, torch.Tensor]:
     """The tensors of a safetensors file, checked against their digest where it carries one;
-    a missing, unreadable or damaged file raises :class:`CheckpointError` naming it."""
+    a missing, unreadable or damaged file raises :class:`CheckpointError` naming it and
+    ``fix``."""
     path = Path(path)
     try:
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - not a dict
     except FileNotFoundError:
-        raise CheckpointError(f"{path} is missing; {DAMAGED_FIX}") from None
+        raise CheckpointError(f"{path} is missing; {fix}") from None
     except Exception as exc:  # safetensors raises its own error types for a bad file
         text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise CheckpointError(f"{path} is damaged ({text}); {DAMAGED_FIX}") from None
+        raise CheckpointError(f"{path} is damaged ({text}); {fix}") from None
     if metadata and metadata.get(WEIGHTS_SEAL) != weights_digest(tensors):
         raise CheckpointError(f"{path} is damaged (its tensors differ from their SHA-256); "
-                              f"{DAMAGED_FIX}")
+                              f"{fix}")
     return tensors
+
+
+def check_finished_weights(directory: str | Path) -> None:
+    """Check a finished run's weights against their digest, before its recorded metrics are
+    reported again as the run's: damaged weights raise :class:`CheckpointError`."""
+    read_weights(Path(directory) / "model.safetensors", FINISHED_FIX)
 
 
 def read_state(path: Path, device: torch.device | str | None = None) -> dict[str, Any]:
@@ -225,9 +234,10 @@ def is_finished(directory: str | Path, meta: dict[str, Any] | None = None,
 
 
 def require_finished(directory: str | Path, allow_unfinished: bool = False,
-                     what: str = "evaluate") -> None:
+                     what: str | None = "evaluate") -> None:
     """Refuse a checkpoint of a run that has not finished, in one line saying how far it got,
-    unless ``allow_unfinished``."""
+    unless ``allow_unfinished``; ``what`` the command's --allow-unfinished does, if it has
+    one (None: ``train``, which takes a finished detector only)."""
     d = Path(directory)
     meta = read_meta(d)
     cfg = read_config(d, meta)
@@ -235,10 +245,11 @@ def require_finished(directory: str | Path, allow_unfinished: bool = False,
         return
     kind = "training" if "method" in meta else "pretraining"
     averaged = ", its weights not yet averaged" if "method" in meta else ""
+    allow = (f", or pass --allow-unfinished to {what} its last checkpoint as it is" if what
+             else "; a run trained on it would no longer match it once it finishes")
     raise CheckpointError(f"{d} is an unfinished run (step {meta.get('step', 0)} of "
                           f"{total_steps(meta, cfg)}{averaged}); finish it by rerunning its "
-                          f"{kind} command, or pass --allow-unfinished to {what} its last "
-                          "checkpoint as it is")
+                          f"{kind} command{allow}")
 
 
 def is_shipped(directory: str | Path) -> bool:

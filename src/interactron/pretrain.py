@@ -16,7 +16,12 @@ from typing import Any
 import torch
 
 from interactron import atomic
-from interactron.checkpoint import CheckpointError, load_weights, read_checkpoint
+from interactron.checkpoint import (
+    CheckpointError,
+    check_finished_weights,
+    load_weights,
+    read_checkpoint,
+)
 from interactron.config import Config
 from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
 from interactron.data.store import RUN_SEED, Store, StoreError
@@ -58,6 +63,7 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
     torch.set_num_threads(p.threads)
     _, final = check_run(out, cfg, "detector", proceed)
     if final is not None:  # finished before, with this config: nothing to do
+        check_finished_weights(out)  # the metrics reported are those of whole weights
         return final
     store = Store(cfg.store, expect=cfg.to_dict(), ignore=RUN_SEED)
     torch.manual_seed(cfg.seed)

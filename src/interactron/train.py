@@ -20,7 +20,13 @@ import numpy as np
 import torch
 
 from interactron import atomic, distributed
-from interactron.checkpoint import CheckpointError, read_weights, relative_detector
+from interactron.checkpoint import (
+    CheckpointError,
+    check_finished_weights,
+    read_weights,
+    relative_detector,
+    require_finished,
+)
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
@@ -146,13 +152,18 @@ def training_stores(cfg: Config, store: Store) -> list[Store]:
     """``store`` and the stores of ``train.extra_stores``, whose training tasks follow its
     own: each must hold training tasks collected with the same settings and categories (its
     scenes, tasks and world seed may differ)."""
-    stores, seen = [store], {store.root.resolve()}
+    stores, seen, digests = [store], {store.root.resolve()}, {store.digest: store.root}
     for path in cfg.train.extra_stores:
         extra = Store(path)
         if extra.root.resolve() in seen:
             raise StoreError(f"train.extra_stores names {path} twice, or the store itself; "
                              "list each other store once")
+        if extra.digest in digests:
+            raise StoreError(f"store {path} of train.extra_stores is a copy of store "
+                             f"{digests[extra.digest]} (the same content digest): its tasks "
+                             "would count twice; list stores of other tasks only")
         seen.add(extra.root.resolve())
+        digests[extra.digest] = extra.root
         extra.check_compatible(cfg.to_dict(), "this", other_world=True)
         if extra.categories != store.categories or extra.num_tasks("train") == 0:
             raise StoreError(f"store {path} has no training tasks or other categories than "
@@ -260,6 +271,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
         raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {lay.world} "
                             "processes; raise it or start fewer processes")
     dev = distributed.device_for(device, lay)
+    require_finished(t.detector, what=None)  # a method trained on it must match it later
     held, final = check_run(out, cfg, name, proceed)
     weights = Path(t.detector) / "model.safetensors"
     if held is not None and weights.is_file() and held.get("detector_sha256") not in (
@@ -269,6 +281,7 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
                               "into another --out")
     if final is not None:  # finished before, with this config: nothing to do
         Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
+        check_finished_weights(out)  # the metrics reported are those of whole weights
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
     if t.supervisor_init:  # before Run: a resumed run's own weights replace these
