@@ -328,6 +328,17 @@ def test_evaluate_refuses_an_out_name_too_long_before_any_work(
     assert not (det / "features").exists()
 
 
+def test_train_refuses_a_batch_larger_than_its_tasks_before_any_work(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """Refused before the feature cache (the first work) is built."""
+    det = _copy(smoke_detector, tmp_path / "det")
+    sets = [x for o in train_overrides(smoke_store, det, tmp_path) for x in ("--set", o)]
+    assert "train.batch_size 4 is larger than the 3 training tasks" in _one_error_line(
+        ["train", "--method", "multi-frame", "-c", SMOKE, *sets, "--set", "train.batch_size=4",
+         "--out", tmp_path / "run"])
+    assert not (det / "features").exists() and not (tmp_path / "run" / "meta.json").exists()
+
+
 def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) -> None:
     from interactron.config import ConfigError
     from interactron.methods import load_method

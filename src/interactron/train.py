@@ -140,6 +140,7 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
+    check_batch_size(cfg, store)  # before the caches and the batches take any memory
     caches = feature_caches(cfg, detector, store, progress=progress)
     train_cache = caches["train"][0] if len(caches["train"]) == 1 else ConcatCache(
         caches["train"])
@@ -217,6 +218,19 @@ def training_pool(store: Store, scenes: int, tasks: int = 0) -> list[int]:
         raise StoreError(f"store {store.root} has no training task in its first {scenes} "
                          "scenes; raise train.scenes (0 = every scene)")
     return pool
+
+
+def check_batch_size(cfg: Config, store: Store) -> None:
+    """Refuse a ``train.batch_size`` larger than the training tasks a run draws from (every
+    batch would hold tasks twice, and its memory grows with the batch)."""
+    t = cfg.train
+    n = (len(training_pool(store, t.scenes, t.tasks)) if not t.extra_stores
+         else sum(s.num_tasks("train") for s in training_stores(cfg, store)))
+    if t.batch_size > n:
+        raise TrainingError(f"train.batch_size {t.batch_size} is larger than the {n} training "
+                            f"tasks the run draws from (store {store.root}"
+                            f"{' and train.extra_stores' if t.extra_stores else ''}); lower "
+                            f"train.batch_size to {n} or less")
 
 
 def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: list[int],
