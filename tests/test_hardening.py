@@ -588,3 +588,16 @@ def test_a_finished_run_with_damaged_weights_says_so_instead_of_its_metrics(
     assert f"{det / 'model.safetensors'} is damaged (its tensors differ" in line
     assert files_of(tmp_path) == before
 
+
+def test_verify_says_what_it_verified(smoke_store: Path, tmp_path: Path) -> None:
+    res = cli("verify", smoke_store, ROOT / "checkpoints" / "cpu" / "detector")
+    store_line, shipped_line = res.output.splitlines()
+    assert res.exit_code == 0 and store_line.endswith("files match its manifest"), res.output
+    assert shipped_line.endswith(": model.safetensors, meta.json, config.yaml read, not "
+                                 "verified (written before checksums)"), shipped_line
+    old = shutil.copytree(smoke_store, tmp_path / "old", ignore=shutil.ignore_patterns(".lock"))
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["sha256"]  # as a store collected before manifests were sealed
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    assert cli("verify", old).output.strip().endswith(
+        "match its manifest (a manifest written before it was sealed itself)")

@@ -5,6 +5,7 @@ over what it reads or into a folder of another kind."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -80,6 +81,23 @@ def check_output(out: str | Path, command: str, makes: str | None = None,
         atomic.check_writable(path)
 
 
+def _sealed(path: Path) -> bool:
+    """Whether the JSON file ``path`` (already checked) carries its own SHA-256."""
+    from interactron.integrity import SEAL
+
+    return SEAL in json.loads(path.read_bytes())
+
+
+def _weights_sealed(path: Path) -> bool:
+    """Whether a safetensors file (already checked) carries the digest of its tensors."""
+    from safetensors import safe_open
+
+    from interactron.checkpoint import WEIGHTS_SEAL
+
+    with safe_open(str(path), framework="pt") as f:
+        return WEIGHTS_SEAL in (f.metadata() or {})
+
+
 def verify(path: str | Path) -> str:
     """One line saying what ``path`` holds and that it is whole; the first damaged or missing
     file raises the error that names it and the fix."""
@@ -96,26 +114,31 @@ def verify(path: str | Path) -> str:
         listed = [*store.manifest["checksums"], *store.manifest.get("coco_checksums", {})]
         for rel in listed:
             store.verify(rel)
-        old = "" if "sha256" in read_json(d / "manifest.json", "") else (
+        old = "" if _sealed(d / "manifest.json") else (
             " (a manifest written before it was sealed itself)")
         return f"store {d}: {len(listed)} files match its manifest{old}"
     if kind in ("run", "checkpoint"):
         meta = read_checkpoint(d)[2]
-        checked = ["model.safetensors", "meta.json", "config.yaml"]
-        if "config_sha256" not in meta:
-            checked[-1] += " (written before checksums: read, not verified)"
+        checked = {"model.safetensors": _weights_sealed(d / "model.safetensors"),
+                   "meta.json": _sealed(d / "meta.json"),
+                   "config.yaml": "config_sha256" in meta}
         if (d / "state.pt").is_file():
             read_state(d / "state.pt")
-            checked.append("state.pt")
+            checked["state.pt"] = True
         if (d / "test_metrics.json").is_file():
             read_json(d / "test_metrics.json", "delete it and rerun the run's training command")
-            checked.append("test_metrics.json")
+            checked["test_metrics.json"] = True
         if (d / "log.jsonl").is_file():
             read_log(d / "log.jsonl")
-            checked.append("log.jsonl")
+            checked["log.jsonl"] = True
+        whole = [name for name, sealed in checked.items() if sealed]
+        unsealed = [name for name, sealed in checked.items() if not sealed]
         caches = [FeatureCache(m.parent) for m in sorted(d.glob("features/*/*/meta.json"))]
         old = sum("files" not in c.meta for c in caches)
-        return (f"run {d}: {', '.join(checked)} whole" +
+        return (f"run {d}: " + "; ".join(
+            ([f"{', '.join(whole)} whole"] if whole else []) +
+            ([f"{', '.join(unsealed)} read, not verified (written before checksums)"]
+             if unsealed else [])) +
                 (f"; {len(caches)} feature caches whole" if caches else "") +
                 (f" ({old} made before checksums: read, not verified)" if old else ""))
     if kind == "feature cache":
