@@ -1,14 +1,22 @@
 """Seeded fuzzing of every kind of file a store and a run hold: random byte flips and
 truncations, then every command that reads that file. Each either gives the clean result (the
 same metrics, pictures, files) or fails with one line that names the damaged file; never a
-different result. The default run damages each kind once; the slow one four times more."""
+different result. The default run damages each kind once; the slow one four times more.
+
+Then the inputs of every command: ``--out`` onto everything a store and a run hold (and onto
+random new names), and ``--set`` values of the wrong type, or not finite, for every key.
+Each command either works without writing over or into what is there, or fails in one line
+that names the ``--out`` or the ``--set``."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import shutil
+import types
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -18,6 +26,8 @@ import pytest
 from typer.testing import CliRunner
 
 from interactron.cli import app
+from interactron.config import Config
+from interactron.verify import holds
 
 from .conftest import SMOKE, error_line, files_of, smoke_config, stopped_run, train_overrides
 
@@ -238,3 +248,141 @@ def test_damaged_files_are_named_or_harmless(world: World, tmp_path: Path) -> No
 @pytest.mark.slow
 def test_damaged_files_are_named_or_harmless_long(world: World, tmp_path: Path) -> None:
     _fuzz(world, tmp_path, range(1, 5))
+
+
+# --- --out targets and --set values of every command ---------------------------------------
+def _sets(w: Path) -> list[str]:
+    return [x for o in train_overrides(w / "store", w / DET, w / "runs") for x in ("--set", o)]
+
+
+OUTS: dict[str, tuple[str | None, Callable[[Path, Path], list[Any]]]] = {
+    # command -> (what it writes into --out: a kind of folder, None: a file; its arguments)
+    "collect": ("store", lambda w, t: ["collect", "-c", SMOKE, "--out", t, "--workers", 0]),
+    "merge-stores": ("store", lambda w, t: ["merge-stores", t, w / "store"]),
+    "pretrain": ("run", lambda w, t: ["pretrain", "-c", SMOKE, "--store", w / "store", "--out",
+                                      t]),
+    "train": ("run", lambda w, t: ["train", "--method", "multi-frame", "-c", SMOKE, *_sets(w),
+                                   "--out", t]),
+    "evaluate": (None, lambda w, t: ["evaluate", "--checkpoint", w / RUN, "--store",
+                                     w / "store", "--out", t]),
+    "show": (None, lambda w, t: ["show", w / "store", "--out", t]),
+    "run-agent": (None, lambda w, t: ["run-agent", "--checkpoint", w / RUN, "--out", t]),
+    "report": ("report", lambda w, t: ["report", "--runs", w / "runs", "--out", t]),
+    "export": ("checkpoint", lambda w, t: ["export", "--checkpoint", w / RUN, "--out", t]),
+    "reproduce": ("study", lambda w, t: ["reproduce", "--preset", "smoke", "--out", t]),
+}
+FRESH = ("evaluate", "show", "export", "report")  # cheap enough to run on new names
+
+
+def _occupied(w: Path, command: str, rng: np.random.Generator) -> list[Path]:
+    """--out targets where something is: every kind of folder (the stopped run but for
+    train, which resumes it), folders and files inside them, a path under a file, and one
+    file of the world at random."""
+    files = sorted(p for p in w.rglob("*") if p.is_file() and p.name != ".lock")
+    return [w / "store", w / DET, w / RUN, *([w / "stopped" / "run"] if command != "train"
+                                             else []),
+            sorted((w / DET / "features").glob("*/test"))[0], w / "store" / "train",
+            w / RUN / "tb", w / RUN / "meta.json", w / "store" / "manifest.json",
+            w / "store" / "manifest.json" / "x", files[int(rng.integers(len(files)))]]
+
+
+def _fresh(w: Path, rng: np.random.Generator) -> Path:
+    """A new name under ``w/out`` of random length (up to past what a file system allows)."""
+    chars = "abcdefghijklmnopqrstuvwxyz0123456789_-."
+    stem = "".join(rng.choice(list(chars), size=int(rng.integers(1, 300))))
+    return w / "out" / (stem + str(rng.choice([".json", ".png", "", ".jpg"])))
+
+
+def _out_trial(w: Path, command: str, target: Path) -> str:
+    """Run ``command`` with ``--out target``: one line naming the target, or done without
+    changing a file of the world or adding one to a folder of another kind."""
+    makes, args = OUTS[command]
+    before = files_of(w)
+    kinds = {d: holds(d) for d in [w, *w.rglob("*")] if d.is_dir()}
+    res = _invoke(args(w, target))
+    after = files_of(w)
+    changed = [f for f in before if after.get(f) != before[f]]
+    assert not changed, f"{command} --out {target} wrote over {changed[:3]}"
+    for new in set(after) - set(before):
+        folder = (w / new).parent
+        assert kinds.get(folder) is None or (folder == target and kinds[folder] == makes), (
+            f"{command} --out {target} wrote {new} into {kinds.get(folder)} {folder}")
+    if res.exit_code == 0:
+        return "done"
+    line = error_line(res.exit_code, res.stderr, res.output)
+    assert str(target) in line, f"{command} --out {target}: {line}"
+    return "refused"
+
+
+def test_out_never_writes_over_an_input_or_into_another_kind(world: World,
+                                                              tmp_path: Path) -> None:
+    w = world.copy(tmp_path / "w")
+    seen: dict[str, int] = {}
+    for trial in range(int(os.environ.get("INTERACTRON_FUZZ_TRIALS", "1"))):
+        rng = np.random.default_rng([41, trial])
+        for command in OUTS:
+            targets = _occupied(w, command, rng) + ([_fresh(w, rng)] if command in FRESH else [])
+            for target in targets:
+                outcome = _out_trial(w, command, target)
+                seen[outcome] = seen.get(outcome, 0) + 1
+    assert seen.get("refused", 0) > 50 and seen.get("done", 0) >= 3, seen
+
+
+def _fields(section: type, prefix: str = "") -> list[tuple[str, Any]]:
+    """(dotted key, type) of every field of a config dataclass, sections flattened."""
+    out = []
+    for f in dataclasses.fields(section):
+        tp = typing.get_type_hints(section)[f.name]
+        out += (_fields(tp, f"{prefix}{f.name}.") if dataclasses.is_dataclass(tp)
+                else [(f"{prefix}{f.name}", tp)])
+    return out
+
+
+def _bad_values(tp: Any) -> list[str]:
+    """--set values (YAML) that a field of type ``tp`` must refuse: wrong types, non-finite."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        (tp,) = [a for a in typing.get_args(tp) if a is not type(None)]
+        origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        return ["bogus", "1", "[x]"]
+    if origin is list:
+        return ["abc", "1", "{a: 1}", "[[1]]"]
+    return {bool: ["maybe", "2", "1.5", "[true]"],
+            int: ["1.5", "abc", "nan", "[1]", "true", "{a: 1}"],
+            float: ["abc", "nan", ".inf", "-.inf", "[1, 2]", "true", "{a: 1}"],
+            str: ["1", "[1]", "{a: 1}"]}[tp]
+
+
+SETS: dict[str, Callable[[Path], list[Any]]] = {  # command -> its arguments but the --set
+    "collect": lambda w: ["collect", "-c", SMOKE, "--out", w / "out" / "c", "--workers", 0],
+    "pretrain": lambda w: ["pretrain", "-c", SMOKE, "--store", w / "store", "--out",
+                           w / "out" / "p"],
+    "cache": lambda w: ["cache", "-c", SMOKE, "--detector", w / DET, "--set",
+                        f"store={w / 'store'}"],
+    "train": lambda w: ["train", "--method", "multi-frame", "-c", SMOKE, *_sets(w), "--out",
+                        w / "out" / "t"],
+    "evaluate": lambda w: ["evaluate", "--checkpoint", w / RUN, "--store", w / "store",
+                           "--out", w / "out" / "e.json"],
+    "reproduce": lambda w: ["reproduce", "--preset", "smoke", "--out", w / "out" / "r"],
+}
+
+
+def test_set_values_are_checked_by_every_command(world: World, tmp_path: Path) -> None:
+    w = world.copy(tmp_path / "w")
+    (w / "out").mkdir()
+    every = _fields(Config)
+    assert len(every) > 100
+    before = files_of(w)
+    for trial in range(6 * int(os.environ.get("INTERACTRON_FUZZ_TRIALS", "1"))):
+        rng = np.random.default_rng([41, 2, trial])
+        for command, args in SETS.items():
+            keys = [(k, tp) for k, tp in every if command != "evaluate" or k.startswith(
+                "adapt.")]
+            key, tp = keys[int(rng.integers(len(keys)))]
+            values = _bad_values(tp)
+            setting = f"{key}={values[int(rng.integers(len(values)))]}"
+            res = _invoke([*args(w), "--set", setting])
+            line = error_line(res.exit_code, res.stderr, res.output)
+            assert line.startswith(f"error: --set {setting}: "), (command, line)
+            assert files_of(w) == before and not any((w / "out").iterdir()), (command, setting)
