@@ -457,9 +457,8 @@ def test_a_run_is_evaluated_from_any_directory(smoke_store: Path, smoke_detector
 
 
 # --- issue 41: a command never writes over what it reads, nor into a folder of another kind --
-def test_export_never_writes_over_a_run_or_its_own_input(finished_run: Path,
-                                                         smoke_detector: Path,
-                                                         tmp_path: Path) -> None:
+def test_export_never_writes_over_a_run_or_its_own_input(
+        smoke_store: Path, finished_run: Path, smoke_detector: Path, tmp_path: Path) -> None:
     run, det = shutil.copytree(finished_run, tmp_path / "run"), tmp_path / "det"
     shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
     before = {"run": files_of(run), "det": files_of(det)}
@@ -473,8 +472,13 @@ def test_export_never_writes_over_a_run_or_its_own_input(finished_run: Path,
     assert {"run": files_of(run), "det": files_of(det)} == before
     for _ in range(2):  # an exported copy is exported over again
         assert cli("export", "--checkpoint", run, "--out", tmp_path / "copy").exit_code == 0
-    assert "holds a checkpoint; train would write a run into it" in fails(
-        "train", "--method", "multi-frame", "-c", SMOKE, "--out", tmp_path / "copy")
+    train = ["train", "--method", "multi-frame", "-c", SMOKE,
+             *sets(smoke_store, smoke_detector, tmp_path), "--out", tmp_path / "copy"]
+    assert "holds a checkpoint; train would write a run into it" in fails(*train)
+    shutil.copy(run / "test_metrics.json", tmp_path / "copy")  # as reproduce copies a run
+    before = files_of(tmp_path / "copy")
+    res = cli(*train)  # a finished run: its metrics, nothing written
+    assert res.exit_code == 0 and "AP50" in res.output and files_of(tmp_path / "copy") == before
 
 
 def test_evaluate_out_is_a_file_outside_runs_stores_and_checkpoints(

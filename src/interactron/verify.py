@@ -12,7 +12,9 @@ from pathlib import Path
 from interactron.data.store import StoreError
 
 STORE_FILES = ("manifest.json", "progress.json", "shard.json", "units.sha256")
-RUN_FILES = ("state.pt", "log.jsonl")  # what a training run has and an exported copy lacks
+# what a run has and an exported copy lacks (test_metrics.json: also a run that reproduce
+# copied from a shipped one, which train reports as finished)
+RUN_FILES = ("state.pt", "log.jsonl", "test_metrics.json")
 
 
 class OutputError(RuntimeError):
@@ -22,7 +24,8 @@ class OutputError(RuntimeError):
 def holds(folder: str | Path) -> str | None:
     """What ``folder`` holds, by its files: a ``store`` (also one being collected, or a
     shard), a ``run`` (a training run, finished or not), a ``checkpoint`` (an exported copy:
-    weights and meta without a training state or log), a ``feature cache``; else None."""
+    weights and meta without a training state, log or final metrics), a ``feature cache``;
+    else None."""
     d = Path(folder)
     if not d.is_dir():
         return None
