@@ -454,3 +454,154 @@ def test_a_run_is_evaluated_from_any_directory(smoke_store: Path, smoke_detector
     shutil.rmtree(world / "runs" / "detector")
     assert "was trained on the detector runs/detector, and no detector with the recorded " \
         "weights is there" in fails(*evaluate)
+
+
+# --- issue 41: a command never writes over what it reads, nor into a folder of another kind --
+def test_export_never_writes_over_a_run_or_its_own_input(
+        smoke_store: Path, finished_run: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    run, det = shutil.copytree(finished_run, tmp_path / "run"), tmp_path / "det"
+    shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
+    before = {"run": files_of(run), "det": files_of(det)}
+    line = fails("export", "--checkpoint", run, "--out", det)
+    assert line == f"error: --out {det}: {det} holds a run; export would write a checkpoint " \
+        "into it; choose another --out"
+    line = fails("export", "--checkpoint", run, "--out", run)
+    assert f"--out {run} is export's own input (--checkpoint {run})" in line
+    assert "is export's own input (--base" in fails("export", "--checkpoint", run, "--base",
+                                                    det, "--out", det / "copy")
+    assert {"run": files_of(run), "det": files_of(det)} == before
+    for _ in range(2):  # an exported copy is exported over again
+        assert cli("export", "--checkpoint", run, "--out", tmp_path / "copy").exit_code == 0
+    train = ["train", "--method", "multi-frame", "-c", SMOKE,
+             *sets(smoke_store, smoke_detector, tmp_path), "--out", tmp_path / "copy"]
+    assert "holds a checkpoint; train would write a run into it" in fails(*train)
+    shutil.copy(run / "test_metrics.json", tmp_path / "copy")  # as reproduce copies a run
+    before = files_of(tmp_path / "copy")
+    res = cli(*train)  # a finished run: its metrics, nothing written
+    assert res.exit_code == 0 and "AP50" in res.output and files_of(tmp_path / "copy") == before
+
+
+def test_evaluate_out_is_a_file_outside_runs_stores_and_checkpoints(
+        smoke_store: Path, finished_run: Path, tmp_path: Path) -> None:
+    run = shutil.copytree(finished_run, tmp_path / "run")
+    other = shutil.copytree(finished_run, tmp_path / "other")
+    before = files_of(tmp_path)
+    evaluate = ["evaluate", "--checkpoint", run, "--store", smoke_store, "--out"]
+    assert f"--out {run / 'meta.json'} is evaluate's own input (--checkpoint {run})" in fails(
+        *evaluate, run / "meta.json")
+    assert f"--out {other / 'meta.json'}: {other} holds a run; evaluate would write its " \
+        "output into it" in fails(*evaluate, other / "meta.json")
+    assert f"--out {smoke_store / 'm.json'} is evaluate's own input (--store" in fails(
+        *evaluate, smoke_store / "m.json")
+    assert f"lies inside a run ({other})" in fails(*evaluate, other / "tb" / "m.json")
+    (tmp_path / "folder").mkdir()
+    assert fails(*evaluate, tmp_path / "folder") == f"error: --out {tmp_path / 'folder'} is a " \
+        "folder; evaluate writes one file: give the file's name"
+    assert files_of(tmp_path) == before
+
+
+def test_collect_pretrain_train_and_report_keep_to_their_own_kind(
+        smoke_store: Path, smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
+    run, store = finished_run, smoke_store
+    before = {"run": files_of(run), "store": files_of(store)}
+    assert f"--out {run}: {run} holds a run; collect would write a store into it" in fails(
+        "collect", "-c", SMOKE, "--out", run, "--workers", 0)
+    other = shutil.copytree(store, tmp_path / "other", ignore=shutil.ignore_patterns(".lock"))
+    before["other"] = files_of(other)
+    assert f"--out {other}: {other} holds a store; train would write a run into it" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", other)
+    assert f"--out {store} is train's own input (store {store})" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", store)
+    assert f"--out {store / 'det'} is pretrain's own input (--store {store})" in fails(
+        "pretrain", "-c", SMOKE, "--store", store, "--out", store / "det")
+    assert f"is train's own input (train.detector {smoke_detector})" in fails(
+        "train", "--method", "multi-frame", "-c", SMOKE,
+        *sets(smoke_store, smoke_detector, tmp_path), "--out", smoke_detector)
+    assert "holds a run; report would write a report into it" in fails(
+        "report", "--runs", run.parent.parent, "--out", run)
+    assert f"lies inside a run ({run})" in fails("collect", "-c", SMOKE, "--out",
+                                                  run / "store", "--workers", 0)
+    assert {"run": files_of(run), "store": files_of(store), "other": files_of(other)} == before
+
+
+def test_a_lock_file_that_is_a_link_is_refused_and_its_target_kept(smoke_store: Path,
+                                                                    tmp_path: Path) -> None:
+    from interactron.locks import LockError, exclusive
+
+    outside = tmp_path / "outside.txt"
+    outside.write_text("precious\n")
+    store = shutil.copytree(smoke_store, tmp_path / "store",
+                            ignore=shutil.ignore_patterns(".lock"))
+    before = files_of(store)
+    (store / ".lock").symlink_to(outside)
+    line = fails("collect", "-c", SMOKE, "--out", store, "--workers", 0)
+    assert line == f"error: {store / '.lock'} is a link or no plain file; delete " \
+        f"{store / '.lock'} (the lock file alone) and rerun the same command"
+    (store / ".lock").unlink()
+    os.link(store / "manifest.json", store / ".lock")  # a hard link: the same file
+    with pytest.raises(LockError, match="is a link or no plain file"), exclusive(store, "store"):
+        pass
+    assert outside.read_text() == "precious\n" and files_of(store) == before
+    (store / ".lock").unlink()
+    with exclusive(store, "store"):  # a plain lock file, made afresh
+        assert (store / ".lock").read_text().startswith(f"{os.getpid()} ")
+
+
+# --- issue 41: provenance ---------------------------------------------------------------------
+def test_train_refuses_a_detector_whose_pretraining_is_unfinished(
+        smoke_store: Path, tmp_path: Path) -> None:
+    from interactron.pretrain import pretrain
+
+    det = tmp_path / "det"
+    assert pretrain(smoke_config(), smoke_store, det, max_minutes=0, progress=False) == {
+        "stopped_at_step": 0}
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, det, tmp_path), "--out", tmp_path / "run")
+    assert f"{det} is an unfinished run (step 0 of 12); finish it by rerunning its pretraining " \
+        "command; a run trained on it would no longer match it" in line
+    assert not (tmp_path / "run" / "meta.json").exists()
+
+
+def test_train_refuses_a_copy_of_its_store_in_extra_stores(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    copy = shutil.copytree(smoke_store, tmp_path / "copy", ignore=shutil.ignore_patterns(".lock"))
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, smoke_detector, tmp_path), "--set",
+                 f"train.extra_stores=[{copy}]", "--out", tmp_path / "run")
+    assert f"store {copy} of train.extra_stores is a copy of store {smoke_store} (the same " \
+        "content digest): its tasks would count twice" in line
+    assert not (tmp_path / "run" / "meta.json").exists()
+
+
+def test_a_finished_run_with_damaged_weights_says_so_instead_of_its_metrics(
+        smoke_store: Path, smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
+    run, det = tmp_path / "run", tmp_path / "det"
+    shutil.copytree(finished_run, run)
+    shutil.copytree(smoke_detector, det, ignore=shutil.ignore_patterns("features"))
+    flip(run / "model.safetensors", 0.6, 8)
+    flip(det / "model.safetensors", 0.6, 8)
+    before = files_of(tmp_path)
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, smoke_detector, tmp_path), "--out", run)
+    assert line == f"error: {run / 'model.safetensors'} is damaged (its tensors differ from " \
+        "their SHA-256); restore it from a copy, or delete the run's directory and rerun the " \
+        "same command to train it again"
+    line = fails("pretrain", "-c", SMOKE, "--store", smoke_store, "--out", det)
+    assert f"{det / 'model.safetensors'} is damaged (its tensors differ" in line
+    assert files_of(tmp_path) == before
+
+
+def test_verify_says_what_it_verified(smoke_store: Path, tmp_path: Path) -> None:
+    res = cli("verify", smoke_store, ROOT / "checkpoints" / "cpu" / "detector")
+    store_line, shipped_line = res.output.splitlines()
+    assert res.exit_code == 0 and store_line.endswith("files match its manifest"), res.output
+    assert shipped_line.endswith(": model.safetensors, meta.json, config.yaml read, not "
+                                 "verified (written before checksums)"), shipped_line
+    old = shutil.copytree(smoke_store, tmp_path / "old", ignore=shutil.ignore_patterns(".lock"))
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["sha256"]  # as a store collected before manifests were sealed
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    assert cli("verify", old).output.strip().endswith(
+        "match its manifest (a manifest written before it was sealed itself)")

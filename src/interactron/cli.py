@@ -45,7 +45,8 @@ USER_ERRORS = {
     "interactron.data.collect": ("CollectionError",), "interactron.sim.base": (
         "SimulatorUnavailable",), "interactron.checkpoint": ("CheckpointError",),
     "interactron.distributed": ("DeviceError",), "interactron.train": ("TrainingError",),
-    "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",)}
+    "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",),
+    "interactron.verify": ("OutputError",)}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -78,17 +79,30 @@ def _os_message(exc: OSError, where: Path) -> str:
     what = exc.strerror or str(exc)
     path = exc.filename or where
     if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        place = Path(path).absolute()  # a file outside ``where`` (a feature cache): its folder
+        room = where if where.absolute() in (place, *place.parents) else Path(path).parent
         return (f"cannot write {path}: {what}; free disk space (or raise the file-size limit) "
-                f"under {where} and rerun the same command: finished work is kept")
+                f"under {room} and rerun the same command: finished work is kept")
     if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
         return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
                 "can be created and written")
+    if exc.errno == errno.ENAMETOOLONG:
+        return (f"cannot write {where}: its name is too long for the file system (with the "
+                "hidden temporary written beside it); choose a shorter name")
     return f"{path}: {what}"
 
 
 def _folder_bytes(path: Path) -> int:
     """The bytes of the files directly in ``path`` (a cache split, an exported checkpoint)."""
     return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+
+
+def _png(path: Path) -> Path:
+    """``path``, refused unless it names a PNG (checked before any work)."""
+    if path.suffix.lower() != ".png":
+        _fail(f"--out {path} is no PNG file name; give one that ends in .png")
+    return path
+
 
 def _load(config: Path | None, overrides: list[str] | None):
     with _errors():
@@ -126,6 +140,7 @@ def collect(
     """
     from interactron.data.collect import collect as run_collect
     from interactron.data.shards import parse_shard
+    from interactron.verify import check_output
 
     if test_only:
         taken = [o for o in overrides or [] if o.split("=")[0].strip() in TEST_ONLY]
@@ -135,6 +150,7 @@ def collect(
     cfg = _load(config, overrides)
     root = out or Path(f"{cfg.store}-test" if test_only else cfg.store)
     with _errors(root):
+        check_output(root, "collect", "store")
         part = parse_shard(shard) if shard is not None else None
         if part is not None and out is None:
             _fail("--shard needs its own --out directory (one per shard)")
@@ -162,8 +178,11 @@ def merge_stores(
     (or a missing shard) are refused.
     """
     from interactron.data.shards import merge_stores as run_merge
+    from interactron.verify import check_output
 
     with _errors(out):
+        check_output(out, "merge-stores", "store",
+                     {f"SHARD_DIR {i + 1}": s for i, s in enumerate(shards)}, flag="OUT")
         manifest = run_merge(out, shards)
     c = manifest["counts"]
     typer.echo(f"store {out}: {c['pretrain_frames']} pretraining frames, {c['train_tasks']} "
@@ -194,13 +213,15 @@ def show(
     """
     from interactron.data.store import Store
     from interactron.sim.base import ACTION_NAMES
+    from interactron.verify import check_output
     from interactron.viz import contact_sheet, draw_truth, save_png
 
     if split not in ("pretrain", "train", "test"):
         _fail(f"--split is '{split}'; choose pretrain, train or test")
     walk = f"_t{'-'.join(trajectory.replace(' ', '').split(','))}" if trajectory else ""
-    path = out or Path("runs") / "show" / f"{store.name}_{split}_{index}{walk}.png"
+    path = _png(out or Path("runs") / "show" / f"{store.name}_{split}_{index}{walk}.png")
     with _errors(path):  # a damaged unit file says so in one line
+        check_output(path, "show", inputs={"STORE": store})
         st = Store(store)
         tiles = []
         if split == "pretrain":
@@ -266,11 +287,13 @@ def pretrain(
     into a directory.
     """
     from interactron.pretrain import pretrain as run_pretrain
+    from interactron.verify import check_output
 
     cfg = _load(config, overrides)
     run = out or Path(cfg.pretrain.out)
     done = _finished_before(run)
     with _errors(run):
+        check_output(run, "pretrain", "run", {"--store": store or cfg.store})
         metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
     if "stopped_at_step" in metrics:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
@@ -395,6 +418,7 @@ def train(
     from interactron.methods import TRAINABLE
     from interactron.train import run_dir
     from interactron.train import train as run_train
+    from interactron.verify import check_output
 
     if method not in TRAINABLE:
         _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
@@ -404,6 +428,9 @@ def train(
     run = out or run_dir(cfg, method)
     done = _finished_before(run)
     with _errors(run):
+        check_output(run, "train", "run", {
+            "store": cfg.store, "train.detector": cfg.train.detector,
+            **{f"train.extra_stores[{i}]": s for i, s in enumerate(cfg.train.extra_stores)}})
         metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
@@ -469,6 +496,7 @@ def evaluate(
     from interactron.checkpoint import is_finished
     from interactron.evaluate import evaluate as run_evaluate
     from interactron.methods import METHODS, TEST_TIME
+    from interactron.verify import check_output
 
     if split not in ("train", "test"):
         _fail(f"--split is '{split}'; choose train or test")
@@ -477,9 +505,12 @@ def evaluate(
               f"{', '.join([*METHODS, *TEST_TIME])}")
     if against_method is not None and (against is None or against_method not in TEST_TIME):
         _fail("--against-method needs --against and one of " + ", ".join(TEST_TIME))
-    values = _adapt_values(overrides or [])
     torch.set_num_threads(1)
     with _errors(out or Path("runs") / "evaluate"):
+        if out is not None:
+            check_output(out, "evaluate", inputs={"--checkpoint": checkpoint, "--store": store,
+                                                  "--against": against})
+        values = _adapt_values(checkpoint, overrides or [])
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
@@ -503,14 +534,16 @@ def evaluate(
         typer.echo(f"wrote {path}")
 
 
-def _adapt_values(overrides: list[str]) -> dict:
-    """``adapt.key=value`` lines as a dict of the adapt section's keys (one-line errors)."""
+def _adapt_values(checkpoint: Path, overrides: list[str]) -> dict:
+    """``adapt.key=value`` lines as a dict of the adapt section's keys, each checked over the
+    checkpoint's config by the validator `train`'s ``--set`` goes through (one-line errors)."""
     import dataclasses
 
-    from interactron.config import AdaptConfig, ConfigError, parse_override
+    from interactron.checkpoint import read_config, read_meta
+    from interactron.config import AdaptConfig, ConfigError, parse_override, with_overrides
 
     keys = [f.name for f in dataclasses.fields(AdaptConfig)]
-    values = {}
+    given = []
     for text in overrides:
         try:
             parsed = parse_override(text)
@@ -524,8 +557,12 @@ def _adapt_values(overrides: list[str]) -> dict:
         key = next(iter(inner))
         if key not in keys:
             _fail(f"--set {text}: adapt has no key '{key}'; choose one of {', '.join(keys)}")
-        values[key] = inner[key]
-    return values
+        given.append(key)
+    if not given:
+        return {}
+    cfg = with_overrides(read_config(checkpoint, read_meta(checkpoint)), overrides,
+                         str(checkpoint))
+    return {key: getattr(cfg.adapt, key) for key in given}
 
 
 @app.command("run-agent")
@@ -555,12 +592,16 @@ def run_agent(
     from interactron.checkpoint import CheckpointError, detector_of, load_detector, require_finished
     from interactron.methods import load_method
     from interactron.sim import make_simulator
+    from interactron.verify import check_output
 
     torch.set_num_threads(1)
     with _errors(out or Path("runs/agent")):
-        (out or Path("runs/agent") / "x").parent.mkdir(parents=True, exist_ok=True)
+        if out is not None:
+            check_output(_png(out), "run-agent", inputs={"--checkpoint": checkpoint})
         require_finished(checkpoint, allow_unfinished, "run")
         model = load_method(checkpoint)
+        if out is None:
+            check_output(Path("runs/agent") / f"{model.name}.png", "run-agent")
         frozen = None
         if model.name != "single-frame":  # the frozen detector beside it, where it is found
             try:
@@ -608,9 +649,11 @@ def report(
     import torch
 
     from interactron.report import write_report
+    from interactron.verify import check_output
 
     torch.set_num_threads(1)
     with _errors(out):
+        check_output(out, "report", "report")
         path = write_report(runs, out, detector or runs / "detector", store)
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
@@ -631,8 +674,10 @@ def export(
     `evaluate`, `run-agent` and `load_method` read the copy like the original.
     """
     from interactron.checkpoint import export_checkpoint
+    from interactron.verify import check_output
 
     with _errors(out):
+        check_output(out, "export", "checkpoint", {"--checkpoint": checkpoint, "--base": base})
         path = export_checkpoint(checkpoint, out, base, half)
     typer.echo(f"wrote {path} ({_folder_bytes(path) / 1e6:.1f} MB)")
 
@@ -719,12 +764,16 @@ def reproduce(
     import os
 
     from interactron.reproduce import ABLATIONS, Study
+    from interactron.verify import check_output
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     chosen = ablations if ablations is not None else ("all" if preset == "smoke" else "none")
     names = (ABLATIONS if chosen == "all" else () if chosen == "none"
              else tuple(x.strip() for x in chosen.split(",") if x.strip()))
     with _errors(out or Path("runs") / preset):
+        check_output(out or Path("runs") / preset, "reproduce", "study")
+        if data is not None:
+            check_output(data, "reproduce", "folder of stores", flag="--data")
         try:
             lengths = None if frames is None else tuple(
                 int(x) for x in frames.split(",") if x.strip())

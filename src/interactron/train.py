@@ -21,7 +21,13 @@ import numpy as np
 import torch
 
 from interactron import atomic, distributed
-from interactron.checkpoint import CheckpointError, load_detector, relative_detector
+from interactron.checkpoint import (
+    CheckpointError,
+    check_finished_weights,
+    load_detector,
+    relative_detector,
+    require_finished,
+)
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
 from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
@@ -131,6 +137,7 @@ def prepare(cfg: Config, name: str, progress: bool = True
     if store.num_tasks("train") == 0:
         raise StoreError(f"store {store.root} has no training tasks; collect one with "
                          "collect.n_train_tasks > 0")
+    check_batch_size(cfg, store)  # before the caches and the batches take any memory
     caches = feature_caches(cfg, detector, store, progress=progress)
     train_cache = caches["train"][0] if len(caches["train"]) == 1 else ConcatCache(
         caches["train"])
@@ -143,13 +150,18 @@ def training_stores(cfg: Config, store: Store) -> list[Store]:
     """``store`` and the stores of ``train.extra_stores``, whose training tasks follow its
     own: each must hold training tasks collected with the same settings and categories (its
     scenes, tasks and world seed may differ)."""
-    stores, seen = [store], {store.root.resolve()}
+    stores, seen, digests = [store], {store.root.resolve()}, {store.digest: store.root}
     for path in cfg.train.extra_stores:
         extra = Store(path)
         if extra.root.resolve() in seen:
             raise StoreError(f"train.extra_stores names {path} twice, or the store itself; "
                              "list each other store once")
+        if extra.digest in digests:
+            raise StoreError(f"store {path} of train.extra_stores is a copy of store "
+                             f"{digests[extra.digest]} (the same content digest): its tasks "
+                             "would count twice; list stores of other tasks only")
         seen.add(extra.root.resolve())
+        digests[extra.digest] = extra.root
         extra.check_compatible(cfg.to_dict(), "this", other_world=True)
         if extra.categories != store.categories or extra.num_tasks("train") == 0:
             raise StoreError(f"store {path} has no training tasks or other categories than "
@@ -175,6 +187,19 @@ def training_pool(store: Store, scenes: int, tasks: int = 0) -> list[int]:
         raise StoreError(f"store {store.root} has no training task in its first {scenes} "
                          "scenes; raise train.scenes (0 = every scene)")
     return pool
+
+
+def check_batch_size(cfg: Config, store: Store) -> None:
+    """Refuse a ``train.batch_size`` larger than the training tasks a run draws from (every
+    batch would hold tasks twice, and its memory grows with the batch)."""
+    t = cfg.train
+    n = (len(training_pool(store, t.scenes, t.tasks)) if not t.extra_stores
+         else sum(s.num_tasks("train") for s in training_stores(cfg, store)))
+    if t.batch_size > n:
+        raise TrainingError(f"train.batch_size {t.batch_size} is larger than the {n} training "
+                            f"tasks the run draws from (store {store.root}"
+                            f"{' and train.extra_stores' if t.extra_stores else ''}); lower "
+                            f"train.batch_size to {n} or less")
 
 
 def batch_frames(method: Method, cache: FeatureCache, tasks: list[int], epochs: list[int],
@@ -228,6 +253,7 @@ def check_start(cfg: Config, name: str, out: Path, proceed: bool) -> dict[str, A
     if t.batch_size < world:
         raise TrainingError(f"train.batch_size {t.batch_size} is smaller than the {world} "
                             "processes; raise it or start fewer processes")
+    require_finished(t.detector, what=None)  # a method trained on it must match it later
     held, final = check_run(out, cfg, name, proceed)
     weights = Path(t.detector) / "model.safetensors"
     if held is not None and weights.is_file() and held.get("detector_sha256") not in (
@@ -237,6 +263,7 @@ def check_start(cfg: Config, name: str, out: Path, proceed: bool) -> dict[str, A
                               "into another --out")
     if final is not None:
         Store(cfg.store, cfg.to_dict(), NOT_COMPARED)  # a store that does not fit says so
+        check_finished_weights(out)  # the metrics reported are those of whole weights
     return final
 
 
