@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict
 
+from interactron.stats import interval_text
+
 RESULTS = Path("docs") / "results"  # relative to the checkout, like the stores' defaults
 FIELDS = ("experiment", "command", "commit", "config_digest", "stores", "rows")
 ROW_FIELDS = ("name", "set", "metric", "value", "ci_low", "ci_high")
@@ -81,6 +83,11 @@ def gain_rows(name: str, set_: str, gains: dict[str, dict[str, float]], **extra:
     metric, in points: ``<metric> gain``."""
     return [row(name, set_, f"{m} gain", 100 * g["gain"], (100 * g["lo"], 100 * g["hi"]),
                 **extra) for m, g in gains.items()]
+
+
+def gain_text(gains: dict[str, dict[str, float]]) -> str:
+    """AP50, AP and AP75 gains of a paired bootstrap with their intervals, for a printed line."""
+    return "  ".join(f"{m} {interval_text(gains[m])}" for m in ("AP50", "AP", "AP75"))
 
 
 def git_commit() -> str:

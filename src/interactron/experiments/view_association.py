@@ -33,12 +33,12 @@ from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import gain_rows, new_result, write_result
+from interactron.experiments.results import gain_rows, gain_text, new_result, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.experiments.views import depth_overlaps, frame0_marks, view_step
 from interactron.methods.view_teacher import view_targets
 from interactron.models.detr.box_ops import cxcywh_to_xyxy, pairwise_iou
-from interactron.stats import Matches, interval_text
+from interactron.stats import Matches
 
 TRAIN_STREAM = 77  # the training tasks' trajectories, apart from the evaluation's
 CANDIDATE = 0.02  # frame-0 queries of the detection's class at least this confident
@@ -245,8 +245,7 @@ def main() -> None:
             gain = scorer.gain(m, frozen)
             result.rows.extend(gain_rows(f"tau {tau:g}, {use}", store.root.name, gain, tau=tau,
                                          use=use, marks=int(mk.sum())))
-            print(f"    {use:14s} AP50 {interval_text(gain['AP50'])}  AP "
-                  f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
+            print(f"    {use:14s} {gain_text(gain)}", flush=True)
     print(f"{time.perf_counter() - t0:.0f} s")
     print(f"wrote {write_result(result, out_path(args, args.store))}")
 

@@ -48,7 +48,7 @@ from tqdm import tqdm
 
 from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import gain_rows, new_result, row, write_result
+from interactron.experiments.results import gain_rows, gain_text, new_result, row, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.experiments.views import (
     associated_marks,
@@ -63,7 +63,7 @@ from interactron.experiments.views import (
 from interactron.methods.view_teacher import view_targets
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.options.reach import SCORE, task_table, trajectory_states
-from interactron.stats import Matches, interval_text
+from interactron.stats import Matches
 
 BOOST = 2.0  # logits added to a marked pair by ``rescore``
 LRS = (0.001, 0.003, 0.01)  # the step's sizes (the view teacher's own: 0.003)
@@ -192,8 +192,7 @@ def main() -> None:
         result.rows.append(row(name, scenes, "AP50", float(m.ap()["AP50"][0]), views=views_of,
                                use=use))
         result.rows.extend(gain_rows(name, scenes, gain, views=views_of, use=use))
-        print(f"{views_of:18s} {use:44s} AP50 {interval_text(gain['AP50'])}  AP "
-              f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
+        print(f"{views_of:18s} {use:44s} {gain_text(gain)}", flush=True)
 
     def stepped(targets_of, lr: float) -> Matches:
         """θ after one SGD step on each task's loss ``targets_of(task)`` -> (target, weight)."""

@@ -42,12 +42,12 @@ from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.evaluation import open_checkpoint, trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import gain_rows, new_result, write_result
+from interactron.experiments.results import gain_rows, gain_text, new_result, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.experiments.views import depth_overlaps, frame0_marks, owners
 from interactron.models.detr.box_ops import cxcywh_to_xyxy
 from interactron.models.detr.criterion import sigmoid_focal_loss
-from interactron.stats import interval_text, paired_bootstrap
+from interactron.stats import paired_bootstrap
 
 TRAIN_STREAM = 91  # the training tasks' trajectories, apart from the evaluation's
 POSE = ("forward", "left", "sin turn", "cos turn")  # a view's pose in frame 0's camera
@@ -441,8 +441,7 @@ def main() -> None:
                                     args.resamples)
             where = f"{stores[name][0]} ({split})"
             result.rows.extend(gain_rows(label, where, gain, epoch=best + 1, curve=curve))
-            print(f"  {where:25s} AP50 {interval_text(gain['AP50'])}  AP "
-                  f"{interval_text(gain['AP'])}  AP75 {interval_text(gain['AP75'])}", flush=True)
+            print(f"  {where:25s} {gain_text(gain)}", flush=True)
     print(f"{time.perf_counter() - t0:.0f} s")
     print(f"wrote {write_result(result, out_path(args, args.select))}")
 
