@@ -286,11 +286,12 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
            ("adapt.alpha=abc", "--set adapt.alpha=abc: 'adapt.alpha' must be float, got str"),
            ("adapt.alpha=[1,2]", "--set adapt.alpha=[1,2]: 'adapt.alpha' must be float, got "
                                  "list [1, 2]"),
-           ("adapt.steps=1.5", "--set adapt.steps=1.5: 'adapt.steps' must be int, got float"),
+           ("adapt.at_test=1", "--set adapt.at_test=1: 'adapt.at_test' must be bool, got int 1"),
            ("adapt.at_test=maybe", "--set adapt.at_test=maybe: 'adapt.at_test' must be bool, "
                                    "got str 'maybe'"),
-           ("adapt.alpha=-1", "--set adapt.alpha=-1: adapt.alpha and adapt.inner_clip must be "
-                              ">= 0"))},
+           ("adapt.alpha=-1", "--set adapt.alpha=-1: adapt.alpha must be >= 0"),
+           ("options.inner_clip=-1", "--set options.inner_clip=-1: options.inner_clip and "
+                                     "options.view_prior must be >= 0"))},
     "show --out without .png": (
         lambda k: ["show", k.store, "--out", k.tmp / "sheet"],
         "sheet is no PNG file name; give one that ends in .png"),
@@ -349,4 +350,4 @@ def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) ->
                             ({"bogus": 1}, "unknown key 'adapt.bogus'")):
         with pytest.raises(ConfigError, match=message):
             load_method(finished_run, adapt=values)
-    assert load_method(finished_run, adapt={"alpha": 1}).cfg.adapt.alpha == 1.0
+    assert load_method(finished_run, values={"adapt": {"alpha": 1}}).cfg.adapt.alpha == 1.0

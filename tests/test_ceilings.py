@@ -22,7 +22,7 @@ from interactron.options.reach import trajectory_counts
 
 def frozen_and_cache(store: Path, detector: Path, split: str = "test",
                      theta: str = "decoder_and_class_head"):
-    det = load_method(detector, adapt={"theta": theta})
+    det = load_method(detector, values={"adapt": {"theta": theta}})
     return det, build_cache(det.detector, detector, Store(store), split, "float32")
 
 

@@ -165,7 +165,7 @@ def test_no_train_at_test_needs_a_method_that_adapts_on_a_learned_loss(
     from interactron.evaluation import open_checkpoint
 
     with pytest.raises(CheckpointError, match=r"needs an Interactron model; .* holds a multi"):
-        open_checkpoint(finished_run, smoke_store, adapt={"at_test": False})
+        open_checkpoint(finished_run, smoke_store, values={"adapt": {"at_test": False}})
 
 
 @pytest.mark.parametrize("name", ["multi-frame", "interactron"])
@@ -201,7 +201,8 @@ def test_evaluate_against_reports_the_paired_gain(smoke_store: Path, smoke_detec
 def test_evaluate_set_overrides_a_test_time_value_and_refuses_others(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
     """--set adapt.tent_lr=0 makes TENT the frozen detector (its gain is exactly 0, and the
-    JSON records the override); a training key or an unknown adapt key is one error line."""
+    JSON records the override); a training key, an unknown adapt or options key or a value
+    out of range is one error line."""
     out = tmp_path / "tent0.json"
     res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
                                    str(smoke_store), "--method", "tent", "--set",
@@ -212,7 +213,9 @@ def test_evaluate_set_overrides_a_test_time_value_and_refuses_others(
     assert written["adapt"] == {"tent_lr": 0}
     assert all(g["gain"] == 0 for g in written["against"]["gain"].values())
     for bad, says in (("train.epochs=2", "only test-time values"),
-                      ("adapt.nothing=1", "adapt has no key 'nothing'")):
+                      ("adapt.nothing=1", "adapt has no key 'nothing'"),
+                      ("options.nothing=1", "options has no key 'nothing'"),
+                      ("options.view_prior=-1", "options.view_prior must be >= 0")):
         res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector),
                                        "--set", bad])
         assert res.exit_code == 2 and says in res.output, res.output

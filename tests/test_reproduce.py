@@ -73,7 +73,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     assert "## Headroom: what the ingredients allow" in text
     for split in ("test", "val", "holdout"):  # the ceilings, scored like the rows
         head = results["headroom"][split]
-        assert len(head["rows"]) == 6 and any(r.startswith("oracle") for r in head["rows"])
+        assert len(head["rows"]) == 8 and any(r.startswith("oracle") for r in head["rows"])
+        assert sum(r.startswith("premise (P)") for r in head["rows"]) == 2  # 1 and 3 steps
         for row in head["rows"].values():
             gain = row["gain"]["AP50"]
             assert gain["lo"] <= gain["gain"] <= gain["hi"], (split, row)

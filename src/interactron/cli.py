@@ -535,15 +535,17 @@ def evaluate(
 
 
 def _adapt_values(checkpoint: Path, overrides: list[str]) -> dict:
-    """``adapt.key=value`` lines as a dict of the adapt section's keys, each checked over the
-    checkpoint's config by the validator `train`'s ``--set`` goes through (one-line errors)."""
+    """``adapt.key=value`` and ``options.key=value`` lines as the values of those sections, by
+    section, each checked over the checkpoint's config by the validator `train`'s ``--set``
+    goes through (one-line errors)."""
     import dataclasses
 
     from interactron.checkpoint import read_config, read_meta
-    from interactron.config import AdaptConfig, ConfigError, parse_override, with_overrides
+    from interactron.config import Config, ConfigError, parse_override, with_overrides
 
-    keys = [f.name for f in dataclasses.fields(AdaptConfig)]
-    given = []
+    sections = {s: [f.name for f in dataclasses.fields(getattr(Config(), s))]
+                for s in ("adapt", "options")}
+    given: dict[str, list[str]] = {}
     for text in overrides:
         try:
             parsed = parse_override(text)
@@ -551,18 +553,19 @@ def _adapt_values(checkpoint: Path, overrides: list[str]) -> dict:
             _fail(str(exc))
         section = next(iter(parsed))
         inner = parsed[section]
-        if section != "adapt" or not isinstance(inner, dict) or len(inner) != 1:
-            _fail(f"--set {text}: evaluate changes only test-time values, adapt.KEY=VALUE "
-                  f"(training values belong to interactron train)")
+        if section not in sections or not isinstance(inner, dict) or len(inner) != 1:
+            _fail(f"--set {text}: evaluate changes only test-time values, adapt.KEY=VALUE or "
+                  f"options.KEY=VALUE (training values belong to interactron train)")
         key = next(iter(inner))
-        if key not in keys:
-            _fail(f"--set {text}: adapt has no key '{key}'; choose one of {', '.join(keys)}")
-        given.append(key)
+        if key not in sections[section]:
+            _fail(f"--set {text}: {section} has no key '{key}'; choose one of "
+                  f"{', '.join(sections[section])}")
+        given.setdefault(section, []).append(key)
     if not given:
         return {}
     cfg = with_overrides(read_config(checkpoint, read_meta(checkpoint)), overrides,
                          str(checkpoint))
-    return {key: getattr(cfg.adapt, key) for key in given}
+    return {s: {key: getattr(getattr(cfg, s), key) for key in keys} for s, keys in given.items()}
 
 
 @app.command("run-agent")

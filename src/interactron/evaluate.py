@@ -34,12 +34,15 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
     ``against``: a second checkpoint scored on the same tasks; the metrics then hold, under
     ``against``, the gain over it with its paired-bootstrap 95 % interval over tasks
     (``against_method``: a test-time baseline run around it, e.g. ``view-teacher``).
-    ``values``: adapt-section values to use instead of the checkpoint's (e.g. ``alpha``)."""
+    ``values``: test-time values to use instead of the checkpoint's, by section (``adapt``,
+    e.g. ``alpha``; ``options``, e.g. ``view_prior``)."""
     if out is not None:  # an unusable name (too long, under a file) fails before any work
         atomic.check_writable(Path(out))
     if pictures and out is None:
         PICTURES.mkdir(parents=True, exist_ok=True)
-    knobs = {**(values or {}), **({} if adapt else {"at_test": False})}
+    knobs = {**(values or {})}
+    if not adapt:
+        knobs["adapt"] = {**knobs.get("adapt", {}), "at_test": False}
     model, st, cache = open_checkpoint(checkpoint, store, split, method, knobs or None,
                                        progress=progress, other_scenes=other_scenes,
                                        allow_unfinished=allow_unfinished)
@@ -57,7 +60,7 @@ def evaluate(checkpoint: str | Path, method: str | None = None, adapt: bool = Tr
         unfinished = {} if is_finished(checkpoint) else {"unfinished": True}
         atomic.write_bytes(out, json.dumps({"method": name, "split": split, "seed": seed,
                                             "checkpoint": str(checkpoint), **unfinished,
-                                            **({"adapt": values} if values else {}),
+                                            **(values or {}),  # by section
                                             **metrics}, indent=1).encode())
         written.append(out)
     if pictures:

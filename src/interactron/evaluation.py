@@ -82,19 +82,19 @@ def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: st
 
 def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                     split: str = "test", as_method: str | None = None,
-                    adapt: dict[str, Any] | None = None, dtype: str | None = None,
+                    values: dict[str, dict[str, Any]] | None = None, dtype: str | None = None,
                     progress: bool = False, other_scenes: bool = False,
                     allow_unfinished: bool = False) -> tuple[Method, Store, FeatureCache]:
-    """A checkpoint's method (or the test-time baseline ``as_method`` around it; ``adapt``:
-    values of the ``adapt`` section instead of the checkpoint's), the store to evaluate it on
-    (default: its config's; its test tasks and tree depth must be the checkpoint's) and the
-    feature cache of ``split`` (built if missing, where
+    """A checkpoint's method (or the test-time baseline ``as_method`` around it; ``values``:
+    values of the test-time sections, ``adapt`` and ``options``, instead of the checkpoint's),
+    the store to evaluate it on (default: its config's; its test tasks and tree depth must be
+    the checkpoint's) and the feature cache of ``split`` (built if missing, where
     :func:`~interactron.data.features.cache_root` says); ``other_scenes``: the store's tasks
     may be others (validation or held-out scenes) as long as its frames, trees and categories
     are what the checkpoint was trained on. The checkpoint of an unfinished run is refused
     unless ``allow_unfinished``."""
     require_finished(checkpoint, allow_unfinished)
-    model = load_method(checkpoint, as_method, adapt)
+    model = load_method(checkpoint, as_method, values)
     if not model.cfg.adapt.at_test and not model.learns_loss:
         raise CheckpointError(f"no train at test (--no-adapt) needs an Interactron model; "
                               f"{checkpoint} holds {article(model.name)} model")
@@ -130,13 +130,14 @@ def open_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = N
 
 def evaluate_checkpoint(checkpoint: str | Path, store: str | Path | Store | None = None,
                         seed: int | None = None, as_method: str | None = None,
-                        adapt: dict[str, Any] | None = None, dtype: str | None = None,
-                        progress: bool = False, other_scenes: bool = False,
-                        with_results: bool = False) -> dict[str, Any]:
+                        values: dict[str, dict[str, Any]] | None = None,
+                        dtype: str | None = None, progress: bool = False,
+                        other_scenes: bool = False, with_results: bool = False
+                        ) -> dict[str, Any]:
     """Test metrics of a checkpoint (see :func:`open_checkpoint` and
     :func:`evaluate_method`); the seed of the random policies' episodes defaults to the
     checkpoint's."""
-    model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, adapt, dtype,
+    model, st, cache = open_checkpoint(checkpoint, store, "test", as_method, values, dtype,
                                        progress, other_scenes)
     return evaluate_method(model, cache, st, "test", model.cfg.seed if seed is None else seed,
                            progress=progress, with_results=with_results)

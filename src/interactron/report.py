@@ -83,7 +83,7 @@ def collect_rows(runs: Path, detector: Path | None = None, store: Path | None = 
                 else evaluate_checkpoint(run, store))
             if method == "interactron":  # the ablation: policy rollout, no inner step
                 rows.setdefault("interactron (no train at test)", []).append(
-                    evaluate_checkpoint(run, store, adapt={"at_test": False}))
+                    evaluate_checkpoint(run, store, values={"adapt": {"at_test": False}}))
     if detector is not None and (detector / "model.safetensors").is_file():
         rows["single-frame"] = [evaluate_checkpoint(detector, store)]
     return rows

@@ -656,7 +656,7 @@ class Study:
         premise: list[dict[int, float]] = []  # (P)'s α, chosen once on the validation scenes
 
         def work(split: str, st: Store) -> dict[str, Any]:
-            det = load_method(det_dir, adapt={"theta": cfg.adapt.theta})  # the frozen θ
+            det = load_method(det_dir, values={"adapt": {"theta": cfg.adapt.theta}})  # the frozen θ
             if not premise:
                 val = self.scene_stores["val"]
                 premise.append(hr.choose_premise_alphas(

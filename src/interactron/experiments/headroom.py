@@ -167,6 +167,9 @@ def main() -> None:
                 "threads")
     ap.add_argument("--parts", default="oracle,finetune",
                     help="oracle, premise, finetune, policy")
+    ap.add_argument("--theta", default="decoder_and_class_head,decoder_and_heads",
+                    help="the choices of θ (adapt.theta) the oracle, premise and finetune "
+                         "parts step, comma-separated")
     ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
     ap.add_argument("--trajectories", type=int, default=256,
                     help="policy: trajectories a task to choose the best of (random subset)")
@@ -177,7 +180,7 @@ def main() -> None:
     result = new_result("headroom", [args.store, args.detector, *args.run],
                         load_config(args.config).to_dict())
     table: Table | None = None
-    for theta in ("decoder_and_class_head", "decoder_and_heads"):
+    for theta in args.theta.split(","):
         if not parts & {"oracle", "premise", "finetune"}:
             break
         cfg = load_config(args.config, [f"train.detector={args.detector}",

@@ -41,14 +41,15 @@ def build_method(name: str, cfg: Config, detector: Detector, criterion: SetCrite
 
 
 def load_method(directory: str | Path, as_method: str | None = None,
-                adapt: dict[str, Any] | None = None) -> Method:
+                values: dict[str, dict[str, Any]] | None = None) -> Method:
     """A trained method (or a detector checkpoint as ``single-frame``) ready to ``detect``;
     ``as_method``: a test-time baseline (``tent``, ``multi-frame-pseudo-label``) around it;
-    ``adapt``: values of the ``adapt`` section to use instead of the checkpoint's."""
+    ``values``: values of the test-time sections (``adapt``, ``options``) to use instead of
+    the checkpoint's, by section."""
     d = Path(directory)
     weights, cfg, meta = read_checkpoint(d)
-    if adapt:
-        cfg = with_values(cfg, {"adapt": adapt}, f"{d} with adapt {adapt}")
+    if values:
+        cfg = with_values(cfg, values, f"{d} with {values}")
     stored = meta.get("method", "single-frame")
     if stored not in METHODS:
         raise CheckpointError(f"{d}: unknown method '{stored}'")
