@@ -236,7 +236,7 @@ def goal2(args: argparse.Namespace) -> None:
 
 
 def goal3(args: argparse.Namespace) -> None:
-    from interactron.data.features import TaskFrames
+    from interactron.frames import TaskFrames
     from interactron.methods import load_method
 
     torch.set_num_threads(1)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from interactron.config import load_config
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods import build_method
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector

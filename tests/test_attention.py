@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.autograd import gradcheck, gradgradcheck
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import frame
 from interactron.models import attention
 

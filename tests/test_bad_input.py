@@ -349,5 +349,5 @@ def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) ->
                             ({"alpha": float("nan")}, "adapt.alpha is nan"),
                             ({"bogus": 1}, "unknown key 'adapt.bogus'")):
         with pytest.raises(ConfigError, match=message):
-            load_method(finished_run, adapt=values)
+            load_method(finished_run, values={"adapt": values})
     assert load_method(finished_run, values={"adapt": {"alpha": 1}}).cfg.adapt.alpha == 1.0

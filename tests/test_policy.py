@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 
 from .conftest import smoke_config, train_overrides
 from .test_methods import B, F, tiny_method

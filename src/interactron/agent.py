@@ -26,7 +26,7 @@ from torch import Tensor
 
 from interactron.config import SimConfig
 from interactron.data.collect import find_view
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import Method
 from interactron.models.detr.detector import Detector
 from interactron.sim import (

@@ -421,7 +421,7 @@ class Study:
 
         knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
         return evaluate_checkpoint(checkpoint, store, seed, as_method,
-                                   {**knobs, "at_test": adapt},
+                                   {"adapt": {**knobs, "at_test": adapt}},
                                    self.cfg.train.feature_dtype, self.progress,
                                    other_scenes, with_results)
 

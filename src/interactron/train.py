@@ -30,10 +30,11 @@ from interactron.checkpoint import (
 )
 from interactron.config import Config
 from interactron.data.datasets import batch_indices
-from interactron.data.features import ConcatCache, FeatureCache, TaskFrames, build_cache
+from interactron.data.features import ConcatCache, FeatureCache, build_cache
 from interactron.data.store import PRETRAIN_ONLY, RUN_SEED, Store, StoreError
 from interactron.data.tree import follow
 from interactron.evaluation import evaluate_method
+from interactron.frames import TaskFrames
 from interactron.integrity import sealed_json, sha256
 from interactron.methods import TRAINABLE, Method, build_method
 from interactron.methods.base import Reduction

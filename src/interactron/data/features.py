@@ -20,7 +20,6 @@ import json
 import shutil
 import time
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +33,7 @@ from interactron.allocator import release_freed_memory
 from interactron.checkpoint import is_shipped
 from interactron.data.datasets import target_from_frame
 from interactron.data.store import Store, StoreError
+from interactron.frames import TaskFrames
 from interactron.integrity import DamagedFile, read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
@@ -42,34 +42,6 @@ CACHE_VERSION = 1
 TRIM_EVERY = 16  # batches between two releases of the freed memory to the kernel
 CHECKPOINT_SECONDS = 60.0  # a killed build resumes from a checkpoint at most this old
 PROGRESS = "progress.npz"  # in the build's .partial folder: how far it got
-
-
-@dataclass
-class TaskFrames:
-    """Frames of B tasks: memory (B, F, L, d), refs (B, F, Q, 4) or None, targets (B lists of
-    F dicts with ``labels`` and normalised cxcywh ``boxes``; empty at test time), and, in
-    training, the task indices and the actions that led to the frames."""
-
-    memory: Tensor
-    ref: Tensor | None
-    targets: list[list[dict[str, Tensor]]]
-    tasks: list[int] | None = None
-    actions: list[list[int]] | None = None
-    explored: TaskFrames | None = None  # more trajectories of the same tasks, only scored
-
-    def span(self, start: int, stop: int) -> TaskFrames:
-        """Frames ``start``..``stop - 1`` of every task: memory, refs and targets."""
-        return TaskFrames(self.memory[:, start:stop],
-                          None if self.ref is None else self.ref[:, start:stop],
-                          [t[start:stop] for t in self.targets])
-
-    def to(self, device: torch.device | str) -> TaskFrames:
-        """The same frames (and targets, and explored frames) on ``device``."""
-        move = lambda t: {k: v.to(device) for k, v in t.items()}  # noqa: E731
-        return TaskFrames(self.memory.to(device), None if self.ref is None else
-                          self.ref.to(device), [[move(t) for t in task] for task in self.targets],
-                          self.tasks, self.actions,
-                          None if self.explored is None else self.explored.to(device))
 
 
 def cache_identity(detector_dir: Path, store: Store, dtype: str) -> dict[str, Any]:

@@ -27,12 +27,13 @@ import torch
 from tqdm import tqdm
 
 from interactron.data.datasets import batch_indices
-from interactron.data.features import FeatureCache, TaskFrames
+from interactron.data.features import FeatureCache
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
 from interactron.experiments.gradients import detection_gradients
 from interactron.experiments.scoring import Scorer, ThetaOf
+from interactron.frames import TaskFrames
 from interactron.methods.base import Method, Params, frame
 from interactron.options.inner import sgd_step
 from interactron.options.reach import reach, task_table, trajectory_counts

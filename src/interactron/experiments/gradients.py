@@ -15,8 +15,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from interactron.data.features import FeatureCache, TaskFrames
+from interactron.data.features import FeatureCache
 from interactron.data.tree import follow
+from interactron.frames import TaskFrames
 from interactron.methods.base import Method, Params, first_frame, frame, task_slice
 
 PARTS = ("class_matched", "class_unmatched", "boxes")  # SetCriterion.weighted_terms's: L_det

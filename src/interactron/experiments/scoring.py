@@ -16,9 +16,10 @@ from typing import Any
 import torch
 
 from interactron.coco import coco_metrics, to_coco_results
-from interactron.data.features import FeatureCache, TaskFrames
+from interactron.data.features import FeatureCache
 from interactron.data.store import Store
 from interactron.evaluation import evaluate_method
+from interactron.frames import TaskFrames
 from interactron.methods.base import Method, Params, first_frame, frame
 from interactron.stats import Matches, paired_bootstrap
 

@@ -21,13 +21,14 @@ from tqdm import tqdm
 
 from interactron.checkpoint import detector_of
 from interactron.coco import to_coco_results
-from interactron.data.features import TaskFrames, build_cache
+from interactron.data.features import build_cache
 from interactron.data.store import Store
 from interactron.evaluation import trajectory_rng
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.gradients import every_trajectory
 from interactron.experiments.results import Result, new_result, row, write_result
 from interactron.experiments.scoring import Scorer
+from interactron.frames import TaskFrames
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
 

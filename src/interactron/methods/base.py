@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from torch.func import functional_call, grad, vmap
 
 from interactron.config import Config
-from interactron.data.features import FeatureCache, TaskFrames
+from interactron.frames import TaskFrames
 from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import Supervisor
@@ -29,6 +29,17 @@ Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
            "decoder_and_class_head": ("decoder.", "class_embed.")}
 FramesOf = Callable[[list[int]], TaskFrames]
+
+
+class StoredTasks(Protocol):
+    """What a method reads of stored tasks (the feature cache gives it): each task's action
+    tree and the frames of its states."""
+
+    depth: int
+
+    def tree(self, task: int) -> np.ndarray: ...
+
+    def gather(self, tasks: list[int], states: list[list[int]]) -> TaskFrames: ...
 
 
 @dataclass(frozen=True)
@@ -90,7 +101,7 @@ class Method(nn.Module):
             states.append(int(tree[states[-1], self.next_action(frames, rng)]))
         return states
 
-    def rollout(self, cache: FeatureCache, task: int, rng: np.random.Generator) -> list[int]:
+    def rollout(self, cache: StoredTasks, task: int, rng: np.random.Generator) -> list[int]:
         """States visited (frame 0 first) following the policy in the stored tree of ``task``,
         the frames seen so far read from ``cache``: what the method does on a stored task."""
         return self.trajectory(cache.tree(task), cache.depth, rng,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import Params, Reduction
 from interactron.methods.interactron import Interactron
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import Params, Reduction, SupervisorMethod, alone, frame
 from interactron.models.detr.box_ops import inverse_sigmoid
 

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 
 EXPLORE_STREAM = 11  # rng stream of the per-task exploration order
 

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import Params, loss_step
 from interactron.methods.multi_frame import MultiFrame
 

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from interactron.config import AdaptConfig
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 from interactron.methods.base import Method, Params, first_frame, frame, loss_step
 
 

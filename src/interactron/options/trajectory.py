@@ -14,7 +14,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from interactron.data.features import TaskFrames
+from interactron.frames import TaskFrames
 
 Params = dict[str, Tensor]
 
