@@ -167,21 +167,21 @@ class AdaptConfig:
 
     theta: Literal["decoder_and_heads", "decoder_and_class_head"] = "decoder_and_class_head"
     # θ: the decoder and every head (paper), or without the box head and query / anchor
-    # parameters, whose sharp curvature caps a single SGD step (benchmarks/inner_step.py)
+    # parameters, whose sharp curvature caps a single SGD step (the inner_step experiment)
     alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
     at_test: bool = True  # false: Interactron follows its policy but skips the inner step
     # (the paper's "no train at test" ablation, Table 3)
     repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
     # copies of frame 0, in training and at test
     pseudo_threshold: float = 0.5  # multi-frame's detections at least this confident are labels
-    # step sizes: the best of a grid on 200 training tasks (benchmarks/test_time_step.py)
+    # step sizes: the best of a grid on 200 training tasks (the test_time_step experiment)
     pseudo_lr: float = 0.001  # the pseudo-label step (adapted parameters)
     tent_lr: float = 0.1  # the TENT step (the decoder's LayerNorm affines)
     view_threshold: float = 0.5  # view teacher: detections this confident vouch for a class
     view_floor: float = 0.1  # ... mapped to frame 0's best query for it if it scores this
     view_background: float = 0.0  # weight of the push of every other query towards background
     view_lr: float = 0.003  # the view teacher's step: the best of a grid on the validation
-    # scenes (configs/cpu_val.yaml; benchmarks/test_time_step.py)
+    # scenes (configs/cpu_val.yaml; the test_time_step experiment)
 
 
 @dataclass
