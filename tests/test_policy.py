@@ -218,3 +218,25 @@ def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detect
     with torch.no_grad():
         next(detector.parameters()).add_(1.0)
     assert reach.costs_path(cache, detector) != path, "other weights, another table"
+
+
+def test_the_adapted_loss_cost_is_each_tasks_frame0_loss_after_its_inner_step() -> None:
+    """options.trajectory_cost=adapted_loss (the authors' cost): a trajectory costs the
+    detection loss of frame 0 after the inner step on it, each task its own, and a larger
+    step changes it."""
+    from interactron.methods.base import first_frame, frame, task_slice
+
+    method, frames = tiny_method("interactron", "adapt.alpha=0.05",
+                                 "options.trajectory_cost=adapted_loss", dtype=torch.float64)
+    theta = {k: v.detach() for k, v in method.theta().items()}
+    g_ada = method.inner_gradients(theta, frames, create_graph=False)
+    costs = method.hooks.trajectory.costs(method, frames, g_ada, None)
+    stepped = {k: theta[k] - 0.05 * g_ada[k] for k in theta}
+    with torch.no_grad():
+        out = frame(method.decode(stepped, first_frame(frames), per_task=True), 0)
+        want = [method.detection_loss(task_slice(out, i), [t[0]]).item()
+                for i, t in enumerate(frames.targets)]
+    assert costs.shape == (B,) and costs.tolist() == pytest.approx(want, rel=1e-10)
+    unstepped = method.hooks.trajectory.costs(method, frames,
+                                              {k: 0 * g for k, g in g_ada.items()}, None)
+    assert not torch.allclose(costs, unstepped), "the inner step must move the cost"
