@@ -510,7 +510,7 @@ def evaluate(
         if out is not None:
             check_output(out, "evaluate", inputs={"--checkpoint": checkpoint, "--store": store,
                                                   "--against": against})
-        values = _adapt_values(checkpoint, overrides or [])
+        values = _test_time_values(checkpoint, overrides or [])
         name, metrics, written = run_evaluate(checkpoint, method, not no_adapt, store, split,
                                               seed, out, pictures, threshold,
                                               other_scenes=other_scenes,
@@ -534,7 +534,7 @@ def evaluate(
         typer.echo(f"wrote {path}")
 
 
-def _adapt_values(checkpoint: Path, overrides: list[str]) -> dict:
+def _test_time_values(checkpoint: Path, overrides: list[str]) -> dict:
     """``adapt.key=value`` and ``options.key=value`` lines as the values of those sections, by
     section, each checked over the checkpoint's config by the validator `train`'s ``--set``
     goes through (one-line errors)."""

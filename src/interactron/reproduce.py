@@ -679,7 +679,7 @@ class Study:
             key = self.eval_key("headroom", digest, [run_key(r, m) for m, r in trained.items()],
                                 stage_key(st.manifest["identity"]), cfg.adapt.alpha,
                                 cfg.adapt.theta, t.epochs, t.lr_detector, t.batch_size,
-                                t.grad_clip, seed, ("premise", hr.PREMISE_ALPHAS))
+                                t.grad_clip, seed, ("premise", hr.STEP_ALPHAS))
             self.headrooms[split] = self.evaluation(
                 f"headroom, {split} scenes", self.out / "evals" / "headroom" / f"{split}.json",
                 key, lambda split=split, st=st: work(split, st))

@@ -59,7 +59,7 @@ def oracle_theta(method: Method, alpha: float, steps: int = 1) -> ThetaOf:
     return stepped
 
 
-PREMISE_ALPHAS = (1e-3, 3e-3, 0.01, 0.03, 0.1)  # the grid (P)'s step size is chosen from
+STEP_ALPHAS = (1e-3, 3e-3, 0.01, 0.03, 0.1)  # the grid a ceiling's step size is chosen from
 
 
 def random_walk(tree: Any, depth: int, rng: np.random.Generator, n_actions: int = 4
@@ -114,13 +114,13 @@ def premise_theta(method: Method, cache: FeatureCache, alpha: float, steps: int,
 
 def choose_premise_alphas(detector: Method, store: Store, cache: FeatureCache, seed: int
                           ) -> dict[int, float]:
-    """(P)'s step size for 1 and 3 steps: the α of :data:`PREMISE_ALPHAS` with the best
+    """(P)'s step size for 1 and 3 steps: the α of :data:`STEP_ALPHAS` with the best
     frame-0 AP50 on ``store``'s tasks (the validation scenes)."""
     scorer, chosen = Scorer(store), {}
     for steps in (1, 3):
         ap50 = {a: scorer.theta(detector, cache, premise_theta(detector, cache, a, steps,
                                                                seed))["AP50"]
-                for a in PREMISE_ALPHAS}
+                for a in STEP_ALPHAS}
         chosen[steps] = max(ap50, key=ap50.get)
     return chosen
 

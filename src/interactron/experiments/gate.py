@@ -9,9 +9,9 @@ any meta-training. A world is tuned against these rows only, never against a met
 - **single-frame AP50** on frame 0: between 0.40 and 0.55 (the paper's DETR: 0.448);
 - **(P), the premise**: θ stepped along the true gradient of a random walk's *later* frames
   with their own labels (frame 0's never read), the best of 1 and 3 steps over
-  :data:`~interactron.experiments.ceilings.PREMISE_ALPHAS`: at least +10 AP50, its interval
+  :data:`~interactron.experiments.ceilings.STEP_ALPHAS`: at least +10 AP50, its interval
   clear of 0;
-- **one true frame-0 step** (the oracle), the best α of :data:`ALPHAS`: at least +12;
+- **one true frame-0 step** (the oracle), the best α of the same grid: at least +12;
 - **the views, the detector's own classes**: its detections in the later views (score ≥ the
   view teacher's threshold), associated with frame 0 through the instance ids, rescored:
   along a random trajectory at least +6, over the whole tree at least +12 (the
@@ -32,14 +32,13 @@ from typing import Any
 
 from interactron.data.features import build_cache
 from interactron.data.store import Store
-from interactron.experiments.ceilings import PREMISE_ALPHAS, oracle_theta, premise_theta
+from interactron.experiments.ceilings import STEP_ALPHAS, oracle_theta, premise_theta
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import Result, new_result, read_result, row, write_result
 from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.stats import Matches, interval_text
 
-ALPHAS = (1e-3, 3e-3, 0.01, 0.03, 0.1)  # the oracle's grid
 VIEWS = {  # gate row -> the view_ceiling row it reads
     "views, own classes, random trajectory":
         "perfect association, own classes (score >= {t:g}): rescore: marked pairs +2 logits",
@@ -128,11 +127,11 @@ def gate(args: Any) -> Result:
         "single-frame AP50": (ap50, None, None, "the frozen detector")}
     premise = {f"{s} step(s) of alpha {a:g}":
                scorer.theta(method, cache, premise_theta(method, cache, a, s, args.seed))
-               ["results"] for s in (1, 3) for a in PREMISE_ALPHAS}
+               ["results"] for s in (1, 3) for a in STEP_ALPHAS}
     name, g = best_gain(scorer, frozen, premise)
     rows["premise (P)"] = (g["gain"], g["lo"], g["hi"], name)
     oracle = {f"1 step of alpha {a:g}": scorer.theta(method, cache, oracle_theta(method, a))
-              ["results"] for a in ALPHAS}
+              ["results"] for a in STEP_ALPHAS}
     name, g = best_gain(scorer, frozen, oracle)
     rows["one true frame-0 step"] = (g["gain"], g["lo"], g["hi"], name)
     if not args.skip_views:

@@ -62,14 +62,6 @@ from interactron.options.inner import sgd_step
 from interactron.stats import interval_text
 
 
-def frame0_losses(model, theta: dict, frames) -> torch.Tensor:
-    """L_det on frame 0 of each task (B,) of the detectors ``theta`` (leading dim B)."""
-    with torch.no_grad():
-        out = frame(model.decode(theta, first_frame(frames), per_task=True), 0)
-        return torch.stack([model.detection_loss(task_slice(out, i), [f[0]])
-                            for i, f in enumerate(frames.targets)])
-
-
 def cosines(model, cache, tasks: list[int], seed: int, batch: int = 16
             ) -> tuple[np.ndarray, ...]:
     """Per task: cos(∇θ L_ada, ∇θ L_det(f₀)) over all of θ and over the class head only, and
@@ -85,12 +77,12 @@ def cosines(model, cache, tasks: list[int], seed: int, batch: int = 16
         g_ada = model.inner_gradients(theta, frames, create_graph=False)
         g_det = model.detection_gradients(frames)
         every.append(gradient_cosine(g_ada, g_det).detach())
-        b = len(ids)
-        base = frame0_losses(model, {k: v.expand(b, *v.shape) for k, v in theta.items()},
-                             frames)
-        alpha = model.cfg.adapt.alpha
-        gain.append(base - frame0_losses(model, sgd_step(theta, g_ada, alpha), frames))
-        oracle.append(base - frame0_losses(model, sgd_step(theta, g_det, alpha), frames))
+        b, alpha = len(ids), model.cfg.adapt.alpha
+        with torch.no_grad():
+            base = model.frame0_losses({k: v.expand(b, *v.shape) for k, v in theta.items()},
+                                       frames)
+            gain.append(base - model.frame0_losses(sgd_step(theta, g_ada, alpha), frames))
+            oracle.append(base - model.frame0_losses(sgd_step(theta, g_det, alpha), frames))
         head.append(gradient_cosine({k: g_ada[k] for k in cls},
                                     {k: g_det[k] for k in cls}).detach())
     return tuple(torch.cat(x).numpy() for x in (every, head, gain, oracle))

@@ -38,7 +38,7 @@ from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
 from interactron.experiments.ceilings import (
-    PREMISE_ALPHAS,
+    STEP_ALPHAS,
     finetune_theta,
     oracle_theta,
     premise_theta,
@@ -100,7 +100,7 @@ def oracle(method: Method, cache: FeatureCache, table: Table, group: str) -> Non
 
 def premise(method: Method, cache: FeatureCache, table: Table, group: str, seed: int) -> None:
     """(P) θ stepped along the true gradient of a random trajectory's later frames."""
-    for steps, alpha in itertools.product((1, 3), PREMISE_ALPHAS):
+    for steps, alpha in itertools.product((1, 3), STEP_ALPHAS):
         t0 = time.perf_counter()
         table.add(group, f"premise, later frames, {steps} step(s) of alpha {alpha:g}",
                   table.scorer.theta(method, cache, premise_theta(method, cache, alpha, steps,

@@ -19,6 +19,7 @@ import torch
 
 from interactron.config import load_config
 from interactron.data.datasets import batch_indices
+from interactron.experiments.ceilings import STEP_ALPHAS
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.results import new_result, row, write_result
 from interactron.methods.base import first_frame, frame
@@ -31,7 +32,6 @@ SUBSETS = {
     "box head": lambda k: k.startswith("bbox_embed."),
     "decoder + class head": lambda k: k.startswith(("decoder.", "class_embed.")),
 }
-ALPHAS = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 
 
 def main() -> None:
@@ -60,14 +60,14 @@ def main() -> None:
     result = new_result("inner_step", [cfg.store, args.detector], cfg.to_dict())
     print(f"{args.config}: {len(tasks)} training tasks, frame-0 loss {base:.3f} before the step")
     print("change of the frame-0 loss after θ ← θ − α g, by α:")
-    print(f"  {'θ':32s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in ALPHAS))
+    print(f"  {'θ':32s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in STEP_ALPHAS))
     for name, keep in SUBSETS.items():
         n = sum(v.numel() for k, v in theta.items() if keep(k))
         for label, g in (("true f0", true), ("random", untrained)):
             changes = [loss_at({k: (a * g[k] if keep(k) else zero[k]) for k in theta}) - base
-                       for a in ALPHAS]
+                       for a in STEP_ALPHAS]
             result.rows.extend(row(f"{name}, {label} gradient, alpha {a:g}", "train",
-                                   "frame-0 loss change", d) for a, d in zip(ALPHAS, changes,
+                                   "frame-0 loss change", d) for a, d in zip(STEP_ALPHAS, changes,
                                                                               strict=True))
             print(f"  {name + f' ({n / 1e3:.0f} k)':32s} {label:10s} "
                   + " ".join(f"{d:+8.3f}" for d in changes))

@@ -66,8 +66,7 @@ class AdaptedLoss(TrajectoryCost):
               ) -> Tensor:
         with torch.no_grad():
             theta = {k: v.detach() for k, v in method.theta().items()}
-            return method.frame0_losses(method.hooks.step(theta, g_ada, method.cfg.adapt.alpha),
-                                        frames)
+            return method.frame0_losses(method.adapt(theta, frames, False, g_ada), frames)
 
 
 class Reach(TrajectoryCost):
