@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from interactron.experiments import EXPERIMENTS, levers
+from interactron.experiments import EXPERIMENTS, levers, pages
 from interactron.experiments.__main__ import main as run_experiment
 from interactron.experiments.flags import out_path, parser
 from interactron.experiments.gradients import gradient_cosine, project_out
@@ -100,11 +100,11 @@ def test_the_findings_levers_table_is_made_from_its_result() -> None:
 
 def test_the_table_is_written_between_the_markers_and_nowhere_else() -> None:
     page = f"# T\n\nbefore\n\n{levers.BEGIN}\nold table\n{levers.END}\n\nafter\n"
-    new = levers.with_table(page, "| new |\n")
+    new = pages.with_between(page, levers.BEGIN, levers.END, "| new |\n")
     assert new == f"# T\n\nbefore\n\n{levers.BEGIN}\n| new |\n{levers.END}\n\nafter\n"
     assert levers.page_table(new) == "| new |\n"
-    with pytest.raises(ValueError, match="no levers table"):
-        levers.with_table("# no markers\n", "| new |\n")
+    with pytest.raises(ValueError, match="no table"):
+        pages.with_between("# no markers\n", levers.BEGIN, levers.END, "| new |\n")
 
 
 def test_the_levers_command_writes_the_page_it_is_given(tmp_path: Path) -> None:

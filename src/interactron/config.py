@@ -46,6 +46,10 @@ class SimConfig:
     clutter: float = 1.0  # multiplies the number of objects a room holds
     object_scale: float = 1.0  # multiplies every object's real size
     shadows: bool = False  # TinyRenderer shadows (about 2x slower)
+    # shared: a category looks the same in every scene; local: each scene draws its own look
+    # for each category and has a room type (sim/bullet/looks.py)
+    world: Literal["shared", "local"] = "shared"
+    twin_pairs: int = 0  # look-alike category pairs added from pybullet_data's random_urdfs
     thor_executable: str | None = None  # AI2-THOR local_executable_path, for backend thor
 
 
@@ -424,6 +428,10 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (s.min_box_area >= 1, "sim.min_box_area must be >= 1"),
         (0 < s.clutter <= 20 and 0 < s.object_scale <= 10,
          "sim.clutter must lie in (0, 20] and sim.object_scale in (0, 10]"),
+        (0 <= s.twin_pairs <= 500, "sim.twin_pairs must lie in 0..500"),
+        (s.backend == "bullet" or (s.world == "shared" and s.twin_pairs == 0),
+         "sim.world and sim.twin_pairs are the embedded simulator's; leave them at their "
+         "defaults with backend thor"),
         # collect
         (1 <= c.depth <= 10, "collect.depth must lie in 1..10"),
         (c.min_objects >= 0, "collect.min_objects must be >= 0"),

@@ -416,9 +416,10 @@ def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float,
     every unit's checksum as written (``logged``) and every COCO file's. A repaired store of
     unchanged content keeps its ``previous`` manifest (parsed, bytes) byte for byte, and so
     its digest and the feature caches made from it."""
-    from interactron.sim.bullet.assets import CATEGORIES
+    from interactron.sim.bullet.assets import category_names
 
-    categories = list(CATEGORIES) if cfg.sim.backend == "bullet" else _thor_categories()
+    categories = (category_names(cfg.sim.twin_pairs) if cfg.sim.backend == "bullet"
+                  else _thor_categories())
     size = cfg.sim.image_size
     checksums, counts, coco_checksums = _checked(root, units, logged), {}, {}
     shards: list[int] = []

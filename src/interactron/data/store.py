@@ -205,15 +205,22 @@ NOT_TEST_TASKS = {"sim": ("domain", "shadows", "thor_executable"),
                               "image_format", "image_quality")}
 
 
+# world settings added after stores were first collected: at these values they change nothing,
+# and they are left out of the identity so the stores collected before them keep theirs
+SIM_ADDED = {"world": "shared", "twin_pairs": 0}
+
+
 def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
     """The part of a config that determines a store's content."""
-    return {"seed": cfg_dict["seed"], "sim": cfg_dict["sim"],
+    sim = {k: v for k, v in cfg_dict["sim"].items() if SIM_ADDED.get(k, ...) != v}
+    return {"seed": cfg_dict["seed"], "sim": sim,
             "collect": {k: v for k, v in cfg_dict["collect"].items() if k not in HOW_NOT_WHAT}}
 
 
 COMPATIBLE = {  # what a store of other scenes must share with a checkpoint's own store
     "sim": ("backend", "image_size", "fov_deg", "camera_height", "camera_pitch_deg",
-            "move_step", "rotate_step_deg", "min_box_area", "domain", "world_seed"),
+            "move_step", "rotate_step_deg", "min_box_area", "domain", "world_seed", "world",
+            "twin_pairs"),
     "collect": ("depth", "min_objects"),
 }
 

@@ -31,4 +31,5 @@ EXPERIMENTS = {
     "more_scenes": "the runs on 200 and 300 training scenes, from nothing to their scores",
     "levers": "the levers table of docs/findings.md, made from its result",
     "gate": "a world's ceilings that need no method, against the targets it must meet",
+    "worlds": "the worlds table of docs/findings.md: every world tried, with its gate",
 }

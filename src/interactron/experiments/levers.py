@@ -15,17 +15,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from interactron.experiments.flags import parser, setup
+from interactron.experiments.pages import between, print_or_write, signed
 from interactron.experiments.results import RESULTS, Result, read_result
 
 LEVERS = RESULTS / "levers" / "levers.json"
 SETS = {"val": "validation", "holdout": "held out", "test": "test split"}
 BEGIN = "<!-- levers table: python -m interactron.experiments levers --write docs/findings.md -->"
 END = "<!-- end of the levers table -->"
-
-
-def signed(x: float) -> str:
-    """``+1.2`` / ``−0.3`` (the typographic minus of the pages)."""
-    return f"{x:+.1f}".replace("-", "−")
 
 
 def cell(ap50: dict, gain: dict) -> str:
@@ -52,17 +48,8 @@ def table(result: Result) -> str:
 
 
 def page_table(page: str) -> str:
-    """The table between the page's markers (refused when a marker is missing)."""
-    if BEGIN not in page or END not in page:
-        raise ValueError(f"the page has no levers table between {BEGIN!r} and {END!r}")
-    return page.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") + "\n"
-
-
-def with_table(page: str, made: str) -> str:
-    """``page`` with the table between its markers replaced by ``made``."""
-    page_table(page)
-    head, rest = page.split(BEGIN, 1)
-    return f"{head}{BEGIN}\n{made}{END}{rest.split(END, 1)[1]}"
+    """The levers table of ``page`` (refused when a marker is missing)."""
+    return between(page, BEGIN, END)
 
 
 def main() -> None:
@@ -71,15 +58,7 @@ def main() -> None:
     ap.add_argument("--write", type=Path, default=None, metavar="PAGE",
                     help="replace the levers table of PAGE (e.g. docs/findings.md)")
     args = setup(ap.parse_args())
-    made = table(read_result(args.result))
-    if args.write is None:
-        print(made, end="")
-        return
-    try:
-        args.write.write_text(with_table(args.write.read_text(), made))
-    except ValueError as e:
-        ap.error(f"{args.write}: {e}")
-    print(f"wrote {args.write}")
+    print_or_write(ap, args.write, BEGIN, END, lambda: table(read_result(args.result)))
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ class MeshCategory:
     colours: tuple[tuple[float, float, float], ...] = ((1.0, 1.0, 1.0),)
     urdf: bool = False
     weight: float = 1.0  # relative frequency in scenes (articulated URDFs render slowly)
+    stretch: tuple[float, float, float] = (1.0, 1.0, 1.0)  # mesh axes scaled before rpy
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,35 @@ MESHES: tuple[MeshCategory, ...] = (
 
 CATEGORIES: tuple[str, ...] = tuple(c.name for c in FURNITURE) + tuple(c.name for c in MESHES)
 TRANSFER_CATEGORIES = CATEGORIES  # the alt domain shares every category
+TWIN_STRETCH = 1.8  # a twin is its mesh this much longer along one horizontal axis
+TWIN_SIZES = (0.12, 0.3)  # metres, the range a pair's size is drawn from
+
+
+def twin_categories(pairs: int) -> tuple[MeshCategory, ...]:
+    """``pairs`` look-alike pairs from pybullet_data's procedural ``random_urdfs`` meshes.
+
+    Each pair is one mesh and the same mesh stretched along its y axis: alike from the front
+    and from afar, told apart from the side or up close. The meshes and sizes are a fixed
+    draw, the same in every world.
+    """
+    rng = np.random.default_rng(1000003)
+    meshes = rng.permutation(1000)[:pairs]
+    out: list[MeshCategory] = []
+    for idx in meshes.tolist():
+        file, size = f"random_urdfs/{idx:03d}/{idx:03d}.obj", float(rng.uniform(*TWIN_SIZES))
+        out += [MeshCategory(f"blob{idx:03d}", file, size),
+                MeshCategory(f"blob{idx:03d}_long", file, size, stretch=(1.0, TWIN_STRETCH, 1.0))]
+    return tuple(out)
+
+
+def small_objects(twin_pairs: int) -> tuple[MeshCategory, ...]:
+    """The small-object catalogue with ``sim.twin_pairs`` look-alike pairs added."""
+    return MESHES + twin_categories(twin_pairs)
+
+
+def category_names(twin_pairs: int) -> list[str]:
+    """Every category a world can show, in label order (furniture first)."""
+    return [c.name for c in FURNITURE] + [c.name for c in small_objects(twin_pairs)]
 
 
 @cache
@@ -149,9 +179,11 @@ def obj_vertices(file: str) -> np.ndarray:
                      for line in (DATA / file).read_text().splitlines() if line.startswith("v ")])
 
 
-def obj_extent(file: str, rpy: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """(min, max) corners of an OBJ's vertices after rotating by ``rpy`` (unit scale)."""
-    verts = rotate(obj_vertices(file), rpy)
+def obj_extent(file: str, rpy: tuple[float, float, float],
+               stretch: tuple[float, float, float] = (1.0, 1.0, 1.0)
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) corners of an OBJ's vertices, scaled by ``stretch`` then rotated by ``rpy``."""
+    verts = rotate(obj_vertices(file) * np.asarray(stretch), rpy)
     return verts.min(0), verts.max(0)
 
 
@@ -162,3 +194,24 @@ def rotate(points: np.ndarray, rpy: tuple[float, float, float]) -> np.ndarray:
     ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
     rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
     return points @ (rz @ ry @ rx).T
+
+
+UV_REPEATS = 2.0  # pattern repeats across an object's largest side
+
+
+def uv_obj(file: str) -> str:
+    """OBJ text of ``file`` (under pybullet_data) with one texture coordinate a vertex, so a
+    look's pattern can be drawn on meshes that ship without any. The coordinates are a
+    projection along the (1, 1, 1)-ish diagonal, which no face of a mesh is edge-on to for long.
+    """
+    verts = obj_vertices(file)
+    span = float(np.ptp(verts, axis=0).max()) or 1.0
+    rel = (verts - verts.min(0)) / span * UV_REPEATS
+    u, v = rel[:, 0] + 0.7 * rel[:, 1], rel[:, 2] + 0.7 * rel[:, 1]
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts]
+    lines += [f"vt {a:.5f} {b:.5f}" for a, b in zip(u, v, strict=True)]
+    for line in (DATA / file).read_text().splitlines():
+        if line.startswith("f "):
+            ids = [tok.split("/")[0] for tok in line.split()[1:]]
+            lines.append("f " + " ".join(f"{i}/{i}" for i in ids))
+    return "\n".join(lines) + "\n"

@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from interactron.config import SimConfig
-from interactron.sim.bullet.assets import FURNITURE, MESHES, FurnitureCategory, MeshCategory
+from interactron.sim.bullet.assets import (
+    FURNITURE,
+    FurnitureCategory,
+    MeshCategory,
+    small_objects,
+)
+from interactron.sim.bullet.looks import ROOM_FURNITURE, ROOM_TYPES, Look, room_weights, scene_look
 from interactron.sim.bullet.rooms import CELL, Layout, generate_layout, segment_distance
 from interactron.sim.bullet.textures import ALT_FAMILIES, DEFAULT_FAMILIES
 
@@ -40,6 +46,7 @@ class ObjectSpec:
     category: MeshCategory
     size: float  # metres along the largest side, this instance
     colour: tuple[float, float, float]
+    look: Look | None = None  # the local world's: this scene's look of the category
 
 
 @dataclass
@@ -53,6 +60,7 @@ class ScenePlan:
     light: dict[str, float | list[float]]
     colour_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
     gamma: float = 1.0
+    room: str = ""  # the local world's room type ("" in the shared world)
 
 
 def _rect_free(layout: Layout, rect: tuple[float, float, float, float]) -> bool:
@@ -104,7 +112,6 @@ def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
     domain_flag = 1 if cfg.domain == "alt" else 0
     rng = np.random.default_rng([cfg.world_seed, scene_id, 7919])
     layout = generate_layout(rng)
-    segs = layout.segments
     # Appearance (the only part the domain changes, so scenes keep their geometry).
     arng = np.random.default_rng([cfg.world_seed, scene_id, domain_flag, 104729])
     families = ALT_FAMILIES if cfg.domain == "alt" else DEFAULT_FAMILIES
@@ -127,8 +134,20 @@ def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
                  "colour": arng.uniform([0.95, 0.9, 0.8], [1.0, 1.0, 0.95]).tolist()}
         colour_matrix, gamma = np.eye(3), 1.0
     light["azimuth"] = float(arng.uniform(0, 2 * np.pi))
-    # Furniture: more in larger rooms; each kind at most twice.
     area = float(layout.free.sum()) * CELL * CELL
+    if cfg.world == "local":
+        room, furniture, objects = _local_contents(cfg, scene_id, rng, layout, area)
+    else:
+        room, furniture, objects = "", *_shared_contents(cfg, rng, layout, area)
+    return ScenePlan(scene_id, layout, textures, tile, furniture, objects, light,
+                     colour_matrix, gamma, room)
+
+
+def _shared_contents(cfg: SimConfig, rng: np.random.Generator, layout: Layout, area: float
+                     ) -> tuple[list[FurniturePlacement], list[ObjectSpec]]:
+    """The shared world's furniture and small objects: any kind in any room, one palette."""
+    segs = layout.segments
+    # Furniture: more in larger rooms.
     n_furniture = int(min(8, 3 + area // 10))
     kinds = rng.choice(len(FURNITURE), size=n_furniture, replace=True)
     furniture: list[FurniturePlacement] = []
@@ -137,18 +156,43 @@ def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
         if placed is not None:
             furniture.append(placed)
     # Small objects: a clutter-scaled count drawn from the mesh catalogue.
+    meshes = small_objects(cfg.twin_pairs)
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
     objects = []
-    weights = np.array([m.weight for m in MESHES])
-    for k in rng.choice(len(MESHES), size=n_objects, replace=True, p=weights / weights.sum()):
-        cat = MESHES[int(k)]
+    weights = np.array([m.weight for m in meshes])
+    for k in rng.choice(len(meshes), size=n_objects, replace=True, p=weights / weights.sum()):
+        cat = meshes[int(k)]
         colour = cat.colours[int(rng.integers(len(cat.colours)))]
         if cfg.domain == "alt":
             colour = tuple(float(c) for c in np.clip(np.array(colour)[[2, 0, 1]] * 0.9, 0, 1))
         objects.append(ObjectSpec(cat, cat.size * cfg.object_scale * rng.uniform(0.85, 1.15),
                                   colour))
-    return ScenePlan(scene_id, layout, textures, tile, furniture, objects, light,
-                     colour_matrix, gamma)
+    return furniture, objects
+
+
+def _local_contents(cfg: SimConfig, scene_id: int, rng: np.random.Generator, layout: Layout,
+                    area: float) -> tuple[str, list[FurniturePlacement], list[ObjectSpec]]:
+    """The local world's: a room type picks the furniture and the small objects' frequencies,
+    and every category wears this scene's look of it (looks.py)."""
+    room = ROOM_TYPES[int(rng.integers(len(ROOM_TYPES)))]
+    kinds = [f for f in FURNITURE if f.name in ROOM_FURNITURE[room]]
+    n_furniture = int(min(8, 3 + area // 10))
+    furniture: list[FurniturePlacement] = []
+    for k in rng.choice(len(kinds), size=n_furniture, replace=True):
+        cat = kinds[int(k)]
+        placed = _place_furniture(rng, layout, layout.segments, cat, furniture)
+        if placed is not None:  # both of its colours are the scene's look of the kind
+            placed.colours = scene_look(cfg.world_seed, scene_id, cat.name).colours
+            furniture.append(placed)
+    meshes = small_objects(cfg.twin_pairs)
+    base = np.array([m.weight for m in meshes])
+    p = room_weights(room, [m.name for m in meshes], base)
+    n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
+    objects = [ObjectSpec(meshes[int(k)], meshes[int(k)].size * cfg.object_scale
+                          * rng.uniform(0.85, 1.15), (1.0, 1.0, 1.0),
+                          scene_look(cfg.world_seed, scene_id, meshes[int(k)].name))
+               for k in rng.choice(len(meshes), size=n_objects, replace=True, p=p)]
+    return room, furniture, objects
 
 
 @dataclass

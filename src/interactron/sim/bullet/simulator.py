@@ -18,17 +18,19 @@ from interactron import atomic, cache_home
 from interactron.config import SimConfig
 from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
 from interactron.sim.bullet.assets import (
-    CATEGORIES,
     DATA,
     MeshCategory,
+    category_names,
     furniture_parts,
     obj_extent,
+    uv_obj,
 )
+from interactron.sim.bullet.looks import Look
 from interactron.sim.bullet.quiet import pybullet as pb
 from interactron.sim.bullet.quiet import quiet_fds
 from interactron.sim.bullet.rooms import WALL_HEIGHT, plane_obj, segment_distance, wall_obj
 from interactron.sim.bullet.scene import ObjectPose, ScenePlan, place_objects, plan_scene
-from interactron.sim.bullet.textures import texture_file
+from interactron.sim.bullet.textures import look_file, texture_file
 
 NEAR, FAR = 0.05, 30.0
 
@@ -55,7 +57,7 @@ class BulletSimulator:
 
     def __init__(self, cfg: SimConfig, cache: Path | None = None) -> None:
         self.cfg = cfg
-        self.categories: list[str] = list(CATEGORIES)
+        self.categories: list[str] = category_names(cfg.twin_pairs)
         self._cat_index = {c: i for i, c in enumerate(self.categories)}
         self._cache = cache or asset_cache()
         with quiet_fds():
@@ -119,7 +121,7 @@ class BulletSimulator:
             self._objects: list[_Loaded] = []
             for spec in plan.objects:
                 instance += 1
-                loaded = self._load_object(spec.category, spec.size, spec.colour)
+                loaded = self._load_object(spec.category, spec.size, spec.colour, spec.look)
                 self._instance_category[instance] = self._cat_index[spec.category.name]
                 uid_instance[loaded.uid] = instance
                 self._objects.append(loaded)
@@ -129,9 +131,10 @@ class BulletSimulator:
         self._uid_instance = lut
         self._plan = plan
 
-    def _load_object(self, cat: MeshCategory, size: float, colour: tuple[float, float, float]
-                     ) -> _Loaded:
-        """Create one small object, scaled so its largest side measures ``size`` metres."""
+    def _load_object(self, cat: MeshCategory, size: float, colour: tuple[float, float, float],
+                     look: Look | None = None) -> _Loaded:
+        """Create one small object, scaled so its largest side measures ``size`` metres; a
+        local-world ``look`` replaces its texture and colours."""
         cid = self._cid
         if cat.urdf:
             uid = pb.loadURDF(str(DATA / cat.file), useFixedBase=True, physicsClientId=cid)
@@ -141,21 +144,34 @@ class BulletSimulator:
             uid = pb.loadURDF(str(DATA / cat.file), useFixedBase=True, globalScaling=scale,
                               physicsClientId=cid)
             lo, hi = _body_aabb(uid, cid)
+            if look is not None:
+                for link in range(-1, pb.getNumJoints(uid, physicsClientId=cid)):
+                    pb.changeVisualShape(uid, link, rgbaColor=(*look.colours[link % 2], 1.0),
+                                         physicsClientId=cid)
             return _Loaded(uid, cat, scale, float(max(hi[:2] - lo[:2]) / 2), float(lo[2]), size)
-        lo, hi = obj_extent(cat.file, cat.rpy)
+        lo, hi = obj_extent(cat.file, cat.rpy, cat.stretch)
         scale = size / float(max(hi - lo))
-        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(DATA / cat.file),
-                                   meshScale=[scale] * 3, rgbaColor=(*colour, 1.0),
-                                   physicsClientId=cid)
+        file = DATA / cat.file
+        if look is not None:  # a copy with texture coordinates, so the look's pattern shows
+            file = self._cache / f"uv_{cat.file.replace('/', '_')}"
+            if not file.exists():
+                atomic.write_bytes(file, uv_obj(cat.file).encode())
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(file),
+                                   meshScale=[scale * k for k in cat.stretch],
+                                   rgbaColor=(*colour, 1.0), physicsClientId=cid)
         uid = pb.createMultiBody(0, -1, vis, physicsClientId=cid)
-        if cat.texture is not None:
+        if look is not None:
+            tex = pb.loadTexture(str(look_file(self._cache, look)), physicsClientId=cid)
+            pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
+                                 physicsClientId=cid)
+        elif cat.texture is not None:
             if cat.texture.startswith("gen:"):
                 tex = self._texture(cat.texture[4:], 0)
             else:
                 tex = pb.loadTexture(str(DATA / cat.texture), physicsClientId=cid)
             pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
                                  physicsClientId=cid)
-        radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)
+        radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)  # stretch and rpy included
         return _Loaded(uid, cat, scale, radius, float(lo[2] * scale), size)
 
     def set_object_poses(self, poses: list[ObjectPose | None]) -> None:
@@ -176,7 +192,7 @@ class BulletSimulator:
                                                    pb.getQuaternionFromEuler((0, 0, pose.yaw)),
                                                    physicsClientId=self._cid)
             else:
-                lo, hi = obj_extent(cat.file, rpy)
+                lo, hi = obj_extent(cat.file, rpy, cat.stretch)
                 cx, cy = (lo[:2] + hi[:2]) / 2 * obj.scale
                 pb.resetBasePositionAndOrientation(
                     uid, (pose.x - cx, pose.y - cy, pose.z - lo[2] * obj.scale), orn,

@@ -8,12 +8,14 @@ half-written PNG.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from interactron import atomic
+from interactron.sim.bullet.looks import Look
 
 SIZE = 64  # texels per side; one texture tile spans TILE_METRES on a surface
 
@@ -55,11 +57,15 @@ def _colour(rng: np.random.Generator, domain: str) -> np.ndarray:
     return base
 
 
-def make_texture(family: str, seed: int, domain: str = "default") -> np.ndarray:
-    """A SIZE x SIZE x 3 uint8 tileable texture of ``family``."""
+def make_texture(family: str, seed: int, domain: str = "default",
+                 colours: tuple[tuple[float, float, float], ...] | None = None) -> np.ndarray:
+    """A SIZE x SIZE x 3 uint8 tileable texture of ``family``; ``colours`` (two RGB triples)
+    replace the domain's palette, as a local-world look does."""
     rng = np.random.default_rng([seed, hash_family(family)])
     yy, xx = np.mgrid[0:SIZE, 0:SIZE] / SIZE
     c1, c2 = _colour(rng, domain), _colour(rng, domain)
+    if colours is not None:
+        c1, c2 = (np.array(c) for c in colours)
     n = _fractal(rng)
     if family == "wood":
         grain = 0.5 + 0.5 * np.sin(2 * np.pi * (yy * 8 + 1.5 * n))
@@ -122,9 +128,19 @@ def hash_family(family: str) -> int:
 
 def texture_file(cache: Path, family: str, seed: int, domain: str) -> Path:
     """Path of the PNG for (family, seed, domain), generating it once if missing."""
-    path = cache / f"tex_{domain}_{family}_{seed}.png"
+    return _png(cache / f"tex_{domain}_{family}_{seed}.png",
+                lambda: make_texture(family, seed, domain))
+
+
+def look_file(cache: Path, look: Look) -> Path:
+    """Path of the PNG of a local-world look, generating it once if missing."""
+    return _png(cache / f"look_{look.pattern}_{look.seed}.png",
+                lambda: make_texture(look.pattern, look.seed, colours=look.colours))
+
+
+def _png(path: Path, pixels: Callable[[], np.ndarray]) -> Path:
     if not path.exists():
         buf = io.BytesIO()
-        Image.fromarray(make_texture(family, seed, domain)).save(buf, format="PNG")
+        Image.fromarray(pixels()).save(buf, format="PNG")
         atomic.write_bytes(path, buf.getvalue())
     return path

@@ -1,0 +1,80 @@
+"""The worlds table: every world tried for issue 40, one row each, with its gate figures.
+
+    python -m interactron.experiments worlds [--write docs/findings.md]
+
+A world's row is its gate result (``python -m interactron.experiments gate``, written under
+docs/results/gate/) beside what changed from the shared world. Failed worlds keep their row.
+``--write`` replaces the table between the page's two markers; a test checks the page.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from interactron.experiments.flags import parser, setup
+from interactron.experiments.gate import TARGETS
+from interactron.experiments.pages import print_or_write, signed
+from interactron.experiments.results import RESULTS, read_result
+
+BEGIN = "<!-- worlds table: python -m interactron.experiments worlds --write docs/findings.md -->"
+END = "<!-- end of the worlds table -->"
+
+
+@dataclass(frozen=True)
+class World:
+    """One world tried: its name, its gate result and what changed from the shared world."""
+
+    name: str
+    result: str  # under docs/results/gate/
+    changed: str
+
+
+WORLDS = (
+    World("shared", "cpu_val.json",
+          "today's CPU preset: one look a category, objects drawn alike in every room, "
+          "25 categories; the shipped detector (7000 iterations)"),
+    World("local", "w1.json",
+          "`sim.world: local`: a look per category per scene, room types; 25 categories; "
+          "detector 3000 iterations"),
+    World("local + 24 twins", "w2.json",
+          "local, `sim.twin_pairs: 24` (73 categories); detector 3000 iterations"),
+    World("local + 40 twins, larger", "w3.json",
+          "local, `sim.twin_pairs: 40` (105 categories), `sim.object_scale: 1.3`; "
+          "detector 3000 iterations"),
+)
+
+
+def cell(r: dict) -> str:
+    """A gate row as 'value [lo, hi] ✓/✗'."""
+    mark = "✓" if r["passes"] else "✗"
+    if r["ci_low"] is None:
+        return f"{r['value']:.3f} {mark}"
+    return f"{signed(r['value'])} [{signed(r['ci_low'])}, {signed(r['ci_high'])}] {mark}"
+
+
+def table(root: Path = RESULTS / "gate") -> str:
+    """The markdown table of every world in :data:`WORLDS` whose gate result exists."""
+    lines = ["| world | what changed | " + " | ".join(
+                 f"{name} ({t.text()})" for name, t in TARGETS.items()) + " |",
+             "|---|---|" + "---|" * len(TARGETS)]
+    for w in WORLDS:
+        path = root / w.result
+        if not path.is_file():
+            continue
+        rows = {r["name"]: r for r in read_result(path).rows}
+        cells = [cell(rows[name]) if name in rows else "not measured" for name in TARGETS]
+        lines.append(f"| {w.name} | {w.changed} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = parser("worlds", __doc__)
+    ap.add_argument("--write", type=Path, default=None, metavar="PAGE",
+                    help="replace the worlds table of PAGE (e.g. docs/findings.md)")
+    args = setup(ap.parse_args())
+    print_or_write(ap, args.write, BEGIN, END, table)
+
+
+if __name__ == "__main__":
+    main()
