@@ -29,7 +29,8 @@ from interactron.methods import TRAINABLE
 from interactron.runlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
-PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml"}
+PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml",
+           "local": ROOT / "configs" / "local.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
              "levers", "transfer", "frames", "headroom")
 LEVERS = {  # the named options that beat the paper's form on the validation scenes, each alone
@@ -39,10 +40,11 @@ LEVERS = {  # the named options that beat the paper's form on the validation sce
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
-FRAMES = {"cpu": (7, 9), "smoke": (4,)}  # the longer trajectories of paper Table 4
+# the longer trajectories of paper Table 4
+FRAMES = {"cpu": (7, 9), "smoke": (4,), "local": (7, 9)}
 # training tasks of their deeper stores (0 = the preset's count): at the cpu preset a task's
 # depth-6 tree (7 frames) holds ~4.8x the frames of its depth-4 one, a depth-8 tree ~21x
-FRAMES_TASKS = {"cpu": 200, "smoke": 2}
+FRAMES_TASKS = {"cpu": 200, "smoke": 2, "local": 200}
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
 # training never reads them (but the view teacher's under options.view_prior, see identity),
@@ -66,6 +68,7 @@ def identity(cfg: Config) -> dict[str, Any]:
     evaluation reads (``adapt.at_test`` and the test-time baselines' knobs, but the view
     teacher's where the view prior trains with them)."""
     out = cfg.to_dict()
+    out["sim"] = store_identity(out)["sim"]  # the world settings added later, at their defaults
     adapt = out["adapt"]
     trained_on = ({"view_threshold", "view_floor", "view_background"}
                   if cfg.options.view_prior else set())
