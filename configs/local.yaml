@@ -1,12 +1,12 @@
 # The local world: the CPU preset's simulator where each scene draws its own look for every
 # category (every instance of a category in a scene wears it; no other scene does) and has a
-# room type, with 24 look-alike pairs of procedural meshes added (73 categories). It is the
-# world issue 40's gate is measured on; docs/findings.md has its rows.
+# room type. Its gate, and the variants tried (sim.twin_pairs adds look-alike pairs of
+# procedural meshes), are the worlds table of docs/findings.md.
 extends: cpu.yaml
 store: data/local
 sim:
   world: local
-  twin_pairs: 24
+  twin_pairs: 0  # 24 and 40 were tried: docs/findings.md
 pretrain:
   out: runs/local/detector
 train:

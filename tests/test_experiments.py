@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from interactron.experiments import EXPERIMENTS, levers, pages
+from interactron.experiments import EXPERIMENTS, levers, pages, worlds
 from interactron.experiments.__main__ import main as run_experiment
 from interactron.experiments.flags import out_path, parser
 from interactron.experiments.gradients import gradient_cosine, project_out
@@ -172,3 +172,13 @@ def test_a_kept_evaluation_is_read_into_rows_not_rescored(tmp_path: Path) -> Non
     assert rows[2]["name"].startswith("lever over single-frame")
     with pytest.raises(SystemExit, match="val, holdout or test"):
         scene_store("train")
+
+
+def test_the_findings_worlds_table_is_made_from_the_gate_results() -> None:
+    made = worlds.table(ROOT / "docs" / "results" / "gate")
+    page = (ROOT / "docs" / "findings.md").read_text()
+    assert pages.between(page, worlds.BEGIN, worlds.END) == made, \
+        "run `python -m interactron.experiments worlds --write docs/findings.md`"
+    rows = made.splitlines()[2:]
+    assert len(rows) == len(worlds.WORLDS) >= 4  # every world tried keeps its row
+    assert rows[0].startswith("| shared | ") and "0.693 ✗" in rows[0]  # today's world fails

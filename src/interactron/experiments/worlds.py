@@ -34,6 +34,9 @@ WORLDS = (
     World("shared", "cpu_val.json",
           "today's CPU preset: one look a category, objects drawn alike in every room, "
           "25 categories; the shipped detector (7000 iterations)"),
+    World("shared, short pretraining", "w0.json",
+          "the same world, detector 3000 iterations like the candidates' (the control for "
+          "the shorter pretraining)"),
     World("local", "w1.json",
           "`sim.world: local`: a look per category per scene, room types; 25 categories; "
           "detector 3000 iterations"),
