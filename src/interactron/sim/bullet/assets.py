@@ -201,8 +201,8 @@ UV_REPEATS = 2.0  # pattern repeats across an object's largest side
 
 def uv_obj(file: str) -> str:
     """OBJ text of ``file`` (under pybullet_data) with one texture coordinate a vertex, so a
-    look's pattern can be drawn on meshes that ship without any. The coordinates are a
-    projection along the (1, 1, 1)-ish diagonal, which no face of a mesh is edge-on to for long.
+    look's pattern can be drawn on meshes that ship without any. The coordinates project the
+    mesh along the oblique direction (0.7, -1, 0.7), to which no axis-aligned face is edge-on.
     """
     verts = obj_vertices(file)
     span = float(np.ptp(verts, axis=0).max()) or 1.0
