@@ -145,6 +145,7 @@ TWIN_STRETCH = 1.8  # a twin is its mesh this much longer along one horizontal a
 TWIN_SIZES = (0.12, 0.3)  # metres, the range a pair's size is drawn from
 
 
+@cache
 def twin_categories(pairs: int) -> tuple[MeshCategory, ...]:
     """``pairs`` look-alike pairs from pybullet_data's procedural ``random_urdfs`` meshes.
 

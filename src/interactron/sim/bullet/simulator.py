@@ -89,6 +89,7 @@ class BulletSimulator:
         cid = self._cid
         with quiet_fds():
             pb.resetSimulation(physicsClientId=cid)
+            self._look_textures: dict[tuple[int, int, str], int] = {}  # a look's, loaded once
             tex = {s: self._texture(f, seed) for s, (f, seed) in plan.textures.items()}
             tag = f"{self.cfg.domain}_{self.cfg.world_seed}_{plan.scene_id}"
             size = plan.layout.size
@@ -161,9 +162,11 @@ class BulletSimulator:
                                    rgbaColor=(*colour, 1.0), physicsClientId=cid)
         uid = pb.createMultiBody(0, -1, vis, physicsClientId=cid)
         if look is not None:
-            tex = pb.loadTexture(str(look_file(self._cache, look)), physicsClientId=cid)
-            pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
-                                 physicsClientId=cid)
+            if look.key not in self._look_textures:
+                self._look_textures[look.key] = pb.loadTexture(
+                    str(look_file(self._cache, look)), physicsClientId=cid)
+            pb.changeVisualShape(uid, -1, textureUniqueId=self._look_textures[look.key],
+                                 rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
         elif cat.texture is not None:
             if cat.texture.startswith("gen:"):
                 tex = self._texture(cat.texture[4:], 0)
