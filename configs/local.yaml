@@ -7,6 +7,7 @@ store: data/local
 sim:
   world: local
   twin_pairs: 0  # 24 and 40 were tried: docs/findings.md
+  object_scale: 1.5  # 1.0 was tried (docs/findings.md): a weaker frozen detector, (P) alike
 pretrain:
   out: runs/local/detector
 train:

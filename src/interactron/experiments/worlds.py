@@ -45,6 +45,8 @@ WORLDS = (
     World("local + 40 twins, larger", "w3.json",
           "local, `sim.twin_pairs: 40` (105 categories), `sim.object_scale: 1.3`; "
           "detector 3000 iterations"),
+    World("local, larger", "w4.json",
+          "local, `sim.object_scale: 1.5` (25 categories); detector 3000 iterations"),
 )
 
 
