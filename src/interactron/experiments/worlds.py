@@ -47,6 +47,9 @@ WORLDS = (
           "detector 3000 iterations"),
     World("local, larger", "w4.json",
           "local, `sim.object_scale: 1.5` (25 categories); detector 3000 iterations"),
+    World("local, larger, full pretraining", "local.json",
+          "the local preset (configs/local.yaml): local, `sim.object_scale: 1.5`; its "
+          "7000-iteration detector, the one the study starts from"),
 )
 
 
