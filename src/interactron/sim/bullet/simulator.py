@@ -68,6 +68,7 @@ class BulletSimulator:
         self._uid_instance: np.ndarray = np.zeros(0, np.int64)
         self.cull = True  # skip objects outside the field of view when rendering
         self._instance_category: dict[int, int] = {}
+        self._look_textures: dict[tuple[int, int, str], int] = {}  # a look's, loaded once a scene
 
     # -- scene building -------------------------------------------------------------------
     def _texture(self, family: str, seed: int) -> int:
@@ -89,7 +90,7 @@ class BulletSimulator:
         cid = self._cid
         with quiet_fds():
             pb.resetSimulation(physicsClientId=cid)
-            self._look_textures: dict[tuple[int, int, str], int] = {}  # a look's, loaded once
+            self._look_textures = {}  # the reset dropped the textures
             tex = {s: self._texture(f, seed) for s, (f, seed) in plan.textures.items()}
             tag = f"{self.cfg.domain}_{self.cfg.world_seed}_{plan.scene_id}"
             size = plan.layout.size
