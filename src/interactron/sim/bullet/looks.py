@@ -17,7 +17,6 @@ paper's premise (its Section 3). Everything here is a pure function of its seeds
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 
@@ -47,15 +46,10 @@ class Look:
     colours: tuple[tuple[float, float, float], tuple[float, float, float]]
 
 
-def home_rooms(categories: list[str] | tuple[str, ...]) -> dict[str, str]:
+def home_rooms(categories: list[str]) -> dict[str, str]:
     """The room each small category belongs to: the catalogue dealt out in a fixed order."""
-    return dict(_home_rooms(tuple(categories)))
-
-
-@cache
-def _home_rooms(categories: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
     order = np.random.default_rng(LOOK_SALT).permutation(len(categories))
-    return tuple((categories[int(k)], ROOM_TYPES[i % len(ROOM_TYPES)]) for i, k in enumerate(order))
+    return {categories[int(k)]: ROOM_TYPES[i % len(ROOM_TYPES)] for i, k in enumerate(order)}
 
 
 def room_weights(room: str, categories: list[str], base: np.ndarray) -> np.ndarray:
