@@ -13,6 +13,8 @@ from interactron.methods.tent import query_entropy
 
 from .test_methods import F, tiny_method
 
+ROOT = Path(__file__).resolve().parents[1]
+
 torch.set_num_threads(1)
 
 
@@ -116,6 +118,33 @@ def test_an_exported_checkpoint_detects_like_the_original(smoke_store: Path, smo
     (det / "model.safetensors").rename(det / "gone.safetensors")
     with pytest.raises(CheckpointError, match="keep the two directories side by side"):
         load_method(small)
+
+
+def test_an_export_with_a_presets_paths_keeps_the_run_and_its_key(
+        finished_run: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """export --paths-of: the copy names the preset's store, outputs and threads, not the
+    training machine's, and is the same run to reproduce (same stage key, same weights)."""
+    from typer.testing import CliRunner
+
+    from interactron.checkpoint import read_checkpoint
+    from interactron.cli import app
+    from interactron.config import load_config
+    from interactron.reproduce import run_key
+
+    preset = ROOT / "configs" / "smoke.yaml"
+    det, run = tmp_path / "detector", tmp_path / "multi-frame"
+    for args in (["--checkpoint", str(smoke_detector), "--out", str(det), "--no-half"],
+                 ["--checkpoint", str(finished_run), "--out", str(run), "--base", str(det)]):
+        res = CliRunner().invoke(app, ["export", *args, "--paths-of", str(preset)])
+        assert res.exit_code == 0, res.output
+    want = load_config(preset)
+    det_cfg, run_cfg = read_checkpoint(det)[1], read_checkpoint(run)[1]
+    assert read_checkpoint(finished_run)[1].store != want.store  # the fixture's own paths
+    assert (det_cfg.store, det_cfg.pretrain.out, det_cfg.train.threads) == (
+        want.store, want.pretrain.out, want.train.threads)
+    assert (run_cfg.store, run_cfg.train.out, run_cfg.train.detector) == (
+        want.store, want.train.out, str(det))
+    assert run_key(run, "multi-frame", finished=False) == run_key(finished_run, "multi-frame")
 
 
 def test_evaluate_runs_a_test_time_baseline_from_the_cli(smoke_store: Path, smoke_detector: Path,

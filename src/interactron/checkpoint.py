@@ -28,7 +28,7 @@ from safetensors import safe_open
 from safetensors.torch import save
 
 from interactron import atomic
-from interactron.config import CONFIG_VERSION, Config, ConfigError, build
+from interactron.config import CONFIG_VERSION, Config, ConfigError, build, with_where_of
 from interactron.integrity import (
     DamagedFile,
     read_json,
@@ -309,16 +309,21 @@ NOT_SHIPPED = ("cost_table",)  # training state only (the exploration table), no
 
 
 def export_checkpoint(src: str | Path, dst: str | Path, base: str | Path | None = None,
-                      half: bool = True) -> Path:
+                      half: bool = True, where_of: Config | None = None) -> Path:
     """A compact copy of a checkpoint for shipping: without the training state, the detector
-    weights it shares with ``base`` (an exported detector) left out, floats in float16."""
+    weights it shares with ``base`` (an exported detector) left out, floats in float16; with
+    ``where_of`` (a preset's config) its paths and threads are that config's, not those of the
+    machine that trained it."""
     out = Path(dst)
     with exclusive(out, "checkpoint directory"):  # an unusable one fails before any work
-        return _export(src, out, base, half)
+        return _export(src, out, base, half, where_of)
 
 
-def _export(src: str | Path, out: Path, base: str | Path | None, half: bool) -> Path:
+def _export(src: str | Path, out: Path, base: str | Path | None, half: bool,
+            where_of: Config | None) -> Path:
     weights, cfg, meta = read_checkpoint(src)
+    if where_of is not None:
+        cfg = with_where_of(cfg, where_of)
     meta = {k: v for k, v in meta.items() if k not in ("detector_sha256", "detector_relative",
                                                        "config_sha256")}
     keep = {k: v for k, v in weights.items() if k.split(".")[-1] not in NOT_SHIPPED}

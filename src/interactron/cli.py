@@ -670,6 +670,10 @@ def export(
         help="An exported detector: weights equal to its are left out and read from it.")
                     ] = None,
     half: Annotated[bool, typer.Option(help="Store floats as float16.")] = True,
+    paths_of: Annotated[Path | None, typer.Option(
+        help="A config (e.g. configs/local.yaml) whose paths, threads and logging cadence the "
+             "copy's config takes, in place of those of the run's machine; nothing it "
+             "computes changes.")] = None,
 ) -> None:
     """A compact, inference-only copy of a checkpoint (how checkpoints/ is made).
 
@@ -681,7 +685,8 @@ def export(
 
     with _errors(out):
         check_output(out, "export", "checkpoint", {"--checkpoint": checkpoint, "--base": base})
-        path = export_checkpoint(checkpoint, out, base, half)
+        where = None if paths_of is None else load_config(paths_of)
+        path = export_checkpoint(checkpoint, out, base, half, where)
     typer.echo(f"wrote {path} ({_folder_bytes(path) / 1e6:.1f} MB)")
 
 

@@ -373,6 +373,20 @@ WHERE_AND_HOW_OFTEN = ("store", "train.out", "train.detector", "pretrain.out", "
                        "pretrain.eval_every", "train.eval_every")
 
 
+def with_where_of(cfg: Config, other: Config) -> Config:
+    """``cfg`` with ``other``'s values of :data:`WHERE_AND_HOW_OFTEN` (paths, threads,
+    cadence): a run made elsewhere, named as if made by ``other``'s config (what it computes
+    is unchanged)."""
+    data, theirs = cfg.to_dict(), other.to_dict()
+    for dotted in WHERE_AND_HOW_OFTEN:
+        *parents, leaf = dotted.split(".")
+        mine, src = data, theirs
+        for p in parents:
+            mine, src = mine[p], src[p]
+        mine[leaf] = src[leaf]
+    return build(Config, data, "with_where_of")
+
+
 def feature_grid(cfg: Config) -> int:
     """Side of the detector's token grid: the image size halved (rounding up) once per
     stride-2 layer of the backbone (the small one: one per stage, ``2 ** len(channels)``;
