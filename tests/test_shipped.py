@@ -1,5 +1,6 @@
-"""The shipped CPU-preset checkpoints: they load, detect, and still match configs/cpu.yaml (so
-`interactron reproduce --preset cpu` starts from the shipped detector instead of pretraining)."""
+"""The shipped checkpoints of each preset (checkpoints/cpu, checkpoints/local): they load,
+detect, and still match their preset's config (so `interactron reproduce --preset P` starts
+from the shipped detector and runs instead of training them)."""
 
 import json
 from pathlib import Path
@@ -15,20 +16,38 @@ from interactron.reproduce import PRESETS, SHIPPED, detector_key
 
 torch.set_num_threads(1)
 CPU = SHIPPED / "cpu"
+METHODS = ("detector", "multi-frame", "interactron-rand", "interactron")
+SHIPPED_RUNS = {"cpu": METHODS, "local": METHODS[:1]}  # preset -> what checkpoints/ holds
+SHIPPED_PRESETS = tuple(SHIPPED_RUNS)
 
 
-def test_the_shipped_detector_is_the_cpu_presets_finished_detector() -> None:
-    cfg = load_config(PRESETS["cpu"])
-    shipped = load_config(CPU / "detector" / "config.yaml")
+@pytest.mark.parametrize("preset", SHIPPED_PRESETS)
+def test_the_shipped_detector_is_the_presets_finished_detector(preset: str) -> None:
+    cfg = load_config(PRESETS[preset])
+    shipped = load_config(SHIPPED / preset / "detector" / "config.yaml")
     assert detector_key(shipped) == detector_key(cfg)
-    assert json.loads((CPU / "detector" / "meta.json").read_text())["step"] == \
+    assert json.loads((SHIPPED / preset / "detector" / "meta.json").read_text())["step"] == \
         cfg.pretrain.iterations
 
 
-@pytest.mark.parametrize("method", ["detector", "multi-frame", "interactron-rand",
-                                    "interactron"])
-def test_a_shipped_checkpoint_loads_and_detects(method: str) -> None:
-    model = load_method(CPU / method)
+@pytest.mark.parametrize("preset", SHIPPED_PRESETS)
+def test_the_shipped_runs_are_the_presets_seed_0(preset: str) -> None:
+    """Each shipped method is the run `reproduce --preset P` would train for seed 0 on the
+    shipped detector: the same stage key, so the study copies it instead."""
+    from interactron.checkpoint import sha256
+    from interactron.reproduce import run_key, train_key
+
+    digest = sha256(SHIPPED / preset / "detector" / "model.safetensors")
+    cfg = load_config(PRESETS[preset])
+    for method in SHIPPED_RUNS[preset][1:]:
+        assert run_key(SHIPPED / preset / method, method, finished=False) == \
+            train_key(cfg, method, digest), method
+
+
+@pytest.mark.parametrize(("preset", "method"), [(p, m) for p, ms in SHIPPED_RUNS.items()
+                                                for m in ms])
+def test_a_shipped_checkpoint_loads_and_detects(preset: str, method: str) -> None:
+    model = load_method(SHIPPED / preset / method)
     assert model.name == ("single-frame" if method == "detector" else method)
     size = model.detector.image_size
     frames = np.random.default_rng(0).integers(0, 256, (5, size, size, 3), dtype=np.uint8)
@@ -37,8 +56,9 @@ def test_a_shipped_checkpoint_loads_and_detects(method: str) -> None:
     assert bool((det["boxes"] >= 0).all() and (det["boxes"] <= size).all())
 
 
-def test_shipped_files_are_small() -> None:
-    total = sum(f.stat().st_size for f in Path(CPU).rglob("*") if f.is_file()
+@pytest.mark.parametrize("preset", SHIPPED_PRESETS)
+def test_shipped_files_are_small(preset: str) -> None:
+    total = sum(f.stat().st_size for f in Path(SHIPPED / preset).rglob("*") if f.is_file()
                 and "features" not in f.parts)
     assert total < 50e6
 
