@@ -103,11 +103,12 @@ def test_the_feature_grid_is_the_detectors() -> None:
         assert feature_grid(cfg) == Detector(cfg.detector, 25, cfg.sim.image_size).grid, name
 
 
-def test_the_shipped_checkpoints_hold_the_cpu_presets_config() -> None:
+@pytest.mark.parametrize("name", ["cpu", "local"])
+def test_the_shipped_checkpoints_hold_their_presets_config(name: str) -> None:
     from interactron.checkpoint import SHIPPED, read_checkpoint
 
-    preset = load_config(ROOT / "configs" / "cpu.yaml")
+    preset = load_config(ROOT / "configs" / f"{name}.yaml")
     for method in ("detector", "multi-frame", "interactron-rand", "interactron"):
-        cfg = read_checkpoint(SHIPPED / "cpu" / method)[1]
+        cfg = read_checkpoint(SHIPPED / name / method)[1]
         assert dataclasses.replace(cfg, train=dataclasses.replace(
             cfg.train, detector=preset.train.detector)) == preset, method

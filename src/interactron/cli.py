@@ -732,7 +732,8 @@ def reproduce(
         help="cpu (the study: seed 0 from the shipped runs in about 7 min once the stores "
              "and feature caches exist; each seed trained, about 76 min on one thread; about "
              "15 min to collect the store where there is none yet), local (the CPU preset in "
-             "the local world, configs/local.yaml: nothing shipped, every stage runs) or smoke "
+             "the local world, configs/local.yaml: from its shipped detector and seed-0 runs; "
+             "each further seed about 40 min on two threads, --no-shipped 2.6 h) or smoke "
              "(every stage on a tiny configuration, under a minute).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).", min=1,
                                        max=1000)] = 1,
