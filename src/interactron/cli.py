@@ -733,7 +733,7 @@ def reproduce(
              "and feature caches exist; each seed trained, about 76 min on one thread; about "
              "15 min to collect the store where there is none yet), local (the CPU preset in "
              "the local world, configs/local.yaml: from its shipped detector and seed-0 runs; "
-             "each further seed about 41 min on two threads, --no-shipped 2.7 h) or smoke "
+             "each further seed about 44 min on two threads, --no-shipped 2.7 h) or smoke "
              "(every stage on a tiny configuration, under a minute).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).", min=1,
                                        max=1000)] = 1,
