@@ -15,6 +15,8 @@ from interactron.config import Config, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"
+SHIPPED_PRESETS = ("cpu", "local")  # the presets whose runs checkpoints/ holds
+SHIPPED_METHODS = ("detector", "multi-frame", "interactron-rand", "interactron")  # each one's
 
 
 @pytest.fixture(scope="session", autouse=True)

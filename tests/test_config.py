@@ -5,7 +5,7 @@ import pytest
 
 from interactron.config import Config, ConfigError, load_config, parse_override
 
-from .conftest import ROOT, SMOKE
+from .conftest import ROOT, SHIPPED_METHODS, SHIPPED_PRESETS, SMOKE
 
 
 def test_cpu_preset_spells_out_the_defaults() -> None:
@@ -103,12 +103,12 @@ def test_the_feature_grid_is_the_detectors() -> None:
         assert feature_grid(cfg) == Detector(cfg.detector, 25, cfg.sim.image_size).grid, name
 
 
-@pytest.mark.parametrize("name", ["cpu", "local"])
+@pytest.mark.parametrize("name", SHIPPED_PRESETS)
 def test_the_shipped_checkpoints_hold_their_presets_config(name: str) -> None:
     from interactron.checkpoint import SHIPPED, read_checkpoint
 
     preset = load_config(ROOT / "configs" / f"{name}.yaml")
-    for method in ("detector", "multi-frame", "interactron-rand", "interactron"):
+    for method in SHIPPED_METHODS:
         cfg = read_checkpoint(SHIPPED / name / method)[1]
         assert dataclasses.replace(cfg, train=dataclasses.replace(
             cfg.train, detector=preset.train.detector)) == preset, method

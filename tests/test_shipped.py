@@ -14,10 +14,10 @@ from interactron.config import load_config
 from interactron.methods import load_method
 from interactron.reproduce import PRESETS, SHIPPED, detector_key
 
+from .conftest import SHIPPED_METHODS, SHIPPED_PRESETS
+
 torch.set_num_threads(1)
 CPU = SHIPPED / "cpu"
-METHODS = ("detector", "multi-frame", "interactron-rand", "interactron")
-SHIPPED_PRESETS = ("cpu", "local")
 
 
 @pytest.mark.parametrize("preset", SHIPPED_PRESETS)
@@ -38,13 +38,13 @@ def test_the_shipped_runs_are_the_presets_seed_0(preset: str) -> None:
 
     digest = sha256(SHIPPED / preset / "detector" / "model.safetensors")
     cfg = load_config(PRESETS[preset])
-    for method in METHODS[1:]:
+    for method in SHIPPED_METHODS[1:]:
         assert run_key(SHIPPED / preset / method, method, finished=False) == \
             train_key(cfg, method, digest), method
 
 
 @pytest.mark.parametrize("preset", SHIPPED_PRESETS)
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", SHIPPED_METHODS)
 def test_a_shipped_checkpoint_loads_and_detects(preset: str, method: str) -> None:
     model = load_method(SHIPPED / preset / method)
     assert model.name == ("single-frame" if method == "detector" else method)
