@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import torch
 
+from interactron.data.tree import follow
+from interactron.experiments.policy_reach import action_mix
 from interactron.frames import TaskFrames
 from interactron.methods import build_method
 from interactron.models.detr.criterion import build_criterion
@@ -227,8 +229,16 @@ def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
     counts = np.bincount(np.ravel(a), minlength=4) / 2000
     assert np.all(np.abs(counts - 0.25) < 0.04)
     tree = np.array([[1, 2, 0, 0], [1, 1, 1, 1], [2, 2, 2, 2]])  # a hand-made 3-state tree
-    states = method.trajectory(tree, 4, trajectory_rng(0, 7))
+    taken: list[int] = []
+    states = method.trajectory(tree, 4, trajectory_rng(0, 7), taken=taken)
     assert states[0] == 0 and len(states) == 5 and states[1] == tree[0, a[7][0]]
+    assert taken == a[7] and states == follow(tree, taken)  # the actions it took, in order
+    distinct, counts = action_mix([tuple(x) for x in a[:50]] + [(1, 1, 1, 1)] * 3)
+    assert distinct == len({tuple(x) for x in a[:50]} | {(1, 1, 1, 1)})
+    assert sum(counts.values()) == 53 * 4 and counts["MoveBack"] == \
+        sum(x.count(1) for x in a[:50]) + 12
+    assert action_mix([(3, 3), (3, 3)]) == (1, {"MoveAhead": 0, "MoveBack": 0,
+                                                 "RotateLeft": 0, "RotateRight": 4})
 
 
 def test_weight_average_is_the_exact_mean() -> None:

@@ -6,11 +6,13 @@ A frame-0 object is *missed* when the frozen detector has no same-class detectio
 IoU ≥ 0.5 and score ≥ 0.3 on it. A trajectory *reaches* a missed object when a later frame
 of it shows the object at least 1.5× larger (visible pixels) than frame 0 does, or the
 frozen detector detects it there (same rule). Printed per policy: the fraction of missed
-objects reached, and of all frame-0 objects seen 1.5× larger. Policies: uniform random (the
-exact mean over all 4ⁿ trajectories of each task), the best trajectory of each task (the
-ceiling), fixed action sequences, trained runs (``--policy``: their own rollouts) and, with
-``--ifga RUN``, each task's lowest-IFGA trajectory under RUN's learned loss (what P_exp would
-clone: chosen with frame 0's labels).
+objects reached, and of all frame-0 objects seen 1.5× larger; for a trained run's rollouts and
+the lowest-IFGA picks also how many distinct action sequences they are and how often each
+action is taken (a policy collapsed onto one action shows as 1 sequence). Policies: uniform
+random (the exact mean over all 4ⁿ trajectories of each task), the best trajectory of each
+task (the ceiling), fixed action sequences, trained runs (``--policy``: their own rollouts)
+and, with ``--ifga RUN``, each task's lowest-IFGA trajectory under RUN's learned loss (what
+P_exp would clone: chosen with frame 0's labels).
 
 ``--score RUN[@BASELINE] ...`` then scores each method (``@view-teacher``: that test-time
 baseline around RUN) on frame 0 after three choices of each task's trajectory: its own
@@ -21,6 +23,7 @@ paired-bootstrap 95 % interval over tasks. What a perfect exploration policy wou
 
 from __future__ import annotations
 
+import collections
 import itertools
 from pathlib import Path
 
@@ -41,6 +44,13 @@ from interactron.methods import load_method
 from interactron.options.reach import reach, task_table, trajectory_counts
 from interactron.sim.base import ACTION_NAMES, Action
 from interactron.stats import interval_text
+
+
+def action_mix(sequences: list[tuple[int, ...]]) -> tuple[int, dict[str, int]]:
+    """How many distinct action sequences, and how often each action is taken in all: a
+    policy that has collapsed onto one action shows it here."""
+    counts = collections.Counter(a for seq in sequences for a in seq)
+    return len(set(sequences)), {ACTION_NAMES[Action(a)]: counts[a] for a in range(len(Action))}
 
 
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
@@ -112,6 +122,14 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  {name:34s} misses reached {100 * missed_reached:5.1f} %   objects seen "
               f"1.5x larger {100 * seen_larger:5.1f} %", flush=True)
 
+    def mix(name: str, sequences: list[tuple[int, ...]]) -> None:
+        distinct, counts = action_mix(sequences)
+        result.rows.append(row(name, scenes, "distinct action sequences", distinct))
+        for action, n in counts.items():
+            result.rows.append(row(name, scenes, f"{action} taken", n))
+        print(f"  {'':34s} {distinct} distinct sequences; actions taken: "
+              + ", ".join(f"{a} {n}" for a, n in counts.items()), flush=True)
+
     line("uniform random (exact mean)", sum(p[0].mean() for p in per_traj) / n_missed,
          sum(p[1].mean() for p in per_traj) / n_objects)
     line("best trajectory of each task", sum(p[0].max() for p in per_traj) / n_missed,
@@ -124,14 +142,17 @@ def main(argv: list[str] | None = None) -> None:
     random_mean = np.array([p[0].mean() for p in per_traj])
     for run in args.policy:
         m = load_method(run)
-        got_m, got_l = np.zeros(len(tables)), 0
+        got_m, got_l, sequences = np.zeros(len(tables)), 0, []
         for task, t in enumerate(tables):
+            taken: list[int] = []
             with torch.no_grad():
-                states = m.rollout(cache, task, trajectory_rng(m.cfg.seed, task))
+                states = m.rollout(cache, task, trajectory_rng(m.cfg.seed, task), taken)
             r_m, r_l = reach(t, states)
             got_m[task] = r_m[t["missed"]].sum()
             got_l += int(r_l.sum())
+            sequences.append(tuple(taken))
         line(f"{run}", got_m.sum() / n_missed, got_l / n_objects)
+        mix(f"{run}", sequences)
         lo, hi = reach_interval(got_m - random_mean, missed)
         over = (got_m - random_mean).sum() / n_missed
         result.rows.append(row(f"{run}", scenes, "misses reached over random", over, (lo, hi)))
@@ -141,6 +162,7 @@ def main(argv: list[str] | None = None) -> None:
         ks = lowest_ifga(run, cache, every)
         line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
              / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
+        mix(f"lowest IFGA, {run}", [every[k] for k in ks])
     if args.score:
         result.rows.extend(score_on_reach(args.score, store, cache, model, tables, every,
                                           per_traj))

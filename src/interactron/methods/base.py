@@ -90,22 +90,29 @@ class Method(nn.Module):
         raise NotImplementedError(f"{self.name} does not move")
 
     def trajectory(self, tree: np.ndarray, depth: int, rng: np.random.Generator,
-                   frames_of: FramesOf | None = None) -> list[int]:
+                   frames_of: FramesOf | None = None, taken: list[int] | None = None
+                   ) -> list[int]:
         """States visited (frame 0 first) following the policy for ``depth`` steps in ``tree``;
-        ``frames_of(states)`` gives the frames a learned policy looks at."""
+        ``frames_of(states)`` gives the frames a learned policy looks at; the actions chosen
+        are appended to ``taken`` (states alone do not tell them: a blocked move stays put)."""
         states = [0]
         if self.moves and self.cfg.adapt.repeat_first_frame:
             return states * (depth + 1)
         for _ in range(depth if self.moves else 0):
             frames = frames_of(states) if frames_of is not None and self.looks else None
-            states.append(int(tree[states[-1], self.next_action(frames, rng)]))
+            action = self.next_action(frames, rng)
+            if taken is not None:
+                taken.append(action)
+            states.append(int(tree[states[-1], action]))
         return states
 
-    def rollout(self, cache: StoredTasks, task: int, rng: np.random.Generator) -> list[int]:
+    def rollout(self, cache: StoredTasks, task: int, rng: np.random.Generator,
+                taken: list[int] | None = None) -> list[int]:
         """States visited (frame 0 first) following the policy in the stored tree of ``task``,
-        the frames seen so far read from ``cache``: what the method does on a stored task."""
+        the frames seen so far read from ``cache``: what the method does on a stored task
+        (its actions appended to ``taken``)."""
         return self.trajectory(cache.tree(task), cache.depth, rng,
-                               lambda states: cache.gather([task], [states]))
+                               lambda states: cache.gather([task], [states]), taken)
 
     def training_actions(self, task: int, epoch: int, depth: int, rng: np.random.Generator
                          ) -> list[list[int]] | None:
