@@ -82,6 +82,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         assert 0 <= shares["random"] <= shares["the"] <= 1, shares  # the best one ≥ random
     assert set(results["summary"]["main"]) == {"single-frame", "multi-frame",
                                                "interactron-rand", "interactron"}
+    levers = {row.split(", ")[0] for row in results["summary"]["levers"]}
+    assert levers == {"interactron-rand", "interactron"}, levers  # each lever on its method
     for table in results["summary"].values():
         for row in table.values():
             assert 0 <= row["AP50"] <= 1 and row["seeds"] >= 1

@@ -219,8 +219,9 @@ TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
                                                           "interactron-rand")),
     "peers": ("Hand-designed test-time losses (pseudo-labels: paper appendix; TENT: not in "
               "the paper)", ("single-frame", "multi-frame", "interactron-rand", "interactron")),
-    "levers": ("Named departures from the paper, one at a time (Interactron-Rand, first "
-               "seed)", ("single-frame", "multi-frame", "interactron-rand")),
+    "levers": ("Named departures from the paper, one at a time (on the method each row "
+               "names, first seed)", ("single-frame", "multi-frame", "interactron-rand",
+                                      "interactron")),
     "frames": ("Number of frames (paper Table 4)", ("single-frame",)),
     "transfer": ("Transfer to the alt appearance domain (paper Table 2: AI2-THOR -> Habitat)",
                  ()),

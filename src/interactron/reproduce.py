@@ -33,9 +33,12 @@ PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "sm
            "local": ROOT / "configs" / "local.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
              "levers", "transfer", "frames", "headroom")
-LEVERS = {  # the named options that beat the paper's form on the validation scenes, each alone
-    "view prior (the view teacher's loss added to the learned loss)": {
-        "options": {"view_prior": 0.1}},
+LEVERS = {  # the named options that beat the paper's form, each alone: (method, sections)
+    "view prior (the view teacher's loss added to the learned loss)": (
+        "interactron-rand", {"options": {"view_prior": 0.1}}),
+    # the policy's: the learned policy reached more misses than random with it (shared world)
+    "reach policy (P_exp from the misses each trajectory reaches, not IFGA)": (
+        "interactron", {"options": {"trajectory_cost": "reach"}}),
 }
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
@@ -531,16 +534,15 @@ class Study:
             self.score(row, checkpoint, (ablation, ident), seed, as_method, adapt)
 
     def levers(self, digest: str) -> None:
-        """Interactron-Rand with one named departure from the paper at a time (seed 0 of the
-        study's first seed), each scored like the main rows: what each option buys."""
+        """One named departure from the paper at a time, each on the method it changes (the
+        study's first seed), scored like the main rows: what each option buys."""
         seed = self.seeds[0]
-        for name, sections in LEVERS.items():
+        for name, (method, sections) in LEVERS.items():
             cs = variant(self.cfg, seed=seed, **sections)
             run = self.out / "ablations" / "levers" / slug(name) / f"seed{seed}"
-            row = f"interactron-rand, {name}"
-            self.add("levers", row, self.train(cs, "interactron-rand", run, f"train {row}",
-                                               digest))
-            self.score(row, run, run_key(run, "interactron-rand"), seed)
+            row = f"{method}, {name}"
+            self.add("levers", row, self.train(cs, method, run, f"train {row}", digest))
+            self.score(row, run, run_key(run, method), seed)
 
     @property
     def frames_fewer(self) -> int:
