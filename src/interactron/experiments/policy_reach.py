@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
         result.rows.append(row(name, scenes, "distinct action sequences", distinct))
         for action, n in counts.items():
             result.rows.append(row(name, scenes, f"{action} taken", n))
-        print(f"  {'':34s} {distinct} distinct sequences; actions taken: "
+        print(f"  {'':34s} distinct action sequences {distinct}; actions taken: "
               + ", ".join(f"{a} {n}" for a, n in counts.items()), flush=True)
 
     line("uniform random (exact mean)", sum(p[0].mean() for p in per_traj) / n_missed,
