@@ -72,6 +72,13 @@ def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
     assert out_path(ap.parse_args(["--run", "a", "--out", "x/y.json"]), "s") == Path("x/y.json")
 
 
+def test_seed_gains_refuses_a_stores_list_that_is_not_three_sets_of_scenes() -> None:
+    res = subprocess.run([sys.executable, "-m", "interactron.experiments", "seed_gains",
+                          "--run", "r0", "--stores", "data/local_val,data/local"],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "--stores: give 3 stores" in res.stderr.splitlines()[-1]
+
+
 def test_the_entry_point_lists_and_refuses_unknown_experiments(capsys) -> None:
     assert run_experiment(["--help"]) == 0
     listing = capsys.readouterr().out

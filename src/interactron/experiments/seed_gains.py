@@ -42,17 +42,26 @@ def main() -> None:
                 run=...)
     ap.add_argument("--against", action="append", default=[], metavar="NAME=S0,S1,...",
                     help="another method's checkpoints (one: scored at every seed)")
+    ap.add_argument("--stores", default=",".join(store for store, _ in SCENES.values()),
+                    metavar="VAL,HOLDOUT,TEST", help="the validation, held-out and test "
+                    "stores (the test split of the last is scored; default: the cpu preset's; "
+                    "the local world's: data/local_val,data/local_holdout,data/local)")
     args = setup(ap.parse_args())
+    stores = args.stores.split(",")
+    if len(stores) != len(SCENES):
+        ap.error(f"--stores: give {len(SCENES)} stores (validation, held out, test), "
+                 f"not {len(stores)}")
+    scene_stores = {scenes: (path, config is not None)  # other scenes than the test split's
+                    for (scenes, (_, config)), path in zip(SCENES.items(), stores, strict=True)}
     groups = {}
     for item in args.against:
         name, _, specs = item.partition("=")
         groups[name] = specs.split(",")
         if len(groups[name]) not in (1, len(args.run)):
             ap.error(f"--against {name}: give 1 or {len(args.run)} checkpoints")
-    result = new_result("seed_gains", [store for store, _ in SCENES.values()], runs=args.run,
-                        against=groups)
-    for scenes, (path, config) in SCENES.items():
-        scorer, other = Scorer(Store(path), resamples=args.resamples), config is not None
+    result = new_result("seed_gains", stores, runs=args.run, against=groups)
+    for scenes, (path, other) in scene_stores.items():
+        scorer = Scorer(Store(path), resamples=args.resamples)
         ours = [scored(r, scorer, s, other) for s, r in enumerate(args.run)]
         ap50 = np.array([a for a, _ in ours])
         g = scorer.gain([m for _, m in ours], [scored(args.detector, scorer, 0, other)[1]])
