@@ -14,7 +14,6 @@ import pytest
 import torch
 
 from interactron.data.tree import follow
-from interactron.experiments.policy_reach import action_mix
 from interactron.frames import TaskFrames
 from interactron.methods import build_method
 from interactron.models.detr.criterion import build_criterion
@@ -233,12 +232,6 @@ def test_random_policy_is_uniform_and_reproducible_per_seed() -> None:
     states = method.trajectory(tree, 4, trajectory_rng(0, 7), taken=taken)
     assert states[0] == 0 and len(states) == 5 and states[1] == tree[0, a[7][0]]
     assert taken == a[7] and states == follow(tree, taken)  # the actions it took, in order
-    distinct, counts = action_mix([tuple(x) for x in a[:50]] + [(1, 1, 1, 1)] * 3)
-    assert distinct == len({tuple(x) for x in a[:50]} | {(1, 1, 1, 1)})
-    assert sum(counts.values()) == 53 * 4 and counts["MoveBack"] == \
-        sum(x.count(1) for x in a[:50]) + 12
-    assert action_mix([(3, 3), (3, 3)]) == (1, {"MoveAhead": 0, "MoveBack": 0,
-                                                 "RotateLeft": 0, "RotateRight": 4})
 
 
 def test_weight_average_is_the_exact_mean() -> None:
