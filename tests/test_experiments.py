@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -16,7 +17,7 @@ from interactron.experiments import EXPERIMENTS, levers, pages, worlds
 from interactron.experiments.__main__ import main as run_experiment
 from interactron.experiments.flags import out_path, parser
 from interactron.experiments.gradients import gradient_cosine, project_out
-from interactron.experiments.policy_reach import action_mix
+from interactron.experiments.policy_reach import action_mix, best_fixed_sequence
 from interactron.experiments.results import (
     Result,
     gain_rows,
@@ -73,12 +74,16 @@ def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
     assert out_path(ap.parse_args(["--run", "a", "--out", "x/y.json"]), "s") == Path("x/y.json")
 
 
-def test_the_action_mix_counts_sequences_and_actions_and_shows_a_collapse() -> None:
+def test_the_action_mix_shows_a_collapse_and_the_best_fixed_sequence_sums_over_tasks() -> None:
     walks = [(0, 2, 3, 1), (0, 2, 3, 1), (3, 3, 0, 0)]
     assert action_mix(walks) == (2, {"MoveAhead": 4, "MoveBack": 2, "RotateLeft": 2,
                                      "RotateRight": 4})
     assert action_mix([(1, 1, 1, 1)] * 200) == (1, {"MoveAhead": 0, "MoveBack": 800,
                                                     "RotateLeft": 0, "RotateRight": 0})
+
+    # trajectory 2 is no task's best, but reaches the most misses over both tasks together
+    per_traj = [np.array([[3, 0, 2], [0, 0, 0]]), np.array([[0, 3, 2], [0, 0, 0]])]
+    assert best_fixed_sequence(per_traj) == 2
 
 
 def test_seed_gains_refuses_a_stores_list_that_is_not_three_sets_of_scenes() -> None:

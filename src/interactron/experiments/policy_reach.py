@@ -10,9 +10,11 @@ objects reached, and of all frame-0 objects seen 1.5× larger; for a trained run
 the lowest-IFGA picks also how many distinct action sequences they are and how often each
 action is taken (a policy collapsed onto one action shows as 1 sequence). Policies: uniform
 random (the exact mean over all 4ⁿ trajectories of each task), the best trajectory of each
-task (the ceiling), fixed action sequences, trained runs (``--policy``: their own rollouts)
-and, with ``--ifga RUN``, each task's lowest-IFGA trajectory under RUN's learned loss (what
-P_exp would clone: chosen with frame 0's labels).
+task (the ceiling), fixed action sequences (each action repeated, and the one sequence that
+reaches the most misses over these tasks: a policy blind to the frames does no better),
+trained runs (``--policy``: their own rollouts) and, with ``--ifga RUN``, each task's
+lowest-IFGA trajectory under RUN's learned loss (what P_exp would clone: chosen with frame
+0's labels).
 
 ``--score RUN[@BASELINE] ...`` then scores each method (``@view-teacher``: that test-time
 baseline around RUN) on frame 0 after three choices of each task's trajectory: its own
@@ -51,6 +53,13 @@ def action_mix(sequences: list[tuple[int, ...]]) -> tuple[int, dict[str, int]]:
     policy that has collapsed onto one action shows it here."""
     counts = collections.Counter(a for seq in sequences for a in seq)
     return len(set(sequences)), {ACTION_NAMES[Action(a)]: counts[a] for a in range(len(Action))}
+
+
+def best_fixed_sequence(per_traj: list[np.ndarray]) -> int:
+    """The index of the one trajectory that reaches the most misses summed over all tasks
+    (``per_traj``: each task's (misses reached, objects seen larger) of every trajectory):
+    chosen on these tasks, it is the best a policy blind to the frames could do."""
+    return int(np.sum([p[0] for p in per_traj], axis=0).argmax())
 
 
 def lowest_ifga(run: str, cache, every: list[tuple[int, ...]], chunk: int = 64) -> list[int]:
@@ -138,6 +147,9 @@ def main(argv: list[str] | None = None) -> None:
         k = every.index((a,) * depth)
         line(f"always {ACTION_NAMES[Action(a)]}", sum(p[0][k] for p in per_traj) / n_missed,
              sum(p[1][k] for p in per_traj) / n_objects)
+    k = best_fixed_sequence(per_traj)
+    line("best fixed sequence: " + ", ".join(ACTION_NAMES[Action(a)] for a in every[k]),
+         sum(p[0][k] for p in per_traj) / n_missed, sum(p[1][k] for p in per_traj) / n_objects)
     missed = np.array([t["missed"].sum() for t in tables], dtype=float)
     random_mean = np.array([p[0].mean() for p in per_traj])
     for run in args.policy:
