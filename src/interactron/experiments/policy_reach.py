@@ -131,6 +131,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  {name:34s} misses reached {100 * missed_reached:5.1f} %   objects seen "
               f"1.5x larger {100 * seen_larger:5.1f} %", flush=True)
 
+    def picked(name: str, ks: list[int]) -> None:  # each task's trajectory, by its index
+        pairs = list(zip(per_traj, ks, strict=True))
+        line(name, sum(p[0][k] for p, k in pairs) / n_missed,
+             sum(p[1][k] for p, k in pairs) / n_objects)
+
     def mix(name: str, sequences: list[tuple[int, ...]]) -> None:
         distinct, counts = action_mix(sequences)
         result.rows.append(row(name, scenes, "distinct action sequences", distinct))
@@ -144,12 +149,10 @@ def main(argv: list[str] | None = None) -> None:
     line("best trajectory of each task", sum(p[0].max() for p in per_traj) / n_missed,
          sum(p[1].max() for p in per_traj) / n_objects)
     for a in range(4):
-        k = every.index((a,) * depth)
-        line(f"always {ACTION_NAMES[Action(a)]}", sum(p[0][k] for p in per_traj) / n_missed,
-             sum(p[1][k] for p in per_traj) / n_objects)
+        picked(f"always {ACTION_NAMES[Action(a)]}", [every.index((a,) * depth)] * len(per_traj))
     k = best_fixed_sequence(per_traj)
-    line("best fixed sequence: " + ", ".join(ACTION_NAMES[Action(a)] for a in every[k]),
-         sum(p[0][k] for p in per_traj) / n_missed, sum(p[1][k] for p in per_traj) / n_objects)
+    picked("best fixed sequence: " + ", ".join(ACTION_NAMES[Action(a)] for a in every[k]),
+           [k] * len(per_traj))
     missed = np.array([t["missed"].sum() for t in tables], dtype=float)
     random_mean = np.array([p[0].mean() for p in per_traj])
     for run in args.policy:
@@ -172,8 +175,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{100 * hi:+.1f}] (95 %, bootstrap over tasks)")
     for run in args.ifga:
         ks = lowest_ifga(run, cache, every)
-        line(f"lowest IFGA, {run}", sum(p[0][k] for p, k in zip(per_traj, ks, strict=True))
-             / n_missed, sum(p[1][k] for p, k in zip(per_traj, ks, strict=True)) / n_objects)
+        picked(f"lowest IFGA, {run}", ks)
         mix(f"lowest IFGA, {run}", [every[k] for k in ks])
     if args.score:
         result.rows.extend(score_on_reach(args.score, store, cache, model, tables, every,
