@@ -107,9 +107,12 @@ adapt:
   pseudo_threshold: 0.5
   pseudo_lr: 0.001
   tent_lr: 0.1
-options:  # departures from the paper's Algorithm 1 (src/interactron/options/): all off here
+options:  # departures from the paper's Algorithm 1 (src/interactron/options/)
   theta_frame: first
   theta_first_order: false
   inner_clip: 0.0
   trajectory_cost: ifga
   view_prior: 0.0
+  policy_trains_trunk: true  # not the paper's: L_pol also trains the supervisor's trunk, as in
+  # the authors' code and in every run shipped for this preset (docs/design.md, departures)
+  outer_loss: batch_mean  # not the paper's Σᵢ: the batch's box-weighted mean, as shipped

@@ -60,3 +60,6 @@ train:
 adapt:
   theta: decoder_and_heads
   alpha: 1.0e-3
+options:  # Algorithm 1 as the paper writes it (docs/design.md, departures from Algorithm 1)
+  policy_trains_trunk: false  # line 15 steps φ on L_det, line 16 ρ (policy tokens, head) on L_pol
+  outer_loss: task_sum  # Σᵢ of each task's own DETR loss

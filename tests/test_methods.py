@@ -459,3 +459,41 @@ def test_a_second_seed_trains_and_is_scored_on_the_presets_store(
         weights[seed] = load_file(out / "model.safetensors")
     assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_thetas_meta_gradient_is_the_true_forwards_only_without_box_refinement(
+        refine: bool) -> None:
+    """The paper's DETR (no box refinement, configs/paper.yaml) has the exact meta-gradient of
+    θ: it matches central finite differences of the meta-objective. With refinement (the CPU
+    preset) the detector detaches the reference box between decoder layers, as Deformable DETR
+    does, so autograd's gradient is that of a surrogate and finite differences of the true
+    forward differ from it (docs/design.md, departures from Algorithm 1)."""
+    from interactron.methods.base import frame
+
+    method, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
+                                 f"detector.box_refine={str(refine).lower()}",
+                                 dtype=torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():  # a box head off its zero start, as a pretrained one is
+        last = method.detector.head.bbox_embed.layers[-1]
+        last.weight.copy_(0.1 * torch.randn(last.weight.shape, generator=gen))
+    train_supervisor_a_little(method, frames)
+    method.zero_grad(set_to_none=True)
+    method.backward(frames, np.random.default_rng(0))
+    theta = method.theta()
+    direction = {k: torch.randn(v.shape, generator=gen, dtype=v.dtype) for k, v in theta.items()}
+    analytic = sum((theta[k].grad * d).sum() for k, d in direction.items()).item()
+
+    def objective(sign: float) -> float:
+        th = {k: v.detach() + sign * 1e-6 * direction[k] for k, v in theta.items()}
+        th_i = method.adapt(th, frames, create_graph=False)
+        out = method.decode(th_i, frames, per_task=True)
+        return method.detection_loss(frame(out, 0), [f[0] for f in frames.targets]).item()
+
+    with torch.no_grad():
+        numeric = (objective(1.0) - objective(-1.0)) / 2e-6
+    if refine:
+        assert abs(analytic - numeric) > 1e-3 * abs(numeric), "refinement's stop-gradient"
+    else:
+        assert analytic == pytest.approx(numeric, rel=1e-6)

@@ -10,7 +10,7 @@ import torch
 from interactron.reproduce import identity
 
 from . import reference
-from .conftest import smoke_config
+from .conftest import ROOT, smoke_config
 from .test_methods import tiny_method
 
 torch.set_num_threads(1)
@@ -162,3 +162,98 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     on = identity(smoke_config("options.view_prior=0.1"))
     assert on != identity(smoke_config("options.view_prior=0.1", "adapt.view_threshold=0.3"))
 
+
+
+def _grads_after_backward(method, frames) -> dict[str, torch.Tensor]:
+    for p in method.parameters():
+        p.grad = None
+    method.backward(frames, np.random.default_rng(0))
+    return {n: (torch.zeros_like(p) if p.grad is None else p.grad.clone())
+            for n, p in method.supervisor.named_parameters()}
+
+
+def _policy_task_frames(method, frames):
+    """``frames`` as a batch of training tasks that walked [0, 0], with P_exp's targets
+    recorded for them, so that L_pol is not zero."""
+    b, depth = frames.memory.shape[0], method.depth
+    method.cost_table = torch.full((b, 4 ** depth), float("nan"), dtype=torch.float64)
+    method.cost_table[:, method.trajectory_index([2, 1])] = 0.5
+    frames.tasks, frames.actions = list(range(b)), [[0] * depth] * b
+    return frames
+
+
+def test_the_paper_form_keeps_the_policy_loss_out_of_the_supervisors_trunk() -> None:
+    """options.policy_trains_trunk=false (the paper, lines 15-16): the trunk and the loss head
+    get ∇ of L_det alone, exactly what Interactron-Rand (no L_pol) gives them; the policy's
+    tokens and head get ∇ of L_pol alone. Under the authors' form (true) the trunk's gradient
+    also holds L_pol's, and the policy's own parameters get the same gradient either way."""
+    from interactron.options.outer import is_policy
+
+    paper, frames = tiny_method("interactron", "adapt.alpha=0.05",
+                                "options.policy_trains_trunk=false", dtype=torch.float64)
+    authors, _ = tiny_method("interactron", "adapt.alpha=0.05",
+                             "options.policy_trains_trunk=true", dtype=torch.float64)
+    rand, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", dtype=torch.float64)
+    authors.load_state_dict(paper.state_dict())
+    rand.load_state_dict(paper.state_dict(), strict=False)  # all but the policy's parameters
+    g_paper = _grads_after_backward(paper, _policy_task_frames(paper, frames))
+    g_authors = _grads_after_backward(authors, _policy_task_frames(authors, frames))
+    g_rand = _grads_after_backward(rand, frames)
+    trunk = [n for n in g_paper if not is_policy(n) and not n.startswith("loss_head")]
+    assert trunk and set(g_rand) == {n for n in g_paper if not is_policy(n)}
+    for n in g_rand:  # the trunk and the loss head: L_det's gradient alone
+        torch.testing.assert_close(g_paper[n], g_rand[n], rtol=1e-12, atol=0)
+    policy = [n for n in g_paper if is_policy(n)]
+    assert policy and all(g_paper[n].abs().sum() > 0 for n in policy), "L_pol must train ρ"
+    for n in policy:
+        torch.testing.assert_close(g_paper[n], g_authors[n], rtol=1e-10, atol=1e-14)
+    moved = [n for n in trunk if not torch.allclose(g_authors[n], g_rand[n])]
+    assert len(moved) > len(trunk) // 2, "under the authors' form L_pol must reach the trunk"
+
+
+def test_task_sum_is_the_sum_of_each_tasks_own_detection_loss() -> None:
+    """options.outer_loss=task_sum (the paper's Σᵢ): θ's outer loss is Σᵢ L_det(θᵢ, f₀ᵢ), each
+    task normalised by its own boxes; batch_mean divides the batch's summed terms by the batch's
+    box count. With unequal box counts the two differ by more than the factor B."""
+    from interactron.methods.base import frame, task_slice
+
+    summed, frames = tiny_method("interactron-rand", "adapt.alpha=0.05",
+                                 "options.outer_loss=task_sum", dtype=torch.float64)
+    mean, _ = tiny_method("interactron-rand", "adapt.alpha=0.05", dtype=torch.float64)
+    mean.load_state_dict(summed.state_dict())
+    frames.targets[1] = [{k: v[:1] for k, v in t.items()} for t in frames.targets[1]]  # 3 vs 1
+    logs_sum = summed.backward(frames, np.random.default_rng(0))
+    logs_mean = mean.backward(frames, np.random.default_rng(0))
+    theta_i = summed.adapt(summed.theta(), frames, create_graph=False)
+    with torch.no_grad():
+        out = frame(summed.decode(theta_i, frames, per_task=True), 0)
+        own = [summed.detection_loss(task_slice(out, i), [t[0]]).item()
+               for i, t in enumerate(frames.targets)]
+        pooled = summed.detection_loss(out, [t[0] for t in frames.targets]).item()
+    assert logs_sum["loss"] == pytest.approx(sum(own), rel=1e-10)
+    assert logs_mean["loss"] == pytest.approx(pooled, rel=1e-10)
+    assert logs_sum["loss"] / logs_mean["loss"] != pytest.approx(len(own), rel=1e-3)
+
+
+def test_the_paper_presets_options_are_algorithm_1s() -> None:
+    """configs/paper.yaml takes the paper's form of every departure: the hooks built from it
+    are the paper's classes, not a subclass that changes them."""
+    from interactron.config import load_config
+    from interactron.options import hooks
+    from interactron.options.inner import LearnedLoss, Step
+    from interactron.options.outer import (
+        BatchMean,
+        FirstFrame,
+        SecondOrderTheta,
+        SplitSupervisor,
+        TaskSum,
+    )
+    from interactron.options.trajectory import IFGA
+
+    h = hooks(load_config(ROOT / "configs" / "paper.yaml"), lambda logits: logits.sum())
+    assert type(h.inner_loss) is LearnedLoss and type(h.step) is Step
+    assert type(h.theta_frame) is FirstFrame and type(h.theta_grad) is SecondOrderTheta
+    assert type(h.trajectory) is IFGA and type(h.supervisor) is SplitSupervisor
+    assert type(h.outer) is TaskSum
+    cpu = hooks(load_config(ROOT / "configs" / "cpu.yaml"), lambda logits: logits.sum())
+    assert type(cpu.outer) is BatchMean and type(cpu.supervisor) is not SplitSupervisor

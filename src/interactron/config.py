@@ -191,8 +191,11 @@ class AdaptConfig:
 @dataclass
 class OptionsConfig:
     """Named departures from the paper's Algorithm 1, each overriding one hook of it
-    (src/interactron/options/); the defaults are the paper's. The authors' code has the first
-    three; the last two measured better than the paper's form on the validation scenes."""
+    (src/interactron/options/). The defaults are the paper's but for the last two, whose
+    defaults keep the form every earlier run was trained with (configs/paper.yaml sets the
+    paper's). The authors' code has theta_frame, theta_first_order, inner_clip and
+    policy_trains_trunk; trajectory_cost=reach and view_prior measured better than the paper's
+    form on the validation scenes; outer_loss=batch_mean is DETR's batch normalisation."""
 
     theta_frame: Literal["first", "random"] = "first"  # θ's outer loss: on f₀ (paper) or on a
     # random frame of the trajectory (the authors' code)
@@ -207,6 +210,13 @@ class OptionsConfig:
     view_prior: float = 0.0  # weight of the view teacher's loss added to the learned loss of
     # the inner step, in training and at test; 0 = the learned loss alone (paper). At
     # adapt.view_lr / adapt.alpha the step holds the view teacher's own step
+    policy_trains_trunk: bool = True  # L_pol's gradient also trains the supervisor's shared
+    # trunk (embeddings, positions, blocks, final norm) beside the policy's tokens and head:
+    # one gradient of L_det + L_pol (the authors' code); false: line 15 steps φ on L_det alone
+    # and line 16 ρ (policy tokens + head) on L_pol alone (paper)
+    outer_loss: Literal["batch_mean", "task_sum"] = "batch_mean"  # the outer losses of a
+    # batch: divided by its box count, each task weighing by its boxes (DETR's batch
+    # normalisation), or Σᵢ of each task's own DETR loss (paper, and the authors' code)
 
 
 @dataclass

@@ -24,6 +24,7 @@ from interactron.models.detr.criterion import SetCriterion, Total
 from interactron.models.detr.detector import Detector
 from interactron.models.supervisor import Supervisor
 from interactron.options.inner import sgd_step
+from interactron.options.outer import is_policy, rows
 
 Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
@@ -262,10 +263,7 @@ def flat(out: dict[str, Any]) -> dict[str, Any]:
 
 def task_slice(out: dict[str, Any], i: int) -> dict[str, Any]:
     """Task ``i`` of (B, Q, ·) outputs, as a batch of one (auxiliary layers included)."""
-    res: dict[str, Any] = {k: out[k][i:i + 1] for k in ("logits", "boxes", "embed")}
-    if "aux" in out:
-        res["aux"] = [task_slice(a, i) for a in out["aux"]]
-    return res
+    return rows(out, i, i + 1)
 
 
 def first_frame(frames: TaskFrames) -> TaskFrames:
@@ -298,8 +296,7 @@ class SupervisorMethod(Method):
     def param_groups(self) -> list[dict[str, Any]]:
         """θ at β₁, φ at β₂ (the policy's own parameters, where learned, at β₃)."""
         t = self.cfg.train
-        policy = {n for n, _ in self.supervisor.named_parameters()
-                  if n.startswith(("policy_tokens", "policy_head"))}
+        policy = {n for n, _ in self.supervisor.named_parameters() if is_policy(n)}
         own = [p for n, p in self.supervisor.named_parameters() if n not in policy]
         groups = [*super().param_groups(),
                   {"name": "supervisor", "lr": t.lr_supervisor, "params": own}]

@@ -108,26 +108,28 @@ class Interactron(PolicyTable, SupervisorMethod):
         """One meta-step of Algorithm 1 on a batch whose trajectories Fᵢ were taken (lines
         3–11): fill the gradients of θ, φ and ρ (lines 12–16); returns numbers to log."""
         total, targets = reduction.total, frames.targets
-        theta, phi = self.theta(), list(self.supervisor.parameters())
+        theta, phi = self.theta(), list(self.supervisor.named_parameters())
         # line 12: θᵢ ← θ − α ∇θ L_ada^φ(θ, Fᵢ), all tasks at once, graph kept (second order)
         g_ada = self.inner_gradients(theta, frames, create_graph=True)
         theta_i = self.adapt(theta, frames, True, g_ada)
         out = self.decode(theta_i, frames, per_task=True)  # the adapted detectors, every frame
         # line 14: θ ← θ − β₁ Σᵢ ∇θ L_det(θᵢ, f₀)
         k = self.hooks.theta_frame(rng, len(targets[0]))
-        loss_theta = self.detection_loss(frame(out, k), [f[k] for f in targets], total)
+        loss_theta = self.hooks.outer(self.detection_loss, frame(out, k),
+                                      [f[k] for f in targets], 1, total)
         # line 15: φ ← φ − β₂ Σᵢ ∇φ L_det(θᵢ, Fᵢ)
-        loss_phi = self.detection_loss(flat(out), [f for task in targets for f in task], total)
+        loss_phi = self.hooks.outer(self.detection_loss, flat(out),
+                                    [f for task in targets for f in task], len(targets[0]), total)
         # line 16: ρ ← ρ − β₃ Σᵢ ∇ρ L_pol(P_exp, P_int^ρ(Fᵢ)), this batch's costs recorded first
         loss_pol, logs = self.imitation(frames, g_ada, reduction)
         g_theta = self.hooks.theta_grad(loss_theta, theta, theta_i)
-        g_phi = torch.autograd.grad(loss_phi + loss_pol, phi, allow_unused=True)
-        for p, g in zip([*theta.values(), *phi], [*g_theta, *g_phi], strict=True):
+        g_phi = self.hooks.supervisor(loss_phi, loss_pol, phi)
+        for p, g in zip([*theta.values(), *(p for _, p in phi)], [*g_theta, *g_phi], strict=True):
             p.grad = None if g is None else g.detach()
         with torch.no_grad():  # for the log: what the inner step gained on frame 0
-            before = self.detection_loss(frame(self.decode(theta, first_frame(frames),
-                                                           per_task=False), 0),
-                                         [f[0] for f in targets], total)
+            before = self.hooks.outer(self.detection_loss, frame(self.decode(
+                theta, first_frame(frames), per_task=False), 0), [f[0] for f in targets], 1,
+                total)
         # each slice's losses are its shares of the batch's: their totals are the batch's
         loss, loss_all, unadapted = (total(x.item()) for x in (loss_theta, loss_phi, before))
         return {"loss": loss, "loss_all_frames": loss_all, "loss_unadapted": unadapted,

@@ -1,6 +1,6 @@
 """Named departures from the paper's Algorithm 1, each a small object overriding one hook.
 
-:class:`~interactron.methods.interactron.Interactron` calls five hooks, one for each place
+:class:`~interactron.methods.interactron.Interactron` calls seven hooks, one for each place
 where the authors' code or a measured improvement differs from the paper:
 
 =================  ==========================  =============================================
@@ -11,7 +11,13 @@ hook               paper (the default)         options (``options:`` section of 
 ``theta_frame``    θ's outer loss on f₀        ``theta_frame: random``: a random frame
 ``theta_grad``     second order, through θᵢ    ``theta_first_order``: ∂L/∂θᵢ only
 ``trajectory``     IFGA                        ``trajectory_cost``: adapted_loss, reach
+``outer``          Σᵢ of each task's L_det     ``outer_loss: batch_mean``: the batch's box mean
+``supervisor``     φ on L_det, ρ on L_pol      ``policy_trains_trunk``: L_det + L_pol on all
 =================  ==========================  =============================================
+
+The last two are the only ones whose config default is not the paper's form: the CPU and
+local presets' runs were trained with ``batch_mean`` and ``policy_trains_trunk``; the paper
+preset sets the paper's.
 
 :func:`hooks` builds them from a config, in this one place.
 """
@@ -25,19 +31,30 @@ from torch import Tensor
 
 from interactron.config import Config
 from interactron.options.inner import ElementClip, LearnedLoss, Step, ViewPrior
-from interactron.options.outer import FirstFrame, FirstOrderTheta, RandomFrame, SecondOrderTheta
+from interactron.options.outer import (
+    BatchMean,
+    FirstFrame,
+    FirstOrderTheta,
+    RandomFrame,
+    SecondOrderTheta,
+    SharedTrunk,
+    SplitSupervisor,
+    TaskSum,
+)
 from interactron.options.trajectory import COSTS, TrajectoryCost
 
 
 @dataclass(frozen=True)
 class Hooks:
-    """The five hooks of Algorithm 1 that options override."""
+    """The seven hooks of Algorithm 1 that options override."""
 
     inner_loss: LearnedLoss
     step: Step
     theta_frame: FirstFrame
     theta_grad: SecondOrderTheta
     trajectory: TrajectoryCost
+    outer: BatchMean
+    supervisor: SplitSupervisor
 
 
 def hooks(cfg: Config, view_loss: Callable[[Tensor], Tensor]) -> Hooks:
@@ -50,4 +67,6 @@ def hooks(cfg: Config, view_loss: Callable[[Tensor], Tensor]) -> Hooks:
         theta_frame=RandomFrame() if o.theta_frame == "random" else FirstFrame(),
         theta_grad=FirstOrderTheta() if o.theta_first_order else SecondOrderTheta(),
         trajectory=COSTS[o.trajectory_cost](),
+        outer=TaskSum() if o.outer_loss == "task_sum" else BatchMean(),
+        supervisor=SharedTrunk() if o.policy_trains_trunk else SplitSupervisor(),
     )
