@@ -50,6 +50,8 @@ class SimConfig:
     # for each category and has a room type (sim/bullet/looks.py)
     world: Literal["shared", "local"] = "shared"
     twin_pairs: int = 0  # look-alike category pairs added from pybullet_data's random_urdfs
+    extra_categories: int = 0  # further categories from random_urdfs, beyond the task
+    # vocabulary: the wider vocabulary of a mixed pretraining's other worlds (configs/mixed.yaml)
     thor_executable: str | None = None  # AI2-THOR local_executable_path, for backend thor
 
 
@@ -117,6 +119,9 @@ class PretrainConfig:
     log_every: int = 50
     eval_every: int = 500
     checkpoint_every: int = 250
+    mixture: list[str] = field(default_factory=list)  # configs of other worlds whose stores'
+    # pretraining frames join the store's (the paper's iTHOR + LVIS): labels in one vocabulary,
+    # the store's categories first; detector.num_classes sizes its head (configs/mixed.yaml)
 
 
 @dataclass
@@ -131,6 +136,16 @@ class SupervisorConfig:
     image_pool: int = 2  # image tokens a frame = image_pool²; 0 = every encoder token
     head_layers: int = 3  # linear layers of each head (loss, fusion, policy)
     loss_dim: int = 256  # outputs a detection token gives the learned loss's L2 norm
+    head_activation: Literal["gelu", "relu"] = "gelu"  # between the heads' layers: GELU (the
+    # paper), ReLU (the authors' code: DETR's MLP)
+    out_proj: bool = False  # a bias-free width x width projection after the final norm, read
+    # by every head (the authors' GPT ``head``; configs/paper.yaml)
+    policy_tokens: int = 0  # 0 = one per decision (frames - 1, the paper's n); the authors'
+    # code feeds one per frame, the last one's output unused
+    policy_in_loss: bool = False  # the learned loss's pass holds the policy tokens too (one
+    # pass gives both in the authors' code; configs/paper.yaml)
+    policy_causal: bool = True  # a decision sees only the frames before it (the paper); false:
+    # one bidirectional pass, every decision sees every frame (the authors' code)
 
 
 @dataclass
@@ -169,9 +184,11 @@ class AdaptConfig:
     """Adaptation at test time: the inner step (which meta-training also takes), the episode it
     adapts on, and the hand-designed baselines' steps. Evaluation reads this section."""
 
-    theta: Literal["decoder_and_heads", "decoder_and_class_head"] = "decoder_and_class_head"
+    theta: Literal["decoder_and_heads", "decoder_and_class_head",
+                   "decoder_and_heads_no_in_proj"] = "decoder_and_class_head"
     # θ: the decoder and every head (paper), or without the box head and query / anchor
-    # parameters, whose sharp curvature caps a single SGD step (the inner_step experiment)
+    # parameters, whose sharp curvature caps a single SGD step (the inner_step experiment), or
+    # all but the attention in-projections (the authors' code never adapts those)
     alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
     at_test: bool = True  # false: Interactron follows its policy but skips the inner step
     # (the paper's "no train at test" ablation, Table 3)
@@ -453,9 +470,11 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         (0 < s.clutter <= 20 and 0 < s.object_scale <= 10,
          "sim.clutter must lie in (0, 20] and sim.object_scale in (0, 10]"),
         (0 <= s.twin_pairs <= 500, "sim.twin_pairs must lie in 0..500"),
-        (s.backend == "bullet" or (s.world == "shared" and s.twin_pairs == 0),
-         "sim.world and sim.twin_pairs are the embedded simulator's; leave them at their "
-         "defaults with backend thor"),
+        (0 <= s.extra_categories <= 500, "sim.extra_categories must lie in 0..500"),
+        (s.backend == "bullet" or (s.world == "shared" and s.twin_pairs == s.extra_categories
+                                   == 0),
+         "sim.world, sim.twin_pairs and sim.extra_categories are the embedded simulator's; "
+         "leave them at their defaults with backend thor"),
         # collect
         (1 <= c.depth <= 10, "collect.depth must lie in 1..10"),
         (c.min_objects >= 0, "collect.min_objects must be >= 0"),
@@ -510,6 +529,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"supervisor.mlp_ratio must lie in 1..16, head_layers in 1..{MAX_LAYERS} and "
          "loss_dim >= 1"),
         (0 <= u.dropout < 1, "supervisor.dropout must lie in [0, 1)"),
+        (u.policy_tokens == 0 or c.depth <= u.policy_tokens <= c.depth + 1,
+         f"supervisor.policy_tokens must be 0 (one per decision), {c.depth} or {c.depth + 1} "
+         f"(one per frame) for collect.depth {c.depth}"),
         (0 <= u.image_pool <= grid, f"supervisor.image_pool must lie in 0..{grid} (the "
          f"detector's {grid}x{grid} token grid at {s.image_size} px; 0 = every token)"),
         # train

@@ -23,8 +23,14 @@ from interactron.checkpoint import (
     load_weights,
     read_checkpoint,
 )
-from interactron.config import Config
-from interactron.data.datasets import PretrainFrames, augment, batch_indices, collate
+from interactron.config import Config, ConfigError, load_config
+from interactron.data.datasets import (
+    PretrainFrames,
+    augment,
+    batch_indices,
+    collate,
+    vocabulary,
+)
 from interactron.data.store import RUN_SEED, Store, StoreError
 from interactron.evaluation import evaluate_single_frame
 from interactron.integrity import sealed_json
@@ -88,6 +94,8 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
         data = torch.utils.data.ConcatDataset([data, PretrainFrames(extra)])
     meta = {"categories": store.categories, "image_size": store.image_size,
             "total_steps": p.iterations}
+    if p.mixture:
+        data, meta["vocabulary"] = mixed(cfg, store, data)
     run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress, proceed=proceed)
     model.train()
     stage = Pretraining(run, model, criterion, data, store)
@@ -99,6 +107,26 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
         atomic.write_bytes(out / "test_metrics.json", sealed_json(stage.last_eval))
     run.close()
     return stage.last_eval if finished else {"stopped_at_step": run.step}
+
+
+def mixed(cfg: Config, store: Store, data: torch.utils.data.Dataset
+          ) -> tuple[torch.utils.data.Dataset, list[str]]:
+    """``data`` with the pretraining frames of every world of ``pretrain.mixture`` (each
+    store checked against its config), all labels in one vocabulary whose first ids are the
+    store's categories (:func:`vocabulary`); refused unless ``detector.num_classes`` holds it."""
+    worlds = [load_config(path) for path in cfg.pretrain.mixture]
+    stores = [Store(w.store, expect=w.to_dict(), ignore=RUN_SEED) for w in worlds]
+    for other in stores:
+        if other.image_size != store.image_size:
+            raise StoreError(f"{other.root} holds {other.image_size} px frames, {store.root} "
+                             f"{store.image_size} px: collect it with sim.image_size="
+                             f"{store.image_size}")
+    names, labels = vocabulary(store.categories, [o.categories for o in stores])
+    if cfg.detector.num_classes < len(names):
+        raise ConfigError(f"pretrain.mixture's vocabulary has {len(names)} categories; set "
+                          f"detector.num_classes: {len(names)} (its head) or more")
+    parts = [data, *(PretrainFrames(o, ids) for o, ids in zip(stores, labels, strict=True))]
+    return torch.utils.data.ConcatDataset(parts), names
 
 
 class Pretraining:

@@ -418,8 +418,8 @@ def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float,
     its digest and the feature caches made from it."""
     from interactron.sim.bullet.assets import category_names
 
-    categories = (category_names(cfg.sim.twin_pairs) if cfg.sim.backend == "bullet"
-                  else _thor_categories())
+    categories = (category_names(cfg.sim.twin_pairs, cfg.sim.extra_categories)
+                  if cfg.sim.backend == "bullet" else _thor_categories())
     size = cfg.sim.image_size
     checksums, counts, coco_checksums = _checked(root, units, logged), {}, {}
     shards: list[int] = []

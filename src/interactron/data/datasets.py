@@ -18,10 +18,11 @@ def target_from_frame(frame: Frame, image_size: int) -> dict[str, Tensor]:
 
 
 class PretrainFrames(torch.utils.data.Dataset):
-    """The store's pretraining frames as (uint8 image (H, W, 3), target)."""
+    """The store's pretraining frames as (uint8 image (H, W, 3), target); ``labels`` maps the
+    store's category ids to a wider vocabulary's (:func:`vocabulary`), None: kept."""
 
-    def __init__(self, store: Store) -> None:
-        self.store, self.index = store, store.pretrain_index()
+    def __init__(self, store: Store, labels: Tensor | None = None) -> None:
+        self.store, self.index, self.labels = store, store.pretrain_index(), labels
 
     def __len__(self) -> int:
         return len(self.index)
@@ -29,8 +30,21 @@ class PretrainFrames(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> tuple[Tensor, dict[str, Tensor]]:
         shard, row = self.index[k]
         frame = self.store.file("pretrain", shard).frame(row)
-        return torch.from_numpy(np.array(frame.rgb)), target_from_frame(
-            frame, self.store.image_size)
+        target = target_from_frame(frame, self.store.image_size)
+        if self.labels is not None:
+            target["labels"] = self.labels[target["labels"]]
+        return torch.from_numpy(np.array(frame.rgb)), target
+
+
+def vocabulary(evaluated: list[str], others: list[list[str]]) -> tuple[list[str], list[Tensor]]:
+    """One label space over several stores: the ``evaluated`` categories first, with their
+    ids unchanged (the task store's, which evaluation scores), then each other store's new
+    names in the order met. Returns it and, for each of ``others``, its ids in it."""
+    names = list(evaluated)
+    for cats in others:
+        names += [c for c in cats if c not in names]
+    index = {c: i for i, c in enumerate(names)}
+    return names, [torch.tensor([index[c] for c in cats], dtype=torch.int64) for cats in others]
 
 
 class FirstFrames(torch.utils.data.Dataset):

@@ -207,7 +207,7 @@ NOT_TEST_TASKS = {"sim": ("domain", "shadows", "thor_executable"),
 
 # world settings added after stores were first collected: at these values they change nothing,
 # and they are left out of the identity so the stores collected before them keep theirs
-SIM_ADDED = {"world": "shared", "twin_pairs": 0}
+SIM_ADDED = {"world": "shared", "twin_pairs": 0, "extra_categories": 0}
 
 
 def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
@@ -220,7 +220,7 @@ def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
 COMPATIBLE = {  # what a store of other scenes must share with a checkpoint's own store
     "sim": ("backend", "image_size", "fov_deg", "camera_height", "camera_pitch_deg",
             "move_step", "rotate_step_deg", "min_box_area", "domain", "world_seed", "world",
-            "twin_pairs"),
+            "twin_pairs", "extra_categories"),
     "collect": ("depth", "min_objects"),
 }
 

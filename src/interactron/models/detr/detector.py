@@ -93,6 +93,7 @@ class Detector(nn.Module):
 
     def __init__(self, cfg: DetectorConfig, num_classes: int, image_size: int) -> None:
         super().__init__()
+        self.evaluated = num_classes  # the data's categories: the head's first ids
         if cfg.num_classes:
             if cfg.num_classes < num_classes:
                 raise ValueError(f"detector.num_classes {cfg.num_classes} is below the data's "
@@ -202,18 +203,20 @@ class Detector(nn.Module):
     @torch.no_grad()
     def detections(self, out: dict[str, Any], max_detections: int | None = None
                    ) -> list[dict[str, Tensor]]:
-        """Top-scoring detections per image: boxes (xyxy pixels), scores, labels. No NMS."""
+        """Top-scoring detections per image: boxes (xyxy pixels), scores, labels. No NMS.
+        Only the data's categories are detected: a head wider than them (a mixed pretraining's
+        vocabulary, the paper's 1235 LVIS classes) scores the rest, which nothing evaluates."""
         k_max = max_detections or self.cfg.max_detections
         logits, boxes = out["logits"], out["boxes"]
         results = []
         for lg, bx in zip(logits, boxes, strict=True):
             if self.cfg.focal:
-                prob = lg.sigmoid()
+                prob = lg[:, :self.evaluated].sigmoid()
                 k = min(k_max, prob.numel())
                 scores, flat = prob.flatten().topk(k)
                 query, labels = flat // prob.shape[1], flat % prob.shape[1]
             else:
-                scores, labels = lg.softmax(-1)[:, :-1].max(-1)
+                scores, labels = lg.softmax(-1)[:, :self.evaluated].max(-1)
                 k = min(k_max, len(scores))
                 scores, query = scores.topk(k)
                 labels = labels[query]

@@ -163,14 +163,32 @@ def twin_categories(pairs: int) -> tuple[MeshCategory, ...]:
     return tuple(out)
 
 
-def small_objects(twin_pairs: int) -> tuple[MeshCategory, ...]:
-    """The small-object catalogue with ``sim.twin_pairs`` look-alike pairs added."""
-    return MESHES + twin_categories(twin_pairs)
+EXTRA_SIZES = (0.12, 0.35)  # metres, the range an extra category's size is drawn from
+MAX_EXTRA = 500  # random_urdfs holds 1000 meshes: the first 500 of the draw are twins' only
 
 
-def category_names(twin_pairs: int) -> list[str]:
+@cache
+def extra_categories(count: int) -> tuple[MeshCategory, ...]:
+    """``count`` categories of pybullet_data's procedural ``random_urdfs`` meshes beyond the
+    task vocabulary (``sim.extra_categories``): the wider vocabulary of a mixed pretraining,
+    as LVIS's classes were beside iTHOR's. Drawn from the second half of the twins' fixed
+    permutation, so that no extra category is ever a twin's mesh; sizes a fixed draw too."""
+    meshes = np.random.default_rng(1000003).permutation(1000)[MAX_EXTRA:MAX_EXTRA + count]
+    rng = np.random.default_rng(2000003)
+    return tuple(MeshCategory(f"urdf{idx:03d}", f"random_urdfs/{idx:03d}/{idx:03d}.obj",
+                              float(rng.uniform(*EXTRA_SIZES)), colours=BRIGHT)
+                 for idx in meshes.tolist())
+
+
+def small_objects(twin_pairs: int, extra: int = 0) -> tuple[MeshCategory, ...]:
+    """The small-object catalogue with ``sim.twin_pairs`` look-alike pairs and
+    ``sim.extra_categories`` further categories added (in that order)."""
+    return MESHES + twin_categories(twin_pairs) + extra_categories(extra)
+
+
+def category_names(twin_pairs: int, extra: int = 0) -> list[str]:
     """Every category a world can show, in label order (furniture first)."""
-    return [c.name for c in FURNITURE] + [c.name for c in small_objects(twin_pairs)]
+    return [c.name for c in FURNITURE] + [c.name for c in small_objects(twin_pairs, extra)]
 
 
 @cache

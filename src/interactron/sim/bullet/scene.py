@@ -156,7 +156,7 @@ def _shared_contents(cfg: SimConfig, rng: np.random.Generator, layout: Layout, a
         if placed is not None:
             furniture.append(placed)
     # Small objects: a clutter-scaled count drawn from the mesh catalogue.
-    meshes = small_objects(cfg.twin_pairs)
+    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories)
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
     objects = []
     weights = np.array([m.weight for m in meshes])
@@ -184,7 +184,7 @@ def _local_contents(cfg: SimConfig, scene_id: int, rng: np.random.Generator, lay
         if placed is not None:  # both of its colours are the scene's look of the kind
             placed.colours = scene_look(cfg.world_seed, scene_id, cat.name).colours
             furniture.append(placed)
-    meshes = small_objects(cfg.twin_pairs)
+    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories)
     base = np.array([m.weight for m in meshes])
     p = room_weights(room, [m.name for m in meshes], base)
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))

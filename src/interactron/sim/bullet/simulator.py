@@ -57,7 +57,7 @@ class BulletSimulator:
 
     def __init__(self, cfg: SimConfig, cache: Path | None = None) -> None:
         self.cfg = cfg
-        self.categories: list[str] = category_names(cfg.twin_pairs)
+        self.categories: list[str] = category_names(cfg.twin_pairs, cfg.extra_categories)
         self._cat_index = {c: i for i, c in enumerate(self.categories)}
         self._cache = cache or asset_cache()
         with quiet_fds():
