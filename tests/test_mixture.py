@@ -112,3 +112,38 @@ def test_a_wider_head_detects_the_data_categories_only() -> None:
         boxes = torch.full((1, cfg.num_queries, 4), 0.5)
         found = det.detections({"logits": logits, "boxes": boxes})[0]
         assert len(found["labels"]) > 0 and int(found["labels"].max()) < 5
+
+
+def test_the_in_domain_control_learns_theta_from_the_training_tasks_only(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path, monkeypatch) -> None:
+    """The in-domain control trains θ alone (no supervisor) with the detection loss: its
+    loss falls, its checkpoint loads and detects on frame 0 unadapted, and every batch it
+    trained on came from the training split's cache (no test or validation task)."""
+    import json
+
+    from interactron import train as training
+    from interactron.methods import load_method
+
+    from .conftest import train_overrides
+
+    read, batch_frames = [], training.batch_frames
+    monkeypatch.setattr(training, "batch_frames", lambda method, cache, tasks, *rest: (
+        read.append((cache.dir.name, list(tasks), method.moves))
+        or batch_frames(method, cache, tasks, *rest)))
+    logs = {}
+    for frames in ("first", "trajectory"):
+        out = tmp_path / frames
+        cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
+                           f"train.in_domain_frames={frames}", "train.epochs=6",
+                           "train.lr_detector=0.003")
+        training.train(cfg, "in-domain", out, progress=False)
+        method = load_method(out)
+        assert not hasattr(method, "supervisor") and not method.moves
+        log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+        logs[frames] = [r["loss"] for r in log if "loss" in r]
+    assert logs["first"][-1] < logs["first"][0]
+    assert logs["trajectory"][-1] < logs["trajectory"][0]
+    n_train = Store(smoke_store).num_tasks("train")
+    assert read and {split for split, _, _ in read} == {"train"}
+    assert all(0 <= k < n_train for _, tasks, _ in read for k in tasks)
+    assert {moves for *_, moves in read} == {False, True}  # frame 0 alone, then trajectories

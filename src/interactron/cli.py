@@ -385,8 +385,10 @@ def cache(
 @app.command()
 def train(
     method: Annotated[str, typer.Option(
-        help="multi-frame (fusion baseline), interactron-rand (learned loss, random policy) "
-             "or interactron (learned loss and policy).")],
+        help="multi-frame (fusion baseline), interactron-rand (learned loss, random policy), "
+             "interactron (learned loss and policy), or in-domain (the control: θ trained on "
+             "the tasks with the plain detection loss, no adaptation; train.in_domain_frames "
+             "first or trajectory).")],
     config: ConfigOpt = None,
     out: Annotated[Path | None, typer.Option(
         help="Run directory (default: {train.out}/{method}/seed{seed}); an existing run is "
@@ -415,13 +417,13 @@ def train(
     from interactron.allocator import keep_freed_memory
 
     keep_freed_memory()  # big tensors reuse freed memory: no kernel zeroing (allocator.py)
-    from interactron.methods import TRAINABLE
+    from interactron.methods import TRAINED
     from interactron.train import run_dir
     from interactron.train import train as run_train
     from interactron.verify import check_output
 
-    if method not in TRAINABLE:
-        _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINABLE)}")
+    if method not in TRAINED:
+        _fail(f"--method {method} cannot be trained; choose one of {', '.join(TRAINED)}")
     if device not in ("cpu", "cuda"):
         _fail(f"--device is '{device}'; choose cpu or cuda")
     cfg = _load(config, overrides)

@@ -168,6 +168,9 @@ class TrainConfig:
     # configs/cpu_more.yaml) follow the store's own; [] = the store's alone
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
+    in_domain_frames: Literal["first", "trajectory"] = "trajectory"  # the in-domain control
+    # (methods/in_domain.py) trains θ on frame 0 of each task, or on every frame of the random
+    # trajectory it walks (the frames Interactron-Rand trains on)
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs

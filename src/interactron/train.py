@@ -36,7 +36,7 @@ from interactron.data.tree import follow
 from interactron.evaluation import evaluate_method
 from interactron.frames import TaskFrames
 from interactron.integrity import sealed_json, sha256
-from interactron.methods import TRAINABLE, Method, build_method
+from interactron.methods import TRAINED, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
@@ -234,9 +234,9 @@ def train(cfg: Config, name: str, out: str | Path | None = None,
     returns its metrics untouched; a run of another config is refused unless ``proceed``
     (``--continue``: an unfinished run goes on under the new config, the change logged). One
     process at a time trains into a run directory."""
-    if name not in TRAINABLE:
+    if name not in TRAINED:
         raise ValueError(f"method '{name}' has nothing to train; trainable: "
-                         f"{', '.join(TRAINABLE)}")
+                         f"{', '.join(TRAINED)}")
     created = distributed.init(device)
     try:
         out = Path(out) if out is not None else run_dir(cfg, name)

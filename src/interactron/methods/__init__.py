@@ -8,6 +8,7 @@ from typing import Any
 from interactron.checkpoint import CheckpointError, article, load_weights, read_checkpoint
 from interactron.config import Config, with_values
 from interactron.methods.base import Method
+from interactron.methods.in_domain import InDomain
 from interactron.methods.interactron import Interactron
 from interactron.methods.interactron_rand import InteractronRand
 from interactron.methods.multi_frame import MultiFrame
@@ -19,8 +20,10 @@ from interactron.models.detr.criterion import SetCriterion, build_criterion
 from interactron.models.detr.detector import Detector
 
 METHODS: dict[str, type[Method]] = {m.name: m for m in (SingleFrame, MultiFrame,
-                                                        InteractronRand, Interactron)}
-TRAINABLE = tuple(name for name, m in METHODS.items() if m.uses_supervisor)
+                                                        InteractronRand, Interactron, InDomain)}
+TRAINABLE = tuple(name for name, m in METHODS.items() if m.uses_supervisor)  # the paper's
+TRAINED = (*TRAINABLE, InDomain.name)  # every method `train` trains: the paper's and the
+# in-domain control (issue 49), which a study trains only where its preset asks for it
 # test-time baselines: built around a trained checkpoint (``of``), nothing of their own to train
 TEST_TIME: dict[str, tuple[type[Method], str]] = {
     Tent.name: (Tent, "single-frame"), PseudoLabel.name: (PseudoLabel, "multi-frame"),
@@ -64,7 +67,7 @@ def load_method(directory: str | Path, as_method: str | None = None,
     method = build_method(name, cfg, detector, build_criterion(cfg.detector,
                                                                len(meta["categories"])),
                           meta.get("frames", 1), meta.get("train_tasks", 0))
-    load_weights(method if stored in TRAINABLE else detector, weights,
+    load_weights(method if stored in TRAINED else detector, weights,
                  str(d), meta.get("not_shipped", ()))
     method.categories = meta["categories"]
     return method.eval()
