@@ -189,6 +189,52 @@ def merge_stores(
                f"train / {c['test_tasks']} test tasks from {len(shards)} shards")
 
 
+@app.command("import-release")
+def import_release(
+    release: Annotated[Path, typer.Argument(
+        metavar="DIR",
+        help="The folder the authors' data.tar.gz unpacks to: annotations/, train/, test/.")],
+    out: Annotated[Path, typer.Option(help="The store to write (new, or an empty folder).")],
+    config: ConfigOpt = None,
+    vocabulary: Annotated[Path | None, typer.Option(
+        help="JSON list of the release's category names, index = category_id (default: "
+             "generic names category_0000 ... category_1234).")] = None,
+    pretrain_frames: Annotated[str, typer.Option(
+        help="The pretraining split: roots (each training task's start frame), states "
+             "(every state of the training trees) or none.")] = "roots",
+    overrides: Annotated[list[str] | None, _set("sim.image_size=300")] = None,
+) -> None:
+    """Turn the authors' released data (allenai/interactron) into a store.
+
+    Trees, actions, splits and categories map onto the store's own fields (docs/release.md);
+    frames are resized where sim.image_size is not their 300 px. The store holds its config,
+    STORE/config.yaml: pass it with -c to pretrain, cache, train and evaluate. Example:
+
+    `interactron import-release data/interactron --out data/release -c configs/thor.yaml`
+
+    `interactron pretrain -c data/release/config.yaml`
+
+    `interactron train -c data/release/config.yaml --method interactron`
+    """
+    from interactron.data.release import CONFIG_FILE
+    from interactron.data.release import import_release as run_import
+    from interactron.verify import check_output
+
+    cfg = _load(config, overrides)
+    with _errors(out):
+        check_output(out, "import-release", "store", {"DIR": release})
+        manifest = run_import(release, out, cfg, vocabulary, pretrain_frames)
+    c, info = manifest["counts"], manifest["release"]
+    sizes = ", ".join(f"{w}x{h}" for w, h in info["source_image_sizes"])
+    typer.echo(f"store {out}: {c['train_tasks']} train / {c['test_tasks']} test tasks "
+               f"({c['train_frames'] + c['test_frames']} tree frames), {c['pretrain_frames']} "
+               f"pretraining frames, {len(info['evaluated_categories'])} evaluated of "
+               f"{len(manifest['categories'])} categories, {manifest['bytes'] / 1e6:.1f} MB")
+    if info["resized"]:
+        typer.echo(f"frames resized from {sizes} to {cfg.sim.image_size} px (sim.image_size)")
+    typer.echo(f"its config: {out / CONFIG_FILE} (pass it with -c)")
+
+
 @app.command()
 def show(
     store: Annotated[Path, typer.Argument(help="Store directory made by `interactron collect`.")],
