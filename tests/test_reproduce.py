@@ -65,11 +65,13 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     for store in ("smoke", "smoke-alt", "smoke-frames4"):  # everything under --out
         assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     for title in ("Main table", "No train at test", "Repeated first frame",
-                  "Hand-designed test-time", "Number of frames", "Transfer", "Budget"):
+                  "Hand-designed test-time", "Number of frames", "Transfer", "In-domain controls",
+                  "Budget"):
         assert title in text, title
     results = json.loads((report / "results.json").read_text())
     assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "levers",
-                                       "frames", "transfer"}
+                                       "frames", "transfer", "in-domain"}
+    assert len(results["summary"]["in-domain"]) == len(reproduce.IN_DOMAIN)
     assert "## Headroom: what the ingredients allow" in text
     for split in ("test", "val", "holdout"):  # the ceilings, scored like the rows
         head = results["headroom"][split]
@@ -93,7 +95,7 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
         image = mpimg.imread(report / png)
         assert image.ndim == 3 and min(image.shape[:2]) > 50, png
         assert f"({png})" in text
-    assert len(ABLATIONS) == 9
+    assert len(ABLATIONS) == 10
     for store in ("smoke_val", "smoke_holdout"):  # the scenes outside the test split
         assert (tmp_path / "out" / "data" / store / "manifest.json").is_file(), store
     assert "Gains with their uncertainty" in text and "Table 1's ladder" in text

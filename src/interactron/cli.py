@@ -781,8 +781,10 @@ def reproduce(
              "and feature caches exist; each seed trained, about 76 min on one thread; about "
              "15 min to collect the store where there is none yet), local (the CPU preset in "
              "the local world, configs/local.yaml: from its shipped detector and seed-0 runs; "
-             "each further seed about 44 min on two threads, --no-shipped 2.7 h) or smoke "
-             "(every stage on a tiny configuration, under a minute).")] = "cpu",
+             "each further seed about 44 min on two threads, --no-shipped 2.7 h), mixed (the "
+             "paper's protocol on the CPU world, configs/mixed.yaml: a detector pretrained on "
+             "a mixture in which the task world is a minority; with --ablations in-domain) or "
+             "smoke (every stage on a tiny configuration, under a minute).")] = "cpu",
     seeds: Annotated[int, typer.Option(help="Seeds of every trained method (0..N-1).", min=1,
                                        max=1000)] = 1,
     out: Annotated[Path | None, typer.Option(
@@ -794,7 +796,8 @@ def reproduce(
     ablations: Annotated[str | None, typer.Option(
         help="Comma list of no-train-at-test, tent, pseudo-label, view-teacher, "
              "repeated-first-frame, levers, transfer, frames, headroom (the ceilings: oracle "
-             "step, fine-tuning, a perfect explorer, policy reach); 'all' or 'none' (default: "
+             "step, fine-tuning, a perfect explorer, policy reach), in-domain (the controls: θ "
+             "trained on the tasks with no adaptation); 'all' or 'none' (default: "
              "none for cpu, all for smoke).")
                          ] = None,
     shipped: Annotated[bool, typer.Option(

@@ -109,12 +109,21 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
     return stage.last_eval if finished else {"stopped_at_step": run.step}
 
 
+def mixture_worlds(cfg: Config) -> list[Config]:
+    """The configs of ``pretrain.mixture``, each with its store beside ``cfg.store`` (as the
+    stores of one data folder lie: data/cpu, data/mixed_alt, ...), where collect puts it."""
+    worlds = [load_config(path) for path in cfg.pretrain.mixture]
+    return [dataclasses.replace(w, store=str(Path(cfg.store).parent / Path(w.store).name))
+            for w in worlds]
+
+
 def mixed(cfg: Config, store: Store, data: torch.utils.data.Dataset
           ) -> tuple[torch.utils.data.Dataset, list[str]]:
     """``data`` with the pretraining frames of every world of ``pretrain.mixture`` (each
-    store checked against its config), all labels in one vocabulary whose first ids are the
-    store's categories (:func:`vocabulary`); refused unless ``detector.num_classes`` holds it."""
-    worlds = [load_config(path) for path in cfg.pretrain.mixture]
+    store, beside the task store, checked against its config), all labels in one vocabulary
+    whose first ids are the store's categories (:func:`vocabulary`); refused unless
+    ``detector.num_classes`` holds it."""
+    worlds = mixture_worlds(cfg)
     stores = [Store(w.store, expect=w.to_dict(), ignore=RUN_SEED) for w in worlds]
     for other in stores:
         if other.image_size != store.image_size:

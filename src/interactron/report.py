@@ -222,6 +222,9 @@ TABLES = {  # table -> (title, rows of the main table shown beside its own rows)
     "levers": ("Named departures from the paper, one at a time (on the method each row "
                "names, first seed)", ("single-frame", "multi-frame", "interactron-rand",
                                       "interactron")),
+    "in-domain": ("In-domain controls: θ trained on the tasks with the plain detection loss, "
+                  "no adaptation, at the methods' budget", ("single-frame", "multi-frame",
+                                                            "interactron-rand", "interactron")),
     "frames": ("Number of frames (paper Table 4)", ("single-frame",)),
     "transfer": ("Transfer to the alt appearance domain (paper Table 2: AI2-THOR -> Habitat)",
                  ()),

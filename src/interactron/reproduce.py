@@ -26,13 +26,22 @@ from interactron.data.store import Store, StoreError, store_identity
 from interactron.integrity import read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.methods import TRAINABLE
+from interactron.pretrain import mixture_worlds
 from interactron.runlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "smoke.yaml",
-           "local": ROOT / "configs" / "local.yaml"}
+           "local": ROOT / "configs" / "local.yaml", "mixed": ROOT / "configs" / "mixed.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
-             "levers", "transfer", "frames", "headroom")
+             "levers", "transfer", "frames", "headroom", "in-domain")
+IN_DOMAIN = {  # the in-domain controls (methods/in_domain.py): what θ trains on, which θ
+    "in-domain, frame 0": {"train": {"in_domain_frames": "first"}},
+    "in-domain, trajectory": {"train": {"in_domain_frames": "trajectory"}},
+    "in-domain, frame 0, decoder + heads": {"train": {"in_domain_frames": "first"},
+                                            "adapt": {"theta": "decoder_and_heads"}},
+    "in-domain, trajectory, decoder + heads": {"train": {"in_domain_frames": "trajectory"},
+                                               "adapt": {"theta": "decoder_and_heads"}},
+}
 LEVERS = {  # the named options that beat the paper's form, each alone: (method, sections)
     "view prior (the view teacher's loss added to the learned loss)": (
         "interactron-rand", {"options": {"view_prior": 0.1}}),
@@ -44,10 +53,10 @@ LEVERS = {  # the named options that beat the paper's form, each alone: (method,
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
 # the longer trajectories of paper Table 4
-FRAMES = {"cpu": (7, 9), "smoke": (4,), "local": (7, 9)}
+FRAMES = {"cpu": (7, 9), "smoke": (4,), "local": (7, 9), "mixed": (7, 9)}
 # training tasks of their deeper stores (0 = the preset's count): at the cpu preset a task's
 # depth-6 tree (7 frames) holds ~4.8x the frames of its depth-4 one, a depth-8 tree ~21x
-FRAMES_TASKS = {"cpu": 200, "smoke": 2, "local": 200}
+FRAMES_TASKS = {"cpu": 200, "smoke": 2, "local": 200, "mixed": 200}
 BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
                   "view_background", "view_lr")  # the test-time baselines' knobs:
 # training never reads them (but the view teacher's under options.view_prior, see identity),
@@ -100,8 +109,9 @@ def store_key(cfg: Config) -> str:
 def detector_key(cfg: Config, init: str | None = None, extra: str | None = None) -> str:
     """The key of a pretrained detector: seed, detector and pretrain sections, store, inputs."""
     ident = identity(cfg)
+    mixture = [store_key(w) for w in mixture_worlds(cfg)]  # what the other worlds hold
     return stage_key("detector", ident["seed"], ident["detector"], ident["pretrain"],
-                     store_key(cfg), init, extra)
+                     store_key(cfg), init, extra, *([mixture] if mixture else []))
 
 
 def train_key(cfg: Config, method: str, detector_digest: str) -> str:
@@ -469,6 +479,8 @@ class Study:
         self.echo(f"reproduce --preset {self.preset}: {len(self.seeds)} seed(s), ablations: "
                   f"{', '.join(self.ablations) or 'none'} -> {out}")
         store = self.collect(cfg, "collect")
+        for world in mixture_worlds(cfg):  # the other worlds of a mixed pretraining
+            self.collect(world, f"collect {Path(world.store).name}")
         det_dir = Path(cfg.train.detector)
         digest = self.detector(cfg, det_dir, "pretrain detector")
         self.features(store, "feature caches")
@@ -497,6 +509,8 @@ class Study:
                                                  "train interactron-rand, repeated first frame",
                                                  digest))
             self.score(row, run, run_key(run, "interactron-rand"), self.seeds[0])
+        if "in-domain" in self.ablations:
+            self.in_domain(digest)
         if "levers" in self.ablations:
             self.levers(digest)
         if "frames" in self.ablations:
@@ -532,6 +546,18 @@ class Study:
                 self.eval_key(ablation, ident, seed),
                 lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
             self.score(row, checkpoint, (ablation, ident), seed, as_method, adapt)
+
+    def in_domain(self, digest: str) -> None:
+        """The in-domain controls at every seed: θ (and the whole decoder and heads) trained on
+        the training tasks with the plain detection loss at the methods' budget, no
+        adaptation; what training on the task data alone is worth beside adaptation."""
+        for seed in self.seeds:
+            for row, sections in IN_DOMAIN.items():
+                cs = variant(self.cfg, seed=seed, **sections)
+                run = self.out / "ablations" / "in-domain" / slug(row) / f"seed{seed}"
+                self.add("in-domain", row, self.train(cs, "in-domain", run,
+                                                      f"train {row} seed{seed}", digest))
+                self.score(row, run, run_key(run, "in-domain"), seed)
 
     def levers(self, digest: str) -> None:
         """One named departure from the paper at a time, each on the method it changes (the
