@@ -92,13 +92,11 @@ class SplitSupervisor:
     def __call__(self, loss_phi: Tensor, loss_pol: Tensor,
                  named: list[tuple[str, Tensor]]) -> list[Tensor | None]:
         """The gradient of every supervisor parameter in ``named`` (None: none reaches it)."""
-        rho = [is_policy(n) for n, _ in named]
-        grads = dict(zip([n for (n, _), r in zip(named, rho, strict=True) if not r],
-                         _grad(loss_phi, [p for (_, p), r in zip(named, rho, strict=True)
-                                          if not r]), strict=True))
-        grads.update(zip([n for (n, _), r in zip(named, rho, strict=True) if r],
-                         _grad(loss_pol, [p for (_, p), r in zip(named, rho, strict=True) if r]),
-                         strict=True))
+        grads: dict[str, Tensor | None] = {}
+        for loss, own in ((loss_phi, False), (loss_pol, True)):
+            part = [(n, p) for n, p in named if is_policy(n) == own]
+            grads.update(zip([n for n, _ in part], _grad(loss, [p for _, p in part]),
+                             strict=True))
         return [grads[n] for n, _ in named]
 
 
