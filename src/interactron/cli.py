@@ -369,6 +369,25 @@ def _print_metrics(title: str, metrics: dict) -> None:
         table.add_column(k, justify="right")
     table.add_row(*(f"{metrics[k]:.3f}" for k in METRICS))
     Console().print(table)
+    _print_pooled(metrics)
+
+
+def _print_pooled(metrics: dict) -> None:
+    """The authors' evaluator's pooled AP beside COCO's, where the metrics hold it."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from interactron.pooled_metric import POOLED_METRICS
+
+    shown = [k for k in POOLED_METRICS if k in metrics]
+    if not shown:
+        return
+    table = Table(title="the authors' pooled AP (not COCO's)",
+                  caption="one curve over all classes: interactron.pooled_metric")
+    for k in shown:
+        table.add_column(POOLED_METRICS[k], justify="right")
+    table.add_row(*(f"{metrics[k]:.3f}" for k in shown))
+    Console().print(table)
 
 
 def _print_per_class(per_class: dict[str, float]) -> None:
@@ -533,7 +552,8 @@ def evaluate(
                       "--set adapt.alpha=0.01 or --set adapt.view_lr=0.001 (repeatable; "
                       "--against's checkpoint keeps its own).")] = None,
 ) -> None:
-    """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task.
+    """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task, and
+    beside them the authors' evaluator's pooled AP50 / AP75 / AP (not COCO AP).
 
     Multi-frame methods move by their policy in each task's stored action tree, adapt where
     they do, then detect in frame 0; frames come from the detector's feature cache (beside the

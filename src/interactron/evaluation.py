@@ -1,5 +1,6 @@
 """The evaluation pipeline: the detections on frame 0 of every task, scored by
-:mod:`interactron.coco`, for a detector on images, a method on the feature cache, or a
+:mod:`interactron.coco` (and, beside it, by the authors' pooled metric,
+:mod:`interactron.pooled_metric`), for a detector on images, a method on the feature cache, or a
 checkpoint (opened with its store and feature cache, built where missing).
 """
 
@@ -23,6 +24,7 @@ from interactron.data.datasets import FirstFrames, collate
 from interactron.data.features import FeatureCache, build_cache
 from interactron.data.store import Store, StoreError
 from interactron.methods import Method, load_method
+from interactron.pooled_metric import pooled_metrics
 from interactron.sim import scene_ids
 
 
@@ -39,7 +41,9 @@ def evaluate_single_frame(detector: torch.nn.Module, store: Store, split: str = 
         dets = detector.detections(detector(detector.preprocess(images)))
         results += to_coco_results(dets, ids)
     detector.train(was_training)
-    return coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size)
+    gt = store.coco_path(f"{split}_frame0")
+    return {**coco_metrics(gt, results, store.image_size),
+            **pooled_metrics(gt, results, store.image_size)}
 
 
 EVAL_STREAM = 1_000_003  # keeps evaluation trajectories apart from training ones
@@ -75,8 +79,10 @@ def evaluate_method(method: Method, cache: FeatureCache, store: Store, split: st
             dets = method.detector.detections(method.predict(frames))
         results += to_coco_results(dets, [t + 1 for t in tasks])
     method.train(was_training)
-    metrics = coco_metrics(store.coco_path(f"{split}_frame0"), results, store.image_size,
-                           None if limit is None else list(range(1, n + 1)))
+    gt = store.coco_path(f"{split}_frame0")
+    ids = None if limit is None else list(range(1, n + 1))
+    metrics = {**coco_metrics(gt, results, store.image_size, ids),
+               **pooled_metrics(gt, results, store.image_size, ids)}
     return {**metrics, "results": results} if with_results else metrics
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from interactron.coco import METRICS, MINUS_ONE
 from interactron.integrity import read_json
 from interactron.methods import TRAINABLE
+from interactron.pooled_metric import POOLED_METRICS
 from interactron.runlog import read_log
 
 METRICS_FIX = ("delete it and rerun the run's `interactron train` command: its final "
@@ -38,6 +39,11 @@ PAPER = {  # Table 1 and Table 3 of the paper (AI2-THOR, 5 frames)
     "interactron (no train at test)": {"AP50": 0.28},
 }
 ORDER = ("single-frame", *TRAINABLE, "interactron (no train at test)")
+REPORT_POOLED = ("pooled_ap50", "pooled_ap")  # the authors' metric's columns in the tables
+POOLED_NOTE = ("pooled AP50 / pooled AP: the authors' evaluator's metric (one precision-recall "
+               "curve pooled over all classes, its own interpolation and miss counting; "
+               "`interactron.pooled_metric`), the kind of number the paper reports; not COCO "
+               "AP.")
 COLOURS = dict(zip(TRAINABLE, ("tab:orange", "tab:green", "tab:red"), strict=True))
 
 
@@ -90,10 +96,12 @@ def collect_rows(runs: Path, detector: Path | None = None, store: Path | None = 
 
 
 def summarise(rows: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
-    """Mean and std (over seeds) of every metric, per method."""
+    """Mean and std (over seeds) of every metric, per method (the authors' pooled metrics
+    where every seed has them: metrics stored before they existed lack them)."""
     out = {}
     for method, runs in rows.items():
-        values = {k: np.array([r[k] for r in runs], dtype=float) for k in METRICS}
+        keys = [*METRICS, *(k for k in POOLED_METRICS if all(k in r for r in runs))]
+        values = {k: np.array([r[k] for r in runs], dtype=float) for k in keys}
         out[method] = {"seeds": len(runs), **{k: float(v.mean()) for k, v in values.items()},
                        **{f"{k}_std": float(v.std()) for k, v in values.items()}}
     return out
@@ -102,17 +110,28 @@ def summarise(rows: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]
 def metric_table(rows: list[tuple[str, dict[str, Any], float | None]], label: str = "row"
                  ) -> str:
     """A markdown table of (name, summary, paper AP50) rows: every metric, mean ± std over
-    seeds where there are several."""
-    lines = [f"| {label} | seeds | " + " | ".join(METRICS) + " | paper AP50 |",
-             "|---" * (len(METRICS) + 3) + "|"]
+    seeds where there are several; then the authors' pooled metric (REPORT_POOLED) where
+    any row has it ('–' in a row without)."""
+    pooled = [k for k in REPORT_POOLED if any(k in s for _, s, _ in rows)]
+    names = [*METRICS, *(POOLED_METRICS[k] for k in pooled)]
+    lines = [f"| {label} | seeds | " + " | ".join(names) + " | paper AP50 |",
+             "|---" * (len(names) + 3) + "|"]
     for name, s, paper in rows:
-        cells = [f"{s[k]:.3f} ± {s[k + '_std']:.3f}" if s["seeds"] > 1 else f"{s[k]:.3f}"
-                 for k in METRICS]
+        cells = [metric_cell(s, k) for k in (*METRICS, *pooled)]
         lines.append(f"| {name} | {s['seeds']} | " + " | ".join(cells)
                      + f" | {'–' if paper is None else paper} |")
     if any(s[k] == -1 for _, s, _ in rows for k in METRICS):
         lines += ["", f"AP of {MINUS_ONE}."]
+    if pooled:
+        lines += ["", POOLED_NOTE]
     return "\n".join(lines)
+
+
+def metric_cell(s: dict[str, Any], key: str) -> str:
+    """One summary cell: mean ± std over seeds where there are several; '–' if missing."""
+    if key not in s:
+        return "–"
+    return f"{s[key]:.3f} ± {s[key + '_std']:.3f}" if s["seeds"] > 1 else f"{s[key]:.3f}"
 
 
 def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
