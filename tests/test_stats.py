@@ -95,3 +95,10 @@ def test_paired_interval():
     assert other["AP50"]["gain"] == res["AP50"]["gain"] and other != res
     with pytest.raises(ValueError, match="same tasks"):
         paired_bootstrap(a, Matches(gt, dets[1], image_ids=[1, 2, 3]))
+
+
+def test_a_gain_that_rounds_to_zero_reads_0_0_never_minus_0_0() -> None:
+    from interactron.stats import interval_text, points
+
+    assert points(-0.04) == "0.0" and points(0.04) == "0.0" and points(-0.06) == "-0.1"
+    assert interval_text({"gain": -0.0004, "lo": -0.006, "hi": 0.0002}) == "0.0 [-0.6, 0.0]"

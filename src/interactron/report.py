@@ -694,7 +694,8 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     for b in budget:
         minutes = "–" if b["minutes"] is None else f"{b['minutes']:.1f}"
         lines.append(f"| {b['stage']} | {b['status']} | {minutes} | {b['made'] or '–'} |")
-    lines += ["", f"Total of the stages' own times: {total:.0f} minutes "
+    unit = "minute" if round(total) == 1 else "minutes"
+    lines += ["", f"Total of the stages' own times: {total:.0f} {unit} "
               "(cached stages count the time they took when they were made).", ""]
     (out / "report.md").write_text("\n".join(lines))
     return out

@@ -178,6 +178,14 @@ def paired_bootstrap(a: Matches | list[Matches], b: Matches | list[Matches],
     return out
 
 
+def points(x: float) -> str:
+    """``+1.2`` / ``-0.3`` points to one decimal; a value that rounds to zero is ``0.0``, never
+    ``-0.0`` (a sign that the figure does not carry)."""
+    text = f"{x:+.1f}"
+    return "0.0" if text in ("+0.0", "-0.0") else text
+
+
 def interval_text(r: dict[str, float], scale: float = 100.0) -> str:
     """'+1.2 [+0.3, +2.0]': a gain and its interval, in points."""
-    return f"{scale * r['gain']:+.1f} [{scale * r['lo']:+.1f}, {scale * r['hi']:+.1f}]"
+    return (f"{points(scale * r['gain'])} [{points(scale * r['lo'])}, "
+            f"{points(scale * r['hi'])}]")

@@ -11,10 +11,13 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
+from interactron.stats import points
+
 
 def signed(x: float) -> str:
-    """``+1.2`` / ``−0.3`` (the typographic minus of the pages)."""
-    return f"{x:+.1f}".replace("-", "−")
+    """``+1.2`` / ``−0.3`` (the typographic minus of the pages); ``0.0`` for a value that
+    rounds to zero (:func:`interactron.stats.points`)."""
+    return points(x).replace("-", "−")
 
 
 def between(page: str, begin: str, end: str) -> str:
