@@ -74,6 +74,18 @@ def test_a_method_that_does_not_adapt_only_detects(smoke_detector: Path, tmp_pat
     assert load_method(smoke_detector).does == "the detector on frame 0 alone"
 
 
+def test_the_default_picture_is_named_for_the_checkpoints_world_and_method(
+        smoke_detector: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without --out the sheet goes to runs/agent/WORLD-METHOD.png (WORLD: the store's name),
+    so that another preset's run of the same method does not overwrite it."""
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["run-agent", "--checkpoint", str(smoke_detector)])
+    assert res.exit_code == 0, res.output
+    world = Path(load_method(smoke_detector).cfg.store).name
+    assert (tmp_path / "runs" / "agent" / f"{world}-single-frame.png").is_file()
+    assert f"wrote runs/agent/{world}-single-frame.png" in res.output
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--scene", "0"], "scene 0 is a training scene; the test scenes are 3..4"),
     (["--scene", "500"], "scene 500 is no scene; the test scenes are 3..4"),

@@ -646,7 +646,8 @@ def run_agent(
     seed: Annotated[int, typer.Option(help="Seed of the start views (and random policies).",
                                       min=0, max=2**31 - 1)] = 0,
     out: Annotated[Path | None, typer.Option(
-        help="PNG with one row per episode (default: runs/agent/METHOD.png).")] = None,
+        help="PNG with one row per episode (default: runs/agent/WORLD-METHOD.png, WORLD the "
+             "checkpoint's store name, e.g. cpu-interactron.png).")] = None,
     threshold: Annotated[float, typer.Option(help="Score threshold to print and draw.")] = 0.5,
     allow_unfinished: Annotated[bool, typer.Option(
         "--allow-unfinished", help="Run the last checkpoint of a run that has not finished "
@@ -671,8 +672,10 @@ def run_agent(
             check_output(_png(out), "run-agent", inputs={"--checkpoint": checkpoint})
         require_finished(checkpoint, allow_unfinished, "run")
         model = load_method(checkpoint)
-        if out is None:
-            check_output(Path("runs/agent") / f"{model.name}.png", "run-agent")
+        if out is None:  # named for the checkpoint's world (its store) and method, so that
+            # another preset's run does not overwrite it
+            out = Path("runs/agent") / f"{Path(model.cfg.store).name}-{model.name}.png"
+            check_output(out, "run-agent")
         frozen = None
         if model.name != "single-frame":  # the frozen detector beside it, where it is found
             try:
