@@ -5,6 +5,7 @@ store: data/thor
 detector:
   backbone: resnet50
   dilation: true
+  position: detr  # DETR's normalised sine positions (the paper is silent; its checkpoints')
   d_model: 256
   n_heads: 8
   enc_layers: 6
@@ -42,7 +43,10 @@ supervisor:
   dropout: 0.1
   image_pool: 0  # every encoder token (19 x 19 a frame)
   head_layers: 3
-  loss_dim: 512
+  # where the paper is silent, the authors' architecture (docs/release-weights.md):
+  loss_dim: 1  # one output a detection token
+  out_proj: true  # GPT's bias-free projection after the final norm
+  policy_in_loss: true  # the learned loss's pass holds the policy tokens too
 train:
   out: runs/paper
   detector: runs/paper/detector

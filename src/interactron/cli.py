@@ -46,7 +46,7 @@ USER_ERRORS = {
         "SimulatorUnavailable",), "interactron.checkpoint": ("CheckpointError",),
     "interactron.distributed": ("DeviceError",), "interactron.train": ("TrainingError",),
     "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",),
-    "interactron.verify": ("OutputError",)}
+    "interactron.verify": ("OutputError",), "interactron.weights_import": ("WeightsError",)}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -696,8 +696,7 @@ def run_agent(
                     typer.echo(line)
         finally:
             sim.close()
-        path = episodes_sheet(done, model, threshold,
-                              out or Path("runs/agent") / f"{model.name}.png",
+        path = episodes_sheet(done, model, threshold, out,
                               f"{model.name}: frame 0 detections >= {threshold}")
     typer.echo(f"wrote {path}")
 
@@ -731,6 +730,47 @@ def report(
         path = write_report(runs, out, detector or runs / "detector", store)
     typer.echo((path / "results.md").read_text())
     typer.echo(f"wrote {path}")
+
+
+@app.command("import-weights")
+def import_weights(
+    file: Annotated[Path, typer.Argument(
+        help="A torch.save file: the authors' detr-dc5.pth / interactron.pt, or an official "
+             "DETR-R50 checkpoint.")],
+    out: Annotated[Path, typer.Option(help="The checkpoint directory to write (new).")],
+    method: Annotated[str, typer.Option(
+        help="What the file holds: detector (a DETR; = single-frame), single-frame, "
+             "multi-frame, interactron-rand or interactron.")] = "detector",
+    config: Annotated[Path, typer.Option(
+        "--config", "-c", help="The config whose architecture the weights fill.")
+                      ] = Path("configs/paper.yaml"),
+    vocabulary: Annotated[Path | None, typer.Option(
+        help="JSON list of the category names, index = class (default: category_0000 ...).")
+                          ] = None,
+    overrides: Annotated[list[str] | None, _set("detector.num_classes=91")] = None,
+) -> None:
+    """Turn published weights into a checkpoint that `evaluate` (and, a detector, `train`) read.
+
+    The DETR maps key for key (docs/release-weights.md); Interactron's supervisor too, with
+    its positions put frame-major. A file that does not fit the config is refused in one
+    line naming the first mismatch; each config value set to the authors' architecture is
+    printed, and each key of the file not imported. For example
+
+    `interactron import-weights pretrained_weights/interactron.pt --method interactron --out
+    runs/authors/interactron`, then `interactron evaluate --checkpoint runs/authors/interactron
+    --store data/release`; or `interactron import-weights detr-r50-dc5.pth --out
+    runs/coco-detr --set detector.num_classes=91 --set detector.num_queries=100`.
+    """
+    from interactron.verify import check_output
+    from interactron.weights_import import import_weights as run_import
+    from interactron.weights_import import read_categories
+
+    cfg = _load(config, overrides)
+    with _errors(out):
+        check_output(out, "import-weights", "checkpoint", {"FILE": file})
+        names = read_categories(vocabulary, cfg.detector.num_classes)
+        path = run_import(file, method, out, cfg, names, typer.echo)
+    typer.echo(f"wrote {path} ({method}, {_folder_bytes(path) / 1e6:.1f} MB)")
 
 
 @app.command()

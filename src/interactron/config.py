@@ -79,6 +79,8 @@ class DetectorConfig:
     backbone: Literal["small", "resnet50"] = "small"
     backbone_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
     dilation: bool = False  # ResNet-50 DC5 (stride 16)
+    position: Literal["centre", "detr"] = "centre"  # the encoder's sine grid positions: cell
+    # centres (i + ½) / n, or DETR's normalised (i + 1) / n (its checkpoints', configs/paper.yaml)
     d_model: int = 128
     n_heads: int = 8
     enc_layers: int = 2

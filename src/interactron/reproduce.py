@@ -63,6 +63,14 @@ BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", 
 # evaluations use the preset's whatever the checkpoint says
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = set(WHERE_AND_HOW_OFTEN)
+# keys added since stages were keyed, at the value every earlier run had: left out of the key
+# there, so adding them moves no finished stage's key (the authors' architecture options, the
+# Algorithm-1 forms every run before them was trained with, the mixed pretraining, the control)
+ADDED_AT = {"detector": {"position": "centre"},
+            "supervisor": {"head_activation": "gelu", "out_proj": False, "policy_tokens": 0,
+                           "policy_in_loss": False, "policy_causal": True},
+            "options": {"policy_trains_trunk": True, "outer_loss": "batch_mean"},
+            "pretrain": {"mixture": []}, "train": {"in_domain_frames": "trajectory"}}
 
 
 class ReproduceError(RuntimeError):
@@ -87,6 +95,10 @@ def identity(cfg: Config) -> dict[str, Any]:
     for key in ("at_test", *BASELINE_STEPS):  # read at test time only
         if key not in trained_on:
             adapt.pop(key, None)
+    for section, added in ADDED_AT.items():
+        for key, value in added.items():
+            if out[section].get(key, value) == value:
+                out[section].pop(key, None)
     for dotted in VOLATILE:
         *parents, leaf = dotted.split(".")
         d = out

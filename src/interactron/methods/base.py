@@ -28,7 +28,9 @@ from interactron.options.outer import is_policy, rows
 
 Params = dict[str, Tensor]
 ADAPTED = {"decoder_and_heads": ("",),  # every decoder + head parameter (the paper)
-           "decoder_and_class_head": ("decoder.", "class_embed.")}
+           "decoder_and_class_head": ("decoder.", "class_embed."),
+           "decoder_and_heads_no_in_proj": ("",)}  # the authors' code: see NOT_ADAPTED
+NOT_ADAPTED = {"decoder_and_heads_no_in_proj": ("in_proj_weight", "in_proj_bias")}  # name ends
 FramesOf = Callable[[list[int]], TaskFrames]
 
 
@@ -68,9 +70,10 @@ class Method(nn.Module):
     def __init__(self, cfg: Config, detector: Detector, criterion: SetCriterion) -> None:
         super().__init__()
         self.cfg, self.detector, self.criterion = cfg, detector, criterion
-        keep = ADAPTED[cfg.adapt.theta]
+        keep, skip = ADAPTED[cfg.adapt.theta], NOT_ADAPTED.get(cfg.adapt.theta, ())
         for name, p in detector.named_parameters():
-            p.requires_grad_(name.startswith("head.") and name[5:].startswith(keep))
+            p.requires_grad_(name.startswith("head.") and name[5:].startswith(keep)
+                             and not name.endswith(skip))
 
     def train(self, mode: bool = True) -> Method:
         """Training mode for θ and φ; the frozen backbone + encoder always run in eval mode

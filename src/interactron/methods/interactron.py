@@ -203,7 +203,8 @@ class Interactron(PolicyTable, SupervisorMethod):
         if not self.learned_policy:
             return super().next_action(frames, rng)
         frames = frames.to(self.device)
-        if not self.training and frames.memory.shape[0] == 1:
+        if (not self.training and frames.memory.shape[0] == 1
+                and self.cfg.supervisor.policy_causal):  # earlier frames' work kept
             return int(self.episode_policy_logits(frames).argmax())
         return int(self.policy_logits(frames)[0, -1].argmax())
 

@@ -80,13 +80,13 @@ class Block(nn.Module):
         return x + self.drop(self.mlp(self.ln2(x))), (k, v)
 
 
-def head(width: int, out: int, layers: int) -> nn.Sequential:
-    """``layers`` linear layers of hidden size ``width`` separated by GELU."""
+def head(width: int, out: int, layers: int, activation: str = "gelu") -> nn.Sequential:
+    """``layers`` linear layers of hidden size ``width`` separated by GELU (or ReLU)."""
     mods: list[nn.Module] = []
     for i in range(layers):
         mods.append(nn.Linear(width, out if i == layers - 1 else width))
         if i < layers - 1:
-            mods.append(GELU())
+            mods.append(GELU() if activation == "gelu" else nn.ReLU())
     return nn.Sequential(*mods)
 
 
@@ -110,7 +110,8 @@ class Supervisor(nn.Module):
         self.image_embed = nn.Linear(d_model, w)
         self.det_embed = nn.Linear(d_model + class_dim + 4, w)
         self.pos = nn.Parameter(torch.zeros(frames * self.frame_tokens, w))
-        tokens = nn.Parameter(torch.zeros(max(frames - 1, 1), w))  # one after each decision
+        n_tokens = cfg.policy_tokens or max(frames - 1, 1)  # one after each decision (or frame)
+        tokens = nn.Parameter(torch.zeros(n_tokens, w))
         nn.init.normal_(self.pos, std=0.02)
         nn.init.normal_(tokens, std=0.02)
         if "policy" in heads:
@@ -121,16 +122,29 @@ class Supervisor(nn.Module):
         self.ln_f = nn.LayerNorm(w)
         # every head is initialised, always in this order, so that the random initialisation
         # of each part does not depend on which heads a method keeps; the unused are dropped
-        made = {"loss_head": head(w, cfg.loss_dim, cfg.head_layers),
-                "fuse_class": head(w, class_dim, cfg.head_layers),
-                "fuse_box": head(w, 4, cfg.head_layers),
-                "policy_head": head(w, n_actions, cfg.head_layers)}
+        act = cfg.head_activation
+        made = {"loss_head": head(w, cfg.loss_dim, cfg.head_layers, act),
+                "fuse_class": head(w, class_dim, cfg.head_layers, act),
+                "fuse_box": head(w, 4, cfg.head_layers, act),
+                "policy_head": head(w, n_actions, cfg.head_layers, act)}
         for name in ("fuse_class", "fuse_box"):  # they start as the identity correction
             nn.init.zeros_(made[name][-1].weight)
             nn.init.zeros_(made[name][-1].bias)
         for name, module in made.items():
             if any(name in HEADS[h] for h in heads):
                 setattr(self, name, module)
+        if cfg.out_proj:  # made last: the other parts' initialisation stays as without it
+            self.out_proj = nn.Linear(w, w, bias=False)
+
+    def final(self, x: Tensor) -> Tensor:
+        """The last norm (and ``out_proj``, where configured): what the heads read."""
+        x = self.ln_f(x)
+        return self.out_proj(x) if self.cfg.out_proj else x
+
+    def with_policy_tokens(self, x: Tensor, n: int | None = None) -> Tensor:
+        """``x`` (B, T, width) followed by the first ``n`` (default: all) policy tokens."""
+        tokens = self.policy_tokens[:n]
+        return torch.cat([x, tokens[None].expand(x.shape[0], -1, -1)], 1)
 
     def pooled(self, memory: Tensor) -> Tensor:
         """(..., grid², d) encoder memory -> (..., pool², d) average-pooled image tokens."""
@@ -159,7 +173,7 @@ class Supervisor(nn.Module):
     def encode(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         for block in self.blocks:
             x = block(x, mask)
-        return self.ln_f(x)
+        return self.final(x)
 
     def forward(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """Bidirectional pass over all frames: output tokens (B, F, P+Q, width)."""
@@ -171,14 +185,17 @@ class Supervisor(nn.Module):
                      ) -> Tensor:
         """L_ada per task (B,): the L2 norm of the loss head over every detection token. The
         last block's image-token outputs are never read, so it runs for detection tokens only
-        (:meth:`Block.rows_forward`)."""
+        (:meth:`Block.rows_forward`). With ``policy_in_loss`` the policy tokens follow the
+        frames' tokens in the same bidirectional pass (the authors' code)."""
         b, f = images.shape[:2]
         x = self.tokens(images, embed, logits, boxes)
+        if self.cfg.policy_in_loss and "policy" in self.heads:
+            x = self.with_policy_tokens(x)
         for block in self.blocks[:-1]:
             x = block(x)
         det = (torch.arange(f, device=x.device)[:, None] * self.frame_tokens + self.image_tokens
                + torch.arange(self.det_tokens, device=x.device)).flatten()
-        out = self.ln_f(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
+        out = self.final(self.blocks[-1].rows_forward(x, det)).reshape(b, f, self.det_tokens, -1)
         return self.loss_head(out).flatten(1).norm(dim=1)  # (B, F·Q·loss_dim) -> (B,)
 
     def policy_mask(self, frames: int) -> Tensor:
@@ -195,14 +212,19 @@ class Supervisor(nn.Module):
     def policy(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """Action logits (B, F, A): one policy token after each of the F frames given.
 
-        The logits after frame t depend on frames ≤ t only (see :meth:`policy_mask`).
+        The logits after frame t depend on frames ≤ t only (see :meth:`policy_mask`); without
+        ``policy_causal``, every policy token is in one bidirectional pass and sees every frame
+        given (the authors' code).
         """
-        b, f = images.shape[:2]
+        f = images.shape[1]
         if f > len(self.policy_tokens):
             raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got {f} "
                              "frames to decide after")
         x = self.tokens(images, embed, logits, boxes)  # (B, F·(P+Q), width)
-        x = torch.cat([x, self.policy_tokens[:f][None].expand(b, -1, -1)], 1)  # + F tokens
+        if not self.cfg.policy_causal:
+            out = self.encode(self.with_policy_tokens(x))[:, f * self.frame_tokens:][:, :f]
+            return self.policy_head(out)  # (B, F, A)
+        x = self.with_policy_tokens(x, f)  # + F tokens
         out = self.encode(x, self.policy_mask(f).to(x.device))[:, f * self.frame_tokens:]
         return self.policy_head(out)  # (B, F, width) -> (B, F, A)
 
@@ -216,6 +238,9 @@ class Supervisor(nn.Module):
         of :meth:`policy_mask`, so the earlier frames need not be run again (equal to round-off:
         the sums run over the same terms in another order)."""
         b = images.shape[0]
+        if not self.cfg.policy_causal:
+            raise ValueError("policy_step needs a block-causal policy (supervisor.policy_causal)"
+                             "; call policy on the frames seen so far")
         if frame >= len(self.policy_tokens):
             raise ValueError(f"the policy decides {len(self.policy_tokens)} steps; got frame "
                              f"{frame}")
@@ -226,7 +251,7 @@ class Supervisor(nn.Module):
             x, new = block.step(x, None if past is None else past[i],
                                 last=i == len(self.blocks) - 1)
             kv.append(new)
-        return self.policy_head(self.ln_f(x[:, -1])), kv
+        return self.policy_head(self.final(x[:, -1])), kv
 
     def fuse(self, images: Tensor, embed: Tensor, logits: Tensor, boxes: Tensor
              ) -> tuple[Tensor, Tensor]:

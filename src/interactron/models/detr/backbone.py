@@ -53,7 +53,12 @@ class Bottleneck(nn.Module):
 
 
 class ResNet50Body(nn.Module):
-    """ResNet-50 up to layer4 (stride 32, or 16 with ``dilation`` = DC5)."""
+    """ResNet-50 up to layer4 (stride 32, or 16 with ``dilation`` = DC5).
+
+    DC5 as torchvision's ``replace_stride_with_dilation=[False, False, True]`` (which DETR
+    uses): layer4's first block drops its stride and keeps dilation 1, its later blocks
+    dilate by 2.
+    """
 
     def __init__(self, dilation: bool) -> None:
         super().__init__()
@@ -67,7 +72,7 @@ class ResNet50Body(nn.Module):
             dil = 1
             if i == 4 and dilation:
                 stride, dil = 1, 2
-            layer = [Bottleneck(cin, width, stride, dil if i == 4 else 1, True)]
+            layer = [Bottleneck(cin, width, stride, 1, True)]
             cin = width * 4
             layer += [Bottleneck(cin, width, 1, dil, False) for _ in range(blocks - 1)]
             setattr(self, f"layer{i}", nn.Sequential(*layer))

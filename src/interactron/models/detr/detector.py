@@ -110,8 +110,8 @@ class Detector(nn.Module):
         self.input_proj = nn.Conv2d(self.backbone.out_channels, cfg.d_model, 1)
         self.encoder = Encoder(cfg.enc_layers, cfg.d_model, cfg.n_heads, cfg.ffn_dim,
                                cfg.dropout)
-        self.register_buffer("pos", grid_position(self.grid, self.grid, cfg.d_model),
-                             persistent=False)
+        self.register_buffer("pos", grid_position(self.grid, self.grid, cfg.d_model,
+                                                  cfg.position), persistent=False)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
                              persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1),
