@@ -242,6 +242,8 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
     "alpha .nan": (lambda k: k.train("--set", "adapt.alpha=.nan"),
                    "--set adapt.alpha=.nan: adapt.alpha is nan; it must be a finite number"),
     "alpha .inf": (lambda k: k.train("--set", "adapt.alpha=.inf"), "adapt.alpha is inf"),
+    "alpha 1e30": (lambda k: k.train("--set", "adapt.alpha=1e30"),
+                   "--set adapt.alpha=1e30: adapt.alpha is 1e+30; it must be <= 100"),
     "checkpoint_every 0": (lambda k: k.train("--set", "train.checkpoint_every=0"),
                            "--set train.checkpoint_every=0: train.explore_per_step"),
     "log_every 0": (lambda k: k.train("--set", "train.log_every=0"),
@@ -290,6 +292,8 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
            ("adapt.at_test=maybe", "--set adapt.at_test=maybe: 'adapt.at_test' must be bool, "
                                    "got str 'maybe'"),
            ("adapt.alpha=-1", "--set adapt.alpha=-1: adapt.alpha must be >= 0"),
+           ("adapt.alpha=1e30", "--set adapt.alpha=1e30: adapt.alpha is 1e+30; it must be <= "
+                                "100"),
            ("options.inner_clip=-1", "--set options.inner_clip=-1: options.inner_clip and "
                                      "options.view_prior must be >= 0"))},
     "show --out without .png": (
@@ -298,6 +302,14 @@ TRACEBACK_CASES = {  # case -> (what it does to a Kit, returning the command; wh
     "run-agent --out without .png": (
         lambda k: ["run-agent", "--checkpoint", k.run, "--out", k.tmp / "agent.jpg"],
         "agent.jpg is no PNG file name; give one that ends in .png"),
+    # issue 52, part 3: messages that say what is true
+    "evaluate --store RUN": (
+        lambda k: ["evaluate", "--checkpoint", k.det, "--store", k.run],
+        "run is no store: it holds meta.json, model.safetensors, state.pt (a run, a "
+        "checkpoint or a feature cache); pass the folder of a store"),
+    "merge-stores of a complete store": (
+        lambda k: ["merge-stores", k.tmp / "m", k.store],
+        "is a complete store, not a shard of a collection"),
     "evaluate --out name too long": (
         lambda k: k.evaluate(k.det, "--out", k.tmp / ("x" * 250 + ".json")),
         "its name is too long for the file system (with the hidden temporary written beside "
@@ -340,6 +352,16 @@ def test_train_refuses_a_batch_larger_than_its_tasks_before_any_work(
     assert not (det / "features").exists() and not (tmp_path / "run" / "meta.json").exists()
 
 
+def test_pretrain_refuses_a_batch_larger_than_its_frames_before_any_step(
+        smoke_store: Path, tmp_path: Path) -> None:
+    """A batch larger than the store's pretraining frames would repeat them: refused by
+    pretrain, which knows them (a config alone does not: an imported store sets its own)."""
+    assert "pretrain.batch_size (13) is more than the 12 pretraining frames" in _one_error_line(
+        ["pretrain", "-c", SMOKE, "--set", f"store={smoke_store}", "--set",
+         "pretrain.batch_size=13", "--out", tmp_path / "det"])
+    assert not (tmp_path / "det" / "meta.json").exists()
+
+
 def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) -> None:
     from interactron.config import ConfigError
     from interactron.methods import load_method
@@ -351,3 +373,85 @@ def test_load_method_checks_adapt_values_as_a_config_does(finished_run: Path) ->
         with pytest.raises(ConfigError, match=message):
             load_method(finished_run, values={"adapt": values})
     assert load_method(finished_run, values={"adapt": {"alpha": 1}}).cfg.adapt.alpha == 1.0
+
+
+def test_a_score_that_is_no_number_is_one_line_naming_it(
+        finished_run: Path, smoke_store: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A detector that diverged (a step in range, but too large for it) scores NaN: one line
+    naming the value and what to lower, not faster-coco-eval's traceback."""
+    import torch
+
+    import interactron.evaluation as evaluation
+
+    real = evaluation.to_coco_results
+
+    def diverged(dets: list[dict], ids: list[int]) -> list[dict]:
+        return real([{**d, "scores": torch.full_like(d["scores"], float("nan"))}
+                     for d in dets], ids)
+
+    monkeypatch.setattr(evaluation, "to_coco_results", diverged)
+    line = _one_error_line(["evaluate", "--checkpoint", finished_run, "--store", smoke_store,
+                            "--out", tmp_path / "e"])
+    assert "detection scores are nan" in line and "adapt.alpha" in line
+
+
+def test_a_config_of_another_version_names_a_fix_that_works(tmp_path: Path) -> None:
+    """version 1 (the layout without a version key, written out) is what migrate upgrades;
+    a later version is a newer interactron's, which migrate cannot make older."""
+    from interactron.config import ConfigError, load_config
+    from interactron.migrate import migrate
+
+    old, new = tmp_path / "old.yaml", tmp_path / "new.yaml"
+    old.write_text(f"extends: {SMOKE}\nversion: 1\nseed: 3\n")
+    new.write_text(f"extends: {SMOKE}\nversion: 3\n")
+    with pytest.raises(ConfigError, match="interactron migrate"):
+        load_config(old)
+    assert migrate(old) == [old] and load_config(old).seed == 3
+    with pytest.raises(ConfigError, match="newer interactron") as err:
+        load_config(new)
+    assert "migrate" not in str(err.value)
+
+
+def test_an_unreadable_input_is_not_called_an_output(tmp_path: Path) -> None:
+    from interactron.cli import _os_message
+
+    given = tmp_path / "store" / "manifest.json"
+    given.parent.mkdir()
+    given.write_text("{}")
+    line = _os_message(PermissionError(13, "Permission denied", str(given)),
+                       tmp_path / "runs" / "evaluate")
+    assert line.startswith(f"cannot read {given} (Permission denied)") and "write" not in line
+    made = tmp_path / "runs" / "evaluate" / ".m.json.1.tmp"
+    assert "cannot write to" in _os_message(PermissionError(13, "Permission denied", str(made)),
+                                            tmp_path / "runs" / "evaluate")
+
+
+def test_a_damaged_detector_of_a_run_is_called_damaged(
+        smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
+    from interactron.checkpoint import CheckpointError, detector_of
+    from interactron.integrity import read_json
+
+    det, run = _copy(smoke_detector, tmp_path / "det"), _copy(finished_run, tmp_path / "run")
+    meta = read_json(run / "meta.json", "")
+    meta = {k: v for k, v in meta.items() if k != "detector_relative"}
+    (run / "meta.json").write_bytes(sealed_json({**meta, "detector": str(det)}))
+    assert detector_of(run) == det
+    weights = bytearray((det / "model.safetensors").read_bytes())
+    weights[-3] ^= 0xFF
+    (det / "model.safetensors").write_bytes(bytes(weights))
+    with pytest.raises(CheckpointError, match=r"model\.safetensors is damaged"):
+        detector_of(run)
+
+
+def test_train_names_the_config_key_that_chose_its_out(
+        finished_run: Path, smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """After `export --out DIR`, train.out=DIR puts the run inside a checkpoint: the line
+    names train.out, the --out never given is not blamed."""
+    exported = tmp_path / "exported"
+    assert runner.invoke(app, ["export", "--checkpoint", str(finished_run), "--out",
+                               str(exported)]).exit_code == 0
+    sets = [x for o in train_overrides(smoke_store, smoke_detector, exported)
+            for x in ("--set", o)]
+    line = _one_error_line(["train", "--method", "multi-frame", "-c", SMOKE, *sets])
+    assert "lies inside a checkpoint" in line and "train.out" in line and "--out" not in line

@@ -78,6 +78,12 @@ def test_missing_file_is_reported(tmp_path: Path) -> None:
     ("adapt.tent_lr=-1", "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
     ("collect.max_pose_tries=0", "collect.max_pose_tries must be >= 1"),
     ("sim.rotate_step_deg=0", "sim.rotate_step_deg must lie in (0, 360)"),
+    ("adapt.alpha=1e30", "adapt.alpha is 1e+30; it must be <= 100 (a step size"),
+    ("pretrain.batch_size=100000", "a pretraining batch of 100000 frames of 64 px takes 4.9 "
+                                   "GB"),
+    ("sim.image_size=2048", "the detector's encoder attends over 16384 tokens (128x128 at "
+                            "2048 px): 4.3 GB an image"),
+    ("sim.min_box_area=100000", "sim.min_box_area must lie in 1..4096"),
 ])
 def test_every_section_is_validated(override: str, message: str) -> None:
     load_config(SMOKE)  # valid without the override
@@ -112,3 +118,14 @@ def test_the_shipped_checkpoints_hold_their_presets_config(name: str) -> None:
         cfg = read_checkpoint(SHIPPED / name / method)[1]
         assert dataclasses.replace(cfg, train=dataclasses.replace(
             cfg.train, detector=preset.train.detector)) == preset, method
+
+
+def test_every_numeric_field_has_an_upper_bound() -> None:
+    """A value no run could use (1e30, 10**12) is refused up front, never met as a NaN score
+    or an allocation that grows without limit."""
+    from .test_hardening import _numeric_fields
+
+    for key, tp in _numeric_fields():
+        value = "1e30" if tp is float else str(10**12)
+        with pytest.raises(ConfigError, match=rf"^--set {key}={value}: .* must "):
+            load_config(SMOKE, [f"{key}={value}"])

@@ -5,6 +5,7 @@ and the frame-0 gradients only experiments read."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -26,6 +27,8 @@ from interactron.experiments.results import (
     row,
     write_result,
 )
+
+from .conftest import SMOKE, error_line, files_of
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,7 +62,9 @@ def test_what_is_not_a_result_is_refused_naming_what_lacks(tmp_path: Path) -> No
         read_result(path)
 
 
-def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
+def test_the_shared_flags_take_one_spelling_and_their_own_defaults(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the default result folder is made where out_path checks it
     ap = parser("view_ceiling", "Title line\ncontinued.\n\nMore.", "store", "tasks", "run",
                 "out", tasks=200, run=...)
     args = ap.parse_args(["--run", "a", "b"])
@@ -70,7 +75,9 @@ def test_the_shared_flags_take_one_spelling_and_their_own_defaults() -> None:
         ap.parse_args([])  # --run was made required
     with pytest.raises(ValueError, match="does not take: tasks"):
         parser("x", "Doc.", "store", tasks=200)  # a default for a flag not taken
-    assert out_path(args, "data/cpu_val") == Path("docs/results/view-ceiling/cpu_val.json")
+    assert out_path(args, "data/cpu_val") == Path("runs/experiments/view-ceiling/cpu_val.json")
+    assert out_path(ap.parse_args(["--run", "a", "--findings"]), "data/cpu_val") == Path(
+        "docs/results/view-ceiling/cpu_val.json")  # the findings' copy: only when asked
     assert out_path(ap.parse_args(["--run", "a", "--out", "x/y.json"]), "s") == Path("x/y.json")
 
 
@@ -203,3 +210,49 @@ def test_the_findings_worlds_table_is_made_from_the_gate_results() -> None:
     rows = made.splitlines()[2:]
     assert len(rows) == len(worlds.WORLDS) >= 4  # every world tried keeps its row
     assert rows[0].startswith("| shared | ") and "0.693 ✗" in rows[0]  # today's world fails
+
+
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """The one line an experiment that must fail ends with (exit 2, no traceback)."""
+    code = run_experiment(argv)
+    return error_line(code, capsys.readouterr().err)
+
+
+def test_an_experiments_out_goes_through_the_commands_output_check(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    det, other = tmp_path / "detector", tmp_path / "other"
+    shutil.copytree(smoke_detector, det)
+    shutil.copytree(smoke_detector, other)
+    before = files_of(det)
+    reach = ["policy_reach", "--store", str(smoke_store), "--detector", str(det), "--out"]
+    line = _refused([*reach, str(det / "meta.json")], capsys)
+    assert "own input (--detector" in line and "choose another --out" in line
+    line = _refused([*reach, str(other / "meta.json")], capsys)
+    assert "holds a run" in line and files_of(other) == before  # a pretraining run
+    config = tmp_path / "smoke.yaml"
+    shutil.copy(SMOKE, config)
+    line = _refused(["headroom", "--config", str(config), "--store", str(smoke_store),
+                     "--detector", str(det), "--out", str(config)], capsys)
+    assert "own input (--config" in line
+    assert files_of(det) == before and config.read_bytes() == SMOKE.read_bytes()
+
+
+def test_an_unknown_part_a_missing_store_and_a_damaged_checkpoint_are_one_line(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.json"
+    line = _refused(["headroom", "--parts", "oracle,bogus", "--store", str(smoke_store),
+                     "--detector", str(smoke_detector), "--out", str(out)], capsys)
+    assert "--parts: no part 'bogus'" in line and not out.exists()
+    line = _refused(["gate", "--store", str(tmp_path / "nonexist"), "--detector",
+                     str(smoke_detector), "--skip-views", "--out", str(out)], capsys)
+    assert "no store at" in line
+    det = tmp_path / "detector"
+    shutil.copytree(smoke_detector, det)
+    weights = bytearray((det / "model.safetensors").read_bytes())
+    weights[-10] ^= 1
+    (det / "model.safetensors").write_bytes(bytes(weights))
+    line = _refused(["gate", "--store", str(smoke_store), "--detector", str(det),
+                     "--skip-views", "--out", str(out)], capsys)
+    assert "model.safetensors is damaged" in line and not out.exists()

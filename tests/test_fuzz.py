@@ -3,10 +3,11 @@ truncations, then every command that reads that file. Each either gives the clea
 same metrics, pictures, files) or fails with one line that names the damaged file; never a
 different result. The default run damages each kind once; the slow one four times more.
 
-Then the inputs of every command: ``--out`` onto everything a store and a run hold (and onto
-random new names), and ``--set`` values of the wrong type, or not finite, for every key.
-Each command either works without writing over or into what is there, or fails in one line
-that names the ``--out`` or the ``--set``."""
+Then the inputs of every command and experiment: ``--out`` onto everything a store and a run
+hold (and onto random new names), ``--set`` values of the wrong type, or not finite, for every
+key, and the experiments' own flags given random values. Each command either works without
+writing over or into what is there, or fails in one line that names the ``--out``, the
+``--set`` or the flag."""
 
 from __future__ import annotations
 
@@ -138,6 +139,12 @@ def _resume(world: World, w: Path) -> Any:
             weights_digest(read_weights(run / "model.safetensors")))
 
 
+def _migrate(world: World, w: Path) -> Any:
+    res = _invoke(["migrate", w / RUN])
+    _ok(res)
+    return res.stdout.split(": ", 1)[1]  # a run of this layout: left as it is
+
+
 def _report(world: World, w: Path) -> Any:
     _ok(_invoke(["report", "--runs", w / "runs", "--out", w / "out" / "report"]))
     return json.loads((w / "out" / "report" / "results.json").read_text())["summary"]
@@ -152,7 +159,7 @@ COMMANDS: dict[str, Callable[[World, Path], Any]] = {
     "show pretrain 0": _show("pretrain", 0), "collect": _collect,
     "export detector": _export("runs/detector"), "export run": _export("runs/multi-frame/seed0"),
     "pretrain again": _pretrain_again, "train again": _train_again, "resume": _resume,
-    "report": _report,
+    "report": _report, "migrate run": _migrate,
 }
 DET = "runs/detector"
 RUN = "runs/multi-frame/seed0"
@@ -176,8 +183,9 @@ KINDS: dict[str, list[str]] = {  # a file (a glob under the world) -> the comman
        for name in ("memory.npy", "ref.npy", "boxes.npy", "labels.npy", "state_offsets.npy",
                     "box_offsets.npy", "transitions.npy", "meta.json")},
     f"{RUN}/model.safetensors": ["evaluate run", "export run", "report"],
-    f"{RUN}/meta.json": ["evaluate run", "export run", "report", "train again"],
-    f"{RUN}/config.yaml": ["evaluate run", "export run", "report", "train again"],
+    f"{RUN}/meta.json": ["evaluate run", "export run", "report", "train again", "migrate run"],
+    f"{RUN}/config.yaml": ["evaluate run", "export run", "report", "train again",
+                           "migrate run"],
     f"{RUN}/test_metrics.json": ["report", "train again"],
     f"{RUN}/log.jsonl": ["report"], f"{RUN}/state.pt": ["train again"],
     f"{RUN}/tb/*": ["report"],
@@ -386,3 +394,65 @@ def test_set_values_are_checked_by_every_command(world: World, tmp_path: Path) -
             line = error_line(res.exit_code, res.stderr, res.output)
             assert line.startswith(f"error: --set {setting}: "), (command, line)
             assert files_of(w) == before and not any((w / "out").iterdir()), (command, setting)
+
+
+# --- the experiments' flags ----------------------------------------------------------------
+EXPERIMENT_OUTS: dict[str, Callable[[Path], list[Any]]] = {  # experiment -> its arguments
+    "policy_reach": lambda w: ["policy_reach", "--store", w / "store", "--detector", w / DET],
+    "gate": lambda w: ["gate", "--store", w / "store", "--detector", w / DET, "--skip-views",
+                       "--resamples", 20],
+}
+
+
+def _experiment(args: list[Any], capsys: pytest.CaptureFixture[str]) -> str | None:
+    """Run an experiment in this process: None when it is done, else its one error line."""
+    from interactron.experiments.__main__ import main as run_experiment
+
+    code = run_experiment([str(a) for a in args])
+    err = capsys.readouterr().err
+    return None if code == 0 else error_line(code, err)
+
+
+def test_an_experiments_out_never_writes_over_an_input_or_into_another_kind(
+        world: World, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    w = world.copy(tmp_path / "w")
+    (w / "out").mkdir()
+    seen: dict[str, int] = {}
+    for trial in range(int(os.environ.get("INTERACTRON_FUZZ_TRIALS", "1"))):
+        rng = np.random.default_rng([52, trial])
+        for name, args in EXPERIMENT_OUTS.items():
+            for target in [*_occupied(w, name, rng), w / "out" / f"{name}{trial}.json"]:
+                before = files_of(w)
+                line = _experiment([*args(w), "--out", target], capsys)
+                after = files_of(w)
+                assert all(after.get(f) == before[f] for f in before), (name, target)
+                assert set(after) - set(before) <= (
+                    {str(target.relative_to(w))} if line is None else set()), (name, target)
+                assert line is None or str(target) in line, (name, target, line)
+                seen["done" if line is None else "refused"] = seen.get(
+                    "done" if line is None else "refused", 0) + 1
+    assert seen.get("refused", 0) >= 20 and seen.get("done", 0) >= 2, seen
+
+
+def test_the_experiments_flags_take_no_bad_value(
+        world: World, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Random --parts, missing stores and detectors, a folder as --config: one line each,
+    naming what it refuses; nothing written."""
+    w = world.copy(tmp_path / "w")
+    (w / "out").mkdir()
+    out = w / "out" / "r.json"
+    rng = np.random.default_rng([52, 1])
+    word = "".join(rng.choice(list("abcxyz_,"), size=int(rng.integers(1, 12))))
+    base = ["--store", w / "store", "--detector", w / DET, "--config", SMOKE, "--out", out]
+    trials = [(["headroom", *base, "--parts", word or ","], "--parts"),
+              (["headroom", *base, "--parts", "policy,oracle,x" + word], "--parts"),
+              (["gate", *base[:4], "--out", out, "--skip-views", "--store", w / "nope"],
+               str(w / "nope")),
+              (["gate", "--store", w / "store", "--detector", w / "store", "--skip-views",
+                "--out", out], str(w / "store")),
+              (["headroom", *base[:4], "--config", w / "store", "--out", out, "--parts",
+                "oracle"], str(w / "store"))]
+    for args, named in trials:
+        line = _experiment(args, capsys)
+        assert line is not None and named in line, (args, line)
+        assert not out.exists(), args

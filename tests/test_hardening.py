@@ -575,6 +575,23 @@ def test_train_refuses_a_copy_of_its_store_in_extra_stores(
     assert not (tmp_path / "run" / "meta.json").exists()
 
 
+def test_train_refuses_extra_stores_of_the_same_tasks_collected_again(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """The same tasks collected again differ from the store in the manifest's timing fields
+    alone: their tasks, not their manifests, are compared."""
+    again = shutil.copytree(smoke_store, tmp_path / "again",
+                            ignore=shutil.ignore_patterns(".lock"))
+    manifest = json.loads((again / "manifest.json").read_text())
+    manifest["collect_seconds_last_run"] += 7.0
+    (again / "manifest.json").write_bytes(sealed_json(manifest))
+    line = fails("train", "--method", "multi-frame", "-c", SMOKE,
+                 *sets(smoke_store, smoke_detector, tmp_path), "--set",
+                 f"train.extra_stores=[{again}]", "--out", tmp_path / "run")
+    assert f"store {again} of train.extra_stores holds 3 of the training tasks of store " \
+        f"{smoke_store} (the same files): they would count twice" in line
+    assert not (tmp_path / "run" / "meta.json").exists()
+
+
 def test_a_finished_run_with_damaged_weights_says_so_instead_of_its_metrics(
         smoke_store: Path, smoke_detector: Path, finished_run: Path, tmp_path: Path) -> None:
     run, det = tmp_path / "run", tmp_path / "det"

@@ -8,11 +8,16 @@ import pytest
 import torch
 import yaml
 from safetensors.torch import load_file, save_file
+from typer.testing import CliRunner
 
 from interactron.checkpoint import CheckpointError, read_checkpoint
-from interactron.config import CONFIG_VERSION, Config, ConfigError, build
+from interactron.cli import app
+from interactron.config import CONFIG_VERSION, Config, ConfigError, build, load_config
 from interactron.integrity import read_json, sealed_json, sha256_bytes
 from interactron.migrate import REMOVED_AT, migrate, upgrade
+from interactron.verify import verify
+
+from .conftest import SMOKE, error_line, files_of
 
 LAYOUT_1 = {  # the sections of a checkpoint written before the options section existed
     "seed": 3,
@@ -96,3 +101,100 @@ def test_the_shipped_checkpoints_and_configs_are_of_this_layout() -> None:
         assert yaml.safe_load(d.read_text())["version"] == CONFIG_VERSION, d
     assert yaml.safe_load((root / "configs" / "cpu.yaml").read_text())["version"] == \
         CONFIG_VERSION
+
+
+def _layout_1(run: Path, to: Path) -> Path:
+    """A copy of ``run`` as layout 1 wrote it (old keys, no version), its meta sealing it."""
+    shutil.copytree(run, to)
+    raw = yaml.safe_load((to / "config.yaml").read_text())
+    raw.pop("version")
+    raw["train"]["alpha"] = raw["adapt"].pop("alpha")
+    text = yaml.safe_dump(raw).encode()
+    (to / "config.yaml").write_bytes(text)
+    meta = read_json(to / "meta.json", "")
+    (to / "meta.json").write_bytes(sealed_json({**meta, "config_sha256": sha256_bytes(text)}))
+    return to
+
+
+def test_a_cut_config_is_refused_and_never_resealed(finished_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    text = (run / "config.yaml").read_text()
+    (run / "config.yaml").write_text(text[:text.index("adapt:")])  # version is cut off too
+    before = files_of(run)
+    with pytest.raises(CheckpointError, match=r"config.yaml is damaged .*SHA-256"):
+        migrate(run)
+    assert files_of(run) == before
+
+
+def test_a_config_that_does_not_validate_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"adapt\.alpha must be >= 0"):
+        upgrade({"train": {"alpha": -1.0}}, "old.yaml")
+    path = tmp_path / "old.yaml"
+    path.write_text("train:\n  alpha: -1.0\n")
+    with pytest.raises(ConfigError, match=r"adapt\.alpha"):
+        migrate(path)
+    assert path.read_text() == "train:\n  alpha: -1.0\n"
+
+
+def test_a_migrate_killed_between_its_writes_is_finished_by_a_rerun(
+        finished_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Killed after config.yaml is written, before meta.json: readers name the rerun (not a
+    damaged run), and the rerun completes the run."""
+    import interactron.migrate as mig
+
+    old = _layout_1(finished_run, tmp_path / "old")
+    write = mig.atomic.write_bytes
+
+    def killed(path: Path, data: bytes) -> None:
+        if path.name == "meta.json":
+            raise KeyboardInterrupt  # as a kill between the two writes
+        write(path, data)
+
+    monkeypatch.setattr(mig.atomic, "write_bytes", killed)
+    with pytest.raises(KeyboardInterrupt):
+        migrate(old)
+    monkeypatch.setattr(mig.atomic, "write_bytes", write)
+    with pytest.raises(CheckpointError, match="rerun `interactron migrate") as err:
+        read_checkpoint(old)
+    assert "damaged" not in str(err.value)
+    assert migrate(old) == [old / "config.yaml"] and migrate(old) == []
+    assert read_checkpoint(old)[1] == read_checkpoint(finished_run)[1]
+    assert verify(old).startswith("run ")
+
+
+def test_a_file_of_this_layout_is_left_as_it_is(tmp_path: Path) -> None:
+    """A file without ``version`` whose parent gives it (configs/smoke.yaml) is of this layout."""
+    path = tmp_path / "child.yaml"
+    text = f"# a comment\nextends: {SMOKE}\nseed: 1\n"
+    path.write_text(text)
+    assert migrate(path) == [] and path.read_text() == text
+    old = tmp_path / "old.yaml"
+    old.write_text(f"extends: {SMOKE}\ntrain:\n  alpha: 0.1\n")  # a layout-1 key
+    assert migrate(old) == [old]
+    assert load_config(old).adapt.alpha == 0.1
+
+
+def test_links_are_followed_and_the_link_kept(finished_run: Path, tmp_path: Path) -> None:
+    target = tmp_path / "target.yaml"
+    target.write_text("train:\n  alpha: 0.1\n")
+    link = tmp_path / "link.yaml"
+    link.symlink_to(target.name)
+    assert migrate(link) == [target]
+    assert link.is_symlink() and yaml.safe_load(target.read_text())["adapt"]["alpha"] == 0.1
+    old = _layout_1(finished_run, tmp_path / "elsewhere" / "old")
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "linked").symlink_to(old)
+    assert migrate(tmp_path / "runs") == [old / "config.yaml"]
+    assert (tmp_path / "runs" / "linked").is_symlink() and read_checkpoint(old)
+
+
+@pytest.mark.parametrize("text, says", [(b"seed: \xff\n", "not UTF-8"),
+                                        (b"seed: [1\n", "not valid YAML")])
+def test_a_file_that_is_no_yaml_is_one_line(tmp_path: Path, text: bytes, says: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(text)
+    res = CliRunner().invoke(app, ["migrate", str(path)])
+    line = error_line(res.exit_code, res.output, res.output)
+    assert str(path) in line and says in line
+    assert path.read_bytes() == text

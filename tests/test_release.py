@@ -323,7 +323,8 @@ def test_imported_store_caches_trains_and_evaluates(imported: Path, tmp_path: Pa
     config = str(imported / "config.yaml")
     detector, runs = tmp_path / "detector", tmp_path / "runs"
     sets = [a for kv in train_overrides(imported, detector, runs) for a in ("--set", kv)]
-    result = runner.invoke(app, ["pretrain", "-c", config, "--out", str(detector), *sets])
+    result = runner.invoke(app, ["pretrain", "-c", config, "--out", str(detector), *sets,
+                                 "--set", "pretrain.batch_size=3"])  # its 3 start frames
     assert result.exit_code == 0, result.output
     result = runner.invoke(app, ["cache", "-c", config, *sets])
     assert result.exit_code == 0, result.output

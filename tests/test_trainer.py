@@ -117,3 +117,30 @@ def test_pretraining_stops_at_a_nan_gradient_and_keeps_its_last_checkpoint(
     assert read_meta(tmp_path / "run")["step"] == 2
     weights = read_weights(tmp_path / "run" / "model.safetensors")
     assert all(v.isfinite().all() for v in weights.values())
+
+
+class Logged(Line):
+    """:class:`Line` that logs each step's loss, as the stages do."""
+
+    def __init__(self, model: torch.nn.Linear, run: Run) -> None:
+        super().__init__(model)
+        self.run = run
+
+    def after_step(self, step: int, logs: dict[str, Any], norms: dict[str, float]) -> None:
+        super().after_step(step, logs, norms)
+        self.run.record({"step": step, "loss": logs["loss"]})
+
+
+def test_a_resumed_run_logs_each_step_once(tmp_path: Path) -> None:
+    """Killed between checkpoints (at 5, steps 6-9 logged, no checkpoint since): the resumed
+    run drops the entries past its checkpoint, and logs them once as it redoes them."""
+    run, model = _run(tmp_path, 12)
+    assert not fit(run, Logged(model, run), max_steps=5)
+    run.checkpoint()
+    assert not fit(run, Logged(model, run), max_steps=9)
+    run.close(curve=False)  # as kill -9 leaves it: steps to 9 logged, state.pt at 5
+    run, model = _run(tmp_path, 12)
+    assert run.step == 5 and fit(run, Logged(model, run))
+    run.close(curve=False)
+    steps = [e["step"] for e in read_log(tmp_path / "log.jsonl")]
+    assert steps == list(range(1, 13)), steps

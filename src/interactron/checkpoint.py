@@ -45,6 +45,7 @@ WEIGHTS_SEAL = "interactron_sha256"  # safetensors metadata: the digest of the t
 TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt as written before seals)
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"  # {preset}/{detector, method}
+MIGRATE_JOURNAL = ".migrate.json"  # the files a migration writes, until all are (migrate.py)
 
 
 class CheckpointError(RuntimeError):
@@ -168,6 +169,10 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
         raise CheckpointError(f"{path} is missing; {DAMAGED_FIX}") from None
     if meta is not None and "config_sha256" in meta and sha256_bytes(data) != meta[
             "config_sha256"]:
+        if (path.parent / MIGRATE_JOURNAL).is_file():
+            raise CheckpointError(f"{path.parent} is half migrated (`interactron migrate` "
+                                  "was stopped while it rewrote the folder); rerun "
+                                  f"`interactron migrate {path.parent}` to finish it")
         raise CheckpointError(f"{path} is damaged (it differs from the SHA-256 in meta.json); "
                               f"{DAMAGED_FIX}")
     try:
@@ -177,6 +182,10 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
                               f"{DAMAGED_FIX}") from None
     if not isinstance(raw, dict):
         raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
+    if isinstance(raw.get("version"), int) and raw["version"] > CONFIG_VERSION:
+        raise CheckpointError(f"{path} is of a newer config layout (version {raw['version']}, "
+                              f"this interactron reads {CONFIG_VERSION}); use the interactron "
+                              "that wrote it")
     if raw.get("version") != CONFIG_VERSION:
         raise CheckpointError(f"{path} is of an older config layout (version "
                               f"{raw.get('version', 1)}, this interactron reads "
@@ -294,6 +303,12 @@ def detector_of(directory: str | Path) -> Path:
         weights = c / "model.safetensors"
         if weights.is_file() and (digest is None or sha256(weights) == digest):
             return c
+    other = next((c for c in candidates if (c / "model.safetensors").is_file()), None)
+    if other is not None:  # a detector where the run names it, of other weights: damaged?
+        read_weights(other / "model.safetensors")  # raises, naming the damaged file
+        raise CheckpointError(f"{d} was trained on the detector {given}, and {other} holds "
+                              "other weights than the recorded ones (retrained or replaced "
+                              "since); put back the detector it was trained on")
     which = "with the recorded weights " if digest else ""
     raise CheckpointError(f"{d} was trained on the detector {given}, and no detector {which}is "
                           f"there (from {Path.cwd()}) or beside the run; run from the directory "

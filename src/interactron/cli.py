@@ -46,7 +46,8 @@ USER_ERRORS = {
         "SimulatorUnavailable",), "interactron.checkpoint": ("CheckpointError",),
     "interactron.distributed": ("DeviceError",), "interactron.train": ("TrainingError",),
     "interactron.report": ("ReportError",), "interactron.reproduce": ("ReproduceError",),
-    "interactron.verify": ("OutputError",), "interactron.weights_import": ("WeightsError",)}
+    "interactron.verify": ("OutputError",), "interactron.weights_import": ("WeightsError",),
+    "interactron.coco": ("ScoreError",)}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -83,6 +84,9 @@ def _os_message(exc: OSError, where: Path) -> str:
         room = where if where.absolute() in (place, *place.parents) else Path(path).parent
         return (f"cannot write {path}: {what}; free disk space (or raise the file-size limit) "
                 f"under {room} and rerun the same command: finished work is kept")
+    if exc.errno in (errno.EACCES, errno.EPERM) and _an_input(Path(path), where):
+        return (f"cannot read {path} ({what}); make it readable (chmod), or pass one that "
+                "is")
     if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EROFS, errno.EPERM):
         return (f"cannot write to {where} ({path}: {what}); choose an output directory that "
                 "can be created and written")
@@ -90,6 +94,13 @@ def _os_message(exc: OSError, where: Path) -> str:
         return (f"cannot write {where}: its name is too long for the file system (with the "
                 "hidden temporary written beside it); choose a shorter name")
     return f"{path}: {what}"
+
+
+def _an_input(path: Path, where: Path) -> bool:
+    """Whether a path that could not be opened is something a command reads: it exists
+    outside its output ``where`` (what a command writes is a new temporary or folder)."""
+    place = path.absolute()
+    return place.exists() and where.absolute() not in (place, *place.parents)
 
 
 def _folder_bytes(path: Path) -> int:
@@ -339,7 +350,8 @@ def pretrain(
     run = out or Path(cfg.pretrain.out)
     done = _finished_before(run)
     with _errors(run):
-        check_output(run, "pretrain", "run", {"--store": store or cfg.store})
+        check_output(run, "pretrain", "run", {"--store": store or cfg.store},
+                     flag="--out" if out is not None else "pretrain.out")
         metrics = run_pretrain(cfg, store, out, max_minutes, proceed=proceed)
     if "stopped_at_step" in metrics:
         typer.echo(f"stopped at step {metrics['stopped_at_step']}; rerun the same command "
@@ -497,7 +509,8 @@ def train(
     with _errors(run):
         check_output(run, "train", "run", {
             "store": cfg.store, "train.detector": cfg.train.detector,
-            **{f"train.extra_stores[{i}]": s for i, s in enumerate(cfg.train.extra_stores)}})
+            **{f"train.extra_stores[{i}]": s for i, s in enumerate(cfg.train.extra_stores)}},
+            flag="--out" if out is not None else "train.out")  # the flag or key that chose it
         metrics = run_train(cfg, method, out, max_minutes, device=device, proceed=proceed)
     if not metrics:  # a torchrun rank other than 0: rank 0 reports
         return
@@ -826,7 +839,10 @@ def migrate(
     """Upgrade checkpoints and configs of an older config layout to this one, in place.
 
     A layout-1 file (no ``version`` key) is rewritten once; one that used an option removed
-    since (measured as a tie; docs/findings.md names the commit that has it) is refused.
+    since (measured as a tie; docs/findings.md names the commit that has it), one that does
+    not validate and a checkpoint's config that differs from its recorded SHA-256 are
+    refused. A link is followed: the file it names is rewritten (and listed), the link kept.
+    A stopped migration is finished by running it again.
     """
     from interactron.migrate import migrate as run_migrate
 

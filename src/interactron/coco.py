@@ -29,9 +29,29 @@ def area_ranges(image_size: int) -> list[list[float]]:
     return [[0.0, 1e10], [0.0, small], [small, medium], [medium, 1e10]]
 
 
+class ScoreError(ValueError):
+    """Detections whose scores or boxes are no finite numbers (a detector that diverged)."""
+
+
+def _check_finite(detections: list[dict[str, torch.Tensor]]) -> None:
+    """Refuse, in one line naming the value and what to lower, detections that are NaN or
+    infinite: COCO would stop on them with its own error."""
+    bad = [d for d in detections
+           if not (torch.isfinite(d["scores"]).all() and torch.isfinite(d["boxes"]).all())]
+    if bad:
+        values = torch.cat([bad[0]["scores"].flatten(), bad[0]["boxes"].flatten()])
+        value = values[~torch.isfinite(values)][0].item()
+        raise ScoreError(f"detection scores are {value} (not finite) on {len(bad)} of "
+                         f"{len(detections)} image(s): the detector diverged; lower the step "
+                         "that adapts it (adapt.alpha, or a baseline's adapt.tent_lr, "
+                         "pseudo_lr or view_lr) or the learning rates it was trained with")
+
+
 def to_coco_results(detections: list[dict[str, torch.Tensor]], image_ids: list[int]
                     ) -> list[dict[str, Any]]:
-    """Detections (xyxy pixel boxes, scores, 0-based labels) as COCO result records."""
+    """Detections (xyxy pixel boxes, scores, 0-based labels) as COCO result records; a
+    non-finite score or box raises :class:`ScoreError`."""
+    _check_finite(detections)
     out = []
     for det, image_id in zip(detections, image_ids, strict=True):
         for box, score, label in zip(det["boxes"].tolist(), det["scores"].tolist(),

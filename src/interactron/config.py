@@ -451,6 +451,11 @@ MAX_WIDTH = 8192  # channels, model widths
 MAX_LAYERS = 64
 MAX_THREADS = 1024  # threads, worker processes
 MAX_COUNT = 100_000  # scenes, batch sizes (collect counts: ten times this)
+MAX_RATE = 100.0  # step sizes, learning rates (the presets': <= 0.1)
+MAX_WEIGHT = 1e4  # loss weights, matching costs, clips, weight decay
+MAX_METRES = 10.0  # camera height, motion step, agent radius (a room is a few metres)
+MAX_STEPS = 10**7  # iterations, epochs, warm-ups, cadences (the paper's: 300k iterations)
+MAX_BYTES = 2**31  # what one tensor a config's sizes ask for may take (an attention, a batch)
 
 
 def _checks(cfg: Config) -> list[tuple[bool, str]]:
@@ -458,6 +463,7 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
     s, c, d, p, u, t, a, o = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain,
                               cfg.supervisor, cfg.train, cfg.adapt, cfg.options)
     grid = feature_grid(cfg) if d.backbone_channels else 0
+    tree = 4 ** min(c.depth, 10)  # a depth's trajectories, bounded: each rule is computed
     return [
         (bool(cfg.store), "store must name a directory"),
         (0 <= cfg.seed <= MAX_SEED, f"seed must lie in 0..{MAX_SEED}"),
@@ -541,9 +547,9 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          f"detector's {grid}x{grid} token grid at {s.image_size} px; 0 = every token)"),
         # train
         (t.epochs >= 1 and t.batch_size >= 1, "train.epochs and train.batch_size must be >= 1"),
-        (t.batch_size <= MAX_COUNT and t.explore_per_step <= 4 ** c.depth,
+        (t.batch_size <= MAX_COUNT and t.explore_per_step <= tree,
          f"train.batch_size must be <= {MAX_COUNT} and train.explore_per_step <= "
-         f"{4 ** c.depth} (the trajectories of a depth-{c.depth} tree)"),
+         f"{tree} (the trajectories of a depth-{c.depth} tree)"),
         (min(t.lr_detector, t.lr_supervisor, t.lr_policy) >= 0 and t.grad_clip > 0,
          "train learning rates must be >= 0 and train.grad_clip > 0"),
         (not t.extra_stores or t.scenes == t.tasks == 0,
@@ -566,20 +572,92 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
         # options
         (o.inner_clip >= 0 and o.view_prior >= 0,
          "options.inner_clip and options.view_prior must be >= 0"),
-        (cfg.version == CONFIG_VERSION,
-         f"version {cfg.version} is not this interactron's config layout ({CONFIG_VERSION}); "
-         "upgrade the file with `interactron migrate PATH`"),
+        (cfg.version == CONFIG_VERSION, f"version {cfg.version} is not this interactron's "
+         f"config layout ({CONFIG_VERSION}); " + (
+             "upgrade the file with `interactron migrate PATH`" if cfg.version < CONFIG_VERSION
+             else "it is a newer interactron's: use that interactron")),
+    ]
+
+
+def _at_most(node: Any, section: str, names: tuple[str, ...], high: float, what: str
+             ) -> tuple[bool, str]:
+    """The rule that each field ``names`` of ``node`` is <= ``high``; its message names the
+    first one above it, with its value."""
+    name = next((n for n in names if getattr(node, n) > high), names[0])
+    return (getattr(node, name) <= high,
+            f"{section}.{name} is {getattr(node, name):g}; it must be <= {high:g} ({what})")
+
+
+def _bounds(cfg: Config) -> list[tuple[bool, str]]:
+    """The upper bound of every numeric field :func:`_checks` leaves open: a value no run
+    could use is refused up front, not met later as a NaN score or a loop without end."""
+    s, c, d, p, t, a, o = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain, cfg.train,
+                           cfg.adapt, cfg.options)
+    steps = ("log_every", "eval_every", "checkpoint_every")
+    return [
+        _at_most(s, "sim", ("camera_height", "move_step", "agent_radius"), MAX_METRES,
+                 "metres"),
+        (s.min_box_area <= s.image_size ** 2, f"sim.min_box_area must lie in "
+         f"1..{s.image_size ** 2} (the pixels of a {s.image_size} px frame)"),
+        _at_most(c, "collect", ("min_objects", "max_retries"), 1000, "objects, retries"),
+        _at_most(c, "collect", ("max_pose_tries", "pretrain_shard_frames"), 10 * MAX_COUNT,
+                 "tries, frames"),
+        _at_most(d, "detector", ("cost_class", "cost_bbox", "cost_giou"), MAX_WEIGHT,
+                 "a matching cost's weight"),
+        _at_most(p, "pretrain", ("lr", "lr_backbone"), MAX_RATE, "a learning rate"),
+        _at_most(p, "pretrain", ("weight_decay", "grad_clip"), MAX_WEIGHT,
+                 "a decay, a gradient norm"),
+        _at_most(p, "pretrain", ("iterations", "warmup", *steps), MAX_STEPS, "steps"),
+        _at_most(t, "train", ("lr_detector", "lr_supervisor", "lr_policy"), MAX_RATE,
+                 "a learning rate"),
+        _at_most(t, "train", ("grad_clip",), MAX_WEIGHT, "a gradient norm"),
+        _at_most(t, "train", ("epochs", "warmup", "average_last", "max_bad_steps", *steps),
+                 MAX_STEPS, "steps or epochs"),
+        _at_most(t, "train", ("scenes", "tasks"), 10 * MAX_COUNT, "scenes, tasks"),
+        _at_most(a, "adapt", ("alpha", "pseudo_lr", "tent_lr", "view_lr"), MAX_RATE,
+                 "a step size; the presets' are <= 0.1"),
+        _at_most(a, "adapt", ("view_background",), MAX_WEIGHT, "a loss weight"),
+        _at_most(o, "options", ("inner_clip", "view_prior"), MAX_WEIGHT,
+                 "a clip, a loss weight"),
+    ]
+
+
+def _allocations(cfg: Config) -> list[tuple[bool, str]]:
+    """What a config's sizes ask for at once, refused with the figure above
+    :data:`MAX_BYTES`: the encoder's and the supervisor's attention, a pretraining batch
+    (one larger than the store's frames, which would repeat them, is refused by pretrain, which
+    knows the frames of its store and mixture)."""
+    s, c, d, p, u = cfg.sim, cfg.collect, cfg.detector, cfg.pretrain, cfg.supervisor
+    grid = feature_grid(cfg)
+    tokens = grid * grid
+    encoder = 4 * d.n_heads * tokens ** 2 if d.enc_layers else 0
+    frame = u.image_pool ** 2 if u.image_pool else tokens
+    task = (c.depth + 1) * frame  # the supervisor's image tokens: every frame of a trajectory
+    supervisor = 4 * u.n_heads * task ** 2
+    batch = 4 * 3 * s.image_size ** 2 * p.batch_size
+    most = f"above {MAX_BYTES / 1e9:.1f} GB"
+    return [
+        (encoder <= MAX_BYTES, f"the detector's encoder attends over {tokens} tokens ({grid}x"
+         f"{grid} at {s.image_size} px): {encoder / 1e9:.1f} GB an image with detector.n_heads "
+         f"{d.n_heads}, {most}; lower sim.image_size"),
+        (supervisor <= MAX_BYTES, f"the supervisor attends over {task} image tokens "
+         f"({c.depth + 1} frames of {frame}): {supervisor / 1e9:.1f} GB a task with "
+         f"supervisor.n_heads {u.n_heads}, {most}; set supervisor.image_pool"),
+        (batch <= MAX_BYTES, f"a pretraining batch of {p.batch_size} frames of {s.image_size} "
+         f"px takes {batch / 1e9:.1f} GB, {most}; lower pretrain.batch_size"),
     ]
 
 
 def validate(cfg: Config, source: str) -> Config:
-    """Every section's ranges and cross-field rules that types alone cannot express."""
+    """Every section's ranges and cross-field rules that types alone cannot express; each
+    set of rules is computed once the one before holds (the sizes only once in range)."""
     bad = _non_finite(cfg)
     if bad:
         raise ConfigError(f"{source}: {bad}")
-    for ok, message in _checks(cfg):
-        if not ok:
-            raise ConfigError(f"{source}: {message}")
+    for rules in (_checks, _bounds, _allocations):
+        for ok, message in rules(cfg):
+            if not ok:
+                raise ConfigError(f"{source}: {message}")
     return cfg
 
 

@@ -96,6 +96,10 @@ def _pretrain(cfg: Config, out: Path, max_minutes: float | None, progress: bool,
             "total_steps": p.iterations}
     if p.mixture:
         data, meta["vocabulary"] = mixed(cfg, store, data)
+    if p.batch_size > len(data):  # a batch would repeat frames to fill itself
+        raise ConfigError(f"pretrain.batch_size ({p.batch_size}) is more than the {len(data)} "
+                          f"pretraining frames of {store.root}"
+                          f"{' and its mixture' if p.mixture else ''}; lower it")
     run = Run(out, model, opt, cfg, meta, p.iterations, "pretrain", progress, proceed=proceed)
     model.train()
     stage = Pretraining(run, model, criterion, data, store)

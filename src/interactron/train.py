@@ -147,6 +147,24 @@ def prepare(cfg: Config, name: str, progress: bool = True
     return method, store, train_cache, caches["test"][0]
 
 
+def _task_files(store: Store) -> set[str]:
+    """The SHA-256 of each training task's file (the same task collected again: the same
+    bytes; the manifest's timing fields do not enter)."""
+    return {v for k, v in store.manifest["checksums"].items() if k.startswith("train/")}
+
+
+def check_other_tasks(extra: Store, stores: list[Store]) -> None:
+    """Refuse a store of ``train.extra_stores`` that holds training tasks one of ``stores``
+    holds: they would count twice."""
+    mine = _task_files(extra)
+    for other in stores:
+        shared = len(mine & _task_files(other))
+        if shared:
+            raise StoreError(f"store {extra.root} of train.extra_stores holds {shared} of the "
+                             f"training tasks of store {other.root} (the same files): they "
+                             "would count twice; list stores of other tasks only")
+
+
 def training_stores(cfg: Config, store: Store) -> list[Store]:
     """``store`` and the stores of ``train.extra_stores``, whose training tasks follow its
     own: each must hold training tasks collected with the same settings and categories (its
@@ -161,6 +179,7 @@ def training_stores(cfg: Config, store: Store) -> list[Store]:
             raise StoreError(f"store {path} of train.extra_stores is a copy of store "
                              f"{digests[extra.digest]} (the same content digest): its tasks "
                              "would count twice; list stores of other tasks only")
+        check_other_tasks(extra, stores)
         seen.add(extra.root.resolve())
         digests[extra.digest] = extra.root
         extra.check_compatible(cfg.to_dict(), "this", other_world=True)

@@ -136,7 +136,7 @@ class Run:
         self.skipped = self.state.get("skipped", 0)  # steps with NaN / inf gradients
         if writes:
             out.mkdir(parents=True, exist_ok=True)
-        self.log = RunLog(out) if writes else None
+        self.log = RunLog(out, self.step) if writes else None
         if changed is not None:
             self.record({"step": self.step, "continued_with_another_config": changed})
         self.bar = tqdm(total=total, initial=self.step, desc=desc,

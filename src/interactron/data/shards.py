@@ -48,6 +48,10 @@ def read_shard(directory: Path) -> dict[str, Any]:
     """The record of a complete shard, or a StoreError saying what to do."""
     path = directory / SHARD_RECORD
     if not path.is_file():
+        if (directory / "manifest.json").is_file():
+            raise StoreError(f"{directory} is a complete store, not a shard of a collection; "
+                             "merge-stores joins the folders of `interactron collect --shard "
+                             "I/N` (a store is used as it is)")
         if (directory / "progress.json").is_file():
             raise StoreError(f"{directory} is an unfinished shard; rerun its `interactron "
                              "collect --shard I/N` to finish it")

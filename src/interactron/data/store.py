@@ -232,6 +232,20 @@ def test_task_identity(identity: dict[str, Any]) -> dict[str, Any]:
             for section, value in identity.items()}
 
 
+OTHER_KINDS = ("meta.json", "model.safetensors", "state.pt")  # a run, checkpoint or cache
+
+
+def _no_store(root: Path) -> str:
+    """Why ``root`` (no manifest, no shard, no collection begun) opens no store, and the fix:
+    a folder of another kind is said to be one (collect would refuse it as --out)."""
+    held = [name for name in OTHER_KINDS if (root / name).is_file()]
+    if held:
+        return (f"{root} is no store: it holds {', '.join(held)} (a run, a checkpoint or a "
+                "feature cache); pass the folder of a store (`interactron collect --out "
+                "NEW_FOLDER` makes one)")
+    return f"no store at {root}; create one with `interactron collect --out {root}`"
+
+
 class Store:
     """Read access to a complete store; raises :class:`StoreError` with the fix otherwise."""
 
@@ -248,8 +262,7 @@ class Store:
             if (self.root / "progress.json").is_file():
                 raise StoreError(f"store {self.root} is incomplete (its collection was "
                                  "interrupted); rerun the same `interactron collect` to finish it")
-            raise StoreError(f"no store at {self.root}; create one with "
-                             f"`interactron collect --out {self.root}`")
+            raise StoreError(_no_store(self.root))
         self.manifest = read_manifest(manifest)
         if expect is not None:
             diff = first_difference(self.manifest["identity"], store_identity(expect),

@@ -4,7 +4,8 @@
     python -m interactron.experiments.NAME [ARGS ...]
 
 They share their flags (:mod:`.flags`), write one form of result (:mod:`.results`, under
-docs/results/NAME/), score frame 0 through the project's evaluator (:mod:`.scoring`) and
+runs/experiments/NAME/; ``--findings``: the findings' copy under docs/results/NAME/),
+score frame 0 through the project's evaluator (:mod:`.scoring`) and
 keep the code only they call beside them: the ceilings (:mod:`.ceilings`, also scored by
 ``interactron reproduce --ablations headroom``), the gradients of frame 0 they compare
 (:mod:`.gradients`), the multi-view marks (:mod:`.views`), the sets of scenes and the

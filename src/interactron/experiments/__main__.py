@@ -6,11 +6,12 @@ import importlib
 import sys
 
 from interactron.experiments import EXPERIMENTS
+from interactron.experiments.flags import one_line
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the experiment named by the first argument with the rest; none or --help: the
-    list of experiments."""
+    list of experiments. An error that means bad input ends it in one line, exit code 2."""
     argv = sys.argv[1:] if argv is None else argv
     listing = "experiments:\n" + "\n".join(f"  {k:20s} {v}" for k, v in EXPERIMENTS.items())
     if not argv or argv[0] in ("-h", "--help"):
@@ -23,7 +24,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module = importlib.import_module(f"interactron.experiments.{name}")
     sys.argv = [f"python -m interactron.experiments {name}", *argv[1:]]
-    module.main()
+    try:
+        module.main()
+    except Exception as exc:
+        line = one_line(exc)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr)
+        return 2
     return 0
 
 

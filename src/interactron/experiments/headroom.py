@@ -43,7 +43,7 @@ from interactron.experiments.ceilings import (
     oracle_theta,
     premise_theta,
 )
-from interactron.experiments.flags import out_path, parser, setup
+from interactron.experiments.flags import comma_choices, out_path, parser, setup
 from interactron.experiments.results import Result, gain_rows, new_result, row, write_result
 from interactron.experiments.scoring import Scorer, task_results
 from interactron.methods import load_method
@@ -52,6 +52,7 @@ from interactron.stats import interval_text
 from interactron.train import build_fresh, prepare
 
 ALPHAS = (3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1)
+PARTS = ("oracle", "premise", "finetune", "policy")  # what --parts chooses among
 
 
 def bare_method(cfg: Any) -> Method:
@@ -165,8 +166,7 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
 def main() -> None:
     ap = parser("headroom", __doc__, "config", "store", "detector", "run", "resamples", "out",
                 "threads")
-    ap.add_argument("--parts", default="oracle,finetune",
-                    help="oracle, premise, finetune, policy")
+    ap.add_argument("--parts", default="oracle,finetune", help=", ".join(PARTS))
     ap.add_argument("--theta", default="decoder_and_class_head,decoder_and_heads",
                     help="the choices of θ (adapt.theta) the oracle, premise and finetune "
                          "parts step, comma-separated")
@@ -174,7 +174,7 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=256,
                     help="policy: trajectories a task to choose the best of (random subset)")
     args = setup(ap.parse_args())
-    parts = set(args.parts.split(","))
+    parts = comma_choices(args.parts, PARTS, "--parts")
     store = Store(args.store)
     scorer = Scorer(store, resamples=args.resamples)
     result = new_result("headroom", [args.store, args.detector, *args.run],

@@ -4,7 +4,9 @@ A result names what produced it (the experiment, its command line, the git commi
 digest of the config it ran with), the stores it read, and its rows: one measured figure
 each, a gain with its interval where there is one. Extra keys of a row (``seeds``, ``option``,
 ``commit``: the commit a row was measured at when it differs from the result's) are kept as
-they are. Results go to ``docs/results/<experiment>/<name>.json`` (:func:`result_path`).
+they are. Results go to ``runs/experiments/<experiment>/<name>.json`` (:func:`run_path`);
+the findings page's copies, tracked in git, live under ``docs/results/`` (:func:`result_path`)
+and are written there only when asked (an experiment's ``--findings``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any, TypedDict
 from interactron.stats import interval_text
 
 RESULTS = Path("docs") / "results"  # relative to the checkout, like the stores' defaults
+RUNS = Path("runs") / "experiments"  # where a result goes unless the findings are refreshed
 FIELDS = ("experiment", "command", "commit", "config_digest", "stores", "rows")
 ROW_FIELDS = ("name", "set", "metric", "value", "ci_low", "ci_high")
 
@@ -125,9 +128,15 @@ def result_path(experiment: str, name: str) -> Path:
     return RESULTS / experiment.replace("_", "-") / f"{name}.json"
 
 
+def run_path(experiment: str, name: str) -> Path:
+    """Where an experiment writes its result ``name`` unless told otherwise:
+    runs/experiments/EXPERIMENT/NAME.json (spelt as :func:`result_path`), outside git."""
+    return RUNS / experiment.replace("_", "-") / f"{name}.json"
+
+
 def write_result(result: Result, out: str | Path | None = None, name: str = "result") -> Path:
-    """Write ``result`` to ``out`` (default: :func:`result_path`), folders made as needed."""
-    path = Path(out) if out is not None else result_path(result.experiment, name)
+    """Write ``result`` to ``out`` (default: :func:`run_path`), folders made as needed."""
+    path = Path(out) if out is not None else run_path(result.experiment, name)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(result.to_json())
     return path
