@@ -104,7 +104,7 @@ def test_report_without_runs_fails_in_one_line(tmp_path: Path) -> None:
         res = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path / "r")])
         lines = [ln for ln in res.output.splitlines() if ln.strip()]
         assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
-    assert not (tmp_path / "r" / "results.md").exists()
+    assert not (tmp_path / "r").exists(), "a failed report leaves no folder behind"
 
 
 def test_pictures_go_under_runs_by_default(smoke_store: Path, tmp_path: Path,

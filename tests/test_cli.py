@@ -131,3 +131,14 @@ def test_cache_builds_what_a_run_then_reads(smoke_store: Path, smoke_detector: P
     assert not re.search(r"(train|test): \d+ tasks", result.output)
     result = runner.invoke(app, [*args, "--split", "val"])
     assert "choose train or test" in error_line(result.exit_code, result.output)
+
+
+def test_version_is_printed() -> None:
+    from importlib.metadata import version
+
+    from typer.testing import CliRunner
+
+    from interactron.cli import app
+
+    res = CliRunner().invoke(app, ["--version"])
+    assert res.exit_code == 0 and res.output.strip() == f"interactron {version('interactron')}"

@@ -117,6 +117,8 @@ def test_report_scores_exported_runs(finished_run: Path, smoke_detector: Path,
     assert set(summary) == {"single-frame", "multi-frame"}
     stored = json.loads((finished_run / "test_metrics.json").read_text())
     assert summary["multi-frame"]["AP50"] == pytest.approx(stored["AP50"], abs=1e-3)
+    text = (tmp_path / "report" / "results.md").read_text()  # exported runs keep no log
+    assert "No learning curves" in text and not (tmp_path / "report" / "curves.png").exists()
 
 
 def test_thor_without_its_unity_build_leaves_nothing(tmp_path: Path,

@@ -24,6 +24,21 @@ def _set(example: str) -> typer.models.OptionInfo:
                         "(repeatable; any section.key of the config).")
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"interactron {version('interactron')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True,
+        help="Print interactron's version and exit.")] = False) -> None:
+    """Embodied adaptive object detection (Interactron) on an embedded simulator."""
+
+
 CollectSet = Annotated[list[str] | None, _set("collect.n_test_tasks=20")]
 PretrainSet = Annotated[list[str] | None, _set("pretrain.iterations=1000")]
 TrainSet = Annotated[list[str] | None, _set("train.epochs=2")]

@@ -189,12 +189,17 @@ def write_report(runs: str | Path, out: str | Path, detector: str | Path | None 
     """results.json, results.md and curves.png under ``out`` (``store``: where to score what
     has no stored metrics; default: each checkpoint config's store)."""
     runs, out = Path(runs), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     summary = summarise(collect_rows(runs, Path(detector) if detector else None,
                                      Path(store) if store else None))
+    out.mkdir(parents=True, exist_ok=True)  # after the rows: a failed report leaves nothing
     (out / "results.json").write_text(json.dumps({"summary": summary, "paper": PAPER},
                                                  indent=1))
-    plot_curves(runs, out / "curves.png")
+    if has_logs(runs):
+        plot_curves(runs, out / "curves.png")
+        curves = "\n\n![Learning curves](curves.png)\n"
+    else:  # exported checkpoints (checkpoints/) keep no training log
+        curves = ("\n\nNo learning curves: these runs hold no training log (log.jsonl), as "
+                  "exported checkpoints do not.\n")
     import datetime
     import os
     import platform
@@ -208,9 +213,13 @@ def write_report(runs: str | Path, out: str | Path, detector: str | Path | None 
     (out / "results.md").write_text("# Results on the test tasks (frame 0)\n\n"
                                     f"Made by {made}. Mean ± std over seeds; the single-"
                                     "frame row is the pretrained detector.\n\n"
-                                    + markdown_table(summary)
-                                    + "\n\n![Learning curves](curves.png)\n")
+                                    + markdown_table(summary) + curves)
     return out
+
+
+def has_logs(runs: Path) -> bool:
+    """Whether any trained method's run under ``runs`` kept its training log."""
+    return any(log for m in TRAINABLE for log in (runs / m).glob("seed*/log.jsonl"))
 
 
 # --- the study report (`interactron reproduce`) ----------------------------------------------
@@ -617,8 +626,7 @@ def write_study(study: Any, out: Path, strips: list[Path]) -> Path:
     scene_matches = matched(scenes, study.scene_stores) if scenes else {}
     alt_matches = matched(transfer, {"alt": study.transfer_store}) if transfer else {}
     figures = [plot_bars(s, out / "ap50.png").name]
-    if any(log for m in TRAINABLE for log in (study.out / m).glob("seed*/log.jsonl")):
-        # (runs copied from the shipped checkpoints have no log: no empty figure for them)
+    if has_logs(study.out):  # runs copied from the shipped checkpoints have no log
         figures.append(plot_curves(study.out, out / "curves.png").name)
     figures += [p.name for p in strips]
     main = s["main"]
