@@ -159,6 +159,19 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
     return meta
 
 
+def config_sections(path: Path, data: bytes) -> dict[str, Any]:
+    """The sections of a checkpoint's ``config.yaml`` (its bytes ``data``); one that is no
+    UTF-8 YAML mapping is damaged."""
+    try:
+        raw = yaml.safe_load(data.decode("utf-8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CheckpointError(f"{path} is damaged (not UTF-8 YAML: {str(exc).splitlines()[0]})"
+                              f"; {DAMAGED_FIX}") from None
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
+    return raw
+
+
 def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Config:
     """A checkpoint's ``config.yaml``, checked against ``meta``'s digest where it has one and
     against this interactron's layout (``version``; :mod:`interactron.migrate` upgrades)."""
@@ -175,13 +188,7 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
                                   f"`interactron migrate {path.parent}` to finish it")
         raise CheckpointError(f"{path} is damaged (it differs from the SHA-256 in meta.json); "
                               f"{DAMAGED_FIX}")
-    try:
-        raw = yaml.safe_load(data.decode("utf-8"))
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise CheckpointError(f"{path} is damaged (not YAML: {str(exc).splitlines()[0]}); "
-                              f"{DAMAGED_FIX}") from None
-    if not isinstance(raw, dict):
-        raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
+    raw = config_sections(path, data)
     if isinstance(raw.get("version"), int) and raw["version"] > CONFIG_VERSION:
         raise CheckpointError(f"{path} is of a newer config layout (version {raw['version']}, "
                               f"this interactron reads {CONFIG_VERSION}); use the interactron "

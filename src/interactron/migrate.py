@@ -26,6 +26,7 @@ from interactron.checkpoint import (
     MIGRATE_JOURNAL,
     WEIGHTS_SEAL,
     CheckpointError,
+    config_sections,
     read_weights,
     weights_digest,
 )
@@ -157,16 +158,9 @@ def held_weights(directory: Path, cfg: Config, meta: dict[str, Any]) -> None:
 
 
 def _checkpoint_yaml(path: Path) -> tuple[bytes, dict[str, Any]]:
-    """A checkpoint's ``config.yaml``: its bytes and sections; no YAML mapping is damaged."""
+    """A checkpoint's ``config.yaml``: its bytes and sections (:func:`config_sections`)."""
     data = path.read_bytes()
-    try:
-        raw = yaml.safe_load(data.decode("utf-8"))
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise CheckpointError(f"{path} is damaged (not UTF-8 YAML: {str(exc).splitlines()[0]})"
-                              f"; {DAMAGED_FIX}") from None
-    if not isinstance(raw, dict):
-        raise CheckpointError(f"{path} is damaged (not a mapping of sections); {DAMAGED_FIX}")
-    return data, raw
+    return data, config_sections(path, data)
 
 
 def _replay(directory: Path) -> None:
