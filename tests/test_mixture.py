@@ -33,18 +33,19 @@ def test_the_vocabulary_keeps_the_evaluated_ids_and_holds_more() -> None:
 
 
 @pytest.fixture(scope="module")
-def mixture_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def mixture_world(smoke_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A smoke-sized world of the mixture: other scenes, the alt domain, EXTRA categories
-    more, pretraining frames only; its config file and its collected store."""
+    more, pretraining frames only; its config file, and its store collected beside the smoke
+    store (where a mixture's stores lie)."""
     from interactron.data.collect import collect
 
     root = tmp_path_factory.mktemp("mixture")
-    path = root / "world.yaml"
-    path.write_text(f"extends: {SMOKE}\nstore: {root / 'store'}\n"
+    path, store = root / "world.yaml", smoke_store.parent / "smoke_mixture"
+    path.write_text(f"extends: {SMOKE}\nstore: data/smoke_mixture\n"
                     f"sim:\n  domain: alt\n  world_seed: 1\n  extra_categories: {EXTRA}\n"
                     "  clutter: 3.0\n"
                     "collect:\n  n_pretrain_frames: 24\n  n_train_tasks: 0\n  n_test_tasks: 0\n")
-    collect(load_config(path), root / "store", workers=0, progress=False)
+    collect(load_config(path), store, workers=0, progress=False)
     return path
 
 
@@ -58,7 +59,7 @@ def test_mixed_pretraining_reads_every_world_in_one_vocabulary(
 
     store = Store(smoke_store)
     n_eval = len(store.categories)
-    cfg = smoke_config(f"pretrain.mixture=[{mixture_world}]",
+    cfg = smoke_config(f"store={smoke_store}", f"pretrain.mixture=[{mixture_world}]",
                        f"detector.num_classes={n_eval + EXTRA}", "pretrain.iterations=2")
     data, names = mixed(cfg, store, PretrainFrames(store))
     assert names[:n_eval] == store.categories and len(names) == n_eval + EXTRA
@@ -79,7 +80,7 @@ def test_a_mixture_wider_than_the_head_is_refused_in_one_line(
     from interactron.pretrain import mixed
 
     store = Store(smoke_store)
-    cfg = smoke_config(f"pretrain.mixture=[{mixture_world}]")
+    cfg = smoke_config(f"store={smoke_store}", f"pretrain.mixture=[{mixture_world}]")
     want = len(store.categories) + EXTRA
     with pytest.raises(ConfigError, match=rf"set detector.num_classes: {want}"):
         mixed(cfg, store, PretrainFrames(store))

@@ -543,7 +543,8 @@ def evaluate(
     checkpoint: Annotated[Path, typer.Option(
         help="A run directory: the pretrained detector (pretrain's out) or a trained method.")],
     method: Annotated[str | None, typer.Option(
-        help="single-frame, multi-frame, interactron-rand or interactron: checks that the "
+        help="single-frame, multi-frame, interactron-rand, interactron or in-domain (the "
+             "control): checks that the "
              "checkpoint holds that method; tent or view-teacher (on a detector) or "
              "multi-frame-pseudo-label (on a multi-frame run): that test-time baseline around "
              "it.")] = None,
