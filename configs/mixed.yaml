@@ -9,7 +9,7 @@ detector:
   num_classes: 125  # the head: the 25 task categories + sim.extra_categories of the mixture
 pretrain:
   out: runs/mixed/detector
-  iterations: 6000  # about the CPU preset's 7000 steps' time on 2 cores, of more varied frames
+  iterations: 6000  # 54 min on one thread of a shared 2-core machine; test AP50 0.415
   mixture: [configs/mixed_alt.yaml, configs/mixed_local.yaml]
 train:
   out: runs/mixed
