@@ -301,13 +301,15 @@ def test_labels_stay_inside_and_apart_in_a_busy_scene() -> None:
 README = ROOT / "README.md"
 
 
-def test_readme_python_snippet_runs_as_written() -> None:
+def test_the_python_snippet_the_readme_points_to_runs_as_written() -> None:
     import os
     import re
     import subprocess
     import sys
 
-    snippet = re.search(r"```python\n(.*?)```", README.read_text(), re.S)[1]
+    assert "docs/architecture.md#from-python" in README.read_text()
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    snippet = re.search(r"```python\n(.*?)```", page[page.index("## From Python"):], re.S)[1]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "src")}
     res = subprocess.run([sys.executable, "-c", snippet], cwd=ROOT, capture_output=True,
                          text=True, env=env, timeout=300)
