@@ -20,7 +20,7 @@ torch.set_num_threads(1)
 CPU = SHIPPED / "cpu"
 
 
-@pytest.mark.parametrize("preset", SHIPPED_PRESETS)
+@pytest.mark.parametrize("preset", [*SHIPPED_PRESETS, "mixed"])
 def test_the_shipped_detector_is_the_presets_finished_detector(preset: str) -> None:
     cfg = load_config(PRESETS[preset])
     shipped = load_config(SHIPPED / preset / "detector" / "config.yaml")
@@ -53,6 +53,26 @@ def test_a_shipped_checkpoint_loads_and_detects(preset: str, method: str) -> Non
     det = model.detect(list(frames) if model.moves else frames[:1])
     assert det["scores"].numel() > 0 and bool(((det["scores"] >= 0) & (det["scores"] <= 1)).all())
     assert bool((det["boxes"] >= 0).all() and (det["boxes"] <= size).all())
+
+
+def test_the_mixed_presets_in_domain_control_is_its_seed_0_and_detects_its_categories(
+        ) -> None:
+    """checkpoints/mixed/in-domain: the control `reproduce --preset mixed --ablations
+    in-domain` trains for seed 0 (θ on the random trajectory's frames), on the shipped mixed
+    detector, whose 125-class head detects the 25 task categories only."""
+    from interactron.checkpoint import sha256
+    from interactron.reproduce import IN_DOMAIN, run_key, train_key, variant
+
+    mixed = SHIPPED / "mixed"
+    cfg = variant(load_config(PRESETS["mixed"]), seed=0, **IN_DOMAIN["in-domain, trajectory"])
+    assert run_key(mixed / "in-domain", "in-domain", finished=False) == train_key(
+        cfg, "in-domain", sha256(mixed / "detector" / "model.safetensors"))
+    model = load_method(mixed / "in-domain")
+    assert model.name == "in-domain" and not model.moves
+    assert model.detector.num_classes == 125 > len(model.categories) == 25
+    frames = np.random.default_rng(0).integers(0, 256, (1, 128, 128, 3), dtype=np.uint8)
+    det = model.detect(frames)
+    assert det["labels"].numel() > 0 and int(det["labels"].max()) < len(model.categories)
 
 
 @pytest.mark.parametrize("preset", SHIPPED_PRESETS)
