@@ -4,7 +4,7 @@
 where the authors' code or a measured improvement differs from the paper:
 
 =================  ==========================  =============================================
-hook               paper (the default)         options (``options:`` section of the config)
+hook               paper                       options (``options:`` section of the config)
 =================  ==========================  =============================================
 ``inner_loss``     the learned loss L_ada^φ    ``view_prior``: + w × the view teacher's loss
 ``step``           θᵢ = θ − α g                ``inner_clip``: each element of α g clipped
