@@ -1,7 +1,7 @@
 # CPU preset: the embedded pybullet simulator at 128 px, sized for a 2-core laptop.
 # A full collection (10k pretraining frames, 1000 + 100 tasks with depth-4 trees) takes
 # about 15 minutes on 2 cores; docs/results.md has the measured figures.
-version: 2  # the config layout (interactron migrate upgrades older files)
+version: 3  # the config layout (interactron migrate upgrades older files)
 seed: 0
 store: data/cpu
 sim:
@@ -104,9 +104,11 @@ adapt:
   alpha: 0.03
   at_test: true
   repeat_first_frame: false
-  pseudo_threshold: 0.5
-  pseudo_lr: 0.001
-  tent_lr: 0.1
+pseudo_label:  # the test-time baselines (read at evaluation only)
+  threshold: 0.5
+  lr: 0.001
+tent:
+  lr: 0.1
 options:  # departures from the paper's Algorithm 1 (src/interactron/options/)
   theta_frame: first
   theta_first_order: false

@@ -2,8 +2,8 @@
 # (world_seed 1), same settings. The detector is pretrained on world 0's scenes 0-99, where it
 # is already better than on new scenes, so a second stage trained on those tasks may learn to
 # correct a detector that is more often right than it will be at test time.
-# `python -m interactron.experiments view_fusion --train-store data/cpu_meta` tests this
-# (docs/notebook/headroom.md (e)).
+# The view_fusion experiment tested this with `--train-store data/cpu_meta` (a tie; its code
+# is gone since commit 786775e: docs/notebook/headroom.md (e)).
 extends: cpu.yaml
 store: data/cpu_meta
 sim:

@@ -91,7 +91,7 @@ def run(method, meta: dict) -> dict[str, np.ndarray]:
         method.cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(
             cfg.adapt, alpha=meta["alpha"]), options=dataclasses.replace(
             cfg.options, inner_clip=clip))
-        method.hooks = hooks(method.cfg, lambda logits: logits.sum())
+        method.hooks = hooks(method.cfg)
         with torch.no_grad():
             adapted = method.predict(frames)
         res.update({f"c_{name}_{k}": v[0] for k, v in keep(adapted["logits"], stride).items()})

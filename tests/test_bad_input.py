@@ -399,12 +399,12 @@ def test_a_score_that_is_no_number_is_one_line_naming_it(
 def test_a_config_of_another_version_names_a_fix_that_works(tmp_path: Path) -> None:
     """version 1 (the layout without a version key, written out) is what migrate upgrades;
     a later version is a newer interactron's, which migrate cannot make older."""
-    from interactron.config import ConfigError, load_config
+    from interactron.config import CONFIG_VERSION, ConfigError, load_config
     from interactron.migrate import migrate
 
     old, new = tmp_path / "old.yaml", tmp_path / "new.yaml"
     old.write_text(f"extends: {SMOKE}\nversion: 1\nseed: 3\n")
-    new.write_text(f"extends: {SMOKE}\nversion: 3\n")
+    new.write_text(f"extends: {SMOKE}\nversion: {CONFIG_VERSION + 1}\n")
     with pytest.raises(ConfigError, match="interactron migrate"):
         load_config(old)
     assert migrate(old) == [old] and load_config(old).seed == 3

@@ -12,12 +12,12 @@ import numpy as np
 import torch
 
 from interactron.data.features import build_cache
+from interactron.data.reach import trajectory_counts
 from interactron.data.store import Store
 from interactron.experiments import ceilings as hr
 from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
 from interactron.methods.base import first_frame, frame, task_slice
-from interactron.options.reach import trajectory_counts
 
 
 def frozen_and_cache(store: Path, detector: Path, split: str = "test",

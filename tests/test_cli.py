@@ -17,6 +17,19 @@ def test_help_lists_commands() -> None:
     assert "collect" in result.output and "show" in result.output
 
 
+def test_help_at_80_columns_cuts_no_word() -> None:
+    """A pipe gets 80 columns; a path or method name longer than the help column folds onto
+    the next line, whole, instead of ending in "…"."""
+    for command in [c.name or c.callback.__name__.replace("_", "-")
+                    for c in app.registered_commands]:
+        result = runner.invoke(app, [command, "--help"], env={"COLUMNS": "80"})
+        assert result.exit_code == 0, (command, result.output)
+        assert "…" not in result.output, (command, result.output)
+    result = runner.invoke(app, ["evaluate", "--help"], env={"COLUMNS": "80"})
+    flat = re.sub(r"[\s│]", "", result.output)
+    assert "multi-frame-pseudo-label" in flat  # folded, every letter kept
+
+
 def test_collect_rerun_is_a_no_op(smoke_store: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in smoke_store.rglob("*.h5")}
     result = runner.invoke(app, ["collect", "-c", str(SMOKE), "--out", str(smoke_store),

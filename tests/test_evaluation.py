@@ -200,17 +200,17 @@ def test_evaluate_against_reports_the_paired_gain(smoke_store: Path, smoke_detec
 
 def test_evaluate_set_overrides_a_test_time_value_and_refuses_others(
         smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
-    """--set adapt.tent_lr=0 makes TENT the frozen detector (its gain is exactly 0, and the
+    """--set tent.lr=0 makes TENT the frozen detector (its gain is exactly 0, and the
     JSON records the override); a training key, an unknown adapt or options key or a value
     out of range is one error line."""
     out = tmp_path / "tent0.json"
     res = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(smoke_detector), "--store",
                                    str(smoke_store), "--method", "tent", "--set",
-                                   "adapt.tent_lr=0", "--against", str(smoke_detector),
+                                   "tent.lr=0", "--against", str(smoke_detector),
                                    "--out", str(out)])
     assert res.exit_code == 0, res.output
     written = json.loads(out.read_text())
-    assert written["adapt"] == {"tent_lr": 0}
+    assert written["tent"] == {"lr": 0}
     assert all(g["gain"] == 0 for g in written["against"]["gain"].values())
     for bad, says in (("train.epochs=2", "only test-time values"),
                       ("adapt.nothing=1", "adapt has no key 'nothing'"),

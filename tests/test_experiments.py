@@ -212,6 +212,24 @@ def test_the_findings_worlds_table_is_made_from_the_gate_results() -> None:
     assert rows[0].startswith("| shared | ") and "0.693 ✗" in rows[0]  # today's world fails
 
 
+FINDINGS_MAX_LINES = 200  # a page of findings; the detail behind them is the notebook's
+
+
+def test_the_findings_page_is_short_and_its_links_and_the_notebooks_resolve() -> None:
+    import re
+
+    docs = ROOT / "docs"
+    findings = docs / "findings.md"
+    assert len(findings.read_text().splitlines()) <= FINDINGS_MAX_LINES, \
+        "move the dated detail to docs/notebook/README.md"
+    assert "](notebook/README.md" in findings.read_text()
+    for page in [findings, *sorted((docs / "notebook").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            path = target.partition("#")[0]
+            if path and not re.match(r"[a-z]+:", path):
+                assert (page.parent / path).exists(), f"{page.name}: {target}"
+
+
 def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     """The one line an experiment that must fail ends with (exit 2, no traceback)."""
     code = run_experiment(argv)

@@ -614,11 +614,13 @@ def test_verify_says_what_it_verified(smoke_store: Path, tmp_path: Path) -> None
     res = cli("verify", smoke_store, ROOT / "checkpoints" / "cpu" / "detector")
     store_line, shipped_line = res.output.splitlines()
     assert res.exit_code == 0 and store_line.endswith("files match its manifest"), res.output
-    assert shipped_line.endswith(": model.safetensors, meta.json, config.yaml read, not "
-                                 "verified (written before checksums)"), shipped_line
+    assert shipped_line.endswith(": model.safetensors, meta.json, config.yaml whole"), \
+        shipped_line  # its weights by the SHA-256 its sealed meta.json records
     old = shutil.copytree(smoke_store, tmp_path / "old", ignore=shutil.ignore_patterns(".lock"))
     manifest = json.loads((old / "manifest.json").read_text())
     del manifest["sha256"]  # as a store collected before manifests were sealed
     (old / "manifest.json").write_text(json.dumps(manifest))
-    assert cli("verify", old).output.strip().endswith(
-        "match its manifest (a manifest written before it was sealed itself)")
+    assert f"of an older layout (written before seals: no SHA-256 of its own); upgrade it " \
+        f"with `interactron migrate {old}`" in cli("verify", old).output
+    assert cli("migrate", old).exit_code == 0
+    assert cli("verify", old).output.strip().endswith("files match its manifest")

@@ -8,7 +8,7 @@ import pytest
 
 from interactron.config import SimConfig, load_config
 from interactron.data.collect import plan_units
-from interactron.data.store import store_identity
+from interactron.data.store import keyed_identity, store_identity
 from interactron.sim import scene_ids
 from interactron.sim.bullet.assets import (
     CATEGORIES,
@@ -131,13 +131,13 @@ def test_the_local_world_renders_a_scenes_looks(tmp_path: Path) -> None:
 
 
 def test_a_shared_world_store_keeps_its_identity() -> None:
-    """The two world settings are left out of a store's identity at their defaults, so every
-    store collected before they existed still matches its config."""
+    """The two world settings are left out of a store's keyed identity at their defaults, so
+    every store collected before they existed keeps its keys."""
     cfg = load_config(ROOT / "configs/cpu.yaml").to_dict()
-    assert "world" not in store_identity(cfg)["sim"]
-    assert "twin_pairs" not in store_identity(cfg)["sim"]
+    assert "world" not in keyed_identity(store_identity(cfg))["sim"]
+    assert "twin_pairs" not in keyed_identity(store_identity(cfg))["sim"]
     local = load_config(ROOT / "configs/local.yaml").to_dict()
-    assert store_identity(local)["sim"]["world"] == "local"
+    assert keyed_identity(store_identity(local))["sim"]["world"] == "local"
 
 
 def test_thor_refuses_the_embedded_worlds_settings() -> None:

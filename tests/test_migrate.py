@@ -36,12 +36,12 @@ def test_a_layout_1_config_moves_every_key_to_its_place_and_drops_paper_defaults
     cfg = build(Config, data, "new")
     assert data["version"] == cfg.version == CONFIG_VERSION
     assert (cfg.seed, cfg.train.epochs, cfg.adapt.theta, cfg.adapt.alpha, cfg.adapt.at_test,
-            cfg.adapt.tent_lr) == (3, 5, "decoder_and_heads", 0.2, False, 0.5)
+            cfg.tent.lr) == (3, 5, "decoder_and_heads", 0.2, False, 0.5)
     o = cfg.options
     assert (o.inner_clip, o.theta_frame, o.trajectory_cost, o.view_prior,
             o.theta_first_order) == (0.01, "random", "reach", 0.1, False)
     assert "test_time" not in data and "supervisor" not in data  # emptied, so gone
-    assert upgrade(data, "new.yaml") is data  # layout 2 is left as it is
+    assert upgrade(data, "new.yaml") is data  # the current layout is left as it is
     assert LAYOUT_1["train"]["adapted"] == "decoder_and_heads", "the input is not changed"
 
 
@@ -158,7 +158,7 @@ def test_a_migrate_killed_between_its_writes_is_finished_by_a_rerun(
     with pytest.raises(CheckpointError, match="rerun `interactron migrate") as err:
         read_checkpoint(old)
     assert "damaged" not in str(err.value)
-    assert migrate(old) == [old / "config.yaml"] and migrate(old) == []
+    assert migrate(old) == [old / "config.yaml", old / "meta.json"] and migrate(old) == []
     assert read_checkpoint(old)[1] == read_checkpoint(finished_run)[1]
     assert verify(old).startswith("run ")
 
@@ -185,7 +185,7 @@ def test_links_are_followed_and_the_link_kept(finished_run: Path, tmp_path: Path
     old = _layout_1(finished_run, tmp_path / "elsewhere" / "old")
     (tmp_path / "runs").mkdir()
     (tmp_path / "runs" / "linked").symlink_to(old)
-    assert migrate(tmp_path / "runs") == [old / "config.yaml"]
+    assert migrate(tmp_path / "runs") == [old / "config.yaml", old / "meta.json"]
     assert (tmp_path / "runs" / "linked").is_symlink() and read_checkpoint(old)
 
 
@@ -198,3 +198,178 @@ def test_a_file_that_is_no_yaml_is_one_line(tmp_path: Path, text: bytes, says: s
     line = error_line(res.exit_code, res.output, res.output)
     assert str(path) in line and says in line
     assert path.read_bytes() == text
+
+
+def test_a_layout_2_checkpoint_has_its_baseline_knobs_moved_to_their_sections(
+        finished_run: Path, tmp_path: Path) -> None:
+    """Layout 2 kept the baselines' knobs in ``adapt`` (adapt.tent_lr, ...): such a run is
+    refused with the command, and `migrate` moves each to its section, once."""
+    old = tmp_path / "old"
+    shutil.copytree(finished_run, old)
+    raw = yaml.safe_load((old / "config.yaml").read_text())
+    raw["version"] = 2
+    raw["adapt"]["tent_lr"] = 0.25
+    raw["adapt"]["view_lr"] = raw.pop("view_teacher")["lr"]
+    del raw["tent"]
+    text = yaml.safe_dump(raw).encode()
+    (old / "config.yaml").write_bytes(text)
+    meta = read_json(old / "meta.json", "")
+    (old / "meta.json").write_bytes(sealed_json({**meta, "config_sha256": sha256_bytes(text)}))
+    with pytest.raises(CheckpointError, match="interactron migrate"):
+        read_checkpoint(old)
+    res = CliRunner().invoke(app, ["migrate", str(tmp_path)])
+    assert res.exit_code == 0 and "2 file(s) upgraded" in res.output, res.output  # + meta
+    moved = yaml.safe_load((old / "config.yaml").read_text())
+    assert "tent_lr" not in moved["adapt"] and "view_lr" not in moved["adapt"]
+    cfg = read_checkpoint(old)[1]
+    assert cfg.tent.lr == 0.25 and cfg.view_teacher == read_checkpoint(finished_run)[1].view_teacher
+    again = CliRunner().invoke(app, ["migrate", str(tmp_path)])
+    assert again.exit_code == 0 and "0 file(s) upgraded" in again.output, again.output
+
+
+def _resealed_meta(run: Path, **change: object) -> None:
+    meta = read_json(run / "meta.json", "")
+    meta.update(change)
+    (run / "meta.json").write_bytes(sealed_json({k: v for k, v in meta.items()
+                                                 if v is not None}))
+
+
+def test_a_run_without_its_detector_digest_is_refused_then_given_it(
+        finished_run: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    from interactron.checkpoint import detector_of
+    from interactron.integrity import sha256
+    from interactron.reproduce import run_key
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    want = run_key(finished_run, "multi-frame")
+    _resealed_meta(run, detector_sha256=None)  # as runs recorded before the digest
+    for read in (lambda: run_key(run, "multi-frame"), lambda: detector_of(run)):
+        with pytest.raises(CheckpointError, match=f"lacks detector_sha256.*migrate {run}`"):
+            read()
+    assert migrate(run) == [run / "meta.json"] and migrate(run) == []
+    assert read_json(run / "meta.json", "")["detector_sha256"] == sha256(
+        smoke_detector / "model.safetensors")
+    assert run_key(run, "multi-frame") == want
+
+
+def test_a_training_state_without_its_config_is_refused_then_given_it(
+        finished_run: Path, tmp_path: Path) -> None:
+    import io
+
+    from interactron.checkpoint import read_state
+    from interactron.integrity import seal_bytes
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    state = read_state(run / "state.pt")
+    state.pop("config")  # as states were written before they held it
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    (run / "state.pt").write_bytes(seal_bytes(buf.getvalue()))
+    with pytest.raises(CheckpointError, match=f"holds no config.*migrate {run}`"):
+        read_state(run / "state.pt")
+    assert migrate(run) == [run / "state.pt"] and migrate(run) == []
+    assert read_state(run / "state.pt")["config"] == read_checkpoint(run)[1].to_dict()
+
+
+def test_files_written_before_seals_are_refused_then_sealed_leaving_the_weights_bytes(
+        finished_run: Path, tmp_path: Path) -> None:
+    """Unsealed meta.json, test_metrics.json, log lines, state.pt and weights (as written
+    before seals): readers name the command; `migrate` seals all but the weights, whose file
+    it keeps byte for byte (their SHA-256 goes into the sealed meta.json), and verify then
+    finds every file whole."""
+    import io
+    import json
+
+    from interactron.checkpoint import read_state
+    from interactron.integrity import unseal_bytes
+    from interactron.runlog import read_log
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    for name in ("meta.json", "test_metrics.json"):
+        (run / name).write_text(json.dumps(read_json(run / name, "")))
+    lines = [json.dumps(e) for e in read_log(run / "log.jsonl")]
+    (run / "log.jsonl").write_text("\n".join(lines) + "\n")
+    body = unseal_bytes((run / "state.pt").read_bytes(), "state.pt", "")
+    (run / "state.pt").write_bytes(body)
+    save_file(load_file(run / "model.safetensors"), run / "model.safetensors")  # no seal
+    weights = (run / "model.safetensors").read_bytes()
+    for read in (lambda: read_checkpoint(run), lambda: read_state(run / "state.pt"),
+                 lambda: read_json(run / "test_metrics.json", ""),
+                 lambda: read_log(run / "log.jsonl"), lambda: verify(run)):
+        with pytest.raises(Exception, match=f"older layout.*`interactron migrate {run}`"):
+            read()
+    assert sorted(p.name for p in migrate(run)) == ["log.jsonl", "meta.json", "state.pt",
+                                                    "test_metrics.json"]
+    assert migrate(run) == []
+    assert (run / "model.safetensors").read_bytes() == weights
+    line = verify(run)
+    assert "model.safetensors, meta.json, config.yaml, state.pt" in line, line
+    assert "not verified" not in line
+    assert torch.load(io.BytesIO(body), weights_only=False)["step"] == read_state(
+        run / "state.pt")["step"]
+    (run / "model.safetensors").write_bytes(weights[:-1] + bytes([weights[-1] ^ 1]))
+    with pytest.raises(CheckpointError, match=r"differs from the SHA-256 in meta\.json"):
+        read_checkpoint(run)
+
+
+def test_a_checkpoint_that_never_recorded_finishing_is_given_it_from_its_files(
+        smoke_detector: Path, tmp_path: Path) -> None:
+    """Checkpoints written before ``finished`` and ``total_steps`` were recorded (the CPU
+    preset's shipped ones): a reader takes a meta without ``finished`` as no final checkpoint
+    and names migrate for the steps; migrate records both as the files say (an exported copy,
+    without a training state, is final)."""
+    from interactron.checkpoint import is_finished, require_finished
+
+    copy = tmp_path / "copy"
+    shutil.copytree(smoke_detector, copy)
+    (copy / "state.pt").unlink(missing_ok=True)
+    _resealed_meta(copy, finished=None, total_steps=None)
+    assert not is_finished(copy)
+    with pytest.raises(CheckpointError, match=f"lacks total_steps.*migrate {copy}`"):
+        require_finished(copy)
+    assert migrate(copy) == [copy / "meta.json"] and migrate(copy) == []
+    meta = read_json(copy / "meta.json", "")
+    assert meta["finished"] is True
+    assert meta["total_steps"] == read_checkpoint(copy)[1].pretrain.iterations
+    require_finished(copy)
+
+
+def test_a_store_without_its_coco_checksums_is_refused_then_given_them(
+        smoke_store: Path, tmp_path: Path) -> None:
+    from interactron.data.store import Store, StoreError
+
+    store = tmp_path / "store"
+    shutil.copytree(smoke_store, store)
+    manifest = read_json(store / "manifest.json", "")
+    listed = manifest.pop("coco_checksums")
+    (store / "manifest.json").write_bytes(sealed_json(manifest))
+    with pytest.raises(StoreError, match=f"no checksums of its COCO files.*migrate {store}`"):
+        Store(store)
+    assert migrate(store) == [store / "manifest.json"] and migrate(store) == []
+    assert read_json(store / "manifest.json", "")["coco_checksums"] == listed
+    assert Store(store).manifest["coco_checksums"] == listed
+
+
+def test_a_feature_cache_without_file_checksums_is_stale_and_refused(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """A cache made before it listed its files' checksums is built again, never read."""
+    from interactron.checkpoint import load_detector
+    from interactron.data.features import FeatureCache, build_cache, cache_is_fresh
+    from interactron.data.store import Store, StoreError
+
+    det = tmp_path / "det"
+    shutil.copytree(smoke_detector, det)
+    model = load_detector(det)[0]
+    cache = build_cache(model, det, Store(smoke_store), "test", progress=False)
+    meta = dict(cache.meta)
+    identity = meta["identity"]
+    meta.pop("files")
+    (cache.dir / "meta.json").write_bytes(sealed_json(meta))
+    assert not cache_is_fresh(cache.dir, identity)
+    with pytest.raises(StoreError, match="no checksums of its files"):
+        FeatureCache(cache.dir)
+    rebuilt = build_cache(model, det, Store(smoke_store), "test", progress=False)
+    assert "files" in rebuilt.meta

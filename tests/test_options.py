@@ -135,9 +135,9 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     """options.view_prior = w: ∇θ of the inner loss is the learned loss's plus w × the view
     teacher's, for every task; φ still gets its meta-gradient; and the identity keeps the
     view teacher's knobs only where training reads them."""
-    from interactron.methods.view_teacher import view_loss
+    from interactron.models.view_loss import view_loss
 
-    knobs = ("adapt.view_threshold=0.0", "adapt.view_floor=0.0")  # every query a label
+    knobs = ("view_teacher.threshold=0.0", "view_teacher.floor=0.0")  # every query a label
     plain, frames = tiny_method("interactron-rand", *knobs)
     prior, _ = tiny_method("interactron-rand", *knobs, "options.view_prior=0.5")
     theta = {k: v.detach() for k, v in plain.theta().items()}
@@ -146,8 +146,9 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     for i in range(frames.memory.shape[0]):
         th = {k: v.clone().requires_grad_() for k, v in theta.items()}
         logits = plain.decode_task(th, frames.memory[i], frames.ref[i])["logits"]
-        gv = torch.autograd.grad(view_loss(logits, plain.cfg.adapt), list(th.values()),
-                                 allow_unused=True)
+        v = plain.cfg.view_teacher
+        gv = torch.autograd.grad(view_loss(logits, v.threshold, v.floor, v.background),
+                                 list(th.values()), allow_unused=True)
         for (k, v), g in zip(th.items(), gv, strict=True):
             want = g0[k][i] + 0.5 * (torch.zeros_like(v) if g is None else g)
             assert torch.allclose(g1[k][i], want, rtol=1e-4, atol=1e-6), k
@@ -158,9 +159,9 @@ def test_view_prior_adds_the_view_teachers_gradient_to_the_inner_step() -> None:
     assert all(p.grad is not None for p in prior.supervisor.parameters())
     base = identity(smoke_config())
     assert identity(smoke_config("options.view_prior=0.0")) == base
-    assert identity(smoke_config("adapt.view_threshold=0.3")) == base  # test time only
+    assert identity(smoke_config("view_teacher.threshold=0.3")) == base  # test time only
     on = identity(smoke_config("options.view_prior=0.1"))
-    assert on != identity(smoke_config("options.view_prior=0.1", "adapt.view_threshold=0.3"))
+    assert on != identity(smoke_config("options.view_prior=0.1", "view_teacher.threshold=0.3"))
 
 
 
@@ -250,10 +251,46 @@ def test_the_paper_presets_options_are_algorithm_1s() -> None:
     )
     from interactron.options.trajectory import IFGA
 
-    h = hooks(load_config(ROOT / "configs" / "paper.yaml"), lambda logits: logits.sum())
+    h = hooks(load_config(ROOT / "configs" / "paper.yaml"))
     assert type(h.inner_loss) is LearnedLoss and type(h.step) is Step
     assert type(h.theta_frame) is FirstFrame and type(h.theta_grad) is SecondOrderTheta
     assert type(h.trajectory) is IFGA and type(h.supervisor) is SplitSupervisor
     assert type(h.outer) is TaskSum
-    cpu = hooks(load_config(ROOT / "configs" / "cpu.yaml"), lambda logits: logits.sum())
+    cpu = hooks(load_config(ROOT / "configs" / "cpu.yaml"))
     assert type(cpu.outer) is BatchMean and type(cpu.supervisor) is not SplitSupervisor
+
+
+def test_the_training_set_up_prepares_every_hook_of_the_method(
+        smoke_store, smoke_detector, tmp_path, monkeypatch) -> None:
+    """Before a fresh run's first step, train calls ``prepare`` of each of the method's seven
+    hooks once, with its training stores, their caches, its detector and its cost table; a
+    resumed run (whose state holds what they filled) prepares none."""
+    from interactron import train as training
+    from interactron.options import hook
+
+    from .conftest import train_overrides
+
+    calls: list = []
+    monkeypatch.setattr(hook.Hook, "prepare", lambda self, setup: calls.append((self, setup)))
+    built: list = []
+    real = training.prepare
+
+    def prepare(*args, **kwargs):  # the method the run builds, kept to compare
+        made = real(*args, **kwargs)
+        built.append(made[0])
+        return made
+
+    monkeypatch.setattr(training, "prepare", prepare)
+    cfg = smoke_config(*train_overrides(smoke_store, smoke_detector, tmp_path),
+                       "train.eval_every=0")
+    training.train(cfg, "interactron", tmp_path / "run", progress=False, max_steps=0)
+    method = built[0]
+    assert [h for h, _ in calls] == list(method.hooks) and len(calls) == 7
+    setup = calls[0][1]
+    assert all(s is setup for _, s in calls), "one set-up for every hook"
+    assert setup.detector is method.detector and setup.cost_table is method.cost_table
+    assert [s.root for s in setup.stores] == [smoke_store]
+    assert [c.num_tasks for c in setup.caches] == [method.cost_table.shape[0]]
+    calls.clear()
+    training.train(cfg, "interactron", tmp_path / "run", progress=False, max_steps=0)
+    assert not calls, "a resumed run's state already holds what its hooks prepared"

@@ -143,7 +143,7 @@ def test_trajectory_counts_follow_the_tree_and_skip_frame_zero() -> None:
     object found at frame 0 is no miss, and rows are in the cost table's base-A order."""
     import numpy as np
 
-    from interactron.options.reach import trajectory_counts, trajectory_states
+    from interactron.data.reach import trajectory_counts, trajectory_states
 
     # depth 2, 2 actions: state 0 -a0-> 1, -a1-> 2; from 1: a0 -> 3, a1 -> 0; from 2: a0 -> 2
     # (blocked), a1 -> 4. Objects: 0 and 1 missed, 2 found by the detector at frame 0.
@@ -188,6 +188,31 @@ def test_reach_cost_fills_the_whole_table_before_training_and_training_keeps_it(
     assert (rows < 1).any(), "the cost tells trajectories apart"
 
 
+def test_reach_prepare_fills_the_table_with_what_the_labels_say_each_trajectory_reaches(
+        smoke_store: Path, smoke_detector: Path, tmp_path: Path) -> None:
+    """options.trajectory_cost=reach: after the training set-up prepares the hooks, each
+    (task, trajectory) costs minus the frame-0 misses it reaches minus SEEN_WEIGHT × the
+    objects it shows larger, as the labelling counts them; under IFGA nothing is recorded."""
+    from interactron import train as training
+    from interactron.data.reach import task_table, trajectory_counts
+    from interactron.options.reach import SEEN_WEIGHT
+
+    over = train_overrides(smoke_store, smoke_detector, tmp_path)
+    cfg = smoke_config(*over, "options.trajectory_cost=reach")
+    method, store, cache, _ = training.prepare(cfg, "interactron", progress=False)
+    assert method.cost_table.isnan().all()
+    training.prepare_hooks(cfg, method, store, cache, progress=False)
+    detector, n_actions = method.detector.eval(), cache.transitions.shape[1]
+    counts = [trajectory_counts(task_table(store, "train", cache, detector, t), cache.depth,
+                                n_actions) for t in range(cache.num_tasks)]
+    want = torch.from_numpy(np.stack([-(c[:, 0] + SEEN_WEIGHT * c[:, 1]) for c in counts]))
+    assert want.shape == method.cost_table.shape and torch.equal(method.cost_table, want)
+    plain = smoke_config(*over)
+    ifga, store, cache, _ = training.prepare(plain, "interactron", progress=False)
+    training.prepare_hooks(plain, ifga, store, cache, progress=False)
+    assert ifga.cost_table.isnan().all(), "IFGA's costs are recorded in training only"
+
+
 def test_reach_costs_are_kept_beside_the_cache_and_read_back_for_the_same_detector(
         smoke_store: Path, smoke_detector: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The table is computed once a (detector, store): a second call reads it without scoring
@@ -230,13 +255,12 @@ def test_the_adapted_loss_cost_is_each_tasks_frame0_loss_after_its_inner_step() 
                                  "options.trajectory_cost=adapted_loss", dtype=torch.float64)
     theta = {k: v.detach() for k, v in method.theta().items()}
     g_ada = method.inner_gradients(theta, frames, create_graph=False)
-    costs = method.hooks.trajectory.costs(method, frames, g_ada, None)
+    costs = method.trajectory_costs(frames, g_ada, None)
     stepped = {k: theta[k] - 0.05 * g_ada[k] for k in theta}
     with torch.no_grad():
         out = frame(method.decode(stepped, first_frame(frames), per_task=True), 0)
         want = [method.detection_loss(task_slice(out, i), [t[0]]).item()
                 for i, t in enumerate(frames.targets)]
     assert costs.shape == (B,) and costs.tolist() == pytest.approx(want, rel=1e-10)
-    unstepped = method.hooks.trajectory.costs(method, frames,
-                                              {k: 0 * g for k, g in g_ada.items()}, None)
+    unstepped = method.trajectory_costs(frames, {k: 0 * g for k, g in g_ada.items()}, None)
     assert not torch.allclose(costs, unstepped), "the inner step must move the cost"

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
@@ -18,6 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from interactron import reproduce
+from interactron.ablations import REGISTRY, in_domain
 from interactron.cli import app
 from interactron.data.store import Store
 from interactron.integrity import read_json
@@ -71,7 +73,8 @@ def test_reproduce_smoke_runs_every_stage_then_skips_them(tmp_path: Path) -> Non
     results = json.loads((report / "results.json").read_text())
     assert set(results["summary"]) == {"main", "no-train", "repeated", "peers", "levers",
                                        "frames", "transfer", "in-domain"}
-    assert len(results["summary"]["in-domain"]) == len(reproduce.IN_DOMAIN)
+    assert set(results["summary"]) == {"main", *(a.table for a in REGISTRY.values() if a.table)}
+    assert len(results["summary"]["in-domain"]) == len(in_domain.IN_DOMAIN)
     assert "## Headroom: what the ingredients allow" in text
     for split in ("test", "val", "holdout"):  # the ceilings, scored like the rows
         head = results["headroom"][split]
@@ -218,6 +221,25 @@ def test_reproduce_help_names_every_ablation() -> None:
     assert res.exit_code == 0, res.output
     text = " ".join(res.output.replace("│", " ").split())
     assert all(name in text for name in ABLATIONS), [n for n in ABLATIONS if n not in text]
+
+
+def test_every_ablation_is_one_object_of_its_own_module() -> None:
+    assert sorted(REGISTRY) == sorted(ABLATIONS) and len(REGISTRY) == len(ABLATIONS)
+    assert all(a.name == name for name, a in REGISTRY.items())
+    assert len({id(a) for a in REGISTRY.values()}) == len(REGISTRY)
+    for name, ablation in REGISTRY.items():  # one file an ablation, named after it
+        module = importlib.import_module(f"interactron.ablations.{name.replace('-', '_')}")
+        assert module.ABLATION is ablation, name
+
+
+def test_reproduce_refuses_an_unknown_ablation_in_one_line(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "smoke", "--out",
+                                   str(tmp_path / "out"), "--ablations", "tent,bogus"])
+    assert res.exit_code == 2, res.output
+    line = res.output.strip()
+    assert "\n" not in line and "unknown ablation 'bogus'" in line, line
+    assert all(name in line for name in ABLATIONS), line  # the choices
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("flags, says", [

@@ -60,8 +60,9 @@ def test_the_mixed_presets_in_domain_control_is_its_seed_0_and_detects_its_categ
     """checkpoints/mixed/in-domain: the control `reproduce --preset mixed --ablations
     in-domain` trains for seed 0 (θ on the random trajectory's frames), on the shipped mixed
     detector, whose 125-class head detects the 25 task categories only."""
+    from interactron.ablations.in_domain import IN_DOMAIN
     from interactron.checkpoint import sha256
-    from interactron.reproduce import IN_DOMAIN, run_key, train_key, variant
+    from interactron.reproduce import run_key, train_key, variant
 
     mixed = SHIPPED / "mixed"
     cfg = variant(load_config(PRESETS["mixed"]), seed=0, **IN_DOMAIN["in-domain, trajectory"])
@@ -94,7 +95,8 @@ def test_stage_keys_are_the_shipped_runs_and_move_only_with_what_training_reads(
     key = train_key(load_config(smoke), "multi-frame", "x")
     assert train_key(load_config(smoke, ["adapt.alpha=0.1"]), "multi-frame", "x") == \
         "28ce601358ad902c" != key
-    test_only = ["adapt.tent_lr=0.5", "adapt.pseudo_lr=0.5", "adapt.at_test=false"]
+    test_only = ["tent.lr=0.5", "pseudo_label.lr=0.5", "view_teacher.lr=0.5",
+                 "adapt.at_test=false"]
     assert train_key(load_config(smoke, test_only), "multi-frame", "x") == key
 
 

@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -226,3 +227,32 @@ def test_simulator_crashes_are_retried_then_reported(smoke_store: Path, tmp_path
     retried = json.loads((root / "manifest.json").read_text())
     assert retried["checksums"] == json.loads((smoke_store / "manifest.json").read_text())[
         "checksums"]
+
+
+def test_a_manifest_of_an_older_layout_is_refused_then_migrated_keeping_its_keys(
+        smoke_store: Path, tmp_path: Path) -> None:
+    """A manifest written before the added settings (sim.world, collect.start_offset, ...)
+    existed, as every store collected then: refused with the command; `migrate` writes them at
+    their added_at values, and the keyed identity, the digest and the feature-cache folder of
+    the store stay those its old manifest had."""
+    from interactron.data.features import cache_dir
+    from interactron.data.store import keyed_identity
+    from interactron.integrity import read_json, sha256
+    from interactron.migrate import migrate
+
+    old = tmp_path / "old"
+    shutil.copytree(smoke_store, old, ignore=shutil.ignore_patterns(".lock"))
+    manifest = read_json(old / "manifest.json", "")
+    manifest["identity"] = keyed_identity(manifest["identity"])  # the old form
+    assert "world" not in manifest["identity"]["sim"]
+    assert "start_offset" not in manifest["identity"]["collect"]
+    (old / "manifest.json").write_bytes(sealed_json(manifest))
+    digest = sha256(old / "manifest.json")  # what keyed the old store's caches
+    with pytest.raises(StoreError, match=f"lacks sim.world.*`interactron migrate {old}`"):
+        Store(old)
+    assert migrate(tmp_path) == [old / "manifest.json"] and migrate(tmp_path) == []
+    store = Store(old, expect=smoke_config().to_dict())
+    assert store.manifest["identity"]["collect"]["start_offset"] == []
+    assert keyed_identity(store.manifest["identity"]) == manifest["identity"]
+    assert store.digest == digest != sha256(old / "manifest.json")
+    assert cache_dir(tmp_path, store, "test") == tmp_path / f"old-{digest[:12]}" / "test"

@@ -19,7 +19,7 @@ torch.set_num_threads(1)
 
 
 def test_tent_step_zero_is_the_detector_and_a_step_lowers_every_tasks_entropy() -> None:
-    tent, frames = tiny_method("tent", "adapt.tent_lr=0.0")
+    tent, frames = tiny_method("tent", "tent.lr=0.0")
     single, _ = tiny_method("single-frame")
     with torch.no_grad():
         assert torch.equal(tent.predict(frames)["logits"], single.predict(frames)["logits"])
@@ -30,7 +30,7 @@ def test_tent_step_zero_is_the_detector_and_a_step_lowers_every_tasks_entropy() 
         g = grad(tent.entropy)(norms, mem, ref)
         after = {k: v - 1e-2 * g[k] for k, v in norms.items()}
         assert tent.entropy(after, mem, ref) < tent.entropy(norms, mem, ref)
-    stepping, _ = tiny_method("tent", "adapt.tent_lr=1.0")
+    stepping, _ = tiny_method("tent", "tent.lr=1.0")
     with torch.no_grad():
         assert not torch.equal(stepping.predict(frames)["logits"],
                                single.predict(frames)["logits"])
@@ -43,7 +43,7 @@ def test_query_entropy_is_zero_for_certain_and_log_c_for_uniform_queries() -> No
 
 
 def test_pseudo_label_step_lowers_its_loss_and_without_confident_labels_suppresses() -> None:
-    pl, frames = tiny_method("multi-frame-pseudo-label", "adapt.pseudo_lr=0.0")
+    pl, frames = tiny_method("multi-frame-pseudo-label", "pseudo_label.lr=0.0")
     mf, _ = tiny_method("multi-frame")
     with torch.no_grad():
         assert torch.equal(pl.predict(frames)["logits"], mf.predict(frames)["logits"])
@@ -54,8 +54,8 @@ def test_pseudo_label_step_lowers_its_loss_and_without_confident_labels_suppress
         after = {k: v - 1e-2 * g[k] for k, v in theta.items()}
         assert pl.pseudo_loss(after, mem, ref) < pl.pseudo_loss(theta, mem, ref)
     # no detection is confident enough to be a label: the step pushes every query to background
-    none, _ = tiny_method("multi-frame-pseudo-label", "adapt.pseudo_threshold=1.0",
-                          "adapt.pseudo_lr=1.0")
+    none, _ = tiny_method("multi-frame-pseudo-label", "pseudo_label.threshold=1.0",
+                          "pseudo_label.lr=1.0")
     with torch.no_grad():
         before = mf.predict(frames)["logits"].sigmoid().max(-1).values
         assert before.max() < 1.0, "no detection may reach the threshold"

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from interactron.integrity import seal
+
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "train_step.py"
 
 
@@ -26,6 +28,6 @@ def test_step_seconds_skip_warmup_and_rows_that_are_not_steps(tmp_path: Path) ->
             {"step": 3, "minutes": 0.65, "loss": 0.8},
             {"step": 5, "minutes": 0.8, "loss": 0.7}]  # step 4 unlogged: no difference
     log = tmp_path / "log.jsonl"
-    log.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    log.write_text("\n".join(json.dumps(seal(r)) for r in rows) + "\n")  # as runs write it
     assert step_seconds(log, warmup=1) == pytest.approx([3.0, 6.0])
     assert step_seconds(log, warmup=2) == pytest.approx([6.0])

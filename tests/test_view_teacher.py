@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from interactron.methods.view_teacher import view_targets
+from interactron.models.view_loss import view_targets
 
 from .test_methods import tiny_method
 
@@ -24,14 +24,14 @@ def test_view_targets_vouch_for_classes_seen_in_other_views(later: float) -> Non
 
 
 def test_a_zero_step_is_the_detector_and_a_step_raises_vouched_scores() -> None:
-    method, frames = tiny_method("view-teacher", "adapt.view_lr=0.0", "adapt.view_floor=0.0",
-                                 "adapt.view_threshold=0.0")
+    method, frames = tiny_method("view-teacher", "view_teacher.lr=0.0", "view_teacher.floor=0.0",
+                                 "view_teacher.threshold=0.0")
     single, _ = tiny_method("single-frame")
     with torch.no_grad():
         a, b = method.predict(frames), single.predict(frames)
     assert torch.equal(a["logits"], b["logits"])
-    stepped, _ = tiny_method("view-teacher", "adapt.view_lr=0.5", "adapt.view_floor=0.0",
-                             "adapt.view_threshold=0.0")
+    stepped, _ = tiny_method("view-teacher", "view_teacher.lr=0.5", "view_teacher.floor=0.0",
+                             "view_teacher.threshold=0.0")
     with torch.no_grad():
         c = stepped.predict(frames)
         target, _ = view_targets(stepped.decode(stepped.theta(), frames, False)["logits"][0],

@@ -8,8 +8,11 @@ reports it as an opaque RuntimeError), and the previous file stays whole.
 
 Each file is sealed (:mod:`interactron.integrity`): the weights carry the SHA-256 of their
 tensors in the safetensors metadata, ``meta.json`` its own and ``config.yaml``'s, ``state.pt``
-its own; a missing or damaged file is named in one line. Checkpoints written before seals
-(those shipped in ``checkpoints/``, kept in git) carry none and are read as before.
+its own, with the config it was trained with; a missing or damaged file is named in one line.
+Weights written before seals (some shipped in ``checkpoints/``, whose bytes other keys pin)
+are verified by the SHA-256 of the file that the sealed ``meta.json`` records
+(``weights_sha256``). A file of an older layout (unsealed, or lacking a digest or the state's
+config) is refused in one line naming ``interactron migrate``, which upgrades it.
 """
 
 from __future__ import annotations
@@ -17,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import io
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ from interactron import atomic
 from interactron.config import CONFIG_VERSION, Config, ConfigError, build, with_where_of
 from interactron.integrity import (
     DamagedFile,
+    older_layout,
     read_json,
     seal_bytes,
     sealed_json,
@@ -42,7 +45,8 @@ from interactron.locks import exclusive
 from interactron.models.detr.detector import Detector
 
 WEIGHTS_SEAL = "interactron_sha256"  # safetensors metadata: the digest of the tensors
-TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt as written before seals)
+TORCH_ZIP = b"PK"  # how torch.save's files begin (state.pt of an older layout: unsealed)
+WEIGHTS_FILE = "weights_sha256"  # meta.json: the SHA-256 of weights that carry no seal
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"  # {preset}/{detector, method}
 MIGRATE_JOURNAL = ".migrate.json"  # the files a migration writes, until all are (migrate.py)
@@ -101,10 +105,12 @@ def write_weights_config_meta(d: Path, tensors: dict[str, torch.Tensor], cfg: Co
                                                      "config_sha256": sha256_bytes(config)}))
 
 
-def read_weights(path: str | Path, fix: str = DAMAGED_FIX) -> dict[str, torch.Tensor]:
-    """The tensors of a safetensors file, checked against their digest where it carries one;
-    a missing, unreadable or damaged file raises :class:`CheckpointError` naming it and
-    ``fix``."""
+def read_weights(path: str | Path, fix: str = DAMAGED_FIX, digest: str | None = None
+                 ) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file, checked against the digest of their tensors that it
+    carries, else against ``digest`` (the file's SHA-256, as a sealed meta.json records it);
+    one with neither is of an older layout. A missing, unreadable or damaged file raises
+    :class:`CheckpointError` naming it and ``fix``."""
     path = Path(path)
     try:
         with safe_open(str(path), framework="pt") as f:
@@ -115,23 +121,43 @@ def read_weights(path: str | Path, fix: str = DAMAGED_FIX) -> dict[str, torch.Te
     except Exception as exc:  # safetensors raises its own error types for a bad file
         text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise CheckpointError(f"{path} is damaged ({text}); {fix}") from None
-    if metadata and metadata.get(WEIGHTS_SEAL) != weights_digest(tensors):
-        raise CheckpointError(f"{path} is damaged (its tensors differ from their SHA-256); "
+    if WEIGHTS_SEAL in metadata:
+        if metadata[WEIGHTS_SEAL] != weights_digest(tensors):
+            raise CheckpointError(f"{path} is damaged (its tensors differ from their SHA-256); "
+                                  f"{fix}")
+    elif digest is None:
+        raise CheckpointError(older_layout(path, "no SHA-256 of its tensors, and none of the "
+                                           "file in meta.json", path.parent))
+    elif sha256(path) != digest:
+        raise CheckpointError(f"{path} is damaged (it differs from the SHA-256 in meta.json); "
                               f"{fix}")
     return tensors
+
+
+def checkpoint_weights(directory: str | Path, fix: str = DAMAGED_FIX) -> dict[str, torch.Tensor]:
+    """The weights of a checkpoint directory, checked (:func:`read_weights`, with the digest
+    its meta.json records where it has one)."""
+    d = Path(directory)
+    digest = read_meta(d).get(WEIGHTS_FILE) if (d / "meta.json").is_file() else None
+    return read_weights(d / "model.safetensors", fix, digest)
 
 
 def check_finished_weights(directory: str | Path) -> None:
     """Check a finished run's weights against their digest, before its recorded metrics are
     reported again as the run's: damaged weights raise :class:`CheckpointError`."""
-    read_weights(Path(directory) / "model.safetensors", FINISHED_FIX)
+    checkpoint_weights(directory, FINISHED_FIX)
 
 
 def read_state(path: Path, device: torch.device | str | None = None) -> dict[str, Any]:
     """A trainer's ``state.pt``, checked; a damaged one raises :class:`CheckpointError`."""
     try:
-        body = unseal_bytes(path.read_bytes(), str(path), STATE_FIX, legacy=TORCH_ZIP)
+        data = path.read_bytes()
+        if data.startswith(TORCH_ZIP):
+            raise CheckpointError(older_layout(path, "written before seals", path.parent))
+        body = unseal_bytes(data, str(path), STATE_FIX)
         state = torch.load(io.BytesIO(body), weights_only=False, map_location=device)
+    except CheckpointError:
+        raise
     except DamagedFile as exc:
         raise CheckpointError(str(exc)) from None
     except Exception as exc:  # torch / pickle raise many types for a bad file
@@ -139,6 +165,11 @@ def read_state(path: Path, device: torch.device | str | None = None) -> dict[str
         raise CheckpointError(f"{path} is damaged ({text}); {STATE_FIX}") from None
     if not isinstance(state, dict) or not {"model", "optimizer", "step"} <= set(state):
         raise CheckpointError(f"{path} is damaged (not a training state); {STATE_FIX}")
+    version = state["config"].get("version") if isinstance(state.get("config"), dict) else None
+    if version != CONFIG_VERSION:
+        why = (f"its config is of layout {version or 1}" if "config" in state
+               else "it holds no config")
+        raise CheckpointError(older_layout(path, why, path.parent))
     return state
 
 
@@ -156,6 +187,10 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
             meta.get("image_size", 0), int):
         raise CheckpointError(f"{d / 'meta.json'} is damaged (malformed categories or "
                               f"image_size); {DAMAGED_FIX}")
+    lacks = [key for key in ("config_sha256", *(("detector_sha256",) if "method" in meta
+                                                 else ())) if key not in meta]
+    if lacks:
+        raise CheckpointError(older_layout(d / "meta.json", f"it lacks {lacks[0]}", d))
     return meta
 
 
@@ -180,8 +215,7 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
         data = path.read_bytes()
     except FileNotFoundError:
         raise CheckpointError(f"{path} is missing; {DAMAGED_FIX}") from None
-    if meta is not None and "config_sha256" in meta and sha256_bytes(data) != meta[
-            "config_sha256"]:
+    if meta is not None and sha256_bytes(data) != meta["config_sha256"]:
         if (path.parent / MIGRATE_JOURNAL).is_file():
             raise CheckpointError(f"{path.parent} is half migrated (`interactron migrate` "
                                   "was stopped while it rewrote the folder); rerun "
@@ -194,10 +228,9 @@ def read_config(directory: str | Path, meta: dict[str, Any] | None = None) -> Co
                               f"this interactron reads {CONFIG_VERSION}); use the interactron "
                               "that wrote it")
     if raw.get("version") != CONFIG_VERSION:
-        raise CheckpointError(f"{path} is of an older config layout (version "
+        raise CheckpointError(f"{path} was written in an older layout (version "
                               f"{raw.get('version', 1)}, this interactron reads "
-                              f"{CONFIG_VERSION}); upgrade it once with `interactron migrate "
-                              f"{Path(directory)}`")
+                              f"{CONFIG_VERSION}); run `interactron migrate {Path(directory)}`")
     try:
         return build(Config, raw, str(path))
     except ConfigError as exc:
@@ -214,7 +247,7 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
         raise CheckpointError(f"{what} in {d}; train one first (or pass its directory)")
     meta = read_meta(d)
     cfg = read_config(d, meta)
-    weights = read_weights(d / "model.safetensors")
+    weights = read_weights(d / "model.safetensors", digest=meta.get(WEIGHTS_FILE))
     if meta.get("half"):
         weights = {k: v.float() if v.dtype == torch.float16 else v for k, v in weights.items()}
     if "base" in meta:
@@ -225,7 +258,8 @@ def read_checkpoint(directory: str | Path) -> tuple[dict[str, torch.Tensor], Con
         if sha256(base / "model.safetensors") != meta.get("base_sha256"):
             raise CheckpointError(f"{d} was exported against another detector than {base}; "
                                   "export it again")
-        full = {f"detector.{k}": v for k, v in read_weights(base / "model.safetensors").items()}
+        full = {f"detector.{k}": v for k, v in read_weights(
+            base / "model.safetensors", digest=meta["base_sha256"]).items()}
         weights = {**full, **weights}
     return weights, cfg, meta
 
@@ -238,29 +272,20 @@ def load_detector(directory: str | Path) -> tuple[Detector, Config, dict[str, An
     return model.eval(), cfg, meta
 
 
-def total_steps(meta: dict[str, Any], cfg: Config) -> int:
-    """The steps a run's training takes in all (recorded since v0.1, else from its config)."""
-    if "total_steps" in meta:
-        return int(meta["total_steps"])
-    if "method" in meta:
-        t = cfg.train
-        return math.ceil(t.epochs * meta.get("train_tasks", 0) / t.batch_size)
-    return cfg.pretrain.iterations
+def total_steps(meta: dict[str, Any], directory: str | Path) -> int:
+    """The steps a run's training takes in all, as its meta records (an older meta without it
+    is upgraded by ``interactron migrate``)."""
+    if "total_steps" not in meta:
+        raise CheckpointError(older_layout(Path(directory) / "meta.json",
+                                           "it lacks total_steps", directory))
+    return int(meta["total_steps"])
 
 
-def is_finished(directory: str | Path, meta: dict[str, Any] | None = None,
-                cfg: Config | None = None) -> bool:
-    """Whether a checkpoint is its run's final one (weights averaged, for a method): as its
-    meta says, else (written before that was recorded) as its files say."""
-    d = Path(directory)
-    meta = read_meta(d) if meta is None else meta
-    if "finished" in meta:
-        return bool(meta["finished"])
-    if not (d / "state.pt").is_file():  # an exported copy (or a shipped one)
-        return True
-    if "method" in meta:
-        return (d / "test_metrics.json").is_file()
-    return meta.get("step") == total_steps(meta, read_config(d, meta) if cfg is None else cfg)
+def is_finished(directory: str | Path, meta: dict[str, Any] | None = None) -> bool:
+    """Whether a checkpoint is its run's final one (weights averaged, for a method), as its
+    meta says: a run writes ``finished`` with each checkpoint, so one without it has none."""
+    meta = read_meta(Path(directory)) if meta is None else meta
+    return bool(meta.get("finished", False))
 
 
 def require_finished(directory: str | Path, allow_unfinished: bool = False,
@@ -270,15 +295,15 @@ def require_finished(directory: str | Path, allow_unfinished: bool = False,
     one (None: ``train``, which takes a finished detector only)."""
     d = Path(directory)
     meta = read_meta(d)
-    cfg = read_config(d, meta)
-    if allow_unfinished or is_finished(d, meta, cfg):
+    read_config(d, meta)  # one whose config does not read is refused here, in its words
+    if allow_unfinished or is_finished(d, meta):
         return
     kind = "training" if "method" in meta else "pretraining"
     averaged = ", its weights not yet averaged" if "method" in meta else ""
     allow = (f", or pass --allow-unfinished to {what} its last checkpoint as it is" if what
              else "; a run trained on it would no longer match it once it finishes")
     raise CheckpointError(f"{d} is an unfinished run (step {meta.get('step', 0)} of "
-                          f"{total_steps(meta, cfg)}{averaged}); finish it by rerunning its "
+                          f"{total_steps(meta, d)}{averaged}); finish it by rerunning its "
                           f"{kind} command{allow}")
 
 
@@ -299,20 +324,27 @@ def detector_of(directory: str | Path) -> Path:
         return d
     if "base" in meta:
         return d / meta["base"]
-    given = Path(meta.get("detector") or read_config(d, meta).train.detector)
+    return find_detector(d, meta, read_config(d, meta).train.detector,
+                         meta["detector_sha256"])
+
+
+def find_detector(d: Path, meta: dict[str, Any], configured: str, digest: str | None) -> Path:
+    """Where the detector of run ``d`` (its ``meta``, the detector its config names) lies: the
+    first place :func:`detector_of` tries that holds weights of SHA-256 ``digest`` (None, for
+    a migration that records it: any weights)."""
+    given = Path(meta.get("detector") or configured)
     candidates = ([Path(os.path.normpath(d / meta["detector_relative"]))]
                   if "detector_relative" in meta else [])
     candidates.append(given)
     if not given.is_absolute():
         candidates += [ancestor / given for ancestor in d.resolve().parents]
-    digest = meta.get("detector_sha256")
     for c in candidates:
         weights = c / "model.safetensors"
         if weights.is_file() and (digest is None or sha256(weights) == digest):
             return c
     other = next((c for c in candidates if (c / "model.safetensors").is_file()), None)
     if other is not None:  # a detector where the run names it, of other weights: damaged?
-        read_weights(other / "model.safetensors")  # raises, naming the damaged file
+        checkpoint_weights(other)  # raises, naming the damaged file
         raise CheckpointError(f"{d} was trained on the detector {given}, and {other} holds "
                               "other weights than the recorded ones (retrained or replaced "
                               "since); put back the detector it was trained on")
@@ -346,19 +378,19 @@ def _export(src: str | Path, out: Path, base: str | Path | None, half: bool,
     weights, cfg, meta = read_checkpoint(src)
     if where_of is not None:
         cfg = with_where_of(cfg, where_of)
-    meta = {k: v for k, v in meta.items() if k not in ("detector_sha256", "detector_relative",
-                                                       "config_sha256")}
+    meta = {k: v for k, v in meta.items() if k not in ("detector_relative", "config_sha256",
+                                                       WEIGHTS_FILE)}
     keep = {k: v for k, v in weights.items() if k.split(".")[-1] not in NOT_SHIPPED}
     if base is not None:
-        shared = {f"detector.{k}": v for k, v in read_weights(
-            Path(base) / "model.safetensors").items()}
+        shared = {f"detector.{k}": v for k, v in checkpoint_weights(base).items()}
         keep = {k: v for k, v in keep.items() if k not in shared or not torch.equal(v, shared[k])}
-        meta.update(base=os.path.relpath(base, out), base_sha256=sha256(
-            Path(base) / "model.safetensors"), detector=str(base))
+        digest = sha256(Path(base) / "model.safetensors")  # the detector a copy is keyed by
+        meta.update(base=os.path.relpath(base, out), base_sha256=digest, detector=str(base),
+                    detector_sha256=digest)
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, detector=str(base)))
     meta["not_shipped"] = sorted({*meta.get("not_shipped", ()),  # left out of an export before
                                   *(k for k in weights if k.split(".")[-1] in NOT_SHIPPED)})
-    meta["finished"] = is_finished(src, meta, cfg)  # a copy has no files that would say so
+    meta["finished"] = is_finished(src, meta)  # kept: a copy is as final as its run
     if half:
         keep = {k: v.half() if v.is_floating_point() else v for k, v in keep.items()}
         meta["half"] = True

@@ -8,9 +8,26 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
+import rich.columns
 import typer
+import typer.rich_utils
+from rich.table import Table
 
 from interactron.config import load_config
+
+
+class _FoldingTable(Table):
+    """Typer's help tables, whose cells fold a word too long for its column onto the next
+    line instead of cutting it with "…" (an 80-column pipe cut paths and method names)."""
+
+    def add_row(self, *renderables, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().add_row(*renderables, **kwargs)
+        for column in self.columns:
+            column.overflow = "fold"
+
+
+# typer lays out each option's help as rich Columns inside its options table: both fold
+typer.rich_utils.Table = rich.columns.Table = _FoldingTable  # type: ignore[misc]
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -578,7 +595,7 @@ def evaluate(
              "--against-method view-teacher.")] = None,
     overrides: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a test-time value of the checkpoint's adapt section, e.g. "
-                      "--set adapt.alpha=0.01 or --set adapt.view_lr=0.001 (repeatable; "
+                      "--set adapt.alpha=0.01 or --set view_teacher.lr=0.001 (repeatable; "
                       "--against's checkpoint keeps its own).")] = None,
 ) -> None:
     """COCO metrics (AP, AP50, AP75, APs/m/l, per class) on frame 0 of every task, and
@@ -638,10 +655,16 @@ def _test_time_values(checkpoint: Path, overrides: list[str]) -> dict:
     import dataclasses
 
     from interactron.checkpoint import read_config, read_meta
-    from interactron.config import Config, ConfigError, parse_override, with_overrides
+    from interactron.config import (
+        BASELINE_SECTIONS,
+        Config,
+        ConfigError,
+        parse_override,
+        with_overrides,
+    )
 
     sections = {s: [f.name for f in dataclasses.fields(getattr(Config(), s))]
-                for s in ("adapt", "options")}
+                for s in ("adapt", "options", *BASELINE_SECTIONS)}
     given: dict[str, list[str]] = {}
     for text in overrides:
         try:
@@ -850,11 +873,15 @@ def verify(
 @app.command()
 def migrate(
     paths: Annotated[list[Path], typer.Argument(
-        help="Checkpoints, folders of runs (searched at any depth) or YAML config files.")],
+        help="Stores, checkpoints, runs, feature caches, folders of them (searched at any "
+             "depth) or YAML config files.")],
 ) -> None:
-    """Upgrade checkpoints and configs of an older config layout to this one, in place.
+    """Upgrade what an older interactron wrote to this layout, in place: configs, stores'
+    manifests, checkpoints and runs (digests, seals, a training state's config).
 
-    A layout-1 file (no ``version`` key) is rewritten once; one that used an option removed
+    Every reader takes the current layout only and names this command for an older one.
+    A weights file is never rewritten. A config of layout 1 (no ``version`` key) or later is
+    rewritten once; one that used an option removed
     since (measured as a tie; docs/findings.md names the commit that has it), one that does
     not validate and a checkpoint's config that differs from its recorded SHA-256 are
     refused. A link is followed: the file it names is rewritten (and listed), the link kept.
@@ -919,6 +946,7 @@ def reproduce(
     """
     import os
 
+    from interactron.ablations import REGISTRY
     from interactron.reproduce import ABLATIONS, Study
     from interactron.verify import check_output
 
@@ -937,7 +965,7 @@ def reproduce(
             _fail(f"--frames {frames}: give trajectory lengths as integers, e.g. --frames 7,9")
         study = Study(preset, out or Path("runs") / preset, seeds, names, overrides,
                       shipped=shipped, echo=typer.echo, data=data, frames=lengths,
-                      frames_tasks=frames_tasks, frames_seeds=frames_seeds)
+                      frames_tasks=frames_tasks, frames_seeds=frames_seeds, registry=REGISTRY)
         path = study.run()
     typer.echo((path / "report.md").read_text())
     typer.echo(f"wrote {path}")

@@ -43,8 +43,9 @@ def _check_finite(detections: list[dict[str, torch.Tensor]]) -> None:
         value = values[~torch.isfinite(values)][0].item()
         raise ScoreError(f"detection scores are {value} (not finite) on {len(bad)} of "
                          f"{len(detections)} image(s): the detector diverged; lower the step "
-                         "that adapts it (adapt.alpha, or a baseline's adapt.tent_lr, "
-                         "pseudo_lr or view_lr) or the learning rates it was trained with")
+                         "that adapts it (adapt.alpha, or a baseline's tent.lr, "
+                         "pseudo_label.lr or view_teacher.lr) or the learning rates it was "
+                         "trained with")
 
 
 def to_coco_results(detections: list[dict[str, torch.Tensor]], image_ids: list[int]

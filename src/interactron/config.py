@@ -19,7 +19,20 @@ from typing import Any, Literal
 
 import yaml
 
-CONFIG_VERSION = 2  # raised with each change of layout; interactron.migrate upgrades files
+CONFIG_VERSION = 3  # raised with each change of layout; interactron.migrate upgrades files
+
+
+# Each field declares its role in its metadata (:func:`fields_of_role` lists them), so that
+# what a key, a comparison of runs or an export leaves out is read off the fields themselves
+ROLE = "role"
+IDENTITY = "identity"  # the default: it changes numbers, so it is part of every stage key
+WHERE = {ROLE: "where"}  # paths, threads, logging cadence: changes no number
+TEST_TIME = {ROLE: "test_time"}  # read only at evaluation: part of no training key
+BASELINE = {ROLE: "baseline"}  # a test-time baseline's knob: read only when it is evaluated
+TRAINED_UNDER = "trained_under"  # a test-time field that training reads while this option is on
+TRAINED_UNDER_VIEW_PRIOR = {TRAINED_UNDER: "options.view_prior"}
+ADDED = "added_at"  # a field added after stages were keyed: the value every earlier run and
+# store had, at which it is left out of keys (so adding it moved no finished stage's key)
 
 
 class ConfigError(ValueError):
@@ -48,10 +61,16 @@ class SimConfig:
     shadows: bool = False  # TinyRenderer shadows (about 2x slower)
     # shared: a category looks the same in every scene; local: each scene draws its own look
     # for each category and has a room type (sim/bullet/looks.py)
-    world: Literal["shared", "local"] = "shared"
-    twin_pairs: int = 0  # look-alike category pairs added from pybullet_data's random_urdfs
-    extra_categories: int = 0  # further categories from random_urdfs, beyond the task
-    # vocabulary: the wider vocabulary of a mixed pretraining's other worlds (configs/mixed.yaml)
+    world: Literal["shared", "local"] = field(default="shared", metadata={ADDED: "shared"})
+    twin_pairs: int = field(default=0, metadata={ADDED: 0})
+    # look-alike category pairs added from pybullet_data's random_urdfs
+    extra_categories: int = field(default=0, metadata={ADDED: 0})
+    # further categories from random_urdfs, beyond the task vocabulary: the wider vocabulary of a
+    # mixed pretraining's other worlds (configs/mixed.yaml)
+    detail_pairs: int = field(default=0, metadata={ADDED: 0})  # look-alikes of the first
+    # OBJ categories with a small dark cube on one side (sim/bullet/assets.py detail_categories)
+    occluders: int = field(default=0, metadata={ADDED: 0})  # half-height partitions a room
+    # holds (sim/bullet/scene.py place_partitions), unlabelled: a viewpoint-difficulty knob
     thor_executable: str | None = None  # AI2-THOR local_executable_path, for backend thor
 
 
@@ -61,10 +80,15 @@ class CollectConfig:
 
     depth: int = 4  # actions per task (n); the tree holds every trajectory of this length
     min_objects: int = 3  # a start pose or pretraining frame needs this many visible objects
+    start_offset: list[Literal["back", "turn"]] = field(default_factory=list,
+                                                        metadata={ADDED: []})
+    # a viewpoint-difficulty knob: from the view found with min_objects, the task starts after
+    # these moves (back: MoveBack; turn: one rotation to a side drawn per task), so its tree
+    # holds the way back; the start must still show one object (data/collect.py offset_start)
     n_pretrain_frames: int = 10000
     n_train_tasks: int = 1000
     n_test_tasks: int = 100
-    workers: int = 2  # processes; 0 = run in this process
+    workers: int = field(default=2, metadata=WHERE)  # processes; 0 = run in this process
     image_format: Literal["png", "jpeg", "webp"] = "jpeg"
     image_quality: int = 92  # for lossy formats
     max_pose_tries: int = 500  # random poses tried before a scene is declared unusable
@@ -79,8 +103,9 @@ class DetectorConfig:
     backbone: Literal["small", "resnet50"] = "small"
     backbone_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
     dilation: bool = False  # ResNet-50 DC5 (stride 16)
-    position: Literal["centre", "detr"] = "centre"  # the encoder's sine grid positions: cell
-    # centres (i + ½) / n, or DETR's normalised (i + 1) / n (its checkpoints', configs/paper.yaml)
+    position: Literal["centre", "detr"] = field(default="centre", metadata={ADDED: "centre"})
+    # the encoder's sine grid positions: cell centres (i + ½) / n, or DETR's normalised (i + 1) / n
+    # (its checkpoints', configs/paper.yaml)
     d_model: int = 128
     n_heads: int = 8
     enc_layers: int = 2
@@ -106,7 +131,7 @@ class DetectorConfig:
 class PretrainConfig:
     """`interactron pretrain`: supervised training of the detector on the pretraining frames."""
 
-    out: str = "runs/cpu/detector"
+    out: str = field(default="runs/cpu/detector", metadata=WHERE)
     iterations: int = 7000
     batch_size: int = 16
     lr: float = 4e-4
@@ -117,13 +142,14 @@ class PretrainConfig:
     hflip: float = 0.5  # probability
     scale_jitter: float = 0.2  # zoom in by up to this fraction (random crop, resized back)
     colour_jitter: float = 0.2  # brightness / contrast / saturation amplitude
-    threads: int = 2
-    log_every: int = 50
-    eval_every: int = 500
-    checkpoint_every: int = 250
-    mixture: list[str] = field(default_factory=list)  # configs of other worlds whose stores'
-    # pretraining frames join the store's (the paper's iTHOR + LVIS): labels in one vocabulary,
-    # the store's categories first; detector.num_classes sizes its head (configs/mixed.yaml)
+    threads: int = field(default=2, metadata=WHERE)
+    log_every: int = field(default=50, metadata=WHERE)
+    eval_every: int = field(default=500, metadata=WHERE)
+    checkpoint_every: int = field(default=250, metadata=WHERE)
+    mixture: list[str] = field(default_factory=list, metadata={ADDED: []})
+    # configs of other worlds whose stores' pretraining frames join the store's (the paper's iTHOR +
+    # LVIS): labels in one vocabulary, the store's categories first; detector.num_classes sizes its
+    # head (configs/mixed.yaml)
 
 
 @dataclass
@@ -138,24 +164,29 @@ class SupervisorConfig:
     image_pool: int = 2  # image tokens a frame = image_pool²; 0 = every encoder token
     head_layers: int = 3  # linear layers of each head (loss, fusion, policy)
     loss_dim: int = 256  # outputs a detection token gives the learned loss's L2 norm
-    head_activation: Literal["gelu", "relu"] = "gelu"  # between the heads' layers: GELU (the
-    # paper), ReLU (the authors' code: DETR's MLP)
-    out_proj: bool = False  # a bias-free width x width projection after the final norm, read
-    # by every head (the authors' GPT ``head``; configs/paper.yaml)
-    policy_tokens: int = 0  # 0 = one per decision (frames - 1, the paper's n); the authors'
-    # code feeds one per frame, the last one's output unused
-    policy_in_loss: bool = False  # the learned loss's pass holds the policy tokens too (one
-    # pass gives both in the authors' code; configs/paper.yaml)
-    policy_causal: bool = True  # a decision sees only the frames before it (the paper); false:
-    # one bidirectional pass, every decision sees every frame (the authors' code)
+    head_activation: Literal["gelu", "relu"] = field(default="gelu", metadata={ADDED: "gelu"})
+    # between the heads' layers: GELU (the paper), ReLU (the authors' code: DETR's MLP)
+    out_proj: bool = field(default=False, metadata={ADDED: False})
+    # a bias-free width x width projection after the final norm, read by every head (the authors'
+    # GPT ``head``; configs/paper.yaml)
+    policy_tokens: int = field(default=0, metadata={ADDED: 0})
+    # 0 = one per decision (frames - 1, the paper's n); the authors' code feeds one per frame, the
+    # last one's output unused
+    policy_in_loss: bool = field(default=False, metadata={ADDED: False})
+    # the learned loss's pass holds the policy tokens too (one pass gives both in the authors' code;
+    # configs/paper.yaml)
+    policy_causal: bool = field(default=True, metadata={ADDED: True})
+    # a decision sees only the frames before it (the paper); false: one bidirectional pass, every
+    # decision sees every frame (the authors' code)
 
 
 @dataclass
 class TrainConfig:
     """`interactron train`: meta-training (Algorithm 1) and the multi-frame baseline."""
 
-    out: str = "runs/cpu"  # runs go to {out}/{method}/seed{seed}
-    detector: str = "runs/cpu/detector"  # the pretrained detector checkpoint
+    out: str = field(default="runs/cpu", metadata=WHERE)  # runs go to {out}/{method}/seed{seed}
+    detector: str = field(default="runs/cpu/detector", metadata=WHERE)
+    # the pretrained detector checkpoint
     epochs: int = 6  # passes over the training tasks
     batch_size: int = 16  # tasks a step
     lr_detector: float = 1e-4  # beta_1 (Adam), for the adapted parameters theta (paper 1e-5)
@@ -170,24 +201,27 @@ class TrainConfig:
     # configs/cpu_more.yaml) follow the store's own; [] = the store's alone
     warmup: int = 50  # steps of linear warm-up, then linear annealing to 0
     grad_clip: float = 1.0  # gradient-norm clip, each parameter group
-    in_domain_frames: Literal["first", "trajectory"] = "trajectory"  # the in-domain control
-    # (methods/in_domain.py) trains θ on frame 0 of each task, or on every frame of the random
-    # trajectory it walks (the frames Interactron-Rand trains on)
+    in_domain_frames: Literal["first", "trajectory"] = field(default="trajectory",
+                                                             metadata={ADDED: "trajectory"})
+    # the in-domain control (methods/in_domain.py) trains θ on frame 0 of each task, or on every
+    # frame of the random trajectory it walks (the frames Interactron-Rand trains on)
     explore_per_step: int = 1  # Interactron: trajectories scored per task a step (the first is
     # trained on); more visit the 4^n trajectories of every task in fewer epochs
     average_last: int = 2  # uniform average of the weights after each of the last K epochs
     feature_dtype: Literal["float16", "float32"] = "float16"  # cached encoder outputs
     max_bad_steps: int = 10  # NaN/inf gradients in a row (each step skipped) before giving up
-    threads: int = 1
-    log_every: int = 10  # steps
-    eval_every: int = 2  # epochs; test metrics are logged for the curve, never used to select
-    checkpoint_every: int = 50  # steps
+    threads: int = field(default=1, metadata=WHERE)
+    log_every: int = field(default=10, metadata=WHERE)  # steps
+    eval_every: int = field(default=2, metadata=WHERE)
+    # epochs; test metrics are logged for the curve, never used to select
+    checkpoint_every: int = field(default=50, metadata=WHERE)  # steps
 
 
 @dataclass
 class AdaptConfig:
-    """Adaptation at test time: the inner step (which meta-training also takes), the episode it
-    adapts on, and the hand-designed baselines' steps. Evaluation reads this section."""
+    """Adaptation: the inner step (which meta-training also takes) and the episode it adapts
+    on. The hand-designed baselines have sections of their own (``pseudo_label``, ``tent``,
+    ``view_teacher``)."""
 
     theta: Literal["decoder_and_heads", "decoder_and_class_head",
                    "decoder_and_heads_no_in_proj"] = "decoder_and_class_head"
@@ -195,19 +229,43 @@ class AdaptConfig:
     # parameters, whose sharp curvature caps a single SGD step (the inner_step experiment), or
     # all but the attention in-projections (the authors' code never adapts those)
     alpha: float = 0.03  # inner SGD step size (paper 1e-3, for all of the decoder + heads)
-    at_test: bool = True  # false: Interactron follows its policy but skips the inner step
-    # (the paper's "no train at test" ablation, Table 3)
+    at_test: bool = field(default=True, metadata=TEST_TIME)
+    # false: Interactron follows its policy but skips the inner step (the paper's "no train at test"
+    # ablation, Table 3)
     repeat_first_frame: bool = False  # ablation (paper Table 5): every trajectory is n + 1
     # copies of frame 0, in training and at test
-    pseudo_threshold: float = 0.5  # multi-frame's detections at least this confident are labels
-    # step sizes: the best of a grid on 200 training tasks (the test_time_step experiment)
-    pseudo_lr: float = 0.001  # the pseudo-label step (adapted parameters)
-    tent_lr: float = 0.1  # the TENT step (the decoder's LayerNorm affines)
-    view_threshold: float = 0.5  # view teacher: detections this confident vouch for a class
-    view_floor: float = 0.1  # ... mapped to frame 0's best query for it if it scores this
-    view_background: float = 0.0  # weight of the push of every other query towards background
-    view_lr: float = 0.003  # the view teacher's step: the best of a grid on the validation
-    # scenes (configs/cpu_val.yaml; the test_time_step experiment)
+
+
+# the step sizes of the three baselines: the best of a grid on 200 training tasks, or on the
+# validation scenes (the test_time_step experiment; configs/cpu_val.yaml)
+@dataclass
+class PseudoLabelConfig:
+    """The pseudo-label baseline (methods/pseudo_label.py): multi-frame's own confident
+    frame-0 detections as labels of one step of the adapted parameters."""
+
+    threshold: float = 0.5  # detections at least this confident are labels
+    lr: float = 0.001  # the step size
+
+
+@dataclass
+class TentConfig:
+    """TENT (methods/tent.py): one entropy step of the decoder's LayerNorm affines."""
+
+    lr: float = 0.1  # the step size
+
+
+@dataclass
+class ViewTeacherConfig:
+    """The view teacher (methods/view_teacher.py), whose loss the view prior
+    (``options.view_prior``) also adds to the inner step: then its labelling is trained on."""
+
+    threshold: float = field(default=0.5, metadata=TRAINED_UNDER_VIEW_PRIOR)  # detections this
+    # confident vouch for a class
+    floor: float = field(default=0.1, metadata=TRAINED_UNDER_VIEW_PRIOR)  # ... mapped to frame
+    # 0's best query for it if it scores this
+    background: float = field(default=0.0, metadata=TRAINED_UNDER_VIEW_PRIOR)  # weight of the
+    # push of every other query towards background
+    lr: float = 0.003  # the step size
 
 
 @dataclass
@@ -231,14 +289,16 @@ class OptionsConfig:
     # known from the trees' labels before training)
     view_prior: float = 0.0  # weight of the view teacher's loss added to the learned loss of
     # the inner step, in training and at test; 0 = the learned loss alone (paper). At
-    # adapt.view_lr / adapt.alpha the step holds the view teacher's own step
-    policy_trains_trunk: bool = True  # L_pol's gradient also trains the supervisor's shared
-    # trunk (embeddings, positions, blocks, final norm) beside the policy's tokens and head:
-    # one gradient of L_det + L_pol (the authors' code); false: line 15 steps φ on L_det alone
-    # and line 16 ρ (policy tokens + head) on L_pol alone (paper)
-    outer_loss: Literal["batch_mean", "task_sum"] = "batch_mean"  # the outer losses of a
-    # batch: divided by its box count, each task weighing by its boxes (DETR's batch
-    # normalisation), or Σᵢ of each task's own DETR loss (paper, and the authors' code)
+    # view_teacher.lr / adapt.alpha the step holds the view teacher's own step
+    policy_trains_trunk: bool = field(default=True, metadata={ADDED: True})
+    # L_pol's gradient also trains the supervisor's shared trunk (embeddings, positions, blocks,
+    # final norm) beside the policy's tokens and head: one gradient of L_det + L_pol (the authors'
+    # code); false: line 15 steps φ on L_det alone and line 16 ρ (policy tokens + head) on L_pol
+    # alone (paper)
+    outer_loss: Literal["batch_mean", "task_sum"] = field(default="batch_mean",
+                                                          metadata={ADDED: "batch_mean"})
+    # the outer losses of a batch: divided by its box count, each task weighing by its boxes (DETR's
+    # batch normalisation), or Σᵢ of each task's own DETR loss (paper, and the authors' code)
 
 
 @dataclass
@@ -246,7 +306,7 @@ class Config:
     """Top-level configuration; later stages add their own sections."""
 
     seed: int = 0
-    store: str = "data/cpu"  # where the collected store lives
+    store: str = field(default="data/cpu", metadata=WHERE)  # where the collected store lives
     sim: SimConfig = field(default_factory=SimConfig)
     collect: CollectConfig = field(default_factory=CollectConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
@@ -254,6 +314,9 @@ class Config:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     adapt: AdaptConfig = field(default_factory=AdaptConfig)
+    pseudo_label: PseudoLabelConfig = field(default_factory=PseudoLabelConfig, metadata=BASELINE)
+    tent: TentConfig = field(default_factory=TentConfig, metadata=BASELINE)
+    view_teacher: ViewTeacherConfig = field(default_factory=ViewTeacherConfig, metadata=BASELINE)
     options: OptionsConfig = field(default_factory=OptionsConfig)
     version: int = CONFIG_VERSION  # the layout of these sections (interactron.migrate)
 
@@ -398,11 +461,59 @@ def first_difference(a: Any, b: Any, prefix: str = "", names: tuple[str, str] = 
     return None if a == b else f"{prefix[:-1]} is {a!r} in {names[0]} but {b!r} in {names[1]}"
 
 
+def _fields(cls: type, prefix: str = "", role: str = IDENTITY
+            ) -> list[tuple[str, dataclasses.Field, str]]:
+    """(dotted name, field, role) of every leaf field of ``cls``, in declaration order; a leaf
+    without a role of its own has its section's (a section field's ``role``), else identity."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        own = f.metadata.get(ROLE, role)
+        if dataclasses.is_dataclass(hints[f.name]):
+            out += _fields(hints[f.name], f"{prefix}{f.name}.", own)
+        else:
+            out.append((prefix + f.name, f, own))
+    return out
+
+
+def fields_of_role(role: str) -> tuple[str, ...]:
+    """The dotted names of the config fields of ``role`` (``identity``, ``where``,
+    ``test_time``, ``baseline``), as their metadata declares it."""
+    return tuple(name for name, _, own in _fields(Config) if own == role)
+
+
+def added_at() -> dict[str, Any]:
+    """Dotted name -> the value every run and store had before the field was added (its
+    metadata's :data:`ADDED`), for the fields added after stages were keyed."""
+    return {name: f.metadata[ADDED] for name, f, _ in _fields(Config) if ADDED in f.metadata}
+
+
+def trained_under() -> dict[str, str]:
+    """Dotted name of a test-time field -> the option under which training reads it too."""
+    return {name: f.metadata[TRAINED_UNDER] for name, f, _ in _fields(Config)
+            if TRAINED_UNDER in f.metadata}
+
+
+def value_at(cfg: Config, dotted: str) -> Any:
+    """The value of the field ``dotted`` (``section.key``, or a top-level key) of ``cfg``."""
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = getattr(node, part)
+    return node
+
+
 # where things go, how often to log and check, threads: nothing a result depends on
-WHERE_AND_HOW_OFTEN = ("store", "train.out", "train.detector", "pretrain.out", "collect.workers",
-                       "pretrain.threads", "train.threads", "pretrain.log_every",
-                       "train.log_every", "pretrain.checkpoint_every", "train.checkpoint_every",
-                       "pretrain.eval_every", "train.eval_every")
+WHERE_AND_HOW_OFTEN = fields_of_role("where")
+BASELINE_SECTIONS = tuple(f.name for f in dataclasses.fields(Config)
+                          if f.metadata.get(ROLE) == "baseline")
+# layout 2's place of each baseline knob layout 3 gave a section of its own (interactron.migrate
+# moves them; stage keys keep the layout-2 names, so no finished stage's key moved)
+LAYOUT_2_PLACE = {"pseudo_label.threshold": "adapt.pseudo_threshold",
+                  "pseudo_label.lr": "adapt.pseudo_lr", "tent.lr": "adapt.tent_lr",
+                  "view_teacher.threshold": "adapt.view_threshold",
+                  "view_teacher.floor": "adapt.view_floor",
+                  "view_teacher.background": "adapt.view_background",
+                  "view_teacher.lr": "adapt.view_lr"}
 
 
 def with_where_of(cfg: Config, other: Config) -> Config:
@@ -462,6 +573,7 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
     """(holds, what to do otherwise) for every range and cross-field rule of every section."""
     s, c, d, p, u, t, a, o = (cfg.sim, cfg.collect, cfg.detector, cfg.pretrain,
                               cfg.supervisor, cfg.train, cfg.adapt, cfg.options)
+    pl, v = cfg.pseudo_label, cfg.view_teacher
     grid = feature_grid(cfg) if d.backbone_channels else 0
     tree = 4 ** min(c.depth, 10)  # a depth's trajectories, bounded: each rule is computed
     return [
@@ -482,13 +594,18 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
          "sim.clutter must lie in (0, 20] and sim.object_scale in (0, 10]"),
         (0 <= s.twin_pairs <= 500, "sim.twin_pairs must lie in 0..500"),
         (0 <= s.extra_categories <= 500, "sim.extra_categories must lie in 0..500"),
+        (0 <= s.occluders <= 20, "sim.occluders must lie in 0..20"),
+        (0 <= s.detail_pairs <= 14, "sim.detail_pairs must lie in 0..14 (the OBJ categories)"),
         (s.backend == "bullet" or (s.world == "shared" and s.twin_pairs == s.extra_categories
-                                   == 0),
-         "sim.world, sim.twin_pairs and sim.extra_categories are the embedded simulator's; "
+                                   == s.occluders == s.detail_pairs == 0),
+         "sim.world, sim.twin_pairs, sim.extra_categories, sim.detail_pairs and sim.occluders "
+         "are the embedded simulator's; "
          "leave them at their defaults with backend thor"),
         # collect
         (1 <= c.depth <= 10, "collect.depth must lie in 1..10"),
         (c.min_objects >= 0, "collect.min_objects must be >= 0"),
+        (len(c.start_offset) <= c.depth, "collect.start_offset must be no longer than "
+         "collect.depth, or the tree cannot hold the way back to the view it left"),
         (0 <= c.workers <= MAX_THREADS, f"collect.workers must lie in 0..{MAX_THREADS}"),
         (c.max_pose_tries >= 1, "collect.max_pose_tries must be >= 1"),
         (c.max_retries >= 0, "collect.max_retries must be >= 0"),
@@ -561,14 +678,14 @@ def _checks(cfg: Config) -> list[tuple[bool, str]]:
              t.checkpoint_every) >= 1,
          "train.explore_per_step, max_bad_steps, threads, log_every and checkpoint_every "
          "must be >= 1"),
-        # adapt
+        # adapt and the test-time baselines
         (a.alpha >= 0, "adapt.alpha must be >= 0"),
-        (0 <= a.pseudo_threshold <= 1, "adapt.pseudo_threshold must lie in [0, 1]"),
-        (a.pseudo_lr >= 0 and a.tent_lr >= 0, "adapt.pseudo_lr and adapt.tent_lr must be >= 0"),
-        (0 <= a.view_threshold <= 1 and 0 <= a.view_floor <= 1,
-         "adapt.view_threshold and adapt.view_floor must lie in [0, 1]"),
-        (a.view_background >= 0 and a.view_lr >= 0,
-         "adapt.view_background and adapt.view_lr must be >= 0"),
+        (0 <= pl.threshold <= 1, "pseudo_label.threshold must lie in [0, 1]"),
+        (pl.lr >= 0 and cfg.tent.lr >= 0, "pseudo_label.lr and tent.lr must be >= 0"),
+        (0 <= v.threshold <= 1 and 0 <= v.floor <= 1,
+         "view_teacher.threshold and view_teacher.floor must lie in [0, 1]"),
+        (v.background >= 0 and v.lr >= 0,
+         "view_teacher.background and view_teacher.lr must be >= 0"),
         # options
         (o.inner_clip >= 0 and o.view_prior >= 0,
          "options.inner_clip and options.view_prior must be >= 0"),
@@ -614,9 +731,12 @@ def _bounds(cfg: Config) -> list[tuple[bool, str]]:
         _at_most(t, "train", ("epochs", "warmup", "average_last", "max_bad_steps", *steps),
                  MAX_STEPS, "steps or epochs"),
         _at_most(t, "train", ("scenes", "tasks"), 10 * MAX_COUNT, "scenes, tasks"),
-        _at_most(a, "adapt", ("alpha", "pseudo_lr", "tent_lr", "view_lr"), MAX_RATE,
-                 "a step size; the presets' are <= 0.1"),
-        _at_most(a, "adapt", ("view_background",), MAX_WEIGHT, "a loss weight"),
+        *(_at_most(node, section, ("alpha" if section == "adapt" else "lr",), MAX_RATE,
+                   "a step size; the presets' are <= 0.1")
+          for section, node in (("adapt", a), ("pseudo_label", cfg.pseudo_label),
+                                ("tent", cfg.tent), ("view_teacher", cfg.view_teacher))),
+        _at_most(cfg.view_teacher, "view_teacher", ("background",), MAX_WEIGHT,
+                 "a loss weight"),
         _at_most(o, "options", ("inner_clip", "view_prior"), MAX_WEIGHT,
                  "a clip, a loss weight"),
     ]
@@ -665,8 +785,13 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     """Load a YAML config (defaults when ``path`` is None), then apply ``key=value`` overrides;
     a bad key or value is blamed on the file or on the ``--set`` that brought it."""
     source = str(path) if path is not None else "<defaults>"
-    return _overridden(_read_yaml(Path(path)) if path is not None else {}, overrides or [],
-                       source)
+    data = _read_yaml(Path(path)) if path is not None else {}
+    version = data.get("version")  # a file without one is read as of this layout
+    if isinstance(version, int) and version < CONFIG_VERSION:  # before its keys are checked
+        raise ConfigError(f"{source} was written in an older layout (version {version}, this "
+                          f"interactron reads {CONFIG_VERSION}); run `interactron migrate "
+                          f"{source}`")
+    return _overridden(data, overrides or [], source)
 
 
 def with_overrides(cfg: Config, overrides: list[str], source: str) -> Config:

@@ -15,14 +15,23 @@ import hashlib
 import json
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from interactron import atomic
 from interactron.checkpoint import SHIPPED, read_config, read_meta
-from interactron.config import WHERE_AND_HOW_OFTEN, Config, load_config
-from interactron.data.store import Store, StoreError, store_identity
+from interactron.config import (
+    LAYOUT_2_PLACE,
+    WHERE_AND_HOW_OFTEN,
+    Config,
+    added_at,
+    fields_of_role,
+    load_config,
+    trained_under,
+    value_at,
+)
+from interactron.data.store import Store, StoreError, keyed_identity, store_identity
 from interactron.integrity import read_json, sealed_json, sha256
 from interactron.locks import exclusive
 from interactron.methods import TRAINABLE
@@ -34,21 +43,6 @@ PRESETS = {"cpu": ROOT / "configs" / "cpu.yaml", "smoke": ROOT / "configs" / "sm
            "local": ROOT / "configs" / "local.yaml", "mixed": ROOT / "configs" / "mixed.yaml"}
 ABLATIONS = ("no-train-at-test", "tent", "pseudo-label", "view-teacher", "repeated-first-frame",
              "levers", "transfer", "frames", "headroom", "in-domain")
-IN_DOMAIN = {  # the in-domain controls (methods/in_domain.py): what θ trains on, which θ
-    "in-domain, frame 0": {"train": {"in_domain_frames": "first"}},
-    "in-domain, trajectory": {"train": {"in_domain_frames": "trajectory"}},
-    "in-domain, frame 0, decoder + heads": {"train": {"in_domain_frames": "first"},
-                                            "adapt": {"theta": "decoder_and_heads"}},
-    "in-domain, trajectory, decoder + heads": {"train": {"in_domain_frames": "trajectory"},
-                                               "adapt": {"theta": "decoder_and_heads"}},
-}
-LEVERS = {  # the named options that beat the paper's form, each alone: (method, sections)
-    "view prior (the view teacher's loss added to the learned loss)": (
-        "interactron-rand", {"options": {"view_prior": 0.1}}),
-    # the policy's: the learned policy reached more misses than random with it (shared world)
-    "reach policy (P_exp from the misses each trajectory reaches, not IFGA)": (
-        "interactron", {"options": {"trajectory_cost": "reach"}}),
-}
 # scenes outside the test split, each a store of its own: "val" chooses hyper-parameters and
 # checkpoints, "holdout" is read by the report only (configs/cpu_val.yaml, cpu_holdout.yaml)
 OTHER_SCENES = ("val", "holdout")
@@ -57,20 +51,19 @@ FRAMES = {"cpu": (7, 9), "smoke": (4,), "local": (7, 9), "mixed": (7, 9)}
 # training tasks of their deeper stores (0 = the preset's count): at the cpu preset a task's
 # depth-6 tree (7 frames) holds ~4.8x the frames of its depth-4 one, a depth-8 tree ~21x
 FRAMES_TASKS = {"cpu": 200, "smoke": 2, "local": 200, "mixed": 200}
-BASELINE_STEPS = ("pseudo_threshold", "pseudo_lr", "tent_lr", "view_threshold", "view_floor",
-                  "view_background", "view_lr")  # the test-time baselines' knobs:
-# training never reads them (but the view teacher's under options.view_prior, see identity),
-# evaluations use the preset's whatever the checkpoint says
+BASELINE_STEPS = fields_of_role("baseline")  # the test-time baselines' knobs: training never
+# reads them (but the view teacher's under options.view_prior, see identity), evaluations use
+# the preset's whatever the checkpoint says
+TEST_ONLY = fields_of_role("test_time")  # what evaluation alone reads (adapt.at_test)
 # the parts of a config that change no number: where things go, how often to log, threads
 VOLATILE = set(WHERE_AND_HOW_OFTEN)
 # keys added since stages were keyed, at the value every earlier run had: left out of the key
 # there, so adding them moves no finished stage's key (the authors' architecture options, the
-# Algorithm-1 forms every run before them was trained with, the mixed pretraining, the control)
-ADDED_AT = {"detector": {"position": "centre"},
-            "supervisor": {"head_activation": "gelu", "out_proj": False, "policy_tokens": 0,
-                           "policy_in_loss": False, "policy_causal": True},
-            "options": {"policy_trains_trunk": True, "outer_loss": "batch_mean"},
-            "pretrain": {"mixture": []}, "train": {"in_domain_frames": "trajectory"}}
+# Algorithm-1 forms every run before them was trained with, the mixed pretraining, the control;
+# the world settings, which store_identity leaves out too)
+ADDED_AT = added_at()
+KEYED_LAYOUT = 2  # the layout whose names (and version) a training identity keeps: the moves
+# of layout 3 (the baselines' sections) changed no number, so they move no key
 
 
 class ReproduceError(RuntimeError):
@@ -88,18 +81,20 @@ def identity(cfg: Config) -> dict[str, Any]:
     evaluation reads (``adapt.at_test`` and the test-time baselines' knobs, but the view
     teacher's where the view prior trains with them)."""
     out = cfg.to_dict()
-    out["sim"] = store_identity(out)["sim"]  # the world settings added later, at their defaults
-    adapt = out["adapt"]
-    trained_on = ({"view_threshold", "view_floor", "view_background"}
-                  if cfg.options.view_prior else set())
-    for key in ("at_test", *BASELINE_STEPS):  # read at test time only
-        if key not in trained_on:
-            adapt.pop(key, None)
-    for section, added in ADDED_AT.items():
-        for key, value in added.items():
-            if out[section].get(key, value) == value:
-                out[section].pop(key, None)
-    for dotted in VOLATILE:
+    out["sim"] = keyed_identity(store_identity(out))["sim"]  # the added world settings: left
+    # out at the value every earlier run had
+    for dotted, option in trained_under().items():  # test-time knobs training reads too: keyed
+        if value_at(cfg, option):  # under their layout-2 names (adapt.view_threshold ...)
+            section, key = LAYOUT_2_PLACE[dotted].split(".")
+            out[section][key] = value_at(cfg, dotted)
+    for section in {d.split(".")[0] for d in BASELINE_STEPS}:  # read at test time only
+        out.pop(section)
+    for dotted, value in ADDED_AT.items():
+        section, key = dotted.split(".")
+        if out[section].get(key, value) == value:
+            out[section].pop(key, None)
+    out["version"] = KEYED_LAYOUT
+    for dotted in (*VOLATILE, *TEST_ONLY):
         *parents, leaf = dotted.split(".")
         d = out
         for p in parents:
@@ -115,7 +110,7 @@ def stage_key(*parts: Any) -> str:
 
 def store_key(cfg: Config) -> str:
     """The key of the store ``cfg`` collects: its content-deciding part."""
-    return stage_key(store_identity(cfg.to_dict()))
+    return stage_key(keyed_identity(store_identity(cfg.to_dict())))
 
 
 def detector_key(cfg: Config, init: str | None = None, extra: str | None = None) -> str:
@@ -134,15 +129,10 @@ def train_key(cfg: Config, method: str, detector_digest: str) -> str:
 def run_key(run: Path, method: str, finished: bool = True) -> str | None:
     """The key of a run directory; None if it is not finished (``finished``) or holds no
     checkpoint yet."""
-    if not (run / ("test_metrics.json" if finished else "config.yaml")).is_file():
-        return None
-    meta = read_meta(run) if (run / "meta.json").is_file() else {}
-    cfg = read_config(run, meta)
-    digest = meta.get("detector_sha256")
-    if digest is None:  # runs made before the digest was recorded: the detector they name
-        weights = Path(meta.get("detector", cfg.train.detector)) / "model.safetensors"
-        digest = sha256(weights) if weights.is_file() else "missing"
-    return train_key(cfg, method, digest)
+    if not (run / ("test_metrics.json" if finished else "meta.json")).is_file():
+        return None  # meta.json: written last, so a checkpoint without it is no whole one
+    meta = read_meta(run)
+    return train_key(read_config(run, meta), method, meta["detector_sha256"])
 
 
 class Budget:
@@ -241,6 +231,34 @@ def keyed_json(path: Path, key: str) -> bool:
     return path.is_file() and read_json(path, EVAL_FIX).get("key") == key
 
 
+def detector_inputs(init: Path | None, extra: str | None) -> tuple[str | None, str | None]:
+    """What a detector starts from besides its config: the initial weights' digest and the
+    content of the extra store of pretraining frames."""
+    return (None if init is None else sha256(init / "model.safetensors"),
+            None if extra is None else stage_key(keyed_identity(Store(extra).manifest["identity"])))
+
+
+@dataclasses.dataclass(frozen=True)
+class Main:
+    """What the main stages made, which the ablations start from."""
+
+    store: Store  # the preset's store
+    digest: str  # the study's detector weights' digest
+    runs: dict[tuple[str, int], Path]  # (method, seed) -> its run folder
+
+
+class Ablation(Protocol):
+    """One ablation of the study (a module of :mod:`interactron.ablations` each)."""
+
+    name: str  # as ``--ablations`` names it (:data:`ABLATIONS`)
+    table: str | None  # the report table its rows go in (None: a section of its own)
+    seeded: bool  # run seed by seed after the main rows (else once, after those that are)
+
+    def run(self, study: Study, main: Main, seeds: list[int]) -> None:
+        """Train and evaluate what it needs at ``seeds`` through ``study``'s stages, adding
+        its rows to the study's tables."""
+
+
 class Study:
     """The stages of one preset, in order; ``run()`` does what is not done yet."""
 
@@ -248,12 +266,14 @@ class Study:
                  overrides: list[str] | None = None, shipped: bool = True,
                  progress: bool = True, echo: Callable[[str], None] = print,
                  data: Path | None = None, frames: tuple[int, ...] | None = None,
-                 frames_tasks: int | None = None, frames_seeds: int = 1) -> None:
-        """``data``: where the stores go (default: ``out``/data), as the preset's store name
-        (``--set store=...`` overrides that); ``frames``, ``frames_tasks``, ``frames_seeds``:
-        the frames ablation's trajectory lengths, training tasks (:data:`FRAMES`,
-        :data:`FRAMES_TASKS`) and seeds (0..N-1, apart from ``seeds``: its deeper stores cost
-        more a seed than the main rows)."""
+                 frames_tasks: int | None = None, frames_seeds: int = 1, *,
+                 registry: Mapping[str, Ablation]) -> None:
+        """``registry``: every ablation by name (:data:`interactron.ablations.REGISTRY`), the
+        chosen ones run in its order; ``data``: where the stores go (default: ``out``/data), as
+        the preset's store name (``--set store=...`` overrides that); ``frames``,
+        ``frames_tasks``, ``frames_seeds``: the frames ablation's trajectory lengths, training
+        tasks (:data:`FRAMES`, :data:`FRAMES_TASKS`) and seeds (0..N-1, apart from ``seeds``:
+        its deeper stores cost more a seed than the main rows)."""
         if preset not in PRESETS:
             raise ReproduceError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
         bad = sorted(set(ablations) - set(ABLATIONS))
@@ -263,6 +283,7 @@ class Study:
         self.data = data
         self.copied: set[str] = set()  # stages that copied a shipped checkpoint, not made it
         self.ablations, self.shipped, self.progress, self.echo = ablations, shipped, progress, echo
+        self.plan = [a for name, a in registry.items() if name in ablations]
         det = self.out / "detector"
         store = Path(data if data is not None else self.out / "data") / Path(
             load_config(PRESETS[preset]).store).name
@@ -290,11 +311,11 @@ class Study:
         # split (test, val, holdout) -> row -> seeds' metrics with their detections
         self.scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
         self.scene_stores: dict[str, Store] = {}
-        self.headrooms: dict[str, dict[str, Any]] = {}  # split -> ceilings (see headroom())
-        # Table 2's rows on the alt domain's test tasks, with their detections (transfer())
+        self.headrooms: dict[str, dict[str, Any]] = {}  # split -> ceilings (ablations.headroom)
+        # Table 2's rows on the alt domain's test tasks, with their detections (ablations.transfer)
         self.transfer_scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
         self.transfer_store: Store | None = None
-        # Table 4's rows on the test split's tasks, with their detections (frames_ablation())
+        # Table 4's rows on the test split's tasks, with their detections (ablations.frames)
         self.frames_scenes: dict[str, dict[str, list[dict[str, Any]]]] = {}
 
     def frames_flags(self) -> list[tuple[str, str]]:
@@ -342,7 +363,7 @@ class Study:
         """Pretrain (or copy the shipped) detector into ``out``; returns its weights' digest."""
         from interactron.pretrain import pretrain
 
-        inputs = self._det_inputs(init, extra)
+        inputs = detector_inputs(init, extra)
         key = detector_key(cfg, *inputs)
 
         def finished(d: Path) -> bool:
@@ -366,13 +387,6 @@ class Study:
 
         self.stage(name, key, lambda: finished(out), work, lambda: log_seconds(out))
         return sha256(out / "model.safetensors")
-
-    @staticmethod
-    def _det_inputs(init: Path | None, extra: str | None) -> tuple[str | None, str | None]:
-        """What a detector starts from besides its config: the initial weights' digest and
-        the content of the extra store of pretraining frames."""
-        return (None if init is None else sha256(init / "model.safetensors"),
-                None if extra is None else stage_key(Store(extra).manifest["identity"]))
 
     def features(self, store: Store, name: str, splits: tuple[str, ...] = ("train", "test")
                  ) -> None:
@@ -447,9 +461,11 @@ class Study:
         test-time settings (see :func:`~interactron.evaluation.evaluate_checkpoint`)."""
         from interactron.evaluation import evaluate_checkpoint
 
-        knobs = {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS}
-        return evaluate_checkpoint(checkpoint, store, seed, as_method,
-                                   {"adapt": {**knobs, "at_test": adapt}},
+        knobs: dict[str, dict[str, Any]] = {"adapt": {"at_test": adapt}}
+        for dotted in BASELINE_STEPS:
+            section, key = dotted.split(".")
+            knobs.setdefault(section, {})[key] = value_at(self.cfg, dotted)
+        return evaluate_checkpoint(checkpoint, store, seed, as_method, knobs,
                                    self.cfg.train.feature_dtype, self.progress,
                                    other_scenes, with_results)
 
@@ -469,7 +485,8 @@ class Study:
         detections for the paired-bootstrap intervals of the report."""
         for split, st in self.scene_stores.items():
             path = self.out / "evals" / "scenes" / split / slug(row) / f"seed{seed}.json"
-            key = self.eval_key("scenes", row, ident, seed, stage_key(st.manifest["identity"]))
+            key = self.eval_key("scenes", row, ident, seed, stage_key(
+                keyed_identity(st.manifest["identity"])))
             self.scenes.setdefault(split, {}).setdefault(row, []).append(self.evaluation(
                 f"score {row} seed{seed}, {split} scenes", path, key,
                 lambda st=st, split=split: self.evaluate(checkpoint, st, seed, as_method, adapt,
@@ -478,7 +495,8 @@ class Study:
 
     def eval_key(self, *parts: Any) -> str:
         """The key of an evaluation: what it evaluates and the preset's test-time knobs."""
-        return stage_key("eval", *parts, {k: getattr(self.cfg.adapt, k) for k in BASELINE_STEPS})
+        return stage_key("eval", *parts, {LAYOUT_2_PLACE[d].split(".")[1]: value_at(self.cfg, d)
+                                          for d in BASELINE_STEPS})  # keyed by layout-2 names
 
     # --- the study -------------------------------------------------------------------------
     def run(self) -> Path:
@@ -497,10 +515,10 @@ class Study:
         digest = self.detector(cfg, det_dir, "pretrain detector")
         self.features(store, "feature caches")
         self.other_scenes(store)
-        det_eval = lambda seed, **kw: self.evaluate(det_dir, store, seed, **kw)  # noqa: E731
         self.add("main", "single-frame", self.evaluation(
             "evaluate single-frame", out / "evals" / "single-frame.json",
-            self.eval_key("single-frame", digest, store_key(cfg)), lambda: det_eval(cfg.seed)))
+            self.eval_key("single-frame", digest, store_key(cfg)),
+            lambda: self.evaluate(det_dir, store, cfg.seed)))
         self.score("single-frame", det_dir, digest, cfg.seed)
         runs: dict[tuple[str, int], Path] = {}
         for seed in self.seeds:
@@ -511,76 +529,16 @@ class Study:
                                                     f"train {method} seed{seed}", digest))
                 runs[method, seed] = run
                 self.score(method, run, run_key(run, method), seed)
-        for seed in self.seeds:
-            self.ablation_evals(store, runs, seed, digest)
-        if "repeated-first-frame" in self.ablations:
-            cs = variant(cfg, seed=self.seeds[0], adapt={"repeat_first_frame": True})
-            run = out / "ablations" / "repeated-first-frame" / "interactron-rand" / "seed0"
-            row = "interactron-rand (repeated first frame)"
-            self.add("repeated", row, self.train(cs, "interactron-rand", run,
-                                                 "train interactron-rand, repeated first frame",
-                                                 digest))
-            self.score(row, run, run_key(run, "interactron-rand"), self.seeds[0])
-        if "in-domain" in self.ablations:
-            self.in_domain(digest)
-        if "levers" in self.ablations:
-            self.levers(digest)
-        if "frames" in self.ablations:
-            self.frames_ablation(digest)
-        if "transfer" in self.ablations:
-            self.transfer(runs, digest)
-        if "headroom" in self.ablations:
-            self.headroom(runs, digest)
+        main = Main(store, digest, runs)
+        for seed in self.seeds:  # the seeded ablations seed by seed, then the others once
+            for ablation in (a for a in self.plan if a.seeded):
+                ablation.run(self, main, [seed])
+        for ablation in (a for a in self.plan if not a.seeded):
+            ablation.run(self, main, self.seeds)
         self.echo("[run]    report")
         from interactron.report import write_study
 
-        return write_study(self, out / "report", self.rollouts(out / "report"))
-
-    def ablation_evals(self, store: Store, runs: dict[tuple[str, int], Path], seed: int,
-                       digest: str) -> None:
-        """The ablations that only evaluate: (no train at test, TENT, pseudo-labels)."""
-        det_dir = Path(self.cfg.train.detector)
-        inter, mf = runs["interactron", seed], runs["multi-frame", seed]
-        plans = [  # ablation, table, row, checkpoint, what identifies it, as_method, adapt
-            ("no-train-at-test", "no-train", "interactron (no train at test)", inter,
-             run_key(inter, "interactron"), None, False),
-            ("tent", "peers", "tent (single-frame + TENT)", det_dir, digest, "tent", True),
-            ("pseudo-label", "peers", "multi-frame + pseudo-labels", mf,
-             run_key(mf, "multi-frame"), "multi-frame-pseudo-label", True),
-            ("view-teacher", "peers", "view teacher (single-frame + later views)", det_dir,
-             digest, "view-teacher", True)]
-        for ablation, table, row, checkpoint, ident, as_method, adapt in plans:
-            if ablation not in self.ablations:
-                continue
-            self.add(table, row, self.evaluation(
-                f"evaluate {row}, seed{seed}",
-                self.out / "evals" / ablation / f"seed{seed}.json",
-                self.eval_key(ablation, ident, seed),
-                lambda c=checkpoint, m=as_method, a=adapt: self.evaluate(c, store, seed, m, a)))
-            self.score(row, checkpoint, (ablation, ident), seed, as_method, adapt)
-
-    def in_domain(self, digest: str) -> None:
-        """The in-domain controls at every seed: θ (and the whole decoder and heads) trained on
-        the training tasks with the plain detection loss at the methods' budget, no
-        adaptation; what training on the task data alone is worth beside adaptation."""
-        for seed in self.seeds:
-            for row, sections in IN_DOMAIN.items():
-                cs = variant(self.cfg, seed=seed, **sections)
-                run = self.out / "ablations" / "in-domain" / slug(row) / f"seed{seed}"
-                self.add("in-domain", row, self.train(cs, "in-domain", run,
-                                                      f"train {row} seed{seed}", digest))
-                self.score(row, run, run_key(run, "in-domain"), seed)
-
-    def levers(self, digest: str) -> None:
-        """One named departure from the paper at a time, each on the method it changes (the
-        study's first seed), scored like the main rows: what each option buys."""
-        seed = self.seeds[0]
-        for name, (method, sections) in LEVERS.items():
-            cs = variant(self.cfg, seed=seed, **sections)
-            run = self.out / "ablations" / "levers" / slug(name) / f"seed{seed}"
-            row = f"{method}, {name}"
-            self.add("levers", row, self.train(cs, method, run, f"train {row}", digest))
-            self.score(row, run, run_key(run, method), seed)
+        return write_study(self, out / "report", rollouts(self, out / "report"))
 
     @property
     def frames_fewer(self) -> int:
@@ -588,166 +546,6 @@ class Study:
         preset's count), else 0 (all of them)."""
         n = self.frames_tasks
         return n if 0 < n < self.cfg.collect.n_train_tasks else 0
-
-    def frames_variant(self, frames: int, seed: int = 0) -> tuple[Config, str]:
-        """The config of the frames ablation's rows of ``frames`` frames and seed ``seed``,
-        and their folder under ``ablations/``. Where :attr:`frames_tasks` (N) is below the
-        preset's training tasks, the deeper stores hold their first N only (the same tasks,
-        see :func:`fewer_tasks`), and the preset's own length is trained on those N too."""
-        cfg, n = self.cfg, self.frames_fewer
-        train = fewer_tasks(cfg, n) if n else {}
-        folder = f"frames{frames}" + (f"-{n}tasks" if n else "")
-        if frames == cfg.collect.depth + 1:  # the main store, its first n training tasks
-            return variant(cfg, seed=seed, train=train), folder
-        return variant(cfg, seed=seed, store=f"{cfg.store}-frames{frames}",
-                       collect={"depth": frames - 1, "n_pretrain_frames": 0,
-                                **({"n_train_tasks": n} if n else {})}, train=train), folder
-
-    def frames_ablation(self, digest: str) -> None:
-        """Paper Table 4: longer trajectories need deeper trees, in a store of their own
-        (:meth:`frames_variant`). With fewer training tasks than the preset's, the preset's
-        length is trained again on the same tasks for as many steps, so that the rows
-        compared differ in their frames only. Every row is trained for each of
-        :attr:`frames_seeds` and scored on the test tasks with its detections, for the gains'
-        intervals."""
-        cfg, n, count = self.cfg, self.frames_fewer, len(self.frames_seeds)
-        base, tag = cfg.collect.depth + 1, f", {n} tasks" if n else ""
-        test = self.frames_scenes.setdefault("test", {})
-        test["single-frame"] = self.scenes["test"]["single-frame"]
-        for method in ("interactron", "multi-frame"):
-            row = f"{method} ({base} frames)"
-            for metrics in self.rows["main"][method][:count]:
-                self.add("frames", row, metrics)
-            test[row] = self.scenes["test"][method][:count]
-        for frames in ((base,) if n else ()) + self.frames:
-            st = self.scene_stores["test"]
-            if frames != base:
-                cs, _ = self.frames_variant(frames)
-                st = self.collect(cs, f"collect {frames}-frame trees")
-                self.features(st, f"feature caches, {frames}-frame trees")
-            for method in ("multi-frame", "interactron"):
-                row = f"{method} ({frames} frames{tag})"
-                for seed in self.frames_seeds:
-                    cs, folder = self.frames_variant(frames, seed)
-                    run = self.out / "ablations" / folder / method / f"seed{seed}"
-                    self.train(cs, method, run, f"train {row} seed{seed}", digest)
-                    metrics = self.evaluation(
-                        f"score {row} seed{seed}", self.out / "evals" / "frames" / slug(row) /
-                        f"seed{seed}.json", self.eval_key("frames", run_key(run, method),
-                                                          store_key(cs), seed, "with results"),
-                        lambda run=run, st=st, seed=seed: self.evaluate(run, st, seed,
-                                                                        with_results=True))
-                    self.add("frames", row, {k: v for k, v in metrics.items()
-                                             if k != "results"})
-                    test.setdefault(row, []).append(metrics)
-
-    def transfer(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
-        """Paper Table 2: evaluate in the other appearance domain, next to a detector that
-        was pretrained with that domain's frames included."""
-        cfg, out = self.cfg, self.out
-        alt = variant(cfg, store=f"{cfg.store}-alt", sim={"domain": "alt"},
-                      collect={"n_train_tasks": 0})
-        store = self.collect(alt, "collect alt domain")
-        self.features(store, "feature caches, alt domain", splits=("test",))
-        det_dir = Path(cfg.train.detector)
-        seed0 = self.seeds[0]
-        self.transfer_store = store
-
-        def scored(row: str, gains_row: str, metrics: dict[str, Any]) -> None:
-            """A row of Table 2, its detections kept for the gains' intervals over tasks."""
-            self.add("transfer", row, {k: v for k, v in metrics.items() if k != "results"})
-            self.transfer_scenes.setdefault("alt", {}).setdefault(gains_row, []).append(
-                metrics)
-
-        scored("single-frame (default domain)", "single-frame", self.evaluation(
-            "evaluate single-frame, alt domain", out / "evals" / "transfer" / "single-frame.json",
-            self.eval_key("transfer", digest, store_key(alt), "with results"),
-            lambda: self.evaluate(det_dir, store, seed0, with_results=True)))
-        ref_dir = out / "ablations" / "transfer" / "detector-alt"
-        ref = variant(alt, pretrain={"iterations": max(1, cfg.pretrain.iterations // 4),
-                                     "warmup": max(1, cfg.pretrain.warmup // 4)})
-        self.detector(ref, ref_dir, "pretrain detector with the alt domain", init=det_dir,
-                      extra=cfg.store)
-        row = "single-frame (alt domain included)"
-        scored(row, row, self.evaluation(
-            "evaluate single-frame (alt included), alt domain",
-            out / "evals" / "transfer" / "single-frame-alt.json",
-            self.eval_key("transfer-ref", sha256(ref_dir / "model.safetensors"), store_key(alt),
-                          "with results"),
-            lambda: self.evaluate(ref_dir, store, seed0, with_results=True)))
-        for (method, seed), run in runs.items():
-            scored(method, method, self.evaluation(
-                f"evaluate {method} seed{seed}, alt domain",
-                out / "evals" / "transfer" / method / f"seed{seed}.json",
-                self.eval_key("transfer", run_key(run, method), store_key(alt), seed,
-                              "with results"),
-                lambda run=run, seed=seed: self.evaluate(run, store, seed, with_results=True)))
-
-    def headroom(self, runs: dict[tuple[str, int], Path], digest: str) -> None:
-        """The ceilings of :mod:`interactron.experiments.ceilings` on every split (the first
-        seed's runs): the oracle step, the premise (P) (its α chosen on the validation
-        scenes), θ fine-tuned on task data, a perfect explorer, policy reach."""
-        from interactron.data.features import build_cache
-        from interactron.evaluation import open_checkpoint
-        from interactron.experiments import ceilings as hr
-        from interactron.methods import load_method
-
-        cfg, seed = self.cfg, self.seeds[0]
-        det_dir, dtype, t = Path(cfg.train.detector), cfg.train.feature_dtype, cfg.train
-        trained = {m: runs[m, seed] for m in TRAINABLE}
-        finetuned: list[Any] = []  # made once, on the first split that needs it
-        premise: list[dict[int, float]] = []  # (P)'s α, chosen once on the validation scenes
-
-        def work(split: str, st: Store) -> dict[str, Any]:
-            det = load_method(det_dir, values={"adapt": {"theta": cfg.adapt.theta}})  # the frozen θ
-            if not premise:
-                val = self.scene_stores["val"]
-                premise.append(hr.choose_premise_alphas(
-                    det, val, build_cache(det.detector, det_dir, val, "test", dtype,
-                                          progress=self.progress), seed))
-            if not finetuned:
-                train_cache = build_cache(det.detector, det_dir, Store(cfg.store), "train",
-                                          dtype, progress=self.progress)
-                finetuned.append(hr.finetune_theta(det, train_cache, t.epochs, t.lr_detector,
-                                                   t.batch_size, t.grad_clip, cfg.seed,
-                                                   self.progress))
-            cache = build_cache(det.detector, det_dir, st, "test", dtype, progress=self.progress)
-            opened = {m: open_checkpoint(run, st, other_scenes=split != "test")
-                      for m, run in trained.items()}
-            return hr.measure(det, st, cache, cfg.adapt.alpha,
-                              {m: (model, c) for m, (model, _, c) in opened.items()},
-                              finetuned[0], seed, self.progress, premise[0])
-
-        for split, st in self.scene_stores.items():
-            key = self.eval_key("headroom", digest, [run_key(r, m) for m, r in trained.items()],
-                                stage_key(st.manifest["identity"]), cfg.adapt.alpha,
-                                cfg.adapt.theta, t.epochs, t.lr_detector, t.batch_size,
-                                t.grad_clip, seed, ("premise", hr.STEP_ALPHAS))
-            self.headrooms[split] = self.evaluation(
-                f"headroom, {split} scenes", self.out / "evals" / "headroom" / f"{split}.json",
-                key, lambda split=split, st=st: work(split, st))
-
-    def rollouts(self, out: Path, episodes: int = 2) -> list[Path]:
-        """Fig. 4-style pictures of live episodes (one a file) of seed 0's Interactron on the
-        first test scenes, next to the study's detector alone."""
-        from interactron.agent import episodes_sheet, run_episode
-        from interactron.checkpoint import load_detector
-        from interactron.methods import load_method
-        from interactron.sim import make_simulator, scene_ids
-
-        model = load_method(self.out / "interactron" / f"seed{self.seeds[0]}")
-        frozen = load_detector(self.cfg.train.detector)[0]
-        sim = make_simulator(model.cfg.sim)
-        paths = []
-        try:
-            for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
-                ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
-                paths.append(episodes_sheet([ep], model, 0.5, out / f"rollout_{k}.png",
-                                            f"{model.name}, test scene {scene}: detections "
-                                            ">= 0.5"))
-        finally:
-            sim.close()
-        return paths
 
     def stage_table(self) -> list[dict[str, Any]]:
         """Budget rows: each stage of this study, cached or run now, and its minutes."""
@@ -760,3 +558,26 @@ class Study:
                          "minutes": None if rec.get("seconds") is None else rec["seconds"] / 60})
         return rows
 
+
+
+def rollouts(study: Study, out: Path, episodes: int = 2) -> list[Path]:
+    """Fig. 4-style pictures of live episodes (one a file) of ``study``'s Interactron at its first
+    seed on the first test scenes, next to the study's detector alone."""
+    from interactron.agent import episodes_sheet, run_episode
+    from interactron.checkpoint import load_detector
+    from interactron.methods import load_method
+    from interactron.sim import make_simulator, scene_ids
+
+    model = load_method(study.out / "interactron" / f"seed{study.seeds[0]}")
+    frozen = load_detector(study.cfg.train.detector)[0]
+    sim = make_simulator(model.cfg.sim)
+    paths = []
+    try:
+        for k, scene in enumerate(scene_ids(model.cfg.sim, "test")[:episodes]):
+            ep = run_episode(model, scene, model.cfg.seed, sim, frozen)
+            paths.append(episodes_sheet([ep], model, 0.5, out / f"rollout_{k}.png",
+                                        f"{model.name}, test scene {scene}: detections "
+                                        ">= 0.5"))
+    finally:
+        sim.close()
+    return paths

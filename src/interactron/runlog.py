@@ -65,8 +65,9 @@ class RunLog:
 
 
 def read_log(path: Path) -> list[dict[str, Any]]:
-    """The entries of a run's log, each line checked (lines written before seals as they
-    are); a damaged line raises :class:`~interactron.integrity.DamagedFile` naming it."""
+    """The entries of a run's log, each line's seal checked; a damaged line raises
+    :class:`~interactron.integrity.DamagedFile` naming it, an unsealed one (an older layout)
+    names ``interactron migrate``."""
     entries = []
     for k, line in enumerate(path.read_bytes().splitlines(), 1):
         if line.strip():

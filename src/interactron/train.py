@@ -40,7 +40,7 @@ from interactron.methods import TRAINED, Method, build_method
 from interactron.methods.base import Reduction
 from interactron.models.detr.criterion import build_criterion
 from interactron.models.detr.detector import Detector
-from interactron.options.reach import reach_costs
+from interactron.options.hook import TrainingSetup
 from interactron.trainer import Processes, Run, TrainingError, check_run, fit, owned
 
 TRAIN_STREAM = 7  # trajectory rng stream of training (evaluation uses its own)
@@ -287,19 +287,19 @@ def check_start(cfg: Config, name: str, out: Path, proceed: bool) -> dict[str, A
     return final
 
 
-def fill_reach_costs(cfg: Config, method: Method, store: Store,
-                     cache: FeatureCache | ConcatCache, progress: bool) -> None:
-    """Where the trajectory cost is known before training (``options.trajectory_cost``
-    reach), a learned policy's every trajectory cost from the trees' labels
-    (options/reach.py), so P_exp is exact from the first step."""
-    if not (getattr(method, "learned_policy", False)
-            and method.hooks.trajectory.known_before_training):
+def prepare_hooks(cfg: Config, method: Method, store: Store,
+                  cache: FeatureCache | ConcatCache, progress: bool) -> None:
+    """Before a fresh run's first step, every hook of the method's options
+    (``method.hooks``; none for a method without) does its own preparation."""
+    hooks = getattr(method, "hooks", ())
+    if not hooks:
         return
-    with torch.no_grad():
-        parts = getattr(cache, "parts", [cache])  # one per training store
-        method.cost_table.copy_(torch.cat([
-            reach_costs(s, "train", c, method.detector, progress)
-            for s, c in zip(training_stores(cfg, store), parts, strict=True)]))
+    setup = TrainingSetup(stores=training_stores(cfg, store),
+                          caches=list(getattr(cache, "parts", [cache])),  # one a store
+                          detector=method.detector,
+                          cost_table=getattr(method, "cost_table", None), progress=progress)
+    for hook in hooks:
+        hook.prepare(setup)
 
 
 def run_meta(cfg: Config, name: str, out: Path, store: Store, cache: FeatureCache | ConcatCache,
@@ -323,8 +323,8 @@ def _train(cfg: Config, name: str, out: Path, max_minutes: float | None,
     if final is not None:  # finished before, with this config: nothing to do
         return final if lay.main else {}
     method, store, train_cache, test_cache = prepare(cfg, name, progress and lay.main)
-    if not (out / "state.pt").is_file():  # a resumed run's cost table is in its state
-        fill_reach_costs(cfg, method, store, train_cache, progress and lay.main)
+    if not (out / "state.pt").is_file():  # a resumed run's state holds what they filled
+        prepare_hooks(cfg, method, store, train_cache, progress and lay.main)
     method.to(dev).train()
     opt = torch.optim.Adam(method.param_groups())
     pool = (training_pool(store, t.scenes, t.tasks) if not t.extra_stores  # the config

@@ -85,7 +85,7 @@ def check_run(out: Path, cfg: Config, kind: str, proceed: bool = False
     if held != kind:
         raise CheckpointError(f"{out} holds {article(held)} run, not {kind}; choose another "
                               "--out")
-    finished = is_finished(out, meta, saved)
+    finished = is_finished(out, meta)
     refuse_change(out, config_change(saved.to_dict(), cfg), finished, proceed)
     if finished and (out / "test_metrics.json").is_file():
         try:
@@ -127,9 +127,8 @@ class Run:
             if kind is not None and self.state.get("method") != kind:
                 raise CheckpointError(f"{out} holds {article(self.state.get('method'))} run, "
                                       f"not {kind}; choose another --out")
-            if "config" in self.state:  # states written before held no config
-                changed = refuse_change(out, config_change(self.state.pop("config"), cfg),
-                                        False, proceed)
+            changed = refuse_change(out, config_change(self.state.pop("config"), cfg), False,
+                                    proceed)  # read_state refuses a state without its config
             load_weights(model, self.state["model"], str(path))
             opt.load_state_dict(self.state["optimizer"])
             self.step, elapsed = self.state["step"], self.state["elapsed_s"]

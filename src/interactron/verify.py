@@ -5,7 +5,6 @@ over what it reads or into a folder of another kind."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -84,23 +83,6 @@ def check_output(out: str | Path, command: str, makes: str | None = None,
         atomic.check_writable(path)
 
 
-def _sealed(path: Path) -> bool:
-    """Whether the JSON file ``path`` (already checked) carries its own SHA-256."""
-    from interactron.integrity import SEAL
-
-    return SEAL in json.loads(path.read_bytes())
-
-
-def _weights_sealed(path: Path) -> bool:
-    """Whether a safetensors file (already checked) carries the digest of its tensors."""
-    from safetensors import safe_open
-
-    from interactron.checkpoint import WEIGHTS_SEAL
-
-    with safe_open(str(path), framework="pt") as f:
-        return WEIGHTS_SEAL in (f.metadata() or {})
-
-
 def verify(path: str | Path) -> str:
     """One line saying what ``path`` holds and that it is whole; the first damaged or missing
     file raises the error that names it and the fix."""
@@ -114,39 +96,26 @@ def verify(path: str | Path) -> str:
     kind = holds(d)
     if kind == "store":
         store = Store(d)
-        listed = [*store.manifest["checksums"], *store.manifest.get("coco_checksums", {})]
+        listed = [*store.manifest["checksums"], *store.manifest["coco_checksums"]]
         for rel in listed:
             store.verify(rel)
-        old = "" if _sealed(d / "manifest.json") else (
-            " (a manifest written before it was sealed itself)")
-        return f"store {d}: {len(listed)} files match its manifest{old}"
+        return f"store {d}: {len(listed)} files match its manifest"
     if kind in ("run", "checkpoint"):
-        meta = read_checkpoint(d)[2]
-        checked = {"model.safetensors": _weights_sealed(d / "model.safetensors"),
-                   "meta.json": _sealed(d / "meta.json"),
-                   "config.yaml": "config_sha256" in meta}
+        read_checkpoint(d)  # weights (by their seal or meta.json's digest), meta, config
+        whole = ["model.safetensors", "meta.json", "config.yaml"]
         if (d / "state.pt").is_file():
             read_state(d / "state.pt")
-            checked["state.pt"] = True
+            whole.append("state.pt")
         if (d / "test_metrics.json").is_file():
             read_json(d / "test_metrics.json", "delete it and rerun the run's training command")
-            checked["test_metrics.json"] = True
+            whole.append("test_metrics.json")
         if (d / "log.jsonl").is_file():
             read_log(d / "log.jsonl")
-            checked["log.jsonl"] = True
-        whole = [name for name, sealed in checked.items() if sealed]
-        unsealed = [name for name, sealed in checked.items() if not sealed]
+            whole.append("log.jsonl")
         caches = [FeatureCache(m.parent) for m in sorted(d.glob("features/*/*/meta.json"))]
-        old = sum("files" not in c.meta for c in caches)
-        return (f"run {d}: " + "; ".join(
-            ([f"{', '.join(whole)} whole"] if whole else []) +
-            ([f"{', '.join(unsealed)} read, not verified (written before checksums)"]
-             if unsealed else [])) +
-                (f"; {len(caches)} feature caches whole" if caches else "") +
-                (f" ({old} made before checksums: read, not verified)" if old else ""))
+        return (f"run {d}: {', '.join(whole)} whole" +
+                (f"; {len(caches)} feature caches whole" if caches else ""))
     if kind == "feature cache":
         cache = FeatureCache(d)
-        if "files" not in cache.meta:
-            return f"feature cache {d}: readable (made before checksums: not verified)"
         return f"feature cache {d}: {len(cache.meta['files'])} files whole"
     raise StoreError(f"{d} holds no store, run or feature cache; pass the directory of one")

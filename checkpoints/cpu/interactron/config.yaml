@@ -103,11 +103,13 @@ adapt:
   theta: decoder_and_class_head
   alpha: 0.03
   repeat_first_frame: false
-  pseudo_threshold: 0.5
-  pseudo_lr: 0.001
-  tent_lr: 0.1
 options:
   inner_clip: 0.0
   theta_frame: first
   trajectory_cost: ifga
-version: 2
+version: 3
+pseudo_label:
+  threshold: 0.5
+  lr: 0.001
+tent:
+  lr: 0.1

@@ -110,17 +110,20 @@ adapt:
   alpha: 0.03
   at_test: true
   repeat_first_frame: false
-  pseudo_threshold: 0.5
-  pseudo_lr: 0.001
-  tent_lr: 0.1
-  view_threshold: 0.5
-  view_floor: 0.1
-  view_background: 0.0
-  view_lr: 0.003
 options:
   theta_frame: first
   theta_first_order: false
   inner_clip: 0.0
   trajectory_cost: ifga
   view_prior: 0.0
-version: 2
+version: 3
+pseudo_label:
+  threshold: 0.5
+  lr: 0.001
+tent:
+  lr: 0.1
+view_teacher:
+  threshold: 0.5
+  floor: 0.1
+  background: 0.0
+  lr: 0.003

@@ -41,6 +41,7 @@ from interactron.data.store import (
     code_version,
     first_difference,
     frames_file_bytes,
+    keyed_identity,
     read_manifest,
     sha256,
     store_identity,
@@ -98,9 +99,26 @@ def _rng(cfg: Config, split: str, index: int) -> np.random.Generator:
     return np.random.default_rng([cfg.seed, SPLIT_CODE[split], index])
 
 
-def find_view(sim: Simulator, scene: int, rng: np.random.Generator, cfg: Config
-              ) -> tuple[int, Pose, Observation]:
-    """A random episode and pose of ``scene`` showing at least ``min_objects`` objects."""
+def offset_start(sim: Simulator, offset: list[str], rng: np.random.Generator
+                 ) -> tuple[Pose, Observation] | None:
+    """``collect.start_offset`` taken from the simulator's current (good) view: each ``back`` a
+    MoveBack, each ``turn`` one rotation to the side drawn once here; the pose reached and its
+    frame, or None where a move is blocked or the frame shows no object. The tree of the task
+    that starts there holds the way back (the reverse moves), since the offset is no longer
+    than its depth."""
+    side = Action.ROTATE_LEFT if rng.integers(2) else Action.ROTATE_RIGHT
+    for move in offset:
+        if not sim.step(Action.MOVE_BACK if move == "back" else side):
+            return None
+    obs = sim.observe()
+    return (sim.pose, obs) if obs.num_objects >= 1 else None
+
+
+def find_view(sim: Simulator, scene: int, rng: np.random.Generator, cfg: Config,
+              offset: list[str] | None = None) -> tuple[int, Pose, Observation]:
+    """A random episode and pose of ``scene`` showing at least ``min_objects`` objects, or,
+    with an ``offset`` (a task's ``collect.start_offset``), the pose that offset leads to from
+    such a view."""
     tries = cfg.collect.max_pose_tries
     for attempt in range(tries):
         if attempt % 25 == 0:  # re-shuffle the objects every few poses
@@ -109,18 +127,24 @@ def find_view(sim: Simulator, scene: int, rng: np.random.Generator, cfg: Config
         pose = sim.sample_pose(rng)
         sim.teleport(pose)
         obs = sim.observe()
-        if obs.num_objects >= cfg.collect.min_objects:
+        if obs.num_objects < cfg.collect.min_objects:
+            continue
+        if not offset:
             return episode, pose, obs
+        start = offset_start(sim, offset, rng)
+        if start is not None:
+            return episode, *start
     raise CollectionError(
-        f"scene {scene}: no view with >= {cfg.collect.min_objects} visible objects in {tries} "
-        "random poses; lower collect.min_objects or raise sim.clutter")
+        f"scene {scene}: no view with >= {cfg.collect.min_objects} visible objects"
+        + (f" and a free start offset {offset}" if offset else "") + f" in {tries} random "
+        "poses; lower collect.min_objects or raise sim.clutter")
 
 
 def collect_task(sim: Simulator, cfg: Config, unit: Unit) -> tuple[list[Observation], dict, dict]:
     """Render a task: a start view and every distinct state of its action tree."""
     rng = _rng(cfg, unit.split, unit.index)
     rng.integers(1)  # the draw plan_units used for the scene
-    episode, start, first = find_view(sim, unit.scene, rng, cfg)
+    episode, start, first = find_view(sim, unit.scene, rng, cfg, cfg.collect.start_offset)
 
     def step(pose: Pose, action: Action) -> Pose | None:
         sim.teleport(pose)
@@ -230,7 +254,8 @@ def _run_unit(unit: Unit) -> tuple[Unit, bytes, int]:
 
 def identity_key(identity: dict[str, Any]) -> str:
     """A short digest of a store identity (the header of :data:`UNIT_LOG`)."""
-    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+    return hashlib.sha256(json.dumps(keyed_identity(identity), sort_keys=True).encode()
+                          ).hexdigest()[:16]
 
 
 def read_unit_log(root: Path, identity: dict[str, Any]) -> dict[str, str]:
@@ -282,7 +307,8 @@ def _check_progress(cfg: Config, root: Path, shard: Shard | None = None) -> None
             if recorded.get("format_version") != FORMAT_VERSION:
                 raise StoreError(f"{root} holds a store of format {recorded.get('format_version')}"
                                  f" (this interactron writes {FORMAT_VERSION}); use a new --out")
-            diff = first_difference(recorded["identity"], identity)
+            diff = first_difference(keyed_identity(recorded["identity"]),
+                                    keyed_identity(identity))
             if diff:
                 raise StoreError(f"{root} holds a collection with another config ({diff}); "
                                  "use a new --out or the original config")
@@ -418,7 +444,8 @@ def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float,
     its digest and the feature caches made from it."""
     from interactron.sim.bullet.assets import category_names
 
-    categories = (category_names(cfg.sim.twin_pairs, cfg.sim.extra_categories)
+    categories = (category_names(cfg.sim.twin_pairs, cfg.sim.extra_categories,
+                                 cfg.sim.detail_pairs)
                   if cfg.sim.backend == "bullet" else _thor_categories())
     size = cfg.sim.image_size
     checksums, counts, coco_checksums = _checked(root, units, logged), {}, {}
@@ -464,11 +491,8 @@ def finalize(cfg: Config, root: Path, units: list[Unit], seconds: float,
 
 
 def _same_content(previous: dict[str, Any], manifest: dict[str, Any]) -> bool:
-    """Whether a repaired store's new manifest says what its previous one said (one made
-    before COCO files were listed is compared without them)."""
+    """Whether a repaired store's new manifest says what its previous one said."""
     keys = (set(previous) | set(manifest)) - set(VOLATILE_MANIFEST)
-    if "coco_checksums" not in previous:
-        keys.discard("coco_checksums")
     return all(previous.get(k) == manifest.get(k) for k in keys)
 
 

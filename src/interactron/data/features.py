@@ -61,7 +61,10 @@ class FeatureCache:
             self.meta = read_json(directory / "meta.json", fix)
         except DamagedFile as exc:
             raise StoreError(str(exc)) from None
-        for name, digest in self.meta.get("files", {}).items():  # caches made before: none
+        if not isinstance(self.meta.get("files"), dict):  # made before caches listed them
+            raise StoreError(f"feature cache {directory} lists no checksums of its files (an "
+                             f"older layout); {fix}")
+        for name, digest in self.meta["files"].items():
             path = directory / name
             if not path.is_file() or sha256(path) != digest:
                 raise StoreError(f"feature cache file {path} is missing or damaged (its SHA-256 "
@@ -208,9 +211,11 @@ def cache_is_fresh(directory: Path, identity: dict[str, Any]) -> bool:
     if not meta.is_file():
         return False
     try:
-        return read_json(meta, "").get("identity") == identity
+        held = read_json(meta, "")
     except DamagedFile:
         return True  # FeatureCache names it
+    # one of an older layout (no checksums of its files) is stale: it is built again
+    return held.get("identity") == identity and isinstance(held.get("files"), dict)
 
 
 def cache_lock(directory: Path) -> Path:

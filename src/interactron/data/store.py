@@ -12,6 +12,12 @@ Layout of a store directory::
     manifest.json              written last: config, code version, counts, every file's
                                SHA-256; sealed (its own SHA-256 inside)
 
+The manifest's identity holds every current setting of the ``sim`` and ``collect`` sections; a
+manifest that lacks one (a store collected before it was added) is of an older layout, which
+``interactron migrate`` upgrades. Keys and the store's digest are computed from its keyed form
+(:func:`keyed_identity`: the added settings left out at the value every earlier store had), so
+the upgrade moves none.
+
 Every file is written to a temporary name and renamed, so a killed collection never leaves a
 file that reads as complete; a store without ``manifest.json`` is incomplete. The manifest is
 sealed (:mod:`interactron.integrity`) and lists the SHA-256 of every unit and COCO file, which
@@ -23,6 +29,7 @@ at random.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import os
@@ -35,9 +42,16 @@ import numpy as np
 from PIL import Image
 
 from interactron import __version__, atomic
-from interactron.config import SimConfig, build, first_difference
+from interactron.config import CollectConfig, SimConfig, added_at, build, first_difference
 from interactron.data.tree import follow
-from interactron.integrity import DamagedFile, read_json, sealed_json, sha256
+from interactron.integrity import (
+    DamagedFile,
+    older_layout,
+    read_json,
+    sealed_json,
+    sha256,
+    sha256_bytes,
+)
 from interactron.sim import scene_ids
 from interactron.sim.base import Observation
 
@@ -205,22 +219,49 @@ NOT_TEST_TASKS = {"sim": ("domain", "shadows", "thor_executable"),
                               "image_format", "image_quality")}
 
 
-# world settings added after stores were first collected: at these values they change nothing,
-# and they are left out of the identity so the stores collected before them keep theirs
-SIM_ADDED = {"world": "shared", "twin_pairs": 0, "extra_categories": 0}
+# world and collection settings added after stores were first collected (their metadata's
+# ``added_at``): at those values they change nothing, and the keyed form of an identity leaves
+# them out, so the stores collected before them keep their keys
+SIM_ADDED = {name.split(".", 1)[1]: value for name, value in added_at().items()
+             if name.startswith("sim.")}
+COLLECT_ADDED = {name.split(".", 1)[1]: value for name, value in added_at().items()
+                 if name.startswith("collect.")}
+ADDED_IN = {"sim": SIM_ADDED, "collect": COLLECT_ADDED}
+_ABSENT = object()  # a setting no addition names
+# what a current manifest's identity holds in each section
+CURRENT = {"sim": tuple(f.name for f in dataclasses.fields(SimConfig)),
+           "collect": tuple(f.name for f in dataclasses.fields(CollectConfig)
+                            if f.name not in HOW_NOT_WHAT)}
 
 
 def store_identity(cfg_dict: dict[str, Any]) -> dict[str, Any]:
-    """The part of a config that determines a store's content."""
-    sim = {k: v for k, v in cfg_dict["sim"].items() if SIM_ADDED.get(k, ...) != v}
-    return {"seed": cfg_dict["seed"], "sim": sim,
+    """The part of a config that determines a store's content: every current setting of its
+    ``sim`` and ``collect`` sections (what a manifest holds)."""
+    return {"seed": cfg_dict["seed"], "sim": dict(cfg_dict["sim"]),
             "collect": {k: v for k, v in cfg_dict["collect"].items() if k not in HOW_NOT_WHAT}}
+
+
+def keyed_identity(identity: dict[str, Any]) -> dict[str, Any]:
+    """A store identity without the settings added since stores were first keyed, where they
+    are at the value every earlier store had: the form every key and digest is computed
+    from, so that neither adding a setting nor migrating a manifest moves one."""
+    return {**identity, **{section: {k: v for k, v in identity[section].items()
+                                     if added.get(k, _ABSENT) != v}
+                           for section, added in ADDED_IN.items()}}
+
+
+def manifest_digest(manifest: dict[str, Any]) -> str:
+    """SHA-256 of a manifest (its parsed object) as sealed with its identity keyed: the bytes
+    the manifest had when written in the keyed form (every store's until manifests held every
+    setting), so an upgraded manifest keeps its store's digest."""
+    return sha256_bytes(sealed_json({**manifest,
+                                     "identity": keyed_identity(manifest["identity"])}))
 
 
 COMPATIBLE = {  # what a store of other scenes must share with a checkpoint's own store
     "sim": ("backend", "image_size", "fov_deg", "camera_height", "camera_pitch_deg",
             "move_step", "rotate_step_deg", "min_box_area", "domain", "world_seed", "world",
-            "twin_pairs", "extra_categories"),
+            "twin_pairs", "extra_categories", "detail_pairs"),
     "collect": ("depth", "min_objects"),
 }
 
@@ -282,12 +323,10 @@ class Store:
         path = self.root / rel
         if rel in self._checked:
             return path
-        listed = {**self.manifest["checksums"], **self.manifest.get("coco_checksums", {})}
+        listed = {**self.manifest["checksums"], **self.manifest["coco_checksums"]}
         if not path.is_file():
             raise StoreError(f"store {self.root} lacks {rel}; it is damaged: {REPAIR}")
         if rel not in listed:
-            if rel.startswith("coco/") and "coco_checksums" not in self.manifest:
-                return path  # a store made before COCO files were listed
             raise StoreError(f"{self.root / 'manifest.json'} does not list {rel}; it is damaged:"
                              f" {MANIFEST_FIX}")
         if sha256(path) != listed[rel]:
@@ -298,8 +337,9 @@ class Store:
 
     @property
     def digest(self) -> str:
-        """SHA-256 of the manifest (which lists every file's): the identity of the content."""
-        return sha256(self.root / "manifest.json")
+        """SHA-256 of the manifest (which lists every file's) in its keyed form
+        (:func:`manifest_digest`): the identity of the content."""
+        return manifest_digest(self.manifest)
 
     def check_test_tasks(self, cfg_dict: dict[str, Any], whose: str) -> None:
         """Refuse a store whose test tasks are not the ones ``cfg_dict`` (``whose`` config)
@@ -375,10 +415,19 @@ def read_manifest(path: Path) -> dict[str, Any]:
         raise StoreError(f"store {path.parent} has format version {version}, this interactron "
                          f"reads {FORMAT_VERSION}; collect it again")
     bad = [k for k, tp in MANIFEST_KEYS.items() if not isinstance(manifest.get(k), tp)]
-    sim = manifest.get("identity", {}).get("sim")
-    if bad or not isinstance(sim, dict) or not isinstance(sim.get("image_size"), int):
+    identity = manifest["identity"] if isinstance(manifest.get("identity"), dict) else {}
+    sections = [identity.get(section) for section in CURRENT]
+    if bad or not all(isinstance(part, dict) for part in sections) or not isinstance(
+            identity["sim"].get("image_size"), int):
         raise StoreError(f"{path} is damaged (entry {(bad or ['identity'])[0]} is missing or "
                          f"malformed); {MANIFEST_FIX}")
+    lacks = [f"{section}.{key}" for section, keys in CURRENT.items() for key in keys
+             if key not in identity[section]]
+    if lacks:
+        raise StoreError(older_layout(path, f"its identity lacks {lacks[0]}", path.parent))
+    if not isinstance(manifest.get("coco_checksums"), dict):
+        raise StoreError(older_layout(path, "it lists no checksums of its COCO files",
+                                      path.parent))
     return manifest
 
 

@@ -24,8 +24,6 @@ EXPERIMENTS = {
     "seed_gains": "several seeds of a method against the detector and other methods",
     "view_ceiling": "what the other views can tell about frame 0, mapped perfectly",
     "view_ceiling_figure": "the figure of view_ceiling's results on the three sets of scenes",
-    "view_association": "a learned association of later detections with frame-0 queries",
-    "view_fusion": "a learned rescoring of frame 0 from the other views' detections",
     "detector_ablation": "what each DETR convergence remedy buys at a short equal budget",
     "lever": "train one method with some options and score it on the three sets of scenes",
     "unseen_scenes": "the shipped checkpoints on scenes nobody trained on",

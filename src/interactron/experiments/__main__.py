@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(f"interactron.experiments.{name}")
     sys.argv = [f"python -m interactron.experiments {name}", *argv[1:]]
     try:
-        module.main()
+        module.main(argv[1:])
     except Exception as exc:
         line = one_line(exc)
         if line is None:

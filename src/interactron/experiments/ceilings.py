@@ -7,7 +7,7 @@ Each ceiling reads labels a method never sees, so none is a method:
 - **fine-tuned θ**: θ trained on the training tasks' frame 0 with L_det and no adaptation
   (how much of a gain is only training on task data);
 - **perfect explorer**: a trained method on each task's trajectory that reaches the most of
-  the frozen detector's misses (:mod:`interactron.options.reach`);
+  the frozen detector's misses (:mod:`interactron.data.reach`);
 - **policy reach**: the share of those misses that random trajectories, the best trajectory
   and a learned policy reach.
 
@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from interactron.data.datasets import batch_indices
 from interactron.data.features import FeatureCache
+from interactron.data.reach import reach, task_table, trajectory_counts
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
@@ -36,7 +37,6 @@ from interactron.experiments.scoring import Scorer, ThetaOf
 from interactron.frames import TaskFrames
 from interactron.methods.base import Method, Params, frame
 from interactron.options.inner import sgd_step
-from interactron.options.reach import reach, task_table, trajectory_counts
 
 
 def true_gradients(method: Method, params: Params, frames: TaskFrames) -> Params:
@@ -158,7 +158,7 @@ def finetune_theta(method: Method, train_cache: FeatureCache, epochs: int, lr: f
 
 def reach_tables(store: Store, cache: FeatureCache, detector: Any, progress: bool = False
                  ) -> list[dict[str, Any]]:
-    """Per task of the test split: :func:`~interactron.options.reach.task_table` (which
+    """Per task of the test split: :func:`~interactron.data.reach.task_table` (which
     frame-0 objects the detector misses, which each state reaches)."""
     was_training = detector.training
     detector.eval()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from interactron.config import load_config
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import new_result, row, write_result
+from interactron.experiments.results import Result, new_result, row, write_result
 from interactron.pretrain import pretrain
 
 PLAIN = ["detector.focal=false", "detector.anchor_queries=false", "detector.box_refine=false",
@@ -29,24 +29,30 @@ VARIANTS = [
 ]
 
 
-def main() -> None:
-    ap = parser("detector_ablation", __doc__, "config", "out", "threads")
-    ap.add_argument("--steps", type=int, default=1200)
-    ap.add_argument("--runs", default="runs/ablation", help="where each variant is trained")
-    args = setup(ap.parse_args())
-    cfg = load_config(args.config)
-    result = new_result("detector_ablation", [cfg.store], cfg.to_dict(), steps=args.steps)
+def measure(config: str, steps: int, runs: Path) -> Result:
+    """Pretrain each of :data:`VARIANTS` of ``config`` for ``steps`` steps (under ``runs``);
+    the result: each one's test AP50 and AP (and the minutes it took)."""
+    cfg = load_config(config)
+    result = new_result("detector_ablation", [cfg.store], cfg.to_dict(), steps=steps)
     for k, (name, overrides) in enumerate(VARIANTS):
-        cfg = load_config(args.config, [*overrides, f"pretrain.iterations={args.steps}",
-                                        f"pretrain.eval_every={args.steps}",
-                                        "pretrain.warmup=100"])
+        cfg = load_config(config, [*overrides, f"pretrain.iterations={steps}",
+                                   f"pretrain.eval_every={steps}", "pretrain.warmup=100"])
         t = time.perf_counter()
-        metrics = pretrain(cfg, out=Path(args.runs) / f"variant{k}", progress=False)
+        metrics = pretrain(cfg, out=runs / f"variant{k}", progress=False)
         minutes = (time.perf_counter() - t) / 60
         result.rows.extend(row(name, "test", m, metrics[m], minutes=minutes)
                            for m in ("AP50", "AP"))
         print(f"| {name} | {metrics['AP50']:.3f} | {metrics['AP']:.3f} | {minutes:.1f} |",
               flush=True)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = parser("detector_ablation", __doc__, "config", "out", "threads")
+    ap.add_argument("--steps", type=int, default=1200)
+    ap.add_argument("--runs", default="runs/ablation", help="where each variant is trained")
+    args = setup(ap.parse_args(argv))
+    result = measure(args.config, args.steps, Path(args.runs))
     print(f"wrote {write_result(result, out_path(args, 'test'))}")
 
 

@@ -111,22 +111,25 @@ def run_views(store: str, detector: str, resamples: int, threads: int) -> Result
         return read_result(out)
 
 
-def gate(args: Any) -> Result:
-    """Every gate row on ``args.store``, printed with its target; the result."""
-    store = Store(args.store)
-    method = load_method(args.detector).eval()
-    cache = build_cache(method.detector, args.detector, store, "test", progress=True)
-    scorer = Scorer(store, resamples=args.resamples)
+def measure(store_path: str, detector: str, resamples: int, seed: int, skip_views: bool,
+            threads: int) -> Result:
+    """Every gate row on ``store_path``'s test split with the frozen ``detector``, printed
+    with its target (``skip_views``: without the view rows, whose subprocess takes
+    ``threads``); the result, ``passes`` in its extra."""
+    store = Store(store_path)
+    method = load_method(detector).eval()
+    cache = build_cache(method.detector, detector, store, "test", progress=True)
+    scorer = Scorer(store, resamples=resamples)
     theta = {k: v.detach() for k, v in method.theta().items()}
     frozen_results = scorer.theta(method, cache, lambda f: (theta, False))["results"]
     frozen = scorer.matches(frozen_results)
     ap50 = float(frozen.ap()["AP50"][0])
-    result = new_result("gate", [args.store, args.detector], method.cfg.to_dict())
+    result = new_result("gate", [store_path, detector], method.cfg.to_dict())
     scenes = store.root.name
     rows: dict[str, tuple[float, float | None, float | None, str]] = {
         "single-frame AP50": (ap50, None, None, "the frozen detector")}
     premise = {f"{s} step(s) of alpha {a:g}":
-               scorer.theta(method, cache, premise_theta(method, cache, a, s, args.seed))
+               scorer.theta(method, cache, premise_theta(method, cache, a, s, seed))
                ["results"] for s in (1, 3) for a in STEP_ALPHAS}
     name, g = best_gain(scorer, frozen, premise)
     rows["premise (P)"] = (g["gain"], g["lo"], g["hi"], name)
@@ -134,12 +137,12 @@ def gate(args: Any) -> Result:
               ["results"] for a in STEP_ALPHAS}
     name, g = best_gain(scorer, frozen, oracle)
     rows["one true frame-0 step"] = (g["gain"], g["lo"], g["hi"], name)
-    if not args.skip_views:
-        views = run_views(args.store, args.detector, args.resamples, args.threads)
-        threshold = method.cfg.adapt.view_threshold
+    if not skip_views:
+        views = run_views(store_path, detector, resamples, threads)
+        threshold = method.cfg.view_teacher.threshold
         for gate_name, v in view_rows(views, threshold).items():
             rows[gate_name] = (v["gain"], v["lo"], v["hi"], v["from"])
-    print(f"{args.store}: {cache.num_tasks} tasks; the gate (AP50 gains in points over the "
+    print(f"{store_path}: {cache.num_tasks} tasks; the gate (AP50 gains in points over the "
           "frozen detector, paired 95 % intervals over tasks)")
     for gate_name, (value, lo, hi, how) in rows.items():
         target = TARGETS[gate_name]
@@ -155,12 +158,13 @@ def gate(args: Any) -> Result:
     return result
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = parser("gate", __doc__, "store", "detector", "resamples", "seed", "out", "threads")
     ap.add_argument("--skip-views", action="store_true",
                     help="leave out the view rows (the view_ceiling experiment, the slow part)")
-    args = setup(ap.parse_args())
-    result = gate(args)
+    args = setup(ap.parse_args(argv))
+    result = measure(args.store, args.detector, args.resamples, args.seed, args.skip_views,
+                     args.threads)
     print(f"{'passes' if result.extra['passes'] else 'fails'} the gate; wrote "
           f"{write_result(result, out_path(args, args.store))}")
 

@@ -61,6 +61,8 @@ from interactron.methods.base import first_frame, frame, task_slice
 from interactron.options.inner import sgd_step
 from interactron.stats import interval_text
 
+DEFAULT_STORE = "data/cpu_val"  # --curve, --parts and --decompose score here unless told
+
 
 def cosines(model, cache, tasks: list[int], seed: int, batch: int = 16
             ) -> tuple[np.ndarray, ...]:
@@ -137,8 +139,6 @@ def cosine_curve(detector: str, store: Store, alpha: float, points: list[tuple[f
                                      {"AP50": gain["AP50"]}, alpha=alpha))
         print(f"  cosine {cos:.2f}, norm ratio {ratio:.2f}: AP50 {r['AP50']:.3f}, gain "
               f"{interval_text(gain['AP50'])}")
-
-
 
 
 def part_gradients(model, theta: dict, frames) -> dict[str, dict]:
@@ -324,7 +324,51 @@ def mean_row(name: str, scenes: str, x: np.ndarray) -> dict:
     return row(name, scenes, "mean over tasks", mean, (lo, hi))
 
 
-def main() -> None:
+def alignment(runs: list[str], store: str | None, split: str, tasks: int, result: Result
+              ) -> None:
+    """The default: each run's per-task cosines and frame-0 loss gains (:func:`cosines`) on
+    the ``split`` of ``store`` (None: the run's own), into ``result``'s rows (and printed)."""
+    for run in runs:
+        model = load_method(run)
+        model.eval()
+        st = Store(store or model.cfg.store)
+        cache = build_cache(model.detector, detector_of(run), st, split,
+                            model.cfg.train.feature_dtype, progress=False)
+        ids = list(range(min(tasks or cache.num_tasks, cache.num_tasks)))
+        every, head, gain, oracle = cosines(model, cache, ids, model.cfg.seed)
+        where = f"{st.root.name}/{split}"
+        for what, x in (("cosine, all of θ", every), ("cosine, class head", head),
+                        ("frame-0 loss gained by the learned step", gain),
+                        ("frame-0 loss gained by the true-gradient step", oracle)):
+            result.rows.append(mean_row(f"{Path(run).name}: {what}", where, x))
+        print(f"{Path(run).name:28s} {where} ({len(ids)} tasks): "
+              f"cos all θ {interval(every)}, class head {interval(head)}; frame-0 loss "
+              f"gained: learned step {interval(gain)}, true-gradient step "
+              f"{interval(oracle)}")
+
+
+def measure(runs: list[str], detector: str, store: str | None, split: str = "test",
+            tasks: int = 200, curve: list[tuple[float, float]] | None = None,
+            by_parts: bool = False, split_step: bool = False, alpha: float = 0.03,
+            only: str = "", common: int = 0, shift: bool = False) -> Result:
+    """One of the module docstring's measures: ``curve`` (cosine, norm ratio points), else
+    ``by_parts`` (``--parts``), else ``split_step`` (``--decompose``), else each run's
+    alignment; ``store`` None: each run's own (data/cpu_val for the other three)."""
+    other = store or DEFAULT_STORE
+    result = new_result("gradient_alignment", [store or "each run's own", detector, *runs])
+    if curve is not None:
+        cosine_curve(detector, Store(other), alpha, curve, result, only)
+    elif by_parts:
+        parts(detector, runs, Store(other), alpha, tasks, result)
+    elif split_step:
+        for run in runs:
+            decompose(run, Store(other), detector, result, only, common, shift)
+    else:
+        alignment(runs, store, split, tasks, result)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = parser("gradient_alignment", __doc__, "run", "detector", "tasks", "out", "threads",
                 tasks=200)
     ap.add_argument("--curve", nargs="*", metavar="COS:RATIO", default=None,
@@ -351,40 +395,14 @@ def main() -> None:
                     help="store (default: each run's own; data/cpu_val for --curve, --parts "
                          "and --decompose)")
     ap.add_argument("--split", default="test", choices=("train", "test"))
-    args = setup(ap.parse_args())
+    args = setup(ap.parse_args(argv))
     if args.curve is None and not args.parts and not args.run:
         ap.error("give --run RUN ... (or --curve)")
-    store = args.store or "data/cpu_val"
-    result = new_result("gradient_alignment", [args.store or "each run's own", args.detector,
-                                               *args.run])
-    if args.curve is not None:
-        points = [tuple(float(x) for x in c.split(":")) for c in args.curve]
-        cosine_curve(args.detector, Store(store), args.alpha, points, result, args.only)
-    elif args.parts:
-        parts(args.detector, args.run, Store(store), args.alpha, args.tasks, result)
-    elif args.decompose:
-        for run in args.run:
-            decompose(run, Store(store), args.detector, result, args.only, args.common,
-                      args.shift)
-    else:
-        for run in args.run:
-            model = load_method(run)
-            model.eval()
-            st = Store(args.store or model.cfg.store)
-            cache = build_cache(model.detector, detector_of(run), st, args.split,
-                                model.cfg.train.feature_dtype, progress=False)
-            tasks = list(range(min(args.tasks or cache.num_tasks, cache.num_tasks)))
-            every, head, gain, oracle = cosines(model, cache, tasks, model.cfg.seed)
-            where = f"{st.root.name}/{args.split}"
-            for what, x in (("cosine, all of θ", every), ("cosine, class head", head),
-                            ("frame-0 loss gained by the learned step", gain),
-                            ("frame-0 loss gained by the true-gradient step", oracle)):
-                result.rows.append(mean_row(f"{Path(run).name}: {what}", where, x))
-            print(f"{Path(run).name:28s} {where} ({len(tasks)} tasks): "
-                  f"cos all θ {interval(every)}, class head {interval(head)}; frame-0 loss "
-                  f"gained: learned step {interval(gain)}, true-gradient step "
-                  f"{interval(oracle)}")
-    print(f"wrote {write_result(result, out_path(args, store))}")
+    curve = (None if args.curve is None
+             else [tuple(float(x) for x in c.split(":")) for c in args.curve])
+    result = measure(args.run, args.detector, args.store, args.split, args.tasks, curve,
+                     args.parts, args.decompose, args.alpha, args.only, args.common, args.shift)
+    print(f"wrote {write_result(result, out_path(args, args.store or DEFAULT_STORE))}")
 
 
 if __name__ == "__main__":

@@ -163,34 +163,26 @@ def policy_ceiling(run: str, cache: FeatureCache, table: Table, trajectories: in
                   time.perf_counter() - t0)
 
 
-def main() -> None:
-    ap = parser("headroom", __doc__, "config", "store", "detector", "run", "resamples", "out",
-                "threads")
-    ap.add_argument("--parts", default="oracle,finetune", help=", ".join(PARTS))
-    ap.add_argument("--theta", default="decoder_and_class_head,decoder_and_heads",
-                    help="the choices of θ (adapt.theta) the oracle, premise and finetune "
-                         "parts step, comma-separated")
-    ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
-    ap.add_argument("--trajectories", type=int, default=256,
-                    help="policy: trajectories a task to choose the best of (random subset)")
-    args = setup(ap.parse_args())
-    parts = comma_choices(args.parts, PARTS, "--parts")
-    store = Store(args.store)
-    scorer = Scorer(store, resamples=args.resamples)
-    result = new_result("headroom", [args.store, args.detector, *args.run],
-                        load_config(args.config).to_dict())
+def measure(config: str, store_path: str, detector: str, runs: list[str], parts: set[str],
+            thetas: list[str], epochs: int, trajectories: int, resamples: int) -> Result:
+    """The rows of each of ``parts`` (:data:`PARTS`) on ``store_path``'s test split over
+    ``detector``, for each choice of θ in ``thetas`` (``adapt.theta``); ``runs``: the trained
+    runs of the policy part. Printed as they come."""
+    store = Store(store_path)
+    scorer = Scorer(store, resamples=resamples)
+    result = new_result("headroom", [store_path, detector, *runs],
+                        load_config(config).to_dict())
     table: Table | None = None
-    for theta in args.theta.split(","):
+    for theta in thetas:
         if not parts & {"oracle", "premise", "finetune"}:
             break
-        cfg = load_config(args.config, [f"train.detector={args.detector}",
-                                        f"adapt.theta={theta}"])
+        cfg = load_config(config, [f"train.detector={detector}", f"adapt.theta={theta}"])
         if "finetune" in parts:  # the training tasks' cache is needed only to fine-tune
             method, _, train_cache, _ = prepare(cfg, "interactron-rand", progress=True)
         else:
             method = bare_method(cfg)
         method.eval()
-        cache = build_cache(method.detector, args.detector, store, "test", progress=True)
+        cache = build_cache(method.detector, detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in method.theta().items()}
             table = Table(scorer, scorer.theta(method, cache, lambda f, p=fixed: (p, False))
@@ -204,17 +196,34 @@ def main() -> None:
             premise(method, cache, table, f"(P) {theta}", cfg.seed)
         if "finetune" in parts and theta == "decoder_and_class_head":
             t = cfg.train
-            finetune(method, train_cache, cache, table, "(b) fine-tuning", args.epochs,
+            finetune(method, train_cache, cache, table, "(b) fine-tuning", epochs,
                      t.lr_detector, t.batch_size, t.grad_clip, cfg.seed)
     if "policy" in parts:
-        det = load_method(args.detector)
-        cache = build_cache(det.detector, args.detector, store, "test", progress=True)
+        det = load_method(detector)
+        cache = build_cache(det.detector, detector, store, "test", progress=True)
         if table is None:
             fixed = {k: v.detach() for k, v in det.theta().items()}
             table = Table(scorer, scorer.theta(det, cache, lambda f: (fixed, False))["results"],
                           result)
-        for run in args.run:
-            policy_ceiling(run, cache, table, args.trajectories)
+        for run in runs:
+            policy_ceiling(run, cache, table, trajectories)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = parser("headroom", __doc__, "config", "store", "detector", "run", "resamples", "out",
+                "threads")
+    ap.add_argument("--parts", default="oracle,finetune", help=", ".join(PARTS))
+    ap.add_argument("--theta", default="decoder_and_class_head,decoder_and_heads",
+                    help="the choices of θ (adapt.theta) the oracle, premise and finetune "
+                         "parts step, comma-separated")
+    ap.add_argument("--epochs", type=int, default=6, help="finetune epochs")
+    ap.add_argument("--trajectories", type=int, default=256,
+                    help="policy: trajectories a task to choose the best of (random subset)")
+    args = setup(ap.parse_args(argv))
+    parts = comma_choices(args.parts, PARTS, "--parts")
+    result = measure(args.config, args.store, args.detector, args.run, parts,
+                     args.theta.split(","), args.epochs, args.trajectories, args.resamples)
     print(f"wrote {write_result(result, out_path(args, args.store))}")
 
 

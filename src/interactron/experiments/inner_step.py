@@ -21,7 +21,7 @@ from interactron.config import load_config
 from interactron.data.datasets import batch_indices
 from interactron.experiments.ceilings import STEP_ALPHAS
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import new_result, row, write_result
+from interactron.experiments.results import Result, new_result, row, write_result
 from interactron.methods.base import first_frame, frame
 from interactron.train import batch_frames, prepare
 
@@ -34,16 +34,15 @@ SUBSETS = {
 }
 
 
-def main() -> None:
-    ap = parser("inner_step", __doc__, "config", "detector", "tasks", "out", "threads",
-                tasks=16)
-    args = setup(ap.parse_args())
-    cfg = load_config(args.config, ["adapt.theta=decoder_and_heads",
-                                    f"train.detector={args.detector}"])
+def measure(config: str, detector: str, tasks: int) -> Result:
+    """The frame-0 loss change after one step along the true and the untrained gradient, for
+    each of :data:`SUBSETS` and :data:`STEP_ALPHAS`, over ``tasks`` training tasks (0: all)
+    of ``config``'s store."""
+    cfg = load_config(config, ["adapt.theta=decoder_and_heads", f"train.detector={detector}"])
     method, _, cache, _ = prepare(cfg, "interactron-rand", progress=True)
-    tasks = batch_indices(0, args.tasks or cache.num_tasks, cache.num_tasks, cfg.seed)
-    frames = batch_frames(method, cache, tasks, [0] * len(tasks),
-                          [np.random.default_rng([cfg.seed, k]) for k in tasks])
+    batch = batch_indices(0, tasks or cache.num_tasks, cache.num_tasks, cfg.seed)
+    frames = batch_frames(method, cache, batch, [0] * len(batch),
+                          [np.random.default_rng([cfg.seed, k]) for k in batch])
     theta = {k: v.detach() for k, v in method.theta().items()}
     targets = [f[0] for f in frames.targets]
 
@@ -53,12 +52,12 @@ def main() -> None:
             out = frame(method.decode(params, first_frame(frames), per_task=True), 0)
         return method.detection_loss(out, targets).item()
 
-    zero = {k: torch.zeros(len(tasks), *v.shape) for k, v in theta.items()}
+    zero = {k: torch.zeros(len(batch), *v.shape) for k, v in theta.items()}
     base = loss_at(zero)
     true = method.detection_gradients(frames)
     untrained = method.inner_gradients(theta, frames, create_graph=False)
-    result = new_result("inner_step", [cfg.store, args.detector], cfg.to_dict())
-    print(f"{args.config}: {len(tasks)} training tasks, frame-0 loss {base:.3f} before the step")
+    result = new_result("inner_step", [cfg.store, detector], cfg.to_dict())
+    print(f"{config}: {len(batch)} training tasks, frame-0 loss {base:.3f} before the step")
     print("change of the frame-0 loss after θ ← θ − α g, by α:")
     print(f"  {'θ':32s} {'gradient':10s} " + " ".join(f"{a:>8g}" for a in STEP_ALPHAS))
     for name, keep in SUBSETS.items():
@@ -71,6 +70,14 @@ def main() -> None:
                                                                               strict=True))
             print(f"  {name + f' ({n / 1e3:.0f} k)':32s} {label:10s} "
                   + " ".join(f"{d:+8.3f}" for d in changes))
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = parser("inner_step", __doc__, "config", "detector", "tasks", "out", "threads",
+                tasks=16)
+    args = setup(ap.parse_args(argv))
+    result = measure(args.config, args.detector, args.tasks)
     print(f"wrote {write_result(result, out_path(args, 'train'))}")
 
 

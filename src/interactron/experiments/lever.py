@@ -22,9 +22,9 @@ from interactron.experiments.results import Result, new_result, write_result
 from interactron.experiments.scenes import SCENES, cli, evaluate_against
 
 
-def lever(out: Path, method: str, options: list[str], config: str = "configs/cpu.yaml",
-          detector: str = DETECTOR, against: str = DETECTOR, experiment: str = "lever"
-          ) -> Result:
+def measure(out: Path, method: str, options: list[str], config: str = "configs/cpu.yaml",
+            detector: str = DETECTOR, against: str = DETECTOR, experiment: str = "lever"
+            ) -> Result:
     """Train ``method`` with ``options`` into ``out`` (unless finished) and score it against
     ``against`` on every set of scenes; the gains are printed and returned as a result (of
     ``experiment``, the command that asked)."""
@@ -46,13 +46,13 @@ def lever(out: Path, method: str, options: list[str], config: str = "configs/cpu
     return result
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = parser("lever", __doc__, "config", "detector", "out")
     ap.add_argument("run", type=Path, metavar="OUT", help="the run's folder")
     ap.add_argument("method", metavar="METHOD", help="e.g. interactron-rand")
     ap.add_argument("options", nargs="*", metavar="KEY=VALUE", help="--set options")
-    args = setup(ap.parse_args())
-    result = lever(args.run, args.method, args.options, args.config, args.detector)
+    args = setup(ap.parse_args(argv))
+    result = measure(args.run, args.method, args.options, args.config, args.detector)
     print(f"wrote {write_result(result, out_path(args, args.run))}")
 
 

@@ -52,12 +52,12 @@ def page_table(page: str) -> str:
     return between(page, BEGIN, END)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = parser("levers", __doc__)
     ap.add_argument("--result", type=Path, default=LEVERS)
     ap.add_argument("--write", type=Path, default=None, metavar="PAGE",
                     help="replace the levers table of PAGE (e.g. docs/findings.md)")
-    args = setup(ap.parse_args())
+    args = setup(ap.parse_args(argv))
     print_or_write(ap, args.write, BEGIN, END, lambda: table(read_result(args.result)))
 
 

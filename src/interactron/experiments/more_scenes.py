@@ -23,9 +23,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from interactron.experiments import lever
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.lever import lever
-from interactron.experiments.results import write_result
+from interactron.experiments.results import Result, write_result
 from interactron.experiments.scenes import SCENES, cli, evaluate_against, scene_store
 
 METHODS = {"mf": "multi-frame", "ir": "interactron-rand", "i": "interactron"}
@@ -55,43 +55,52 @@ def parse(row: str) -> tuple[str, list[str], list[str]]:
     return method, EXTRAS[k], options
 
 
-def main() -> None:
+def measure(name: str, method: str, extras: list[str], options: list[str], detector: str,
+            threads_train: int) -> Result:
+    """The row ``name`` (:func:`parse` gives ``method``, ``extras`` and ``options``): its
+    stores collected and cached, ``method`` trained on them from ``detector`` (each run with
+    ``threads_train`` threads) and scored against the detector and against the shipped
+    100-scene run of the same method. Every step resumes or is skipped when done."""
+    for e in extras:  # collect resumes; a complete store is checked and kept
+        cli("collect", "-c", f"configs/{Path(e).name}.yaml", "--workers", "1",
+            log=RUNS / "collect.log")
+    stores = f"[{','.join(extras)}]"
+    print(f"{name}: caches", flush=True)
+    cli("cache", "-c", "configs/cpu.yaml", "--detector", detector, "--set",
+        f"train.extra_stores={stores}", log=RUNS / "cache.log")
+    for scenes in ("val", "holdout"):
+        scene_store(scenes)
+        cli("cache", "-c", f"configs/cpu_{scenes}.yaml", "--detector", detector, "--split",
+            "test", log=RUNS / "cache.log")
+    print(f"{name}: train and score against the frozen detector", flush=True)
+    run = RUNS / name
+    result = lever.measure(run, method, [f"train.extra_stores={stores}",
+                                         f"train.threads={threads_train}", *options],
+                           detector=detector, against=detector, experiment="more_scenes")
+    print(f"{name}: against the shipped 100-scene run, on the same tasks", flush=True)
+    for scenes in SCENES:
+        metrics, rows = evaluate_against(run, scenes, f"checkpoints/cpu/{method}",
+                                         RUNS / f"{name}.vs100.{scenes}.json")
+        result.rows.extend(rows[1:])  # its AP50 is the lever's row already
+        gain = metrics["against"]["gain"]["AP50"]
+        print(f"{scenes}: AP50 gain {100 * gain['gain']:+.1f} [{100 * gain['lo']:+.1f}, "
+              f"{100 * gain['hi']:+.1f}]", flush=True)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = parser("more_scenes", __doc__, "detector", "out")
     ap.add_argument("rows", nargs="*", default=["mf-200", "ir-200", "mf-300", "ir-300"])
     ap.add_argument("--threads-train", type=int, default=1,
                     help="torch threads of each training run (train.threads)")
-    args = setup(ap.parse_args())
+    args = setup(ap.parse_args(argv))
     try:
         parsed = {row: parse(row) for row in args.rows}  # every row checked before any work
     except ValueError as e:
         ap.error(str(e))
     RUNS.mkdir(parents=True, exist_ok=True)
-    det = args.detector
     for row, (method, extras, options) in parsed.items():
-        for e in extras:  # collect resumes; a complete store is checked and kept
-            cli("collect", "-c", f"configs/{Path(e).name}.yaml", "--workers", "1",
-                log=RUNS / "collect.log")
-        stores = f"[{','.join(extras)}]"
-        print(f"{row}: caches", flush=True)
-        cli("cache", "-c", "configs/cpu.yaml", "--detector", det, "--set",
-            f"train.extra_stores={stores}", log=RUNS / "cache.log")
-        for scenes in ("val", "holdout"):
-            scene_store(scenes)
-            cli("cache", "-c", f"configs/cpu_{scenes}.yaml", "--detector", det, "--split",
-                "test", log=RUNS / "cache.log")
-        print(f"{row}: train and score against the frozen detector", flush=True)
-        run = RUNS / row
-        result = lever(run, method, [f"train.extra_stores={stores}",
-                                     f"train.threads={args.threads_train}", *options],
-                       detector=det, against=det, experiment="more_scenes")
-        print(f"{row}: against the shipped 100-scene run, on the same tasks", flush=True)
-        for scenes in SCENES:
-            metrics, rows = evaluate_against(run, scenes, f"checkpoints/cpu/{method}",
-                                             RUNS / f"{row}.vs100.{scenes}.json")
-            result.rows.extend(rows[1:])  # its AP50 is the lever's row already
-            gain = metrics["against"]["gain"]["AP50"]
-            print(f"{scenes}: AP50 gain {100 * gain['gain']:+.1f} [{100 * gain['lo']:+.1f}, "
-                  f"{100 * gain['hi']:+.1f}]", flush=True)
+        result = measure(row, method, extras, options, args.detector, args.threads_train)
         print(f"wrote {write_result(result, out_path(args, row))}")
 
 

@@ -22,17 +22,111 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from interactron.data.features import build_cache
+from interactron.data.features import FeatureCache, build_cache
+from interactron.data.reach import reach, task_table, trajectory_counts
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
-from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import new_result, row, write_result
+from interactron.experiments.flags import FlagError, out_path, parser, setup
+from interactron.experiments.results import Result, new_result, row, write_result
 from interactron.methods import load_method
-from interactron.options.reach import reach, task_table, trajectory_counts
+from interactron.methods.base import Method
+from interactron.sim.base import Action
 
 
-def main() -> None:
+def policy_reach_now(method: Method, cache: FeatureCache, tables: list[dict]
+                     ) -> tuple[int, np.ndarray]:
+    """How many of the frozen detector's misses (``tables``: each task's of
+    :func:`~interactron.data.reach.task_table`) the policy's own rollouts reach, and how
+    often each action is its first."""
+    method.eval()
+    got, firsts = 0, np.zeros(len(Action), dtype=int)
+    with torch.no_grad():
+        for task, t in enumerate(tables):
+            states = method.rollout(cache, task, trajectory_rng(0, task))
+            got += int(reach(t, states)[0][t["missed"]].sum())
+            firsts[method.next_action(cache.gather([task], [[0]]), trajectory_rng(0, task))] += 1
+    method.train()
+    return got, firsts
+
+
+def policy_epoch(method: Method, opt: torch.optim.Optimizer, cache: FeatureCache,
+                 rng: np.random.Generator, batch: int, epoch: int) -> dict[str, float]:
+    """One epoch of the policy loss alone over ``cache``'s tasks in ``rng``'s order, each along
+    a uniformly random trajectory; the last batch's logs."""
+    n, depth = cache.num_tasks, cache.depth
+    order = rng.permutation(n)
+    for b in tqdm(range(0, n, batch), desc=f"epoch {epoch}", leave=False, disable=None):
+        tasks = [int(k) for k in order[b:b + batch]]
+        actions = [[int(a) for a in rng.integers(0, len(Action), depth)] for _ in tasks]
+        frames = cache.gather(tasks, [follow(cache.tree(k), a)
+                                      for k, a in zip(tasks, actions, strict=True)])
+        frames.tasks, frames.actions = tasks, actions
+        opt.zero_grad(set_to_none=True)
+        loss, logs = method.policy_loss(frames)
+        loss.backward()
+        opt.step()
+    return logs
+
+
+def measure(run: str, detector: str, train_store: str, val_store: str, part: str, lr: float,
+            epochs: int, at: set[int], batch: int) -> Result:
+    """Train ``run``'s policy loss alone (``part``: the policy tokens and head, or the whole
+    supervisor) for ``epochs`` on ``train_store``; the misses of ``detector`` on ``val_store``
+    its rollouts reach before and after each epoch of ``at``, beside a random policy's."""
+    torch.manual_seed(0)
+    method = load_method(run)
+    if not getattr(method, "learned_policy", False) or method.cost_table.isnan().any():
+        raise FlagError(f"{run}: needs an Interactron run with a full cost table "
+                        "(options.trajectory_cost=reach)")
+    train_cache = build_cache(method.detector, detector, Store(train_store), "train",
+                              method.cfg.train.feature_dtype)
+    val = Store(val_store)
+    val_cache = build_cache(method.detector, detector, val, "test",
+                            method.cfg.train.feature_dtype)
+    frozen = load_method(detector).detector.eval()  # whose misses are counted
+    tables = [task_table(val, "test", val_cache, frozen, t) for t in range(val_cache.num_tasks)]
+    missed = sum(int(t["missed"].sum()) for t in tables)
+    counts = [trajectory_counts(t, val_cache.depth) for t in tables]
+    ahead = method.trajectory_index([0] * val_cache.depth)  # always MoveAhead
+    result = new_result("policy_imitation", [train_store, val_store, detector, run],
+                        method.cfg.to_dict())
+    scenes = val.root.name
+    result.rows.append(row("random policy (exact mean)", scenes, "misses reached",
+                           sum(c[:, 0].mean() for c in counts) / missed))
+    print(f"validation: random {100 * sum(c[:, 0].mean() for c in counts) / missed:.1f} %, "
+          f"always MoveAhead {100 * sum(c[ahead, 0] for c in counts) / missed:.1f} %, best "
+          f"{100 * sum(c[:, 0].max() for c in counts) / missed:.1f} % of {missed} misses")
+
+    def score(epoch: int) -> None:
+        got, firsts = policy_reach_now(method, val_cache, tables)
+        result.rows.append(row(f"the policy after epoch {epoch}", scenes, "misses reached",
+                               got / missed, first_actions=firsts.tolist()))
+        print(f"  after epoch {epoch}: the policy reaches {100 * got / missed:.1f} %; first "
+              f"actions (ahead, back, left, right) {firsts.tolist()}", flush=True)
+
+    names = ("policy_tokens", "policy_head") if part == "policy" else ("",)
+    params = [p for n, p in method.supervisor.named_parameters() if n.startswith(names)]
+    for p in method.parameters():
+        p.requires_grad_(False)
+    for p in params:
+        p.requires_grad_(True)
+    opt = torch.optim.Adam(params, lr=lr)
+    rng = np.random.default_rng(0)
+    method.train()
+    score(0)
+    start = time.process_time()
+    for epoch in range(1, epochs + 1):
+        logs = policy_epoch(method, opt, train_cache, rng, batch, epoch)
+        print(f"epoch {epoch}: last batch's policy loss {logs['policy_loss']:.3f}, agreement "
+              f"{logs['policy_agreement']:.2f}; {time.process_time() - start:.0f} CPU-s",
+              flush=True)
+        if epoch in at:
+            score(epoch)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = parser("policy_imitation", __doc__, "detector", "out", "threads")
     ap.add_argument("--run", required=True, help="a trained Interactron run")
     ap.add_argument("--train-store", default="data/cpu")
@@ -42,79 +136,12 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--at", default="1,2,5,10,20", help="epochs after which to measure reach")
     ap.add_argument("--batch", type=int, default=16)
-    args = setup(ap.parse_args())
-    torch.manual_seed(0)
-    method = load_method(args.run)
-    if not getattr(method, "learned_policy", False) or method.cost_table.isnan().any():
-        ap.error(f"{args.run}: needs an Interactron run with a full cost table "
-                 "(options.trajectory_cost=reach)")
-    train_cache = build_cache(method.detector, args.detector, Store(args.train_store), "train",
-                              method.cfg.train.feature_dtype)
-    val_store = Store(args.val_store)
-    val_cache = build_cache(method.detector, args.detector, val_store, "test",
-                            method.cfg.train.feature_dtype)
-    frozen = load_method(args.detector).detector.eval()  # whose misses are counted
-    tables = [task_table(val_store, "test", val_cache, frozen, t)
-              for t in range(val_cache.num_tasks)]
-    missed = sum(int(t["missed"].sum()) for t in tables)
-    counts = [trajectory_counts(t, val_cache.depth) for t in tables]
-    ahead = method.trajectory_index([0] * val_cache.depth)  # always MoveAhead
-    result = new_result("policy_imitation", [args.train_store, args.val_store, args.detector,
-                                             args.run], method.cfg.to_dict())
-    scenes = val_store.root.name
-    result.rows.append(row("random policy (exact mean)", scenes, "misses reached",
-                           sum(c[:, 0].mean() for c in counts) / missed))
-    print(f"validation: random {100 * sum(c[:, 0].mean() for c in counts) / missed:.1f} %, "
-          f"always MoveAhead {100 * sum(c[ahead, 0] for c in counts) / missed:.1f} %, best "
-          f"{100 * sum(c[:, 0].max() for c in counts) / missed:.1f} % of {missed} misses")
-
-    def measure(epoch: int) -> None:
-        method.eval()
-        got, firsts = 0, np.zeros(4, dtype=int)
-        with torch.no_grad():
-            for task, t in enumerate(tables):
-                states = method.rollout(val_cache, task, trajectory_rng(0, task))
-                got += int(reach(t, states)[0][t["missed"]].sum())
-                firsts[method.next_action(val_cache.gather([task], [[0]]),
-                                          trajectory_rng(0, task))] += 1
-        method.train()
-        result.rows.append(row(f"the policy after epoch {epoch}", scenes, "misses reached",
-                               got / missed, first_actions=firsts.tolist()))
-        print(f"  after epoch {epoch}: the policy reaches {100 * got / missed:.1f} %; first "
-              f"actions (ahead, back, left, right) {firsts.tolist()}", flush=True)
-
-    names = ("policy_tokens", "policy_head") if args.part == "policy" else ("",)
-    params = [p for n, p in method.supervisor.named_parameters() if n.startswith(names)]
-    for p in method.parameters():
-        p.requires_grad_(False)
-    for p in params:
-        p.requires_grad_(True)
-    opt = torch.optim.Adam(params, lr=args.lr)
-    at = {int(a) for a in args.at.split(",")}
-    n = train_cache.num_tasks
-    rng = np.random.default_rng(0)
-    depth = train_cache.depth
-    method.train()
-    measure(0)
-    start = time.process_time()
-    for epoch in range(1, args.epochs + 1):
-        order = rng.permutation(n)
-        for b in tqdm(range(0, n, args.batch), desc=f"epoch {epoch}", leave=False,
-                      disable=None):
-            tasks = [int(k) for k in order[b:b + args.batch]]
-            actions = [[int(a) for a in rng.integers(0, 4, depth)] for _ in tasks]
-            frames = train_cache.gather(tasks, [follow(train_cache.tree(k), a)
-                                                for k, a in zip(tasks, actions, strict=True)])
-            frames.tasks, frames.actions = tasks, actions
-            opt.zero_grad(set_to_none=True)
-            loss, logs = method.policy_loss(frames)
-            loss.backward()
-            opt.step()
-        print(f"epoch {epoch}: last batch's policy loss {logs['policy_loss']:.3f}, agreement "
-              f"{logs['policy_agreement']:.2f}; {time.process_time() - start:.0f} CPU-s",
-              flush=True)
-        if epoch in at:
-            measure(epoch)
+    args = setup(ap.parse_args(argv))
+    try:
+        result = measure(args.run, args.detector, args.train_store, args.val_store, args.part,
+                         args.lr, args.epochs, {int(a) for a in args.at.split(",")}, args.batch)
+    except FlagError as e:
+        ap.error(str(e))
     print(f"wrote {write_result(result, out_path(args, args.val_store))}")
 
 

@@ -34,16 +34,23 @@ import torch
 from tqdm import tqdm
 
 from interactron.data.features import build_cache
+from interactron.data.reach import reach, task_table, trajectory_counts
 from interactron.data.store import Store
 from interactron.data.tree import follow
 from interactron.evaluation import trajectory_rng
 from interactron.experiments.ceilings import reach_interval
 from interactron.experiments.flags import out_path, parser, setup
 from interactron.experiments.gradients import every_trajectory
-from interactron.experiments.results import Row, gain_rows, new_result, row, write_result
+from interactron.experiments.results import (
+    Result,
+    Row,
+    gain_rows,
+    new_result,
+    row,
+    write_result,
+)
 from interactron.experiments.scoring import Scorer
 from interactron.methods import load_method
-from interactron.options.reach import reach, task_table, trajectory_counts
 from interactron.sim.base import ACTION_NAMES, Action
 from interactron.stats import interval_text
 
@@ -101,6 +108,107 @@ def score_on_reach(runs: list[str], store: Store, cache, frozen, tables: list[di
     return rows
 
 
+class ReachTable:
+    """The reach rows of one store, printed as they come: ``per_traj`` holds each task's
+    (misses reached, objects seen larger) of every trajectory, base-A order."""
+
+    def __init__(self, result: Result, scenes: str, per_traj: list[np.ndarray],
+                 n_missed: int, n_objects: int) -> None:
+        self.result, self.scenes, self.per_traj = result, scenes, per_traj
+        self.n_missed, self.n_objects = n_missed, n_objects
+
+    def line(self, name: str, missed_reached: float, seen_larger: float) -> None:
+        """A policy's fraction of the misses reached and of the objects seen larger."""
+        self.result.rows.append(row(name, self.scenes, "misses reached", missed_reached))
+        self.result.rows.append(row(name, self.scenes, "objects seen 1.5x larger",
+                                    seen_larger))
+        print(f"  {name:34s} misses reached {100 * missed_reached:5.1f} %   objects seen "
+              f"1.5x larger {100 * seen_larger:5.1f} %", flush=True)
+
+    def picked(self, name: str, ks: list[int]) -> None:
+        """:meth:`line` of each task's trajectory ``ks[task]`` (an index into every one)."""
+        pairs = list(zip(self.per_traj, ks, strict=True))
+        self.line(name, sum(p[0][k] for p, k in pairs) / self.n_missed,
+                  sum(p[1][k] for p, k in pairs) / self.n_objects)
+
+    def mix(self, name: str, sequences: list[tuple[int, ...]]) -> None:
+        """The rows of :func:`action_mix` of a policy's action sequences."""
+        distinct, counts = action_mix(sequences)
+        self.result.rows.append(row(name, self.scenes, "distinct action sequences", distinct))
+        for action, n in counts.items():
+            self.result.rows.append(row(name, self.scenes, f"{action} taken", n))
+        print(f"  {'':34s} distinct action sequences {distinct}; actions taken: "
+              + ", ".join(f"{a} {n}" for a, n in counts.items()), flush=True)
+
+
+def rollout_reach(run: str, cache, tables: list[dict], table: ReachTable,
+                  random_mean: np.ndarray) -> None:
+    """``--policy``: the reach of ``run``'s own rollouts, its action mix and its gain over a
+    random policy (``random_mean``: each task's misses reached on average) with a bootstrap
+    interval over tasks."""
+    m = load_method(run)
+    got_m, got_l, sequences = np.zeros(len(tables)), 0, []
+    for task, t in enumerate(tables):
+        taken: list[int] = []
+        with torch.no_grad():
+            states = m.rollout(cache, task, trajectory_rng(m.cfg.seed, task), taken)
+        r_m, r_l = reach(t, states)
+        got_m[task] = r_m[t["missed"]].sum()
+        got_l += int(r_l.sum())
+        sequences.append(tuple(taken))
+    table.line(f"{run}", got_m.sum() / table.n_missed, got_l / table.n_objects)
+    table.mix(f"{run}", sequences)
+    missed = np.array([t["missed"].sum() for t in tables], dtype=float)
+    lo, hi = reach_interval(got_m - random_mean, missed)
+    over = (got_m - random_mean).sum() / table.n_missed
+    table.result.rows.append(row(f"{run}", table.scenes, "misses reached over random", over,
+                                 (lo, hi)))
+    print(f"  {'':34s} over random {100 * over:+.1f} points [{100 * lo:+.1f}, "
+          f"{100 * hi:+.1f}] (95 %, bootstrap over tasks)")
+
+
+def measure(store_path: str, detector: str, policies: list[str], ifga: list[str],
+            score: list[str]) -> Result:
+    """Every reach row of the module docstring on ``store_path``'s test split, with the
+    misses of ``detector``: the fixed policies', each of ``policies``' rollouts, each of
+    ``ifga``'s lowest-IFGA picks, then ``score``'s AP50 on the chosen trajectories."""
+    store = Store(store_path)
+    model = load_method(detector)
+    frozen = model.detector.eval()
+    cache = build_cache(frozen, detector, store, "test", progress=True)
+    depth = cache.depth
+    tables = [task_table(store, "test", cache, frozen, t) for t in range(cache.num_tasks)]
+    n_missed = sum(int(t["missed"].sum()) for t in tables)
+    n_objects = sum(len(t["missed"]) for t in tables)
+    print(f"{store.root}: {cache.num_tasks} tasks, {n_objects} frame-0 objects, "
+          f"{n_missed} missed by the frozen detector ({100 * n_missed / n_objects:.0f} %)")
+    every = list(itertools.product(range(len(Action)), repeat=depth))
+    per_traj = [trajectory_counts(t, depth).T for t in tables]  # (missed reached, seen larger)
+    result = new_result("policy_reach", [store_path, detector], objects=n_objects,
+                        missed=n_missed)
+    table = ReachTable(result, store.root.name, per_traj, n_missed, n_objects)
+    table.line("uniform random (exact mean)", sum(p[0].mean() for p in per_traj) / n_missed,
+               sum(p[1].mean() for p in per_traj) / n_objects)
+    table.line("best trajectory of each task", sum(p[0].max() for p in per_traj) / n_missed,
+               sum(p[1].max() for p in per_traj) / n_objects)
+    for a in range(len(Action)):
+        table.picked(f"always {ACTION_NAMES[Action(a)]}",
+                     [every.index((a,) * depth)] * len(per_traj))
+    k = best_fixed_sequence(per_traj)
+    table.picked("best fixed sequence: " + ", ".join(ACTION_NAMES[Action(a)] for a in every[k]),
+                 [k] * len(per_traj))
+    random_mean = np.array([p[0].mean() for p in per_traj])
+    for run in policies:
+        rollout_reach(run, cache, tables, table, random_mean)
+    for run in ifga:
+        ks = lowest_ifga(run, cache, every)
+        table.picked(f"lowest IFGA, {run}", ks)
+        table.mix(f"lowest IFGA, {run}", [every[k] for k in ks])
+    if score:
+        result.rows.extend(score_on_reach(score, store, cache, model, tables, every, per_traj))
+    return result
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = parser("policy_reach", __doc__, "store", "detector", "out", "threads")
     ap.add_argument("--policy", nargs="*", default=[], help="trained runs to roll out")
@@ -109,77 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--score", nargs="*", default=[], metavar="RUN[@BASELINE]",
                     help="methods to score on each task's most / least reaching trajectory")
     args = setup(ap.parse_args(argv))
-    store = Store(args.store)
-    model = load_method(args.detector)
-    detector = model.detector.eval()
-    cache = build_cache(detector, args.detector, store, "test", progress=True)
-    depth = cache.depth
-    tables = [task_table(store, "test", cache, detector, t) for t in range(cache.num_tasks)]
-    n_missed = sum(int(t["missed"].sum()) for t in tables)
-    n_objects = sum(len(t["missed"]) for t in tables)
-    print(f"{store.root}: {cache.num_tasks} tasks, {n_objects} frame-0 objects, "
-          f"{n_missed} missed by the frozen detector ({100 * n_missed / n_objects:.0f} %)")
-    every = list(itertools.product(range(4), repeat=depth))
-    per_traj = [trajectory_counts(t, depth).T for t in tables]  # (missed reached, seen larger)
-    result = new_result("policy_reach", [args.store, args.detector], objects=n_objects,
-                        missed=n_missed)
-    scenes = store.root.name
-
-    def line(name: str, missed_reached: float, seen_larger: float) -> None:
-        result.rows.append(row(name, scenes, "misses reached", missed_reached))
-        result.rows.append(row(name, scenes, "objects seen 1.5x larger", seen_larger))
-        print(f"  {name:34s} misses reached {100 * missed_reached:5.1f} %   objects seen "
-              f"1.5x larger {100 * seen_larger:5.1f} %", flush=True)
-
-    def picked(name: str, ks: list[int]) -> None:  # each task's trajectory, by its index
-        pairs = list(zip(per_traj, ks, strict=True))
-        line(name, sum(p[0][k] for p, k in pairs) / n_missed,
-             sum(p[1][k] for p, k in pairs) / n_objects)
-
-    def mix(name: str, sequences: list[tuple[int, ...]]) -> None:
-        distinct, counts = action_mix(sequences)
-        result.rows.append(row(name, scenes, "distinct action sequences", distinct))
-        for action, n in counts.items():
-            result.rows.append(row(name, scenes, f"{action} taken", n))
-        print(f"  {'':34s} distinct action sequences {distinct}; actions taken: "
-              + ", ".join(f"{a} {n}" for a, n in counts.items()), flush=True)
-
-    line("uniform random (exact mean)", sum(p[0].mean() for p in per_traj) / n_missed,
-         sum(p[1].mean() for p in per_traj) / n_objects)
-    line("best trajectory of each task", sum(p[0].max() for p in per_traj) / n_missed,
-         sum(p[1].max() for p in per_traj) / n_objects)
-    for a in range(4):
-        picked(f"always {ACTION_NAMES[Action(a)]}", [every.index((a,) * depth)] * len(per_traj))
-    k = best_fixed_sequence(per_traj)
-    picked("best fixed sequence: " + ", ".join(ACTION_NAMES[Action(a)] for a in every[k]),
-           [k] * len(per_traj))
-    missed = np.array([t["missed"].sum() for t in tables], dtype=float)
-    random_mean = np.array([p[0].mean() for p in per_traj])
-    for run in args.policy:
-        m = load_method(run)
-        got_m, got_l, sequences = np.zeros(len(tables)), 0, []
-        for task, t in enumerate(tables):
-            taken: list[int] = []
-            with torch.no_grad():
-                states = m.rollout(cache, task, trajectory_rng(m.cfg.seed, task), taken)
-            r_m, r_l = reach(t, states)
-            got_m[task] = r_m[t["missed"]].sum()
-            got_l += int(r_l.sum())
-            sequences.append(tuple(taken))
-        line(f"{run}", got_m.sum() / n_missed, got_l / n_objects)
-        mix(f"{run}", sequences)
-        lo, hi = reach_interval(got_m - random_mean, missed)
-        over = (got_m - random_mean).sum() / n_missed
-        result.rows.append(row(f"{run}", scenes, "misses reached over random", over, (lo, hi)))
-        print(f"  {'':34s} over random {100 * over:+.1f} points [{100 * lo:+.1f}, "
-              f"{100 * hi:+.1f}] (95 %, bootstrap over tasks)")
-    for run in args.ifga:
-        ks = lowest_ifga(run, cache, every)
-        picked(f"lowest IFGA, {run}", ks)
-        mix(f"lowest IFGA, {run}", [every[k] for k in ks])
-    if args.score:
-        result.rows.extend(score_on_reach(args.score, store, cache, model, tables, every,
-                                          per_traj))
+    result = measure(args.store, args.detector, args.policy, args.ifga, args.score)
     print(f"wrote {write_result(result, out_path(args, args.store))}")
 
 

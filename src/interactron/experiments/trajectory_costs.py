@@ -86,14 +86,21 @@ def costs(run: str, tasks: int, chunk: int, result: Result) -> None:
         print(f"    {name:22s} AP {m['AP']:.3f}  AP50 {m['AP50']:.3f}  AP75 {m['AP75']:.3f}")
 
 
-def main() -> None:
+def measure(runs: list[str], tasks: int, chunk: int) -> Result:
+    """Both costs of every trajectory of each run's first ``tasks`` test tasks (0: all),
+    scored ``chunk`` trajectories at a time; the result of :func:`costs`."""
+    result = new_result("trajectory_costs", runs)
+    for run in runs:
+        costs(run, tasks, chunk, result)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = parser("trajectory_costs", __doc__, "run", "tasks", "out", "threads", run=...,
                 tasks=100)
     ap.add_argument("--chunk", type=int, default=64)
-    args = setup(ap.parse_args())
-    result = new_result("trajectory_costs", args.run)
-    for run in args.run:
-        costs(run, args.tasks, args.chunk, result)
+    args = setup(ap.parse_args(argv))
+    result = measure(args.run, args.tasks, args.chunk)
     print(f"wrote {write_result(result, out_path(args, 'test'))}")
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from interactron.experiments import policy_reach
 from interactron.experiments.flags import out_path, parser, setup
-from interactron.experiments.results import new_result, write_result
+from interactron.experiments.results import Result, new_result, write_result
 from interactron.experiments.scenes import SCENES, evaluate_against, scene_store
 
 ROWS = {  # row name -> (checkpoint under --checkpoints, evaluate flags)
@@ -31,30 +31,38 @@ ROWS = {  # row name -> (checkpoint under --checkpoints, evaluate flags)
 }
 
 
-def main() -> None:
+def measure(scenes: str, checkpoints: Path, runs: Path) -> Result:
+    """Every row of :data:`ROWS` evaluated on ``scenes`` against ``checkpoints``/detector on
+    the same tasks (each evaluation kept under ``runs``; a kept one is read)."""
+    runs.mkdir(parents=True, exist_ok=True)
+    store, _ = scene_store(scenes)
+    result = new_result("unseen_scenes", [store, str(checkpoints)])
+    for name, (checkpoint, flags) in ROWS.items():
+        metrics, rows = evaluate_against(checkpoints / checkpoint, scenes,
+                                         checkpoints / "detector", runs / f"{name}.json",
+                                         *flags, name=name)
+        result.rows.extend(rows)
+        gain = metrics["against"]["gain"]["AP50"]
+        print(f"{name}: AP50 {metrics['AP50']:.3f}, gain {100 * gain['gain']:+.1f} "
+              f"[{100 * gain['lo']:+.1f}, {100 * gain['hi']:+.1f}]", flush=True)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = parser("unseen_scenes", __doc__, "out")
     ap.add_argument("--scenes", choices=tuple(SCENES), default="val")
     ap.add_argument("--checkpoints", type=Path, default=Path("checkpoints/cpu"),
                     help="the folder holding detector/ and the methods")
     ap.add_argument("--runs", type=Path, default=None,
                     help="where each evaluation is kept (default: runs/SCENES)")
-    args = setup(ap.parse_args())
+    args = setup(ap.parse_args(argv))
     runs = args.runs or Path("runs") / args.scenes
-    runs.mkdir(parents=True, exist_ok=True)
-    store, _ = scene_store(args.scenes)
     ck = args.checkpoints
-    result = new_result("unseen_scenes", [store, str(ck)])
-    for name, (checkpoint, flags) in ROWS.items():
-        metrics, rows = evaluate_against(ck / checkpoint, args.scenes, ck / "detector",
-                                         runs / f"{name}.json", *flags, name=name)
-        result.rows.extend(rows)
-        gain = metrics["against"]["gain"]["AP50"]
-        print(f"{name}: AP50 {metrics['AP50']:.3f}, gain {100 * gain['gain']:+.1f} "
-              f"[{100 * gain['lo']:+.1f}, {100 * gain['hi']:+.1f}]", flush=True)
+    result = measure(args.scenes, ck, runs)
     print(f"wrote {write_result(result, out_path(args, args.scenes))}")
     if args.scenes != "test":
-        policy_reach.main(["--store", store, "--detector", str(ck / "detector"), "--policy",
-                           str(ck / "interactron"), str(ck / "interactron-rand"),
+        policy_reach.main(["--store", result.stores[0], "--detector", str(ck / "detector"),
+                           "--policy", str(ck / "interactron"), str(ck / "interactron-rand"),
                            "--out", str(runs / "reach.json")])
 
 

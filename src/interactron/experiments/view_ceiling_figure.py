@@ -17,6 +17,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 from interactron.experiments.flags import parser
 from interactron.experiments.results import RESULTS, Row, read_result
@@ -47,18 +48,8 @@ def gains(rows: list[Row], views: str, use: str) -> tuple[float, float, float]:
     return row["value"], row["ci_low"], row["ci_high"]
 
 
-def main() -> None:
-    ap = parser("view_ceiling_figure", __doc__)
-    ap.add_argument("--dir", type=Path, default=RESULTS / "view-ceiling")
-    ap.add_argument("--out", type=Path, default=None, help="default: DIR/ceiling.png")
-    args = ap.parse_args()
-    runs = {}
-    for name in STORES:
-        path = args.dir / f"{name}.json"
-        if not path.is_file():
-            ap.error(f"{path} is missing; write it with `python -m interactron.experiments "
-                     f"view_ceiling --depth-sensor 0.3 --out {path}` (and the matching --store)")
-        runs[name] = read_result(path).rows
+def draw(runs: dict[str, list[Row]]) -> Figure:
+    """The figure of the rows of each store of :data:`STORES` (name -> its result's rows)."""
     fig, axes = plt.subplots(1, len(USES), figsize=(11, 5.2), sharey=True)
     height = 0.8 / len(STORES)
     for ax, (title, use) in zip(axes, USES.items(), strict=True):
@@ -78,8 +69,23 @@ def main() -> None:
     axes[-1].text(5.1, len(MAPPINGS) - 0.6, "goal 1: +5", color="grey", fontsize=8)
     fig.suptitle("What the frozen detector's own detections in the other views are worth")
     fig.tight_layout()
+    return fig
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = parser("view_ceiling_figure", __doc__)
+    ap.add_argument("--dir", type=Path, default=RESULTS / "view-ceiling")
+    ap.add_argument("--out", type=Path, default=None, help="default: DIR/ceiling.png")
+    args = ap.parse_args(argv)
+    runs = {}
+    for name in STORES:
+        path = args.dir / f"{name}.json"
+        if not path.is_file():
+            ap.error(f"{path} is missing; write it with `python -m interactron.experiments "
+                     f"view_ceiling --depth-sensor 0.3 --out {path}` (and the matching --store)")
+        runs[name] = read_result(path).rows
     out = args.out or args.dir / "ceiling.png"
-    fig.savefig(out, dpi=120)
+    draw(runs).savefig(out, dpi=120)
     print(f"wrote {out}")
 
 

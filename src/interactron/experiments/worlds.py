@@ -1,4 +1,4 @@
-"""The worlds table: every world tried for issue 40, one row each, with its gate figures.
+"""The worlds table: every world tried, one row each, with its gate figures.
 
     python -m interactron.experiments worlds [--write docs/findings.md]
 
@@ -76,11 +76,11 @@ def table(root: Path = RESULTS / "gate") -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = parser("worlds", __doc__)
     ap.add_argument("--write", type=Path, default=None, metavar="PAGE",
                     help="replace the worlds table of PAGE (e.g. docs/findings.md)")
-    args = setup(ap.parse_args())
+    args = setup(ap.parse_args(argv))
     print_or_write(ap, args.write, BEGIN, END, table)
 
 

@@ -31,10 +31,10 @@ from interactron.methods.base import (
     task_slice,
 )
 from interactron.methods.policy import PolicyTable
-from interactron.methods.view_teacher import view_loss
 from interactron.models.detr.criterion import SetCriterion
 from interactron.models.detr.detector import Detector
 from interactron.options import hooks
+from interactron.options.trajectory import ifga_costs
 
 
 class Interactron(PolicyTable, SupervisorMethod):
@@ -65,7 +65,7 @@ class Interactron(PolicyTable, SupervisorMethod):
         super().__init__(cfg, detector, criterion, frames, train_tasks)
         self.depth = frames - 1
         self.looks = self.learned_policy
-        self.hooks = hooks(cfg, lambda logits: view_loss(logits, cfg.adapt))
+        self.hooks = hooks(cfg)
         if self.learned_policy:
             self.init_table(train_tasks)
 
@@ -138,10 +138,44 @@ class Interactron(PolicyTable, SupervisorMethod):
     def imitation(self, frames: TaskFrames, g_ada: Params, reduction: Reduction
                   ) -> tuple[Tensor, dict[str, float]]:
         """Line 16's loss L_pol, after the costs of the batch's trajectories are recorded in
-        the table (:mod:`interactron.options.trajectory`), and the numbers to log."""
-        logs = self.hooks.trajectory.record(self, frames, g_ada, reduction)
+        the table, and the numbers to log."""
+        logs = self.record_trajectories(frames, g_ada, reduction)
         loss, policy_logs = self.policy_loss(frames, reduction.total)
         return loss, {**logs, **policy_logs}
+
+    # --- the trajectory costs P_exp imitates ----------------------------------------------
+    def record_trajectories(self, frames: TaskFrames, g_ada: Params, reduction: Reduction
+                            ) -> dict[str, float]:
+        """Record the costs of the batch's trajectories (every slice's, in batch order) and of
+        the explored ones in the table; returns the mean cost of the walked ones, to log.
+        Nothing where the cost is known before training (the hook's ``prepare`` filled it)."""
+        cost = self.hooks.trajectory
+        if cost.known_before_training:
+            return {}
+        g_det = self.detection_gradients(frames) if cost.uses_frame0_gradient else None
+        costs = self.trajectory_costs(frames, g_ada, g_det)
+        self.record_costs(reduction.gather(self.cost_updates(frames, costs)))
+        x = frames.explored
+        if x is not None:  # the same tasks: the same frame 0, so the same frame-0 gradient
+            rows = [frames.tasks.index(k) for k in x.tasks]
+            g_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
+            theta = {k: v.detach() for k, v in self.theta().items()}
+            explored = self.trajectory_costs(x, self.inner_gradients(theta, x, False), g_x)
+            self.record_costs(reduction.gather(self.cost_updates(x, explored)))
+        total = reduction.total
+        return {"trajectory_cost": total(costs.sum().item()) / total(float(len(costs)))}
+
+    def trajectory_costs(self, frames: TaskFrames, g_ada: Params, g_det: Params | None
+                         ) -> Tensor:
+        """The trajectory-cost hook's cost of each task (B,) (:mod:`interactron.options.
+        trajectory`), of what it reads: the inner gradients ``g_ada``, frame 0's ``g_det``
+        and, where it asks, the frame-0 losses after the inner step."""
+        cost, adapted = self.hooks.trajectory, None
+        if cost.needs_adapted_loss:
+            with torch.no_grad():
+                theta = {k: v.detach() for k, v in self.theta().items()}
+                adapted = self.frame0_losses(self.adapt(theta, frames, False, g_ada), frames)
+        return cost.costs(g_ada, g_det, adapted)
 
     # --- IFGA and the policy loss ---------------------------------------------------------
     def detection_gradients(self, frames: TaskFrames) -> Params:
@@ -162,7 +196,7 @@ class Interactron(PolicyTable, SupervisorMethod):
         given, is the frame-0 gradient already computed (it depends on f₀ only)."""
         if g_det is None:
             g_det = self.detection_gradients(frames)
-        return sum((g_ada[k].detach() - g_det[k]).abs().flatten(1).sum(1) for k in g_det)
+        return ifga_costs(g_ada, g_det)
 
     def frame0_losses(self, theta_i: Params, frames: TaskFrames) -> Tensor:
         """L_det(θᵢ, [f₀]) of every task (B,) under per-task θᵢ (leading dim B)."""

@@ -34,8 +34,8 @@ class PolicyTable:
     def expert_distribution(self, task: int, actions: list[int]) -> Tensor:
         """P_exp along ``actions`` as a distribution (depth, A): after each prefix, uniform
         over the actions whose best recorded completion has the lowest cost (one action,
-        unless costs tie exactly, as counts of ``trajectory_cost: reach`` do); a row of zeros
-        where no completion of the prefix was recorded."""
+        unless costs tie exactly, as costs made of counts can); a row of zeros where no
+        completion of the prefix was recorded."""
         costs = self.cost_table[task].reshape((self.n_actions,) * self.depth)
         out = torch.zeros(self.depth, self.n_actions)
         for t in range(self.depth):

@@ -33,12 +33,12 @@ class PseudoLabel(MultiFrame):
         logits = self.task_logits(theta, memory, ref)
         prob = logits.detach().sigmoid()
         conf, label = prob.max(-1)
-        keep = conf >= self.cfg.adapt.pseudo_threshold
+        keep = conf >= self.cfg.pseudo_label.threshold
         classes = torch.arange(logits.shape[-1], device=logits.device)
         target = ((classes == label[:, None]) & keep[:, None]).to(logits.dtype)
         per_query = F.binary_cross_entropy_with_logits(logits, target, reduction="none").sum(-1)
         return (conf * per_query).sum() / conf.sum().clamp_min(1e-6)
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = loss_step(self.pseudo_loss, self.theta(), frames, self.cfg.adapt.pseudo_lr)
+        adapted = loss_step(self.pseudo_loss, self.theta(), frames, self.cfg.pseudo_label.lr)
         return self.predict_with(adapted, frames, per_task=True)

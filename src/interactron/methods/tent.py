@@ -40,5 +40,5 @@ class Tent(Method):
         return query_entropy(self.decode_task(norms, memory, ref)["logits"])
 
     def predict(self, frames: TaskFrames) -> dict[str, Any]:
-        adapted = loss_step(self.entropy, self.norms(), frames, self.cfg.adapt.tent_lr)
+        adapted = loss_step(self.entropy, self.norms(), frames, self.cfg.tent.lr)
         return frame(self.decode(adapted, first_frame(frames), per_task=True), 0)

@@ -19,17 +19,18 @@ The last two are the only ones whose config default is not the paper's form: the
 local presets' runs were trained with ``batch_mean`` and ``policy_trains_trunk``; the paper
 preset sets the paper's.
 
-:func:`hooks` builds them from a config, in this one place.
+:func:`hooks` builds them from a config, in this one place. Each hook may do something
+before training starts (:meth:`~interactron.options.hook.Hook.prepare`: ``reach`` fills the
+policy's cost table there); the training set-up calls it for every hook.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-
-from torch import Tensor
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
 
 from interactron.config import Config
+from interactron.options.hook import Hook
 from interactron.options.inner import ElementClip, LearnedLoss, Step, ViewPrior
 from interactron.options.outer import (
     BatchMean,
@@ -56,13 +57,17 @@ class Hooks:
     outer: BatchMean
     supervisor: SplitSupervisor
 
+    def __iter__(self) -> Iterator[Hook]:
+        """The seven hooks, in the order above."""
+        return (getattr(self, f.name) for f in fields(self))
 
-def hooks(cfg: Config, view_loss: Callable[[Tensor], Tensor]) -> Hooks:
-    """The hooks ``cfg.options`` asks for (the paper's where an option is at its default);
-    ``view_loss``: the view teacher's loss of one task's logits, which the view prior adds."""
-    o = cfg.options
+
+def hooks(cfg: Config) -> Hooks:
+    """The hooks ``cfg.options`` asks for (the paper's where an option is at its default)."""
+    o, v = cfg.options, cfg.view_teacher
     return Hooks(
-        inner_loss=ViewPrior(o.view_prior, view_loss) if o.view_prior > 0 else LearnedLoss(),
+        inner_loss=(ViewPrior(o.view_prior, v.threshold, v.floor, v.background)
+                    if o.view_prior > 0 else LearnedLoss()),
         step=ElementClip(o.inner_clip) if o.inner_clip > 0 else Step(),
         theta_frame=RandomFrame() if o.theta_frame == "random" else FirstFrame(),
         theta_grad=FirstOrderTheta() if o.theta_first_order else SecondOrderTheta(),

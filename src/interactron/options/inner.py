@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import torch
 from torch import Tensor
+
+from interactron.models.view_loss import view_loss
+from interactron.options.hook import Hook
 
 Params = dict[str, Tensor]
 
@@ -16,7 +18,7 @@ def sgd_step(params: Params, grads: Params, lr: float) -> Params:
     return {k: params[k] - lr * g for k, g in grads.items()}
 
 
-class LearnedLoss:
+class LearnedLoss(Hook):
     """L_ada^φ(θ, Fᵢ) per task (B,): the supervisor's learned loss over the tasks' pooled
     images and θ's detections ``out`` (B, F, ...) of every frame (the paper)."""
 
@@ -26,17 +28,21 @@ class LearnedLoss:
 
 class ViewPrior(LearnedLoss):
     """``options.view_prior`` = w: the learned loss plus w × the view teacher's hand-made loss
-    (``view_loss`` of one task's logits (F, Q, C)), in meta-training and at test."""
+    (:func:`~interactron.models.view_loss.view_loss` of each task's logits (F, Q, C), with the
+    view teacher's ``threshold``, ``floor`` and ``background``), in meta-training and at test."""
 
-    def __init__(self, weight: float, view_loss: Callable[[Tensor], Tensor]) -> None:
-        self.weight, self.view_loss = weight, view_loss
+    def __init__(self, weight: float, threshold: float, floor: float, background: float
+                 ) -> None:
+        self.weight, self.threshold, self.floor = weight, threshold, floor
+        self.background = background
 
     def __call__(self, supervisor: Any, images: Tensor, out: dict[str, Tensor]) -> Tensor:
-        prior = torch.stack([self.view_loss(x) for x in out["logits"]])
+        prior = torch.stack([view_loss(x, self.threshold, self.floor, self.background)
+                             for x in out["logits"]])
         return super().__call__(supervisor, images, out) + self.weight * prior
 
 
-class Step:
+class Step(Hook):
     """θᵢ = θ − α gᵢ (the paper)."""
 
     def __call__(self, theta: Params, grads: Params, alpha: float) -> Params:

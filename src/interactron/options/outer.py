@@ -13,11 +13,12 @@ from torch import Tensor
 
 from interactron.models.detr.criterion import Total
 from interactron.models.supervisor import HEADS
+from interactron.options.hook import Hook
 
 Params = dict[str, Tensor]
 
 
-class FirstFrame:
+class FirstFrame(Hook):
     """The frame of the trajectory whose detection loss updates θ: f₀ (the paper)."""
 
     def __call__(self, rng: np.random.Generator, frames: int) -> int:
@@ -31,7 +32,7 @@ class RandomFrame(FirstFrame):
         return int(rng.integers(0, frames))
 
 
-class SecondOrderTheta:
+class SecondOrderTheta(Hook):
     """∇θ L_det(θᵢ, ·) through the inner step, second order (the paper)."""
 
     def __call__(self, loss: Tensor, theta: Params, theta_i: Params) -> list[Tensor]:
@@ -50,7 +51,7 @@ class FirstOrderTheta(SecondOrderTheta):
 LossFn = Callable[..., Tensor]  # L_det(outputs, targets[, total]): a method's detection loss
 
 
-class BatchMean:
+class BatchMean(Hook):
     """An outer loss (θ's on its frame, φ's on every frame) over the whole batch at once,
     divided by the batch's box count as DETR normalises a batch: a mean in which each task
     weighs by its boxes (the CPU and local presets, which were trained so)."""
@@ -83,7 +84,7 @@ def rows(out: dict[str, Any], start: int, stop: int) -> dict[str, Any]:
     return res
 
 
-class SplitSupervisor:
+class SplitSupervisor(Hook):
     """φ and ρ stepped by their own lines of Algorithm 1: the policy's parameters (its tokens
     and head, ρ) get ∇ρ L_pol alone (line 16), the rest of the supervisor (the shared trunk and
     the loss head, φ) ∇φ L_det(θᵢ, Fᵢ) alone (line 15): imitation does not train the learned

@@ -1,51 +1,42 @@
 """The trajectory-cost hook (Algorithm 1, line 16): what the learned policy imitates.
 
-Each training step records the cost of every trajectory it walked or explored in the method's
-table (``cost_table``), and P_exp is the lowest-cost completion recorded there. IFGA is the
-paper's cost; the authors' code uses the adapted detector's frame-0 loss; ``reach`` (a measured
-improvement, :mod:`interactron.options.reach`) knows every cost from the trees' labels before
-training, so nothing is recorded during it.
+A cost is a function of tensors: each hook says which it reads (the flags of
+:class:`TrajectoryCost`), Interactron computes them for the trajectories of each training step
+(walked and explored) and records the hook's costs in its table (``cost_table``); P_exp is the
+lowest-cost completion recorded there. IFGA is the paper's cost; the authors' code uses the
+adapted detector's frame-0 loss; ``reach`` (a measured improvement,
+:mod:`interactron.options.reach`) knows every cost from the trees' labels, fills the table in
+its :meth:`~Reach.prepare`, and nothing is recorded during training.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 from torch import Tensor
 
-from interactron.frames import TaskFrames
+from interactron.options.hook import Hook, TrainingSetup
+from interactron.options.reach import reach_costs
 
 Params = dict[str, Tensor]
 
 
-class TrajectoryCost:
-    """Costs computed from each step's gradients; subclasses say which (:meth:`costs`)."""
+class TrajectoryCost(Hook):
+    """The cost of each task's trajectory (B,) from the tensors its flags ask for."""
 
-    uses_frame0_gradient = False  # whether :meth:`costs` reads ∇θ L_det(θ, f₀)
-    known_before_training = False  # the table is filled once, before the first step
+    uses_frame0_gradient = False  # :meth:`costs` reads g_det = ∇θ L_det(θ, f₀)
+    needs_adapted_loss = False  # :meth:`costs` reads L_det(θᵢ, f₀) after the inner step
+    known_before_training = False  # :meth:`prepare` fills the table; none recorded in training
 
-    def costs(self, method: Any, frames: TaskFrames, g_ada: Params, g_det: Params | None
+    def costs(self, g_ada: Params, g_det: Params | None, adapted_loss: Tensor | None
               ) -> Tensor:
-        """The cost of each task's trajectory (B,) from its inner gradients ``g_ada``."""
+        """Each task's cost (B,) from its inner gradients ``g_ada`` (B, ...), and frame 0's
+        ``g_det`` or the adapted frame-0 losses ``adapted_loss`` (B,) where the flags ask."""
         raise NotImplementedError
 
-    def record(self, method: Any, frames: TaskFrames, g_ada: Params, reduction: Any
-               ) -> dict[str, float]:
-        """Record the costs of the batch's trajectories (every slice's, in batch order) and of
-        the explored ones; returns the mean cost of the walked ones, to log."""
-        g_det = method.detection_gradients(frames) if self.uses_frame0_gradient else None
-        costs = self.costs(method, frames, g_ada, g_det)
-        method.record_costs(reduction.gather(method.cost_updates(frames, costs)))
-        x = frames.explored
-        if x is not None:  # the same tasks: the same frame 0, so the same frame-0 gradient
-            rows = [frames.tasks.index(k) for k in x.tasks]
-            g_x = None if g_det is None else {k: v[rows] for k, v in g_det.items()}
-            theta = {k: v.detach() for k, v in method.theta().items()}
-            explored = self.costs(method, x, method.inner_gradients(theta, x, False), g_x)
-            method.record_costs(reduction.gather(method.cost_updates(x, explored)))
-        total = reduction.total
-        return {"trajectory_cost": total(costs.sum().item()) / total(float(len(costs)))}
+
+def ifga_costs(g_ada: Params, g_det: Params) -> Tensor:
+    """Σ |∇θ L_ada^φ(θ, Fᵢ) − ∇θ L_det(θ, f₀)| per task (B,), of gradients with leading dim B."""
+    return sum((g_ada[k].detach() - g_det[k]).abs().flatten(1).sum(1) for k in g_det)
 
 
 class IFGA(TrajectoryCost):
@@ -53,20 +44,24 @@ class IFGA(TrajectoryCost):
 
     uses_frame0_gradient = True
 
-    def costs(self, method: Any, frames: TaskFrames, g_ada: Params, g_det: Params | None
+    def costs(self, g_ada: Params, g_det: Params | None, adapted_loss: Tensor | None
               ) -> Tensor:
-        return method.ifga(frames, g_ada, g_det)
+        if g_det is None:
+            raise ValueError("IFGA reads frame 0's gradient (uses_frame0_gradient)")
+        return ifga_costs(g_ada, g_det)
 
 
 class AdaptedLoss(TrajectoryCost):
     """``options.trajectory_cost: adapted_loss``: the frame-0 detection loss after the inner
     step on the trajectory (the authors' code)."""
 
-    def costs(self, method: Any, frames: TaskFrames, g_ada: Params, g_det: Params | None
+    needs_adapted_loss = True
+
+    def costs(self, g_ada: Params, g_det: Params | None, adapted_loss: Tensor | None
               ) -> Tensor:
-        with torch.no_grad():
-            theta = {k: v.detach() for k, v in method.theta().items()}
-            return method.frame0_losses(method.adapt(theta, frames, False, g_ada), frames)
+        if adapted_loss is None:
+            raise ValueError("the adapted loss cost reads L_det(θᵢ, f₀) (needs_adapted_loss)")
+        return adapted_loss
 
 
 class Reach(TrajectoryCost):
@@ -75,9 +70,15 @@ class Reach(TrajectoryCost):
 
     known_before_training = True
 
-    def record(self, method: Any, frames: TaskFrames, g_ada: Params, reduction: Any
-               ) -> dict[str, float]:
-        return {}
+    def prepare(self, setup: TrainingSetup) -> None:
+        """The learned policy's every trajectory cost from the trees' labels, store after
+        store, so P_exp is exact from the first step (nothing without a learned policy)."""
+        if setup.cost_table is None:
+            return
+        with torch.no_grad():
+            setup.cost_table.copy_(torch.cat([
+                reach_costs(s, "train", c, setup.detector, setup.progress)
+                for s, c in zip(setup.stores, setup.caches, strict=True)]))
 
 
 COSTS: dict[str, type[TrajectoryCost]] = {"ifga": IFGA, "adapted_loss": AdaptedLoss,

@@ -6,6 +6,7 @@ is composed from primitives, one body per part, all parts sharing one instance i
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -30,6 +31,7 @@ class MeshCategory:
     urdf: bool = False
     weight: float = 1.0  # relative frequency in scenes (articulated URDFs render slowly)
     stretch: tuple[float, float, float] = (1.0, 1.0, 1.0)  # mesh axes scaled before rpy
+    marker: float = 0.0  # a dark cube this fraction of ``size`` on the side it faces (yaw 0)
 
 
 @dataclass(frozen=True)
@@ -180,15 +182,34 @@ def extra_categories(count: int) -> tuple[MeshCategory, ...]:
                  for idx in meshes.tolist())
 
 
-def small_objects(twin_pairs: int, extra: int = 0) -> tuple[MeshCategory, ...]:
-    """The small-object catalogue with ``sim.twin_pairs`` look-alike pairs and
-    ``sim.extra_categories`` further categories added (in that order)."""
-    return MESHES + twin_categories(twin_pairs) + extra_categories(extra)
+MARKER = 0.25  # a marked twin's cube, as a fraction of its size: a few pixels from afar
+MARKER_COLOUR = (0.05, 0.05, 0.05)
 
 
-def category_names(twin_pairs: int, extra: int = 0) -> list[str]:
+def detail_categories(pairs: int) -> tuple[MeshCategory, ...]:
+    """``sim.detail_pairs`` look-alikes of the task vocabulary's own meshes: the first
+    ``pairs`` OBJ categories, each again with a small dark cube on one side. The looks the
+    detector knows, told apart only up close and from that side."""
+    plain = [m for m in MESHES if not m.urdf]
+    if pairs > len(plain):
+        raise ValueError(f"sim.detail_pairs is at most {len(plain)}, the OBJ categories")
+    return tuple(dataclasses.replace(m, name=f"{m.name}_marked", marker=MARKER)
+                 for m in plain[:pairs])
+
+
+def small_objects(twin_pairs: int, extra: int = 0, detail: int = 0
+                  ) -> tuple[MeshCategory, ...]:
+    """The small-object catalogue with ``sim.twin_pairs`` look-alike pairs,
+    ``sim.extra_categories`` further categories and ``sim.detail_pairs`` marked twins added
+    (in that order)."""
+    return MESHES + twin_categories(twin_pairs) + extra_categories(extra) + \
+        detail_categories(detail)
+
+
+def category_names(twin_pairs: int, extra: int = 0, detail: int = 0) -> list[str]:
     """Every category a world can show, in label order (furniture first)."""
-    return [c.name for c in FURNITURE] + [c.name for c in small_objects(twin_pairs, extra)]
+    return [c.name for c in FURNITURE] + [c.name for c in small_objects(twin_pairs, extra,
+                                                                        detail)]
 
 
 @cache

@@ -112,15 +112,16 @@ def generate_layout(rng: np.random.Generator) -> Layout:
     return Layout(free=free, kind=str(kind))
 
 
-def wall_obj(segs: np.ndarray, tile: float) -> str:
-    """OBJ text of two-sided vertical quads for ``segs`` with UVs in units of ``tile`` metres."""
+def wall_obj(segs: np.ndarray, tile: float, height: float = WALL_HEIGHT) -> str:
+    """OBJ text of two-sided vertical quads ``height`` tall for ``segs`` with UVs in units of
+    ``tile`` metres."""
     lines, faces = [], []
     for k, ((x0, y0), (x1, y1)) in enumerate(segs):
         length = float(np.hypot(x1 - x0, y1 - y0))
-        for x, y, z in ((x0, y0, 0), (x1, y1, 0), (x1, y1, WALL_HEIGHT), (x0, y0, WALL_HEIGHT)):
+        for x, y, z in ((x0, y0, 0), (x1, y1, 0), (x1, y1, height), (x0, y0, height)):
             lines.append(f"v {x:.4f} {y:.4f} {z:.4f}")
-        for u, v in ((0, 0), (length / tile, 0), (length / tile, WALL_HEIGHT / tile),
-                     (0, WALL_HEIGHT / tile)):
+        for u, v in ((0, 0), (length / tile, 0), (length / tile, height / tile),
+                     (0, height / tile)):
             lines.append(f"vt {u:.4f} {v:.4f}")
         b = 4 * k + 1
         faces += [f"f {b}/{b} {b + 1}/{b + 1} {b + 2}/{b + 2}",

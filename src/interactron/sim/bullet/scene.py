@@ -61,6 +61,8 @@ class ScenePlan:
     colour_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
     gamma: float = 1.0
     room: str = ""  # the local world's room type ("" in the shared world)
+    # ``sim.occluders``' half-height partitions (K, 2, 2), unlabelled like the walls
+    partitions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
 
 
 def _rect_free(layout: Layout, rect: tuple[float, float, float, float]) -> bool:
@@ -139,8 +141,42 @@ def plan_scene(cfg: SimConfig, scene_id: int) -> ScenePlan:
         room, furniture, objects = _local_contents(cfg, scene_id, rng, layout, area)
     else:
         room, furniture, objects = "", *_shared_contents(cfg, rng, layout, area)
+    partitions = place_partitions(cfg, scene_id, layout, furniture)
     return ScenePlan(scene_id, layout, textures, tile, furniture, objects, light,
-                     colour_matrix, gamma, room)
+                     colour_matrix, gamma, room, partitions)
+
+
+PARTITION_HEIGHT = 1.1  # metres: below the camera, above the tables' tops
+PARTITION_LENGTH = (0.8, 1.6)  # metres
+PARTITION_CLEARANCE = 0.5  # metres kept free around a partition (walls, furniture, others)
+
+
+def place_partitions(cfg: SimConfig, scene_id: int, layout: Layout,
+                     furniture: list[FurniturePlacement]) -> np.ndarray:
+    """``cfg.occluders`` free-standing half-height partitions (K, 2, 2) on free floor, each
+    axis-aligned and clear of the walls, the furniture and each other, so that the agent can
+    walk round them and what stands behind one is hidden from some viewpoints only. Drawn from
+    a seed stream of their own: a world without them is the world it always was."""
+    if cfg.occluders == 0:
+        return np.zeros((0, 2, 2))
+    rng = np.random.default_rng([cfg.world_seed, scene_id, 65537])
+    placed: list[np.ndarray] = []
+    for _ in range(40 * cfg.occluders):
+        if len(placed) == cfg.occluders:
+            break
+        half = rng.uniform(*PARTITION_LENGTH) / 2
+        c = rng.uniform((0, 0), layout.size)
+        d = np.array([half, 0.0]) if rng.random() < 0.5 else np.array([0.0, half])
+        seg = np.stack([c - d, c + d])
+        pts = seg[0] + np.linspace(0, 1, 9)[:, None] * (seg[1] - seg[0])
+        m = PARTITION_CLEARANCE
+        box = (*(seg.min(0) - m), *(seg.max(0) + m))
+        if (all(layout.is_free_cell(x, y) for x, y in pts)
+                and segment_distance(pts, layout.segments).min() >= m
+                and not any(_overlaps(box, f.rect(), 0.0) for f in furniture)
+                and (not placed or segment_distance(pts, np.stack(placed)).min() >= m)):
+            placed.append(seg)
+    return np.stack(placed) if placed else np.zeros((0, 2, 2))
 
 
 def _shared_contents(cfg: SimConfig, rng: np.random.Generator, layout: Layout, area: float
@@ -156,7 +192,7 @@ def _shared_contents(cfg: SimConfig, rng: np.random.Generator, layout: Layout, a
         if placed is not None:
             furniture.append(placed)
     # Small objects: a clutter-scaled count drawn from the mesh catalogue.
-    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories)
+    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories, cfg.detail_pairs)
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
     objects = []
     weights = np.array([m.weight for m in meshes])
@@ -184,7 +220,7 @@ def _local_contents(cfg: SimConfig, scene_id: int, rng: np.random.Generator, lay
         if placed is not None:  # both of its colours are the scene's look of the kind
             placed.colours = scene_look(cfg.world_seed, scene_id, cat.name).colours
             furniture.append(placed)
-    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories)
+    meshes = small_objects(cfg.twin_pairs, cfg.extra_categories, cfg.detail_pairs)
     base = np.array([m.weight for m in meshes])
     p = room_weights(room, [m.name for m in meshes], base)
     n_objects = max(1, round(cfg.clutter * (5 + 0.3 * area)))
@@ -233,6 +269,9 @@ def place_objects(plan: ScenePlan, radii: list[float], episode_seed: int, world_
                     continue
                 if any(_overlaps((x - r, y - r, x + r, y + r), f.rect(), 0.02)
                        for f in plan.furniture):
+                    continue
+                if (len(plan.partitions) and segment_distance(np.array([[x, y]]),
+                                                              plan.partitions)[0] < r + 0.02):
                     continue
                 support, z = -1, 0.0
             if any(s == support and np.hypot(x - tx, y - ty) < r + tr + 0.02

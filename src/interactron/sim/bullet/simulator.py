@@ -8,6 +8,7 @@ the instance-segmentation mask, so they cover only the visible part of each obje
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ from interactron.config import SimConfig
 from interactron.sim.base import Action, Observation, Pose, apply_action, boxes_from_segmentation
 from interactron.sim.bullet.assets import (
     DATA,
+    MARKER_COLOUR,
     MeshCategory,
     category_names,
     furniture_parts,
@@ -29,7 +31,13 @@ from interactron.sim.bullet.looks import Look
 from interactron.sim.bullet.quiet import pybullet as pb
 from interactron.sim.bullet.quiet import quiet_fds
 from interactron.sim.bullet.rooms import WALL_HEIGHT, plane_obj, segment_distance, wall_obj
-from interactron.sim.bullet.scene import ObjectPose, ScenePlan, place_objects, plan_scene
+from interactron.sim.bullet.scene import (
+    PARTITION_HEIGHT,
+    ObjectPose,
+    ScenePlan,
+    place_objects,
+    plan_scene,
+)
 from interactron.sim.bullet.textures import look_file, texture_file
 
 NEAR, FAR = 0.05, 30.0
@@ -45,6 +53,7 @@ class _Loaded:
     radius: float  # metres, footprint (for placement and collisions)
     low: float  # height of the lowest point above the body origin (URDFs, at load)
     size: float  # metres along the largest side: a sphere this big around it holds it all
+    marker: int | None = None  # the body of a marked twin's cube (MeshCategory.marker)
 
 
 def asset_cache() -> Path:
@@ -57,7 +66,8 @@ class BulletSimulator:
 
     def __init__(self, cfg: SimConfig, cache: Path | None = None) -> None:
         self.cfg = cfg
-        self.categories: list[str] = category_names(cfg.twin_pairs, cfg.extra_categories)
+        self.categories: list[str] = category_names(cfg.twin_pairs, cfg.extra_categories,
+                                                       cfg.detail_pairs)
         self._cat_index = {c: i for i, c in enumerate(self.categories)}
         self._cache = cache or asset_cache()
         with quiet_fds():
@@ -99,6 +109,10 @@ class BulletSimulator:
                             tex["ceiling"])
             self._mesh_body(wall_obj(plan.layout.segments, plan.tile["wall"]), f"walls_{tag}",
                             tex["wall"])
+            if len(plan.partitions):  # named by content: each count of them its own file
+                obj = wall_obj(plan.partitions, plan.tile["wall"], PARTITION_HEIGHT)
+                digest = hashlib.sha256(obj.encode()).hexdigest()[:12]
+                self._mesh_body(obj, f"partitions_{tag}_{digest}", tex["wall"])
             uid_instance: dict[int, int] = {}
             self._instance_category = {}
             instance = 0
@@ -126,6 +140,8 @@ class BulletSimulator:
                 loaded = self._load_object(spec.category, spec.size, spec.colour, spec.look)
                 self._instance_category[instance] = self._cat_index[spec.category.name]
                 uid_instance[loaded.uid] = instance
+                if loaded.marker is not None:  # the cube's pixels are the object's
+                    uid_instance[loaded.marker] = instance
                 self._objects.append(loaded)
         lut = np.zeros(max(uid_instance, default=0) + 2, np.int64)  # index uid + 1; -1 = sky
         for uid, inst in uid_instance.items():
@@ -176,7 +192,13 @@ class BulletSimulator:
             pb.changeVisualShape(uid, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1),
                                  physicsClientId=cid)
         radius = float(np.hypot(*(hi[:2] - lo[:2])) / 2 * scale)  # stretch and rpy included
-        return _Loaded(uid, cat, scale, radius, float(lo[2] * scale), size)
+        marker = None
+        if cat.marker > 0:
+            half = cat.marker * size / 2
+            mark = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[half] * 3,
+                                        rgbaColor=(*MARKER_COLOUR, 1.0), physicsClientId=cid)
+            marker = pb.createMultiBody(0, -1, mark, physicsClientId=cid)
+        return _Loaded(uid, cat, scale, radius, float(lo[2] * scale), size, marker)
 
     def set_object_poses(self, poses: list[ObjectPose | None]) -> None:
         """Put each small object of the scene at its pose (None: out of sight)."""
@@ -185,8 +207,10 @@ class BulletSimulator:
         for obj, pose in zip(self._objects, poses, strict=True):
             uid, cat = obj.uid, obj.category
             if pose is None:  # could not be placed: park it out of sight under the floor
-                pb.resetBasePositionAndOrientation(uid, (0, 0, -50), (0, 0, 0, 1),
-                                                   physicsClientId=self._cid)
+                for body in (uid, obj.marker):
+                    if body is not None:
+                        pb.resetBasePositionAndOrientation(body, (0, 0, -50), (0, 0, 0, 1),
+                                                           physicsClientId=self._cid)
                 continue
             rpy = (cat.rpy[0] + (math.pi / 2 if pose.on_side else 0.0), cat.rpy[1], pose.yaw)
             orn = pb.getQuaternionFromEuler(rpy)
@@ -201,10 +225,22 @@ class BulletSimulator:
                 pb.resetBasePositionAndOrientation(
                     uid, (pose.x - cx, pose.y - cy, pose.z - lo[2] * obj.scale), orn,
                     physicsClientId=self._cid)
+                if obj.marker is not None:
+                    self._place_marker(obj, pose, (hi - lo) * obj.scale)
             if pose.support < 0:
                 self._floor_obstacles.append((pose.x, pose.y, obj.radius))
             pos, orn = pb.getBasePositionAndOrientation(uid, physicsClientId=self._cid)
             self._placed.append((uid, pos, orn, pose.x, pose.y, pose.z, obj.size))
+
+    def _place_marker(self, obj: _Loaded, pose: ObjectPose, extent: np.ndarray) -> None:
+        """A marked twin's cube, half sunk into the side its yaw faces, at mid height
+        (``extent``: the object's axis-aligned size as placed)."""
+        d = np.array([math.cos(pose.yaw), math.sin(pose.yaw)])
+        reach = float(abs(d[0]) * extent[0] + abs(d[1]) * extent[1]) / 2
+        x, y = np.array([pose.x, pose.y]) + d * reach
+        pb.resetBasePositionAndOrientation(
+            obj.marker, (float(x), float(y), pose.z + float(extent[2]) / 2),
+            pb.getQuaternionFromEuler((0, 0, pose.yaw)), physicsClientId=self._cid)
 
     # -- the Simulator interface ----------------------------------------------------------
     def reset(self, scene_id: int, episode_seed: int) -> None:
@@ -225,6 +261,9 @@ class BulletSimulator:
         if not self._plan.layout.is_free_cell(x, y):
             return False
         if segment_distance(np.array([[x, y]]), self._plan.layout.segments)[0] < r:
+            return False
+        partitions = self._plan.partitions
+        if len(partitions) and segment_distance(np.array([[x, y]]), partitions)[0] < r:
             return False
         for furn in self._plan.furniture:
             x0, y0, x1, y1 = furn.rect()
