@@ -31,4 +31,5 @@ EXPERIMENTS = {
     "levers": "the levers table of docs/findings.md, made from its result",
     "gate": "a world's ceilings that need no method, against the targets it must meet",
     "worlds": "the worlds table of docs/findings.md: every world tried, with its gate",
+    "misses": "what the frozen detector's frame-0 misses are, and how many the views mend",
 }
