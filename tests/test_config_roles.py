@@ -39,8 +39,8 @@ def test_every_field_has_one_role_declared_on_it() -> None:
     assert set(trained_under()) == {"view_teacher.threshold", "view_teacher.floor",
                                     "view_teacher.background"}
     assert added_at()["supervisor.policy_causal"] is True
-    assert {k: v for k, v in SIM_ADDED.items() if k != "occluders"} == {
-        "world": "shared", "twin_pairs": 0, "extra_categories": 0}
+    assert SIM_ADDED == {"world": "shared", "twin_pairs": 0, "extra_categories": 0,
+                         "detail_pairs": 0, "occluders": 0}
 
 
 def test_a_where_or_baseline_field_moves_no_training_key() -> None:

@@ -48,14 +48,14 @@ def test_caches_of_two_stores_of_one_name_live_side_by_side(smoke_store: Path,
     again = build_cache(det, detector, mine, "test", "float32", progress=False)
     assert again.dir == a.dir and (a.dir / "meta.json").stat().st_mtime_ns == stamp, \
         "the other store's cache must not evict this one"
-    # a cache made under the store's folder name alone (before the key) is still used
+    # a cache under the store's folder name alone (an older layout, before the key) is never
+    # read: the keyed one is built again
     legacy = detector / "features" / mine.root.name / "test"
     shutil.rmtree(b.dir.parent)
     legacy.parent.mkdir()
     a.dir.rename(legacy)
-    assert find_cache(detector, mine, "test", "float32") == legacy
-    assert build_cache(det, detector, mine, "test", "float32", progress=False).dir == legacy
-    assert find_cache(detector, mine, "test", "float16") != legacy  # other dtype: rebuilt
+    assert find_cache(detector, mine, "test", "float32") == a.dir
+    assert build_cache(det, detector, mine, "test", "float32", progress=False).dir == a.dir
 
 
 def test_a_copy_of_a_detector_reads_the_user_cache_of_the_same_weights(

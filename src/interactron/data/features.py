@@ -188,19 +188,14 @@ def cache_dir(root: str | Path, store: Store, split: str) -> Path:
 
 
 def find_cache(detector_dir: str | Path, store: Store, split: str, dtype: str) -> Path:
-    """The folder of a detector's cache of ``split``: where it is or will be built. Used, never
-    written, where it holds the same content: a cache made before caches were keyed by content
-    (under the store's folder name alone, beside the detector, shipped ones included), and
-    the user cache of a detector with the same weights (a copy of a shipped one, as
-    ``reproduce`` makes)."""
+    """The folder of a detector's cache of ``split``: where it is or will be built; used,
+    never written, where it holds the same content: the user cache of a detector with the
+    same weights (a copy of a shipped one, as ``reproduce`` makes)."""
     root, identity = cache_root(detector_dir), cache_identity(Path(detector_dir), store, dtype)
     directory = cache_dir(root, store, split)
-    name = store.root.resolve().name
-    same_weights = cache_home() / "features" / identity["detector"][:16]
-    for other in (root / name / split, Path(detector_dir) / "features" / name / split,
-                  cache_dir(same_weights, store, split)):
-        if not cache_is_fresh(directory, identity) and cache_is_fresh(other, identity):
-            return other
+    same_weights = cache_dir(cache_home() / "features" / identity["detector"][:16], store, split)
+    if not cache_is_fresh(directory, identity) and cache_is_fresh(same_weights, identity):
+        return same_weights
     return directory
 
 
