@@ -50,6 +50,22 @@ WORLDS = (
     World("local, larger, full pretraining", "local.json",
           "the local preset (configs/local.yaml): local, `sim.object_scale: 1.5`; its "
           "7000-iteration detector, the one the study starts from"),
+    # the viewpoint candidates: the shared world's validation scenes and its shipped detector
+    # (a start offset moves the tasks' starts only, so their pretraining frames are the shared
+    # world's; partitions and smaller objects would change those: a screening detector there)
+    World("viewpoint: backed off", "viewpoint_back2.json",
+          "shared, `collect.start_offset: [back, back]` (configs/viewpoint/back2.yaml): each "
+          "task starts 0.5 m behind a view of ≥ 3 objects; the shipped detector"),
+    World("viewpoint: turned away", "viewpoint_turn.json",
+          "shared, `collect.start_offset: [turn]`: one 30° rotation away from such a view; "
+          "the shipped detector"),
+    World("viewpoint: backed off and turned", "viewpoint_back_turn.json",
+          "shared, `collect.start_offset: [back, turn]`; the shipped detector"),
+    World("viewpoint: partitions", "viewpoint_occluders.json",
+          "shared, `sim.occluders: 4` half-height partitions a room, unlabelled; the shipped "
+          "detector (pretrained without them)"),
+    World("viewpoint: small objects", "viewpoint_small.json",
+          "shared, `sim.object_scale: 0.6`; the shipped detector (pretrained at full size)"),
 )
 
 
