@@ -1,0 +1,145 @@
+seed: 0
+store: data/cpu
+sim:
+  backend: bullet
+  image_size: 128
+  fov_deg: 90.0
+  camera_height: 1.5
+  camera_pitch_deg: -20.0
+  move_step: 0.25
+  rotate_step_deg: 30.0
+  agent_radius: 0.2
+  min_box_area: 16
+  domain: default
+  world_seed: 0
+  n_train_scenes: 100
+  n_test_scenes: 20
+  clutter: 1.0
+  object_scale: 1.0
+  shadows: false
+  world: shared
+  twin_pairs: 0
+  extra_categories: 0
+  detail_pairs: 0
+  occluders: 0
+  thor_executable: null
+collect:
+  depth: 4
+  min_objects: 3
+  start_offset: []
+  n_pretrain_frames: 10000
+  n_train_tasks: 1000
+  n_test_tasks: 100
+  workers: 2
+  image_format: jpeg
+  image_quality: 92
+  max_pose_tries: 500
+  pretrain_shard_frames: 50
+  max_retries: 2
+detector:
+  backbone: small
+  backbone_channels:
+  - 32
+  - 64
+  - 128
+  - 256
+  dilation: false
+  position: centre
+  d_model: 128
+  n_heads: 8
+  enc_layers: 2
+  dec_layers: 3
+  ffn_dim: 512
+  dropout: 0.0
+  num_queries: 20
+  num_classes: 125
+  focal: true
+  anchor_queries: true
+  box_refine: true
+  encoder_loss: true
+  two_stage: true
+  aux_loss: true
+  cost_class: 2.0
+  cost_bbox: 5.0
+  cost_giou: 2.0
+  eos_coef: 0.1
+  max_detections: 50
+pretrain:
+  out: runs/mixed/detector
+  iterations: 6000
+  batch_size: 16
+  lr: 0.0004
+  lr_backbone: 0.0004
+  weight_decay: 0.0001
+  warmup: 200
+  grad_clip: 0.1
+  hflip: 0.5
+  scale_jitter: 0.2
+  colour_jitter: 0.2
+  threads: 2
+  log_every: 50
+  eval_every: 500
+  checkpoint_every: 250
+  mixture:
+  - configs/mixed_alt.yaml
+  - configs/mixed_local.yaml
+supervisor:
+  layers: 4
+  n_heads: 8
+  width: 256
+  mlp_ratio: 4
+  dropout: 0.0
+  image_pool: 2
+  head_layers: 3
+  loss_dim: 256
+  head_activation: gelu
+  out_proj: false
+  policy_tokens: 0
+  policy_in_loss: false
+  policy_causal: true
+train:
+  out: runs/mixed
+  detector: checkpoints/mixed/detector
+  epochs: 6
+  batch_size: 16
+  lr_detector: 0.0001
+  lr_supervisor: 0.0003
+  lr_policy: 0.0001
+  scenes: 0
+  tasks: 0
+  extra_stores: []
+  warmup: 50
+  grad_clip: 1.0
+  in_domain_frames: trajectory
+  explore_per_step: 1
+  average_last: 2
+  feature_dtype: float16
+  max_bad_steps: 10
+  threads: 1
+  log_every: 10
+  eval_every: 2
+  checkpoint_every: 50
+adapt:
+  theta: decoder_and_class_head
+  alpha: 0.03
+  at_test: true
+  repeat_first_frame: false
+pseudo_label:
+  threshold: 0.5
+  lr: 0.001
+tent:
+  lr: 0.1
+view_teacher:
+  threshold: 0.5
+  floor: 0.1
+  background: 0.0
+  lr: 0.003
+options:
+  theta_frame: first
+  theta_first_order: false
+  inner_clip: 0.0
+  trajectory_cost: ifga
+  view_prior: 0.0
+  policy_trains_trunk: true
+  outer_loss: batch_mean
+version: 3
