@@ -8,7 +8,6 @@ import json
 import subprocess
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -19,7 +18,6 @@ from interactron.experiments.misses import (
     Ledger,
     categories,
     task_counts,
-    view_threshold,
 )
 
 SIZE = 128
@@ -95,11 +93,6 @@ def test_each_miss_gets_the_first_category_that_fits() -> None:
     assert [CATEGORIES[k] for k in categories(led, FULL, SIZE)] == list(CATEGORIES)
     counts = task_counts(led, FULL, SIZE)
     assert [counts[c] for c in CATEGORIES] == [1, 1, 1, 1, 1]
-
-
-def test_the_view_threshold_is_read_in_either_config_layout() -> None:
-    assert view_threshold(SimpleNamespace(view_teacher=SimpleNamespace(threshold=0.7))) == 0.7
-    assert view_threshold(SimpleNamespace(adapt=SimpleNamespace(view_threshold=0.4))) == 0.4
 
 
 def test_on_the_smoke_store_the_categories_add_up_and_the_funnel_narrows(

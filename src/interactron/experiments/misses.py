@@ -76,13 +76,6 @@ class Ledger:
     random: list[int]  # the random trajectory's states, frame 0 first
 
 
-def view_threshold(cfg: Any) -> float:
-    """The view teacher's score threshold: ``view_teacher.threshold`` (or, in the older
-    layout, ``adapt.view_threshold``)."""
-    teacher = getattr(cfg, "view_teacher", None)
-    return float(teacher.threshold if teacher is not None else cfg.adapt.view_threshold)
-
-
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, M) IoU of xyxy boxes."""
     if not len(a) or not len(b):
@@ -188,7 +181,7 @@ def measure(store_path: str | Path, detector_path: str | Path, seed: int = 0, ta
     store = Store(store_path)
     method = load_method(detector_path).eval()
     cache = build_cache(method.detector, detector_path, store, "test", progress=True)
-    threshold = view_threshold(method.cfg)
+    threshold = method.cfg.view_teacher.threshold
     n = cache.num_tasks if tasks <= 0 else min(tasks, cache.num_tasks)
     ledgers = [ledger(store, cache, method.detector, t, threshold, seed)
                for t in tqdm(range(n), desc="misses")]
